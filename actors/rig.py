@@ -1,0 +1,116 @@
+"""The simulated rig: physics, camera and tilt sensing, state estimate, episodes.
+
+``SimRig`` runs ``n`` balls at once (``n = 1`` for an ordinary episode). Each
+control step applies the commands, advances the physics, measures with noise
+and latency, filters, and tracks progress on the estimate (what a controller
+may use) and on the true state (what the evaluation scores).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from actors.kalman import KalmanFilter
+from actors.physics import BallPhysics
+from actors.rig_config import RigConfig
+from common.geometry import BoardGeometry, PathTracker
+from common.layout import Layout
+
+RUNNING, GOAL, FELL, TIMEOUT = "running", "goal", "fell", "timeout"
+STATUS_NAMES = np.array([RUNNING, GOAL, FELL, TIMEOUT])
+_RUN, _GOAL, _FELL, _TIMEOUT = range(4)
+
+
+@dataclass(frozen=True)
+class RigStep:
+    """What the rig reports after a control step, for ``n`` balls."""
+
+    estimate: np.ndarray
+    """(n, 6) filtered state (x, y, vx, vy, alpha, beta)."""
+    waypoint: np.ndarray
+    """(n,) last waypoint reached, tracked on the estimate."""
+    codes: np.ndarray
+    """(n,) status codes, indices into STATUS_NAMES."""
+    step: int
+
+    @property
+    def status(self) -> np.ndarray:
+        """(n,) one of running, goal, fell, timeout."""
+        return STATUS_NAMES[self.codes]
+
+    @property
+    def running(self) -> np.ndarray:
+        return self.codes == _RUN
+
+
+class SimRig:
+    """``n`` simulated balls on one board, measured and filtered like the real rig."""
+
+    def __init__(self, layout: Layout, config: RigConfig | None = None, n: int = 1):
+        self.layout = layout
+        self.config = config or RigConfig()
+        self.geometry = BoardGeometry(layout)
+        self.physics = BallPhysics(layout, self.config, n)
+        c = self.config
+        self.kalman = KalmanFilter(c.model, c.dt, c.position_noise_m, np.radians(c.tilt_noise_deg), c.latency_frames)
+        self.n = n
+        self.rng = np.random.default_rng(0)
+        self.steps = 0
+
+    def reset(self, seed: int, positions: np.ndarray | None = None) -> RigStep:
+        """Start every ball near the first waypoint (or at ``positions``), at rest."""
+        c = self.config
+        self.rng = np.random.default_rng(seed)
+        if positions is None:
+            positions = self.layout.start + self.rng.normal(0.0, c.start_noise_m, (self.n, 2))
+        self.physics.place(slice(None), positions)
+        self.steps = 0
+        self.codes = np.full(self.n, _RUN)
+        self.end_step = np.full(self.n, -1)
+        self.truth_tracker = PathTracker(self.geometry, self.n)
+        self.estimate_tracker = PathTracker(self.geometry, self.n)
+        self.truth_tracker.reset(positions)
+        self.estimate_tracker.reset(positions)
+        self._last_pos = self.physics.pos.copy()
+        pos_meas, tilt_meas = self._measure()
+        self.kalman.reset(pos_meas, tilt_meas)
+        return RigStep(self.kalman.estimate, self.estimate_tracker.last_waypoint, self.codes.copy(), 0)
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.config
+        seen = self._last_pos if c.latency_frames else self.physics.pos
+        pos = seen + self.rng.normal(0.0, c.position_noise_m, seen.shape)
+        tilt = self.physics.tilt + self.rng.normal(0.0, np.radians(c.tilt_noise_deg), (self.n, 2))
+        return pos, tilt
+
+    def step(self, commands: np.ndarray) -> RigStep:
+        """Apply (n, 2) commands (or (2,) for one ball) for one control period."""
+        commands = np.asarray(commands, dtype=float).reshape(self.n, 2)
+        running = self.codes == _RUN
+        commands = np.where(running[:, None], commands, 0.0)
+        self._last_pos = self.physics.pos.copy()
+        fell = self.physics.step(commands)
+        self.steps += 1
+        pos_meas, tilt_meas = self._measure()
+        estimate = self.kalman.update(pos_meas, tilt_meas, commands)
+        self.truth_tracker.update(self.physics.pos)
+        self.estimate_tracker.update(estimate[:, :2])
+        c = self.config
+        goal = np.linalg.norm(self.physics.pos - self.layout.goal, axis=1) < c.goal_tolerance_m
+        new = np.where(fell, _FELL, np.where(goal, _GOAL, _RUN if self.steps < c.max_steps else _TIMEOUT))
+        ended = running & (new != _RUN)
+        if ended.any():
+            self.codes[ended] = new[ended]
+            self.end_step[ended] = self.steps
+            self.physics.alive[ended] = False
+        return RigStep(estimate, self.estimate_tracker.last_waypoint, self.codes.copy(), self.steps)
+
+    @property
+    def status(self) -> np.ndarray:
+        """(n,) status names of the current episodes."""
+        return STATUS_NAMES[self.codes]
+
+    @property
+    def true_state(self) -> np.ndarray:
+        return self.physics.state

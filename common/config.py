@@ -1,0 +1,81 @@
+"""Frozen-dataclass configs: defaults, then a JSON file, then command-line overrides.
+
+Nested dataclasses map to nested JSON objects. Unknown keys and values of the
+wrong type are refused with a message naming the key and the accepted fields.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config file or override does not fit the config's fields."""
+
+
+def from_dict(cls: type[T], raw: dict, where: str = "config") -> T:
+    """Build ``cls`` from a (possibly partial) dict over its defaults."""
+    return merge(cls(), raw, where)
+
+
+def merge(config: T, raw: dict, where: str = "config") -> T:
+    """A copy of ``config`` with the values in ``raw`` (nested dicts for nested configs)."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a JSON object, got {type(raw).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    hints = typing.get_type_hints(type(config))
+    changes: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown key {key!r}; known keys are {sorted(fields)}")
+        current = getattr(config, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = merge(current, value, f"{where}.{key}")
+        else:
+            changes[key] = _coerce(value, hints.get(key, type(current)), f"{where}.{key}")
+    try:
+        return dataclasses.replace(config, **changes)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def load(cls: type[T], path: str | Path | None) -> T:
+    """Defaults of ``cls``, overridden by the JSON file at ``path`` if given."""
+    if path is None:
+        return cls()
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config {path}: no such file") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
+    return from_dict(cls, raw, str(path))
+
+
+def to_dict(config: Any) -> dict:
+    """The config as plain JSON-able data."""
+    return dataclasses.asdict(config)
+
+
+def _coerce(value: Any, kind: Any, where: str) -> Any:
+    if kind in (float, "float"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if kind in (int, "int"):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if kind in (bool, "bool"):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if kind in (str, "str") and not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    return value

@@ -1,0 +1,184 @@
+"""Geometry queries on a board that the MPC, the simulator and the evaluation share.
+
+* the K nearest holes, horizontal walls and vertical walls to a point;
+* line of sight (does a straight move cross a wall?);
+* progress along the reference path: the last waypoint reached and the fraction
+  of the path length covered, where a jump through a wall counts no progress.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common import segments
+from common.layout import Layout
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a ball stands on the reference path."""
+
+    last_waypoint: int
+    """Index of the last waypoint reached (0 at the start)."""
+    arc_length: float
+    """Metres of path covered."""
+    fraction: float
+    """``arc_length`` over the path length, 0 to 1."""
+
+
+class BoardGeometry:
+    """Precomputed arrays for fast queries on one layout."""
+
+    def __init__(self, layout: Layout):
+        self.layout = layout
+        self.walls = layout.wall_segments
+        h = layout.wall_half_thickness
+        self._box_lo = np.minimum(self.walls[:, :2], self.walls[:, 2:]) - h
+        self._box_hi = np.maximum(self.walls[:, :2], self.walls[:, 2:]) + h
+        self.n_h = len(layout.walls_h)
+        self.holes = layout.holes
+        wp = layout.waypoints
+        self.path = np.concatenate([wp[:-1], wp[1:]], axis=1)
+        self.cumulative = layout.cumulative_length
+        self.direction = self.path[:, 2:] - self.path[:, :2]
+        self.segment_length = np.linalg.norm(self.direction, axis=1)
+        self.length_sq = np.maximum(self.segment_length**2, 1e-18)
+        self.length = layout.path_length
+
+    # -- nearest obstacles -------------------------------------------------
+    def nearest_holes(self, point: np.ndarray, k: int) -> np.ndarray:
+        """Indices of the ``k`` holes closest to ``point``, nearest first."""
+        return _k_nearest(np.linalg.norm(self.holes - point, axis=1), k)
+
+    def nearest_walls_h(self, point: np.ndarray, k: int) -> np.ndarray:
+        """Indices into ``layout.walls_h`` of the ``k`` closest horizontal walls."""
+        d = segments.point_distance(point, self.walls[: self.n_h])[0]
+        return _k_nearest(d, k)
+
+    def nearest_walls_v(self, point: np.ndarray, k: int) -> np.ndarray:
+        """Indices into ``layout.walls_v`` of the ``k`` closest vertical walls."""
+        d = segments.point_distance(point, self.walls[self.n_h :])[0]
+        return _k_nearest(d, k)
+
+    def wall_clearance(self, points: np.ndarray) -> np.ndarray:
+        """Distance from each point's centre to the nearest wall surface or border."""
+        points = np.atleast_2d(points)
+        border = np.min(self.layout.half_extent - np.abs(points), axis=1)
+        if len(self.walls) == 0:
+            return border
+        d = segments.point_distance(points, self.walls).min(axis=1) - self.layout.wall_half_thickness
+        return np.minimum(d, border)
+
+    # -- line of sight -----------------------------------------------------
+    def crosses_wall(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Whether each straight move ``a[i] -> b[i]`` passes through a wall's body.
+
+        Walls are axis-aligned, so each is taken as a box (the segment grown by
+        the half-thickness, square-ended: a superset of the capsule that the
+        simulator collides with) and the test is the slab method on
+        (n, walls) arrays.
+        """
+        a = np.atleast_2d(a)
+        b = np.atleast_2d(b)
+        if len(self.walls) == 0 or len(a) == 0:
+            return np.zeros(len(a), dtype=bool)
+        d = (b - a)[:, None, :]  # (n, 1, 2)
+        safe = np.where(np.abs(d) < 1e-15, 1e-15, d)
+        t0 = (self._box_lo - a[:, None]) / safe
+        t1 = (self._box_hi - a[:, None]) / safe
+        t_enter = np.minimum(t0, t1).max(axis=2)
+        t_exit = np.maximum(t0, t1).min(axis=2)
+        # A zero-length axis never excludes a move whose start lies inside the slab.
+        inside = (a[:, None] > self._box_lo) & (a[:, None] < self._box_hi)
+        flat = np.abs(d) < 1e-15
+        blocked = np.any(flat & ~inside, axis=2)
+        t_enter = np.where(np.all(flat, axis=2), 0.0, t_enter)
+        t_exit = np.where(np.all(flat, axis=2), 1.0, t_exit)
+        return np.any((t_enter < t_exit) & (t_exit > 0.0) & (t_enter < 1.0) & ~blocked, axis=1)
+
+    # -- progress ----------------------------------------------------------
+    def project(self, point: np.ndarray, first: int = 0, last: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length, distance and foot point of ``point`` on path segments [first, last)."""
+        seg = self.path[first:last]
+        c = segments.closest_points(np.atleast_2d(point), seg)[0]
+        s = self.cumulative[first : first + len(seg)] + np.linalg.norm(c - seg[:, :2], axis=1)
+        return s, np.linalg.norm(c - point, axis=1), c
+
+
+class PathTracker:
+    """Monotonic progress of ``n`` balls along the path (vectorised).
+
+    Each update projects every ball on the path segments from its current one
+    to ``window`` ahead and accepts the furthest projection within
+    ``corridor`` metres that lies ahead of the progress so far. A projection
+    on a new segment must be in line of sight of the ball, and a move since
+    the last update that crosses a wall counts no progress.
+    """
+
+    def __init__(self, geometry: BoardGeometry, n: int = 1, *, window: int = 4, corridor: float = 0.03):
+        self.geometry = geometry
+        self.window = window
+        self.corridor = corridor
+        self._ahead = np.arange(window)
+        self.reset(np.tile(geometry.layout.start, (n, 1)))
+
+    def reset(self, positions: np.ndarray) -> None:
+        positions = np.atleast_2d(np.asarray(positions, dtype=float))
+        n = len(positions)
+        self.arc_length = np.zeros(n)
+        self.segment = np.zeros(n, dtype=int)
+        self.previous = positions.copy()
+
+    def update(self, positions: np.ndarray) -> None:
+        g = self.geometry
+        pos = np.atleast_2d(np.asarray(positions, dtype=float))
+        n_seg = len(g.path)
+        cand = np.minimum(self.segment[:, None] + self._ahead, n_seg - 1)  # (n, w)
+        a, ab, ab2 = g.path[cand, :2], g.direction[cand], g.length_sq[cand]
+        rel = pos[:, None] - a
+        t = np.minimum(np.maximum((rel * ab).sum(axis=2) / ab2, 0.0), 1.0)
+        off = rel - t[..., None] * ab
+        dist = np.sqrt((off * off).sum(axis=2))
+        foot = pos[:, None] - off
+        s = g.cumulative[cand] + t * g.segment_length[cand]
+        ok = (dist < self.corridor) & (s > self.arc_length[:, None])
+        # Crossing a wall needs a move of at least the wall's thickness.
+        moved = np.flatnonzero(np.linalg.norm(pos - self.previous, axis=1) > 2 * g.layout.wall_half_thickness)
+        if len(moved):
+            ok[moved[g.crosses_wall(self.previous[moved], pos[moved])]] = False
+        self.previous = pos.copy()
+        best = np.argmax(np.where(ok, s, -np.inf), axis=1)
+        rows = np.arange(len(pos))
+        take = ok[rows, best]
+        new_seg = take & (cand[rows, best] != self.segment)
+        if new_seg.any():
+            idx = np.flatnonzero(new_seg)
+            take[idx[g.crosses_wall(pos[idx], foot[idx, best[idx]])]] = False
+        self.arc_length[take] = s[rows[take], best[take]]
+        self.segment[take] = cand[rows[take], best[take]]
+
+    @property
+    def last_waypoint(self) -> np.ndarray:
+        """(n,) index of the last waypoint reached."""
+        cum = self.geometry.cumulative
+        return np.clip(np.searchsorted(cum, self.arc_length + 1e-9, side="right") - 1, 0, len(cum) - 1)
+
+    @property
+    def fraction(self) -> np.ndarray:
+        """(n,) fraction of the path length covered, 0 to 1."""
+        if not self.geometry.length:
+            return np.ones_like(self.arc_length)
+        return np.minimum(self.arc_length / self.geometry.length, 1.0)
+
+    def progress(self, i: int = 0) -> Progress:
+        """Progress of ball ``i``."""
+        return Progress(int(self.last_waypoint[i]), float(self.arc_length[i]), float(self.fraction[i]))
+
+
+def _k_nearest(d: np.ndarray, k: int) -> np.ndarray:
+    k = min(k, len(d))
+    if k == 0:
+        return np.zeros(0, dtype=int)
+    idx = np.argpartition(d, k - 1)[:k] if k < len(d) else np.arange(len(d))
+    return idx[np.argsort(d[idx])]

@@ -1,0 +1,2 @@
+"""Starting and connecting processes: the ``labyrinth`` command line and the
+wiring of roles. No algorithm lives here."""

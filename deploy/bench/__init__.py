@@ -1,0 +1,1 @@
+"""Benchmarks behind ``labyrinth bench``: each measures and prints JSON."""

@@ -1,0 +1,47 @@
+"""The ``labyrinth`` command: one entry point, one module per subcommand."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from common.config import ConfigError
+from common.layout import LayoutError
+from deploy.commands import bench, layout, run, show, sim
+from deploy.errors import UsageError
+
+SUBCOMMANDS = (run, sim, layout, show, bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="labyrinth",
+        description="Teach a network to steer a ball through a BRIO labyrinth by imitating an MPC expert.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in SUBCOMMANDS:
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return int(args.handler(args) or 0)
+    except (LayoutError, ConfigError, UsageError) as exc:
+        print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"labyrinth {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per ``labyrinth`` subcommand; each exposes ``register(subparsers)``."""

@@ -1,0 +1,15 @@
+"""``labyrinth bench``: benchmarks that measure and print JSON."""
+from __future__ import annotations
+
+import argparse
+
+from deploy.bench import sim
+
+BENCHES = [sim]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (print JSON)", description=__doc__)
+    benches = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    for module in BENCHES:
+        module.register(benches)

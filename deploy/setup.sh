@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Set up the project on a fresh machine: a virtual environment in .venv with the
+# project (editable) and its test extras. Safe to run again; it only installs
+# what is missing. TORCH_SPEC picks the torch build (default torch==2.13.0).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PYTHON=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    "$PYTHON" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q "${TORCH_SPEC:-torch==2.13.0}" -e ".[test]"
