@@ -41,31 +41,23 @@ class BaselineController(Controller):
         self.model = model or PlateModel()
         self.config = config or BaselineConfig()
 
-    def carrot(self, position: np.ndarray, waypoint: int) -> np.ndarray:
-        """The point ``lookahead`` ahead of the ball's projection on the path."""
+    def carrot(self, positions: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
+        """(n, 2) points ``lookahead`` ahead of the balls' projections on the path."""
         g = self.geometry
-        first = min(waypoint, len(g.path) - 1)
-        s, d, _ = g.project(position, first, first + 3)
-        arc = s[np.argmin(d)] + self.config.lookahead_m
-        return _point_at(g, arc)
+        s, d, _ = g.project_on(positions, g.window(np.asarray(waypoints), 3))
+        arc = s[np.arange(len(s)), np.argmin(d, axis=1)] + self.config.lookahead_m
+        return g.point_at(arc)
 
-    def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
+    def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
         c, m = self.config, self.model
-        pos, vel, tilt = state[0:2], state[2:4], state[4:6]
-        v_des = c.position_gain * (self.carrot(pos, context.waypoint) - pos)
-        speed = np.linalg.norm(v_des)
-        if speed > c.max_speed:
-            v_des *= c.max_speed / speed
+        pos, vel, tilt = states[:, 0:2], states[:, 2:4], states[:, 4:6]
+        v_des = c.position_gain * (self.carrot(pos, waypoints) - pos)
+        speed = np.sqrt((v_des * v_des).sum(axis=1, keepdims=True))
+        v_des *= np.minimum(1.0, c.max_speed / np.maximum(speed, 1e-12))
         a_des = c.velocity_gain * (v_des - vel) + m.damping * vel
         s_max = np.sin(m.tilt_max)
         tilt_des = np.arcsin(np.clip(a_des / m.gain, -s_max, s_max))
         return np.clip(c.tilt_gain * (tilt_des - tilt), -m.rate_max, m.rate_max)
 
-
-def _point_at(g: BoardGeometry, arc: float) -> np.ndarray:
-    arc = min(max(arc, 0.0), g.length)
-    i = int(np.clip(np.searchsorted(g.cumulative, arc, side="right") - 1, 0, len(g.path) - 1))
-    a, b = g.path[i, :2], g.path[i, 2:]
-    seg = g.cumulative[i + 1] - g.cumulative[i]
-    t = 0.0 if seg <= 0 else (arc - g.cumulative[i]) / seg
-    return a + min(t, 1.0) * (b - a)
+    def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
+        return self.act_batch(state[None], np.array([context.waypoint]), context.step)[0]

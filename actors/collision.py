@@ -19,44 +19,61 @@ from common.layout import Layout
 
 
 class CollisionGrid:
-    """Broad-phase tables for one layout."""
+    """Broad-phase tables for one layout.
 
-    def __init__(self, layout: Layout, *, cell: float = 0.0025, substep_reach: float = 0.005):
+    Candidate lists are padded with a far-away wall and hole (coordinates
+    ``FAR``) that no ball can touch.
+
+    ``candidates`` lists, per cell, the walls a ball in the cell can touch
+    within one physics sub-step; ``step_walls`` and ``step_holes`` those it
+    can reach within one control step of travel up to ``step_reach``.
+    """
+
+    FAR = 1e3
+
+    def __init__(self, layout: Layout, *, cell: float = 0.0025, substep_reach: float = 0.005, step_reach: float = 0.012):
         self.layout = layout
         self.cell = cell
+        self.step_reach = step_reach
         self.half_extent = layout.half_extent
         self.shape = (int(np.ceil(layout.width / cell)), int(np.ceil(layout.height / cell)))
+        self._last_cell = np.array(self.shape) - 1
         gx = -self.half_extent[0] + (np.arange(self.shape[0]) + 0.5) * cell
         gy = -self.half_extent[1] + (np.arange(self.shape[1]) + 0.5) * cell
         centres = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
         half_diag = cell * np.sqrt(0.5)
         r, h = layout.ball_radius, layout.wall_half_thickness
         walls = layout.wall_segments
-        # One far-away degenerate wall pads the candidate lists.
-        padded = np.concatenate([walls, [[1e3, 1e3, 1e3, 1e3]]], axis=0)
+        # One far-away degenerate wall (and hole) pads the candidate lists.
+        padded = np.concatenate([walls, np.full((1, 4), self.FAR)], axis=0)
         self.wall_lo = np.minimum(padded[:, :2], padded[:, 2:])
         self.wall_hi = np.maximum(padded[:, :2], padded[:, 2:])
+        self.holes = np.concatenate([layout.holes.reshape(-1, 2), np.full((1, 2), self.FAR)], axis=0)
         border = np.min(self.half_extent - np.abs(centres), axis=1) - r
-        if len(walls):
-            d = segments.point_distance(centres, walls) - h - r
-            near = d < half_diag + substep_reach
-            k = max(1, int(near.sum(axis=1).max()))
-            order = np.argsort(np.where(near, d, np.inf), axis=1)[:, :k]
-            cand = np.where(np.take_along_axis(near, order, axis=1), order, len(walls))
-            wall_gap = d.min(axis=1)
-        else:
-            cand = np.full((len(centres), 1), 0)
-            wall_gap = np.full(len(centres), np.inf)
-        self.candidates = cand.reshape(self.shape + (cand.shape[1],))
-        self._last_cell = np.array(self.shape) - 1
-        self.wall_clearance = (np.minimum(wall_gap, border) - half_diag).reshape(self.shape)
+        wall_gap = segments.point_distance(centres, walls) - h - r if len(walls) else np.full((len(centres), 0), np.inf)
+        hole_gap = (
+            np.linalg.norm(centres[:, None] - layout.holes[None], axis=2) - layout.hole_radius
+            if len(layout.holes)
+            else np.full((len(centres), 0), np.inf)
+        )
+        self.candidates = self._table(wall_gap, half_diag + substep_reach)
+        self.step_walls = self._table(wall_gap, half_diag + step_reach)
+        self.step_holes = self._table(hole_gap, half_diag + step_reach)
+        self.wall_clearance = (np.minimum(wall_gap.min(axis=1, initial=np.inf), border) - half_diag).reshape(self.shape)
         """Lower bound, over the cell, of the gap between ball surface and the nearest wall or border."""
-        if len(layout.holes):
-            dh = np.linalg.norm(centres[:, None] - layout.holes[None], axis=2).min(axis=1) - layout.hole_radius
-        else:
-            dh = np.full(len(centres), np.inf)
-        self.hole_clearance = (dh - half_diag).reshape(self.shape)
+        self.hole_clearance = (hole_gap.min(axis=1, initial=np.inf) - half_diag).reshape(self.shape)
         """Lower bound, over the cell, of how far the ball centre is from falling into a hole."""
+
+    def _table(self, gap: np.ndarray, reach: float) -> np.ndarray:
+        """Per cell, indices of the items with ``gap < reach``, padded with the far item."""
+        near = gap < reach
+        k = max(1, int(near.sum(axis=1).max(initial=0)))
+        order = np.argsort(np.where(near, gap, np.inf), axis=1)[:, :k]
+        pad = gap.shape[1]
+        if order.shape[1] < k:
+            order = np.full((len(gap), k), pad)
+        table = np.where(np.take_along_axis(near, order, axis=1), order, pad) if gap.shape[1] else order
+        return table.reshape(self.shape + (k,))
 
     def cells(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Grid indices of (n, 2) positions, clipped to the board."""
@@ -65,49 +82,48 @@ class CollisionGrid:
         return ij[:, 0], ij[:, 1]
 
 
-def resolve_contacts(grid: CollisionGrid, pos: np.ndarray, vel: np.ndarray, restitution: float, iterations: int = 2) -> int:
-    """Push balls out of walls and the border, in place; returns the contacts resolved.
+def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.ndarray, reach: float, limit: np.ndarray, restitution: float, iterations: int = 2) -> bool:
+    """Push balls out of walls and the border, in place; True if any contact.
 
-    Each pass resolves the deepest wall contact of every ball; a ball touching
-    two walls (a corner) is resolved again in the next pass.
+    ``lo``/``hi`` are the (n, k, 2) bounding boxes of each ball's candidate
+    walls; ``reach`` is ball radius plus wall half-thickness; ``limit`` the
+    largest |x|, |y| of a ball centre. Each pass resolves the deepest wall
+    contact of every ball; a ball touching two walls (a corner) is resolved
+    again in the next pass.
     """
-    layout = grid.layout
-    reach = layout.ball_radius + layout.wall_half_thickness
-    lim = grid.half_extent - layout.ball_radius
-    contacts = 0
+    touched = False
     active = np.arange(len(pos))
+    reach2 = reach * reach
     for _ in range(iterations):
-        p = pos[active]
-        i, j = grid.cells(p)
-        cand = grid.candidates[i, j]  # (n, k)
-        diff = p[:, None] - np.minimum(np.maximum(p[:, None], grid.wall_lo[cand]), grid.wall_hi[cand])
+        p = pos[active, None]
+        diff = p - np.minimum(np.maximum(p, lo[active]), hi[active])
         dist2 = (diff * diff).sum(axis=2)
-        deepest = dist2.argmin(axis=1)
-        rows = np.arange(len(p))
-        d2 = dist2[rows, deepest]
-        hit = np.flatnonzero(d2 < reach * reach)
-        if len(hit) == 0:
+        inside = dist2 < reach2
+        if not inside.any():
             break
-        d = np.sqrt(d2[hit])
-        n = diff[hit, deepest[hit]] / np.maximum(d, 1e-12)[:, None]
+        touched = True
+        hit = np.flatnonzero(inside.any(axis=1))
+        deepest = dist2[hit].argmin(axis=1)
+        d = np.sqrt(dist2[hit, deepest])
+        n = diff[hit, deepest] / np.maximum(d, 1e-12)[:, None]
         idx = active[hit]
         pos[idx] += n * (reach - d)[:, None]
         vn = (vel[idx] * n).sum(axis=1)
         vel[idx] -= ((1 + restitution) * np.minimum(vn, 0.0))[:, None] * n
-        contacts += len(idx)
-        active = idx
-    over = np.abs(pos) > lim
+        # Only a ball that touched two walls at once needs another pass.
+        active = idx[inside[hit].sum(axis=1) > 1]
+        if len(active) == 0:
+            break
+    over = np.abs(pos) > limit
     if over.any():
-        np.minimum(np.maximum(pos, -lim, out=pos), lim, out=pos)
+        touched = True
+        np.minimum(np.maximum(pos, -limit, out=pos), limit, out=pos)
         outward = over & (vel * np.sign(pos) > 0)
         vel[outward] *= -restitution
-        contacts += int(over.sum())
-    return contacts
+    return touched
 
 
-def in_hole(layout: Layout, pos: np.ndarray) -> np.ndarray:
-    """Whether each ball centre lies within the hole radius of a hole centre."""
-    if len(layout.holes) == 0:
-        return np.zeros(len(pos), dtype=bool)
-    d2 = np.sum((pos[:, None] - layout.holes[None]) ** 2, axis=2).min(axis=1)
-    return d2 < layout.hole_radius**2
+def in_hole(holes: np.ndarray, radius: float, pos: np.ndarray) -> np.ndarray:
+    """Whether each ball centre lies within ``radius`` of one of its (n, k, 2) candidate holes."""
+    diff = pos[:, None] - holes
+    return (diff * diff).sum(axis=2).min(axis=1) < radius * radius

@@ -12,9 +12,10 @@ The filter is linear and every ball is measured at the same instants, so the
 covariance and gains do not depend on the data: they are computed once and
 shared by every ball of a batch, and a step is a few small matrix products.
 
-Documented accuracy (tests/actors/test_kalman.py, default rig, surface on):
-position RMS error below 1.0 mm, velocity RMS error below 15 mm/s, tilt RMS
-error below 0.2 degrees.
+Documented accuracy (tests/actors/test_kalman.py: default rig, surface on,
+baseline controller on the ``test`` board): position RMS error below 0.8 mm
+(the camera's noise is 1 mm), velocity RMS error below 10 mm/s, tilt RMS
+error below 0.22 degrees (the sensor's noise is 0.25).
 """
 from __future__ import annotations
 

@@ -2,10 +2,16 @@
 
 Each control step holds the tilt-rate commands and integrates the shared ball
 model (:mod:`common.dynamics`) over ``substeps`` physics steps with
-semi-implicit Euler, the actuators as first-order lags with rate and angle
+semi-implicit Euler: the actuators as first-order lags with rate and angle
 limits, the surface slope as a disturbance, and contacts from
-:mod:`actors.collision`. Balls far from every wall and hole (per the broad
-phase, over the whole control step) skip contact work.
+:mod:`actors.collision`.
+
+Speed comes from doing the common case in bulk. Every ball's motion over the
+whole control step is first integrated in one vectorised pass as if nothing
+were in its way; then every sub-step position is tested against the walls and
+holes the ball could reach in this step (from the broad phase). Balls that
+touch nothing keep the bulk result; the few that touch a wall, the border or
+a hole are integrated again sub-step by sub-step with contacts resolved.
 """
 from __future__ import annotations
 
@@ -31,9 +37,10 @@ class BallPhysics:
         self.surface = HeightField(math.radians(config.surface_deg), config.surface_wavelength_m, config.surface_seed)
         self.tilt_max = self.model.tilt_max
         self.tau = np.array([config.lag_alpha_s, config.lag_beta_s])
-        # Bound on how far a ball can travel in one control step beyond |v| T.
-        slope_max = float(np.abs(self.surface._grad_weights).sum(axis=0).max()) if not self.surface.flat else 0.0
-        self.accel_max = self.model.gain * (math.sin(float(self.tilt_max.max())) + slope_max) + 0.5
+        # Bound on the ball's acceleration, for how far it can travel in a step.
+        self.accel_max = self.model.gain * (math.sin(float(self.tilt_max.max())) + self.surface.max_slope) + 0.5
+        self.reach = layout.ball_radius + layout.wall_half_thickness
+        self._decay: dict[int, np.ndarray] = {}
         self.resize(n)
 
     def resize(self, n: int) -> None:
@@ -44,14 +51,15 @@ class BallPhysics:
         self.rate = np.zeros((n, 2))
         self.alive = np.ones(n, dtype=bool)
         self.contacts = 0
+        """Sub-steps, summed over balls, in which a contact was resolved."""
 
     @property
     def state(self) -> np.ndarray:
         """(n, 6) true state (x, y, vx, vy, alpha, beta)."""
         return np.concatenate([self.pos, self.vel, self.tilt], axis=1)
 
-    def place(self, index: np.ndarray | slice, pos: np.ndarray, vel: np.ndarray | None = None, tilt: np.ndarray | None = None) -> None:
-        """Put balls at rest (or with ``vel``/``tilt``) and mark them alive."""
+    def place(self, index, pos: np.ndarray, vel: np.ndarray | None = None, tilt: np.ndarray | None = None) -> None:
+        """Put balls at ``pos`` at rest (or with ``vel``/``tilt``) and mark them alive."""
         self.pos[index] = pos
         self.vel[index] = 0.0 if vel is None else vel
         self.tilt[index] = 0.0 if tilt is None else tilt
@@ -63,66 +71,58 @@ class BallPhysics:
 
         Returns the mask of balls that fell into a hole during this step.
         """
-        cfg = self.config
-        rmax = self.model.rate_max
-        u = np.minimum(np.maximum(np.nan_to_num(commands, nan=0.0), -rmax), rmax)
-        T = cfg.dt
-        substeps = cfg.substeps
-        # Keep the distance per physics step well under the wall half-thickness plus
-        # ball radius, whatever the speed: no tunnelling.
-        reach = self.layout.ball_radius + self.layout.wall_half_thickness
-        vmax = float(np.sqrt((self.vel**2).sum(axis=1)).max(initial=0.0)) + self.accel_max * T
-        substeps = max(substeps, int(math.ceil(vmax * T / (0.4 * reach))))
-        h = T / substeps
-        lag = 1.0 - np.exp(-h / np.maximum(self.tau, 1e-9))
-
-        alive = np.flatnonzero(self.alive)
         fell = np.zeros(self.n, dtype=bool)
-        if len(alive) == 0:
+        full = bool(self.alive.all())
+        alive = slice(None) if full else np.flatnonzero(self.alive)
+        if not full and len(alive) == 0:
             return fell
-        full = len(alive) == self.n
-        pos = self.pos if full else self.pos[alive]
-        vel = self.vel if full else self.vel[alive]
-        tilt = self.tilt if full else self.tilt[alive]
-        rate = self.rate if full else self.rate[alive]
-        u = u if full else u[alive]
+        T = self.config.dt
+        rmax = self.model.rate_max
+        u = np.minimum(np.maximum(np.nan_to_num(commands[alive], nan=0.0), -rmax), rmax)
+        # Views when every ball is alive (the common case), copies otherwise.
+        pos, vel, tilt, rate = self.pos[alive], self.vel[alive], self.tilt[alive], self.rate[alive]
 
-        travel = np.sqrt((vel**2).sum(axis=1)) * T + 0.5 * self.accel_max * T * T
-        i, j = self.grid.cells(pos)
-        near_wall = self.grid.wall_clearance[i, j] < travel + 1e-3
-        near_hole = self.grid.hole_clearance[i, j] < travel + 1e-3
-        tilts, rate[:] = self._actuators(u, rate, tilt, lag, h, substeps)
+        # Keep the distance per sub-step well under wall half-thickness plus ball
+        # radius, whatever the speed: no tunnelling.
+        speed = np.sqrt((vel * vel).sum(axis=1))
+        travel = speed * T + 0.5 * self.accel_max * T * T
+        substeps = max(self.config.substeps, int(math.ceil(float(travel.max()) / (0.4 * self.reach))))
+        h = T / substeps
+        tilts, rates = self._actuators(u, rate, tilt, h, substeps)
         # The surface slope is sampled once per control step, at the midpoint of
         # the step's predicted path (second-order accurate in the step).
         slope = 0.0 if self.surface.flat else self.surface.slope(pos + vel * (0.5 * T))
-        near = near_wall | near_hole
+
+        acc, vels, paths = self._free_paths(pos, vel, tilts, slope, h)
+        first = self._first_event(pos, paths, travel)
         lost = np.zeros(len(pos), dtype=bool)
-        if near.all():
-            self._integrate_contacts(pos, vel, tilts, slope, h, near_wall, near_hole, lost)
-        elif not near.any():
-            self._integrate_free(pos, vel, tilts, slope, h)
+        blocked = first < substeps
+        if not blocked.any():
+            pos[:], vel[:] = paths[-1], vels[-1]
         else:
-            idx = np.flatnonzero(near)
-            free = np.flatnonzero(~near)
-            p, v = pos[free], vel[free]
-            self._integrate_free(p, v, tilts[:, free], slope if np.isscalar(slope) else slope[free], h)
-            pos[free], vel[free] = p, v
-            p, v, l = pos[idx], vel[idx], lost[idx]
-            self._integrate_contacts(p, v, tilts[:, idx], slope if np.isscalar(slope) else slope[idx], h, near_wall[idx], near_hole[idx], l)
-            pos[idx], vel[idx], lost[idx] = p, v, l
+            b = np.flatnonzero(blocked)
+            k0 = int(first[b].min())
+            p = (pos[b] if k0 == 0 else paths[k0 - 1, b]).copy()
+            v = (vel[b] if k0 == 0 else vels[k0 - 1, b]).copy()
+            l = lost[b]
+            free = ~blocked
+            pos[free], vel[free] = paths[-1, free], vels[-1, free]
+            self._integrate_contacts(p, v, acc[k0:, b], h, l, bool((travel[b] > self.grid.step_reach).any()))
+            pos[b], vel[b], lost[b] = p, v, l
         tilt[:] = tilts[-1]
-        if lost.any():
-            # A lost ball stays where it fell, at rest.
+        rate[:] = rates
+        if lost.any():  # a lost ball stays where it fell, at rest
             vel[lost] = 0.0
             rate[lost] = 0.0
+            idx = np.arange(self.n)[alive][lost]
+            fell[idx] = True
+            self.alive[idx] = False
         if not full:
             self.pos[alive], self.vel[alive], self.tilt[alive], self.rate[alive] = pos, vel, tilt, rate
-        fell[alive[lost]] = True
-        self.alive &= ~fell
         return fell
 
-    def _integrate_free(self, pos, vel, tilts, slope, h) -> None:
-        """Balls that cannot touch a wall or hole this step, all sub-steps at once.
+    def _free_paths(self, pos, vel, tilts, slope, h) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, n, 2) accelerations, velocities and positions at every sub-step, ignoring contacts.
 
         Gravity along the tilt is taken at every sub-step; the velocity-dependent
         drag (damping, rolling resistance) is frozen at the step's start
@@ -130,39 +130,73 @@ class BallPhysics:
         """
         acc = dynamics.ball_acceleration(vel, tilts, self.model, slope=slope)  # (s, n, 2)
         vels = vel + np.cumsum(acc, axis=0) * h
-        pos += vels.sum(axis=0) * h
-        vel[:] = vels[-1]
+        return acc, vels, pos + np.cumsum(vels, axis=0) * h
 
-    def _integrate_contacts(self, pos, vel, tilts, slope, h, near_wall, near_hole, lost) -> None:
-        """Balls near a wall or hole, sub-step by sub-step with contacts and hole checks."""
-        walls = np.flatnonzero(near_wall)
-        holes = np.flatnonzero(near_hole)
-        for k in range(len(tilts)):
-            vel += dynamics.ball_acceleration(vel, tilts[k], self.model, slope=slope) * h
-            pos += vel * h
-            if len(walls):
-                p, v = pos[walls], vel[walls]
-                if resolve_contacts(self.grid, p, v, self.config.restitution):
-                    pos[walls], vel[walls] = p, v
-                    self.contacts += 1
-            if len(holes):
-                lost[holes] |= in_hole(self.layout, pos[holes])
+    def _first_event(self, pos, paths, travel) -> np.ndarray:
+        """(n,) first sub-step at which a ball's free path touches a wall, the
+        border or a hole (``substeps`` where it touches nothing)."""
+        grid = self.grid
+        s = len(paths)
+        i, j = grid.cells(pos)
+        near = (grid.wall_clearance[i, j] < travel + 1e-3) | (grid.hole_clearance[i, j] < travel + 1e-3)
+        first = np.where(near & (travel > grid.step_reach), 0, s)  # too fast for the step tables
+        check = np.flatnonzero(near & (first == s))
+        if len(check) == 0:
+            return first
+        path = paths[:, check, None, :]  # (s, m, 1, 2)
+        cand = grid.step_walls[i[check], j[check]]  # (m, k)
+        diff = path - np.minimum(np.maximum(path, grid.wall_lo[cand]), grid.wall_hi[cand])
+        event = ((diff * diff).sum(axis=3) < self.reach**2).any(axis=2)  # (s, m)
+        event |= (np.abs(path[:, :, 0]) > grid.half_extent - self.layout.ball_radius).any(axis=2)
+        diff = path - grid.holes[grid.step_holes[i[check], j[check]]]
+        event |= ((diff * diff).sum(axis=3) < self.layout.hole_radius**2).any(axis=2)
+        hit = event.any(axis=0)
+        first[check[hit]] = event[:, hit].argmax(axis=0)
+        return first
 
-    def _actuators(self, u, rate, tilt, lag, h, substeps) -> tuple[np.ndarray, np.ndarray]:
-        """Tilt at each sub-step under a held command: first-order lag, angle limits.
+    def _integrate_contacts(self, pos, vel, acc, h, lost, fast: bool) -> None:
+        """Balls that meet a wall or hole this step, sub-step by sub-step from the
+        first event, with the free path's accelerations.
 
-        The lag has a closed form over the held command, so all sub-steps come
-        from one vectorised expression; only a step that reaches an angle limit
-        is integrated sub-step by sub-step (the actuator stops at its limit).
+        Candidate walls and holes come from the broad phase: once for the step
+        (what a ball can reach in one control step), or at every sub-step when
+        a ball is faster than the step tables allow (``fast``).
         """
-        decay = (1.0 - lag) ** np.arange(1, substeps + 1)[:, None, None]  # (s, 1, 2)
+        grid, e = self.grid, self.config.restitution
+        limit = grid.half_extent - self.layout.ball_radius
+        radius = self.layout.hole_radius
+        for k in range(len(acc)):
+            if k == 0 or fast:
+                i, j = grid.cells(pos)
+                cand = (grid.candidates if fast else grid.step_walls)[i, j]
+                lo, hi = grid.wall_lo[cand], grid.wall_hi[cand]
+                hole_xy = grid.holes[None] if fast else grid.holes[grid.step_holes[i, j]]
+                any_hole = bool((hole_xy[..., 0] < grid.FAR).any())
+            vel += acc[k] * h
+            pos += vel * h
+            if resolve_contacts(pos, vel, lo, hi, self.reach, limit, e):
+                self.contacts += 1
+            if any_hole:
+                lost |= in_hole(hole_xy, radius, pos)
+
+    def _actuators(self, u, rate, tilt, h, substeps) -> tuple[np.ndarray, np.ndarray]:
+        """Tilt at each sub-step under a held command, and the final actuator rate.
+
+        The first-order lag has a closed form under a held command, so all
+        sub-steps come from one vectorised expression. The angle limits clip
+        the tilt sub-step by sub-step (the actuator stops at its limit); within
+        one control step a tilt can meet at most one of its two limits, and a
+        one-sided clip of a running sum has the closed form
+        ``y = x - max(0, cummax(x - limit))`` (the Skorokhod reflection map).
+        """
+        decay = self._decay.get(substeps)
+        if decay is None:
+            keep = np.exp(-h / np.maximum(self.tau, 1e-9))
+            decay = self._decay[substeps] = keep ** np.arange(1, substeps + 1)[:, None, None]  # (s, 1, 2)
         rates = u + (rate - u) * decay  # (s, n, 2)
         tilts = tilt + np.cumsum(rates, axis=0) * h
         lim = self.tilt_max
-        if np.any(np.abs(tilts) > lim):
-            tilts = np.empty_like(rates)
-            current = tilt.copy()
-            for k in range(substeps):
-                current = np.minimum(np.maximum(current + rates[k] * h, -lim), lim)
-                tilts[k] = current
-        return tilts, rates[-1]
+        if (np.abs(tilts) > lim).any():
+            tilts -= np.maximum(np.maximum.accumulate(tilts - lim, axis=0), 0.0)
+            tilts += np.maximum(np.maximum.accumulate(-lim - tilts, axis=0), 0.0)
+        return tilts, rates[-1].copy()

@@ -68,7 +68,7 @@ class SimRig:
         self.steps = 0
         self.codes = np.full(self.n, _RUN)
         self.end_step = np.full(self.n, -1)
-        self.truth_tracker = PathTracker(self.geometry, self.n)
+        self.truth_tracker = PathTracker(self.geometry, self.n, check_jumps=False)
         self.estimate_tracker = PathTracker(self.geometry, self.n)
         self.truth_tracker.reset(positions)
         self.estimate_tracker.reset(positions)

@@ -24,6 +24,8 @@ class HeightField:
         self.amplitude = np.full(components, rms_slope_rad) * np.sqrt(4.0 / components) / k
         self.flat = rms_slope_rad == 0.0
         self._grad_weights = self.amplitude[:, None] * self.wavevectors  # (c, 2)
+        self.max_slope = float(np.abs(self._grad_weights).sum(axis=0).max())
+        """Upper bound of the slope magnitude on either axis."""
 
     def height(self, points: np.ndarray) -> np.ndarray:
         """Surface height at (n, 2) points (m)."""

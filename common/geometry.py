@@ -83,27 +83,37 @@ class BoardGeometry:
         b = np.atleast_2d(b)
         if len(self.walls) == 0 or len(a) == 0:
             return np.zeros(len(a), dtype=bool)
-        d = (b - a)[:, None, :]  # (n, 1, 2)
-        safe = np.where(np.abs(d) < 1e-15, 1e-15, d)
-        t0 = (self._box_lo - a[:, None]) / safe
-        t1 = (self._box_hi - a[:, None]) / safe
-        t_enter = np.minimum(t0, t1).max(axis=2)
-        t_exit = np.maximum(t0, t1).min(axis=2)
-        # A zero-length axis never excludes a move whose start lies inside the slab.
-        inside = (a[:, None] > self._box_lo) & (a[:, None] < self._box_hi)
-        flat = np.abs(d) < 1e-15
-        blocked = np.any(flat & ~inside, axis=2)
-        t_enter = np.where(np.all(flat, axis=2), 0.0, t_enter)
-        t_exit = np.where(np.all(flat, axis=2), 1.0, t_exit)
-        return np.any((t_enter < t_exit) & (t_exit > 0.0) & (t_enter < 1.0) & ~blocked, axis=1)
+        return segments.hits_boxes(a, b, self._box_lo, self._box_hi).any(axis=1)
 
     # -- progress ----------------------------------------------------------
     def project(self, point: np.ndarray, first: int = 0, last: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Arc length, distance and foot point of ``point`` on path segments [first, last)."""
-        seg = self.path[first:last]
-        c = segments.closest_points(np.atleast_2d(point), seg)[0]
-        s = self.cumulative[first : first + len(seg)] + np.linalg.norm(c - seg[:, :2], axis=1)
-        return s, np.linalg.norm(c - point, axis=1), c
+        """Arc length, distance and foot point of one ``point`` on path segments [first, last)."""
+        cand = np.arange(len(self.path))[first:last][None]
+        s, d, foot = self.project_on(np.atleast_2d(point), cand)
+        return s[0], d[0], foot[0]
+
+    def project_on(self, points: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Project (n, 2) points on the (n, w) path segments ``cand``.
+
+        Returns the (n, w) arc lengths and distances and the (n, w, 2) foot points.
+        """
+        a, ab = self.path[cand, :2], self.direction[cand]
+        rel = points[:, None] - a
+        t = np.minimum(np.maximum((rel * ab).sum(axis=2) / self.length_sq[cand], 0.0), 1.0)
+        off = rel - t[..., None] * ab
+        dist = np.sqrt((off * off).sum(axis=2))
+        return self.cumulative[cand] + t * self.segment_length[cand], dist, points[:, None] - off
+
+    def window(self, start: np.ndarray, size: int) -> np.ndarray:
+        """(n, size) path segment indices from each ``start`` on, clipped to the last segment."""
+        return np.minimum(np.asarray(start)[:, None] + np.arange(size), len(self.path) - 1)
+
+    def point_at(self, arc: np.ndarray) -> np.ndarray:
+        """(n, 2) points of the path at arc lengths ``arc`` (clipped to the path)."""
+        arc = np.clip(np.asarray(arc, dtype=float), 0.0, self.length)
+        i = np.clip(np.searchsorted(self.cumulative, arc, side="right") - 1, 0, len(self.path) - 1)
+        t = np.minimum((arc - self.cumulative[i]) / np.sqrt(self.length_sq[i]), 1.0)
+        return self.path[i, :2] + t[..., None] * self.direction[i]
 
 
 class PathTracker:
@@ -113,14 +123,15 @@ class PathTracker:
     to ``window`` ahead and accepts the furthest projection within
     ``corridor`` metres that lies ahead of the progress so far. A projection
     on a new segment must be in line of sight of the ball, and a move since
-    the last update that crosses a wall counts no progress.
+    the last update that crosses a wall counts no progress (``check_jumps``;
+    the simulator's true state never tunnels, so its tracker may skip this).
     """
 
-    def __init__(self, geometry: BoardGeometry, n: int = 1, *, window: int = 4, corridor: float = 0.03):
+    def __init__(self, geometry: BoardGeometry, n: int = 1, *, window: int = 4, corridor: float = 0.03, check_jumps: bool = True):
         self.geometry = geometry
+        self.check_jumps = check_jumps
         self.window = window
         self.corridor = corridor
-        self._ahead = np.arange(window)
         self.reset(np.tile(geometry.layout.start, (n, 1)))
 
     def reset(self, positions: np.ndarray) -> None:
@@ -130,24 +141,31 @@ class PathTracker:
         self.segment = np.zeros(n, dtype=int)
         self.previous = positions.copy()
 
+    def place(self, positions: np.ndarray) -> None:
+        """Start each ball's progress at its projection on the nearest path segment."""
+        g = self.geometry
+        positions = np.atleast_2d(np.asarray(positions, dtype=float))
+        self.reset(positions)
+        cand = np.broadcast_to(np.arange(len(g.path)), (len(positions), len(g.path)))
+        s, dist, _ = g.project_on(positions, cand)
+        best = np.argmin(dist, axis=1)
+        rows = np.arange(len(positions))
+        self.arc_length = s[rows, best]
+        self.segment = best
+
     def update(self, positions: np.ndarray) -> None:
         g = self.geometry
         pos = np.atleast_2d(np.asarray(positions, dtype=float))
-        n_seg = len(g.path)
-        cand = np.minimum(self.segment[:, None] + self._ahead, n_seg - 1)  # (n, w)
-        a, ab, ab2 = g.path[cand, :2], g.direction[cand], g.length_sq[cand]
-        rel = pos[:, None] - a
-        t = np.minimum(np.maximum((rel * ab).sum(axis=2) / ab2, 0.0), 1.0)
-        off = rel - t[..., None] * ab
-        dist = np.sqrt((off * off).sum(axis=2))
-        foot = pos[:, None] - off
-        s = g.cumulative[cand] + t * g.segment_length[cand]
+        cand = g.window(self.segment, self.window)
+        s, dist, foot = g.project_on(pos, cand)
         ok = (dist < self.corridor) & (s > self.arc_length[:, None])
-        # Crossing a wall needs a move of at least the wall's thickness.
-        moved = np.flatnonzero(np.linalg.norm(pos - self.previous, axis=1) > 2 * g.layout.wall_half_thickness)
-        if len(moved):
-            ok[moved[g.crosses_wall(self.previous[moved], pos[moved])]] = False
-        self.previous = pos.copy()
+        if self.check_jumps:
+            # Crossing a wall needs a move of at least the wall's thickness.
+            step = pos - self.previous
+            moved = np.flatnonzero((step * step).sum(axis=1) > (2 * g.layout.wall_half_thickness) ** 2)
+            if len(moved):
+                ok[moved[g.crosses_wall(self.previous[moved], pos[moved])]] = False
+            self.previous = pos.copy()
         best = np.argmax(np.where(ok, s, -np.inf), axis=1)
         rows = np.arange(len(pos))
         take = ok[rows, best]

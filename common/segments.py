@@ -48,3 +48,23 @@ def segment_distance(s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
         np.minimum(point_distance(s2[:, :2], s1).T, point_distance(s2[:, 2:], s1).T),
     )
     return np.where(intersects(s1, s2), 0.0, d)
+
+
+def hits_boxes(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether segment ``a[i] -> b[i]`` meets the axis-aligned box ``[lo, hi]``.
+
+    ``a``, ``b`` are (n, 2); ``lo``, ``hi`` broadcast against (n, m, 2) (one
+    set of boxes for all segments, or one per segment). Returns (n, m). The
+    slab method: the segment's parameter interval inside every slab must
+    overlap [0, 1]; a zero-length axis needs its coordinate inside the slab.
+    """
+    start = a[:, None, :]
+    d = (b - a)[:, None, :]
+    flat = np.abs(d) < 1e-15
+    inv = 1.0 / np.where(flat, 1.0, d)
+    t0 = (lo - start) * inv
+    t1 = (hi - start) * inv
+    inside = (start >= lo) & (start <= hi)
+    t_near = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(t0, t1)).max(axis=2)
+    t_far = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(t0, t1)).min(axis=2)
+    return (t_near <= t_far) & (t_far >= 0.0) & (t_near <= 1.0)

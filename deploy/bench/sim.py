@@ -5,9 +5,11 @@
 * ``vector_ball_steps_per_s``: ball-control-steps per wall second of the
   vectorised rig at 1, 64 and 1024 balls, counting running balls only.
 
-The load is what data collection sees: balls spread along the reference path,
-driven by a smooth random tilt target (an Ornstein-Uhlenbeck process, about
-3 degrees RMS) through a proportional tilt loop on the state estimate.
+The load is what data collection sees: balls driven along the reference path
+by the baseline controller (vectorised) on the state estimate, with a smooth
+random perturbation of the commands (an Ornstein-Uhlenbeck process) as
+DAgger's visits have. The vectorised runs start the balls spread along the
+path. Only the rig's step is timed, not the controller.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import time
 
 import numpy as np
 
+from actors.baseline import BaselineController
 from actors.rig import SimRig
 from deploy import options
 
@@ -44,17 +47,18 @@ def main(args: argparse.Namespace) -> int:
 
 
 class _Load:
-    """Smooth random tilt targets followed by a P loop on the estimated tilt."""
+    """Baseline commands plus a smooth random perturbation."""
 
-    def __init__(self, n: int, dt: float, rng: np.random.Generator):
-        self.target = np.zeros((n, 2))
-        self.decay = np.exp(-dt / 0.5)
-        self.kick = np.radians(3.0) * np.sqrt(1 - self.decay**2)
+    def __init__(self, layout, cfg, n: int, rng: np.random.Generator):
+        self.controller = BaselineController(layout, cfg.model)
+        self.noise = np.zeros((n, 2))
+        self.decay = np.exp(-cfg.dt / 0.3)
+        self.kick = 0.3 * np.sqrt(1 - self.decay**2)
         self.rng = rng
 
-    def commands(self, estimate: np.ndarray) -> np.ndarray:
-        self.target = self.decay * self.target + self.kick * self.rng.standard_normal(self.target.shape)
-        return 8.0 * (self.target - estimate[:, 4:6])
+    def commands(self, obs) -> np.ndarray:
+        self.noise = self.decay * self.noise + self.kick * self.rng.standard_normal(self.noise.shape)
+        return self.controller.act_batch(obs.estimate, obs.waypoint, obs.step) + self.noise
 
 
 def _on_path(layout, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -66,27 +70,35 @@ def _on_path(layout, n: int, rng: np.random.Generator) -> np.ndarray:
 
 def _single(layout, cfg, rng, seconds: float) -> float:
     rig = SimRig(layout, cfg, n=1)
-    load = _Load(1, cfg.dt, rng)
+    load = _Load(layout, cfg, 1, rng)
     obs = rig.reset(int(rng.integers(1 << 30)))
-    simulated = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for _ in range(100):
-            obs = rig.step(load.commands(obs.estimate))
-            simulated += 1
-            if not obs.running[0]:
-                obs = rig.reset(int(rng.integers(1 << 30)))
-    return simulated * cfg.dt / (time.perf_counter() - t0)
+    simulated, timed = 0, 0.0
+    while timed < seconds:
+        u = load.commands(obs)
+        t0 = time.perf_counter()
+        obs = rig.step(u)
+        timed += time.perf_counter() - t0
+        simulated += 1
+        if not obs.running[0]:
+            obs = rig.reset(int(rng.integers(1 << 30)))
+    return simulated * cfg.dt / timed
 
 
 def _vector(layout, cfg, n: int, rng, seconds: float) -> float:
     rig = SimRig(layout, cfg, n=n)
-    load = _Load(n, cfg.dt, rng)
-    ball_steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        obs = rig.reset(int(rng.integers(1 << 30)), positions=_on_path(layout, n, rng))
+    load = _Load(layout, cfg, n, rng)
+    ball_steps, timed = 0, 0.0
+    while timed < seconds:
+        positions = _on_path(layout, n, rng)
+        obs = rig.reset(int(rng.integers(1 << 30)), positions=positions)
+        # Start each ball's progress where it was placed.
+        for tracker in (rig.truth_tracker, rig.estimate_tracker):
+            tracker.place(positions)
         for _ in range(50):
-            ball_steps += int(obs.running.sum())
-            obs = rig.step(load.commands(obs.estimate))
-    return ball_steps / (time.perf_counter() - t0)
+            u = load.commands(obs)
+            running = int(obs.running.sum())
+            t0 = time.perf_counter()
+            obs = rig.step(u)
+            timed += time.perf_counter() - t0
+            ball_steps += running
+    return ball_steps / timed

@@ -1,0 +1,78 @@
+import dataclasses
+
+import numpy as np
+
+from actors.baseline import BaselineController
+from actors.episode import run_episode, summarize
+from actors.rig import SimRig
+from actors.rig_config import RigConfig
+
+
+def test_same_seed_gives_the_same_episode(test_board):
+    ctrl = BaselineController(test_board)
+    a = run_episode(SimRig(test_board), ctrl, 4, record=True)
+    b = run_episode(SimRig(test_board), ctrl, 4, record=True)
+    assert a.to_json() == b.to_json()
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    c = run_episode(SimRig(test_board), ctrl, 5, record=True)
+    assert not np.array_equal(a.trajectory[:50], c.trajectory[:50])
+
+
+def test_baseline_reaches_the_goal_on_the_test_board(test_board):
+    result = run_episode(SimRig(test_board), BaselineController(test_board), 0)
+    assert result.status == "goal"
+    assert result.distance == 1.0
+    assert result.last_waypoint == len(test_board.waypoints) - 1
+
+
+def test_timeout_ends_an_episode(test_board):
+    cfg = dataclasses.replace(RigConfig(), timeout_s=1.0)
+    result = run_episode(SimRig(test_board, cfg), BaselineController(test_board), 0)
+    assert result.status == "timeout"
+    assert result.steps == cfg.max_steps
+    assert 0 < result.distance < 1
+
+
+class _Stop:
+    name = "stop"
+
+    def reset(self, seed):
+        pass
+
+    def act(self, state, context):
+        return -10 * state[4:6]  # hold the board level
+
+
+def test_a_ball_that_falls_ends_in_fell(test_board):
+    rig = SimRig(test_board, RigConfig(surface_deg=0.0))
+    rig.reset(0, positions=np.array([[-0.06, -0.08]]))  # 15 mm from hole 1, rolling towards it
+    rig.physics.vel[:] = [[0.0, -0.2]]
+    status = None
+    for _ in range(30):
+        obs = rig.step(np.zeros(2))
+        status = obs.status[0]
+        if status != "running":
+            break
+    assert status == "fell"
+
+
+def test_summary_has_the_evaluation_table(test_board):
+    rig = SimRig(test_board)
+    results = [run_episode(rig, BaselineController(test_board), s) for s in range(2)]
+    results.append(run_episode(SimRig(test_board, RigConfig(timeout_s=0.5)), _Stop(), 9))
+    s = summarize(results)
+    assert s["episodes"] == 3
+    assert s["success_rate"] == 2 / 3
+    assert s["avg_success_time_s"] == np.mean([r.time_s for r in results[:2]])
+    assert 0 < s["avg_distance"] < 1
+    assert set(s["control_ms"]) == {"mean", "std"}
+    assert s["control_ms"]["mean"] > 0
+
+
+def test_vectorised_rig_reports_per_ball_status(test_board):
+    rig = SimRig(test_board, n=8)
+    obs = rig.reset(0)
+    for _ in range(5):
+        obs = rig.step(np.zeros((8, 2)))
+    assert obs.estimate.shape == (8, 6)
+    assert list(obs.status) == ["running"] * 8

@@ -1,0 +1,82 @@
+import numpy as np
+import pytest
+
+from common import layout, segments
+from common.geometry import BoardGeometry, PathTracker
+
+
+@pytest.fixture(scope="module")
+def brio():
+    return BoardGeometry(layout.load("brio"))
+
+
+def test_nearest_holes_and_walls_match_brute_force(brio):
+    rng = np.random.default_rng(0)
+    b = brio.layout
+    for point in rng.uniform(-0.12, 0.11, (50, 2)):
+        d_holes = np.linalg.norm(b.holes - point, axis=1)
+        assert list(brio.nearest_holes(point, 5)) == list(np.argsort(d_holes)[:5])
+        d_h = segments.point_distance(point, brio.walls[: brio.n_h])[0]
+        assert set(brio.nearest_walls_h(point, 4)) == set(np.argsort(d_h)[:4])
+        d_v = segments.point_distance(point, brio.walls[brio.n_h :])[0]
+        got = brio.nearest_walls_v(point, 6)
+        assert np.allclose(np.sort(d_v[got]), np.sort(d_v)[:6])
+
+
+def test_crosses_wall_never_misses_a_capsule_crossing(brio):
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-0.13, 0.13, (5000, 2))
+    b = a + rng.normal(0, 0.02, a.shape)
+    a[:50, 0] = b[:50, 0]  # axis-aligned moves
+    exact = (segments.segment_distance(np.concatenate([a, b], 1), brio.walls) < brio.layout.wall_half_thickness).any(axis=1)
+    got = brio.crosses_wall(a, b)
+    assert not np.any(exact & ~got)
+    # The box is a superset of the capsule only at the square ends.
+    assert (got & ~exact).mean() < 0.03
+
+
+def _along_path(board, per_segment=8):
+    wp = board.waypoints
+    return np.concatenate([np.linspace(wp[i], wp[i + 1], per_segment, endpoint=False) for i in range(len(wp) - 1)] + [wp[-1:]])
+
+
+def test_progress_follows_the_path_to_the_end(brio):
+    tracker = PathTracker(brio)
+    fractions = []
+    for p in _along_path(brio.layout):
+        tracker.update(p)
+        fractions.append(tracker.fraction[0])
+    assert np.all(np.diff(fractions) >= 0)
+    assert fractions[-1] == pytest.approx(1.0)
+    assert tracker.last_waypoint[0] == len(brio.layout.waypoints) - 1
+
+
+def test_progress_counts_nothing_for_a_jump_through_a_wall():
+    board = layout.load("test")  # two corridors split by the wall at y = 0
+    g = BoardGeometry(board)
+    tracker = PathTracker(g, window=len(g.path))  # window wide enough to see the far corridor
+    tracker.update(np.array([-0.09, -0.04]))
+    before = tracker.arc_length[0]
+    tracker.update(np.array([-0.09, 0.035]))  # straight through the wall into the last corridor
+    assert tracker.arc_length[0] == before
+    # Walking around the wall does make progress.
+    for p in _along_path(board)[:40]:
+        tracker.update(p)
+    assert tracker.arc_length[0] > before
+
+
+def test_progress_is_refused_for_a_path_point_behind_a_wall():
+    board = layout.load("test")
+    g = BoardGeometry(board)
+    tracker = PathTracker(g, window=len(g.path), corridor=0.1, check_jumps=False)
+    tracker.update(np.array([-0.09, -0.03]))  # near the start, the far corridor is 6 cm away behind the wall
+    assert tracker.last_waypoint[0] == 0
+
+
+def test_point_at_inverts_arc_length(brio):
+    arcs = np.linspace(0, brio.length, 37)
+    pts = brio.point_at(arcs)
+    cand = np.broadcast_to(np.arange(len(brio.path)), (len(pts), len(brio.path)))
+    s, d, _ = brio.project_on(pts, cand)
+    assert np.allclose(d.min(axis=1), 0, atol=1e-12)
+    assert np.allclose(brio.point_at(arcs), pts)

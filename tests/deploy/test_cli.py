@@ -1,0 +1,112 @@
+"""The real ``labyrinth`` command, run in-process with small budgets."""
+import json
+
+import pytest
+
+from deploy.cli import main
+from tests.conftest import reference_layout
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_layout_json(capsys):
+    code, out, _ = run(capsys, "layout", "brio", "--json")
+    info = json.loads(out)
+    assert code == 0
+    assert info["holes"] >= 35 and info["walls"] >= 50 and info["waypoints"] >= 60
+    assert info["path_length_m"] >= 1.8
+
+
+def test_sim_json_has_episodes_and_summary(capsys):
+    code, out, _ = run(capsys, "sim", "--layout", "test", "--episodes", "2", "--seed", "3", "--json")
+    data = json.loads(out)
+    assert code == 0
+    assert [e["seed"] for e in data["episodes"]] == [3, 4]
+    assert set(data["episodes"][0]) == {"seed", "status", "steps", "time_s", "last_waypoint", "distance"}
+    s = data["summary"]
+    for key in ("episodes", "success_rate", "avg_distance", "avg_time_per_waypoint_s", "avg_success_time_s", "control_ms"):
+        assert key in s
+    assert s["episodes"] == 2 and s["success_rate"] == 1.0
+
+
+@pytest.mark.parametrize("board", ["cyberrunner_easy", "cyberrunner_medium", "cyberrunner_hard"])
+def test_sim_runs_the_reference_boards(capsys, board):
+    code, out, _ = run(capsys, "sim", "--layout", str(reference_layout(board)), "--episodes", "1", "--timeout", "3", "--json")
+    assert code == 0
+    assert json.loads(out)["summary"]["episodes"] == 1
+
+
+def test_record_and_show(capsys, tmp_path):
+    rec = tmp_path / "rec.json"
+    png = tmp_path / "board.png"
+    assert run(capsys, "sim", "--layout", "test", "--episodes", "1", "--timeout", "2", "--record", str(rec))[0] == 0
+    episodes = json.loads(rec.read_text())["episodes"]
+    assert len(episodes[0]["trajectory"]) == episodes[0]["steps"] + 1
+    assert run(capsys, "show", "--layout", "test", "--trajectories", str(rec), "--out", str(png))[0] == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_show_refuses_a_recording_of_another_board(capsys, tmp_path):
+    rec = tmp_path / "rec.json"
+    rec.write_text(json.dumps({"layout": "brio", "episodes": []}))
+    code, _, err = run(capsys, "show", "--layout", "test", "--trajectories", str(rec), "--out", str(tmp_path / "x.png"))
+    assert code == 2 and "recorded on board 'brio'" in err
+
+
+def test_bench_sim_prints_its_figures(capsys):
+    code, out, _ = run(capsys, "bench", "sim", "--layout", "test", "--seconds", "0.05")
+    data = json.loads(out)
+    assert code == 0
+    assert data["single_realtime_factor"] > 0
+    assert set(data["vector_ball_steps_per_s"]) == {"1", "64", "1024"}
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["sim", "--layout", "nowhere.json"], "no such file and no built-in board"),
+        (["sim", "--controller", "psychic"], "unknown controller 'psychic'"),
+        (["sim", "--surface", "-1"], "surface_deg must be >= 0"),
+        (["layout", "nowhere.json"], "no such file"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(capsys, argv, message):
+    code, _, err = run(capsys, *argv)
+    assert code == 2
+    assert message in err
+
+
+def test_bad_flag_value_is_refused(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["sim", "--episodes", "0"])
+    assert info.value.code == 2
+    assert "must be a positive integer" in capsys.readouterr().err
+
+
+def test_rig_config_file_overrides_defaults(capsys, tmp_path):
+    cfg = tmp_path / "rig.json"
+    cfg.write_text(json.dumps({"timeout_s": 0.5, "model": {"damping": 0.3}}))
+    code, out, _ = run(capsys, "sim", "--layout", "test", "--episodes", "1", "--rig-config", str(cfg), "--json")
+    assert code == 0
+    assert json.loads(out)["episodes"][0]["status"] == "timeout"
+    cfg.write_text(json.dumps({"timeout": 0.5}))
+    code, _, err = run(capsys, "sim", "--layout", "test", "--rig-config", str(cfg))
+    assert code == 2 and "unknown key 'timeout'" in err
+
+
+def test_every_subcommand_has_help(capsys):
+    for sub in (["run"], ["sim"], ["layout"], ["show"], ["bench"], ["bench", "sim"]):
+        with pytest.raises(SystemExit) as info:
+            main([*sub, "--help"])
+        assert info.value.code == 0
+        assert "usage: labyrinth" in capsys.readouterr().out
+
+
+def test_main_job_runs(capsys):
+    code, out, _ = run(capsys, "run", "--layout", "test", "--episodes", "1")
+    assert code == 0
+    assert "test / baseline: success 100%" in out
