@@ -53,7 +53,7 @@ def run_episode(rig: SimRig, controller: Controller, seed: int, *, record: bool 
         obs = rig.step(u)
         if record:
             path.append(rig.true_state[0, :2].copy())
-    progress = rig.truth_tracker.progress(0)
+    progress = rig.true_progress(0)
     status = str(obs.status[0])
     return EpisodeResult(
         seed=seed,

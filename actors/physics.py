@@ -143,12 +143,29 @@ class BallPhysics:
         check = np.flatnonzero(near & (first == s))
         if len(check) == 0:
             return first
+        # Triangle inequality: a ball whose exact clearance at the start exceeds
+        # how far it moves in this step cannot touch anything.
+        start = pos[check]
+        step = paths[:, check] - start  # (s, m, 2)
+        moved = np.sqrt((step * step).sum(axis=2).max(axis=0))  # (m,)
+        cw = grid.step_walls[i[check], j[check]]  # (m, k)
+        ch = grid.step_holes[i[check], j[check]]  # (m, kh)
+        lo, hi, holes = grid.wall_lo[cw], grid.wall_hi[cw], grid.holes[ch]
+        p0 = start[:, None]
+        diff = p0 - np.minimum(np.maximum(p0, lo), hi)
+        wall_gap = np.sqrt((diff * diff).sum(axis=2).min(axis=1)) - self.reach
+        border_gap = (grid.half_extent - self.layout.ball_radius - np.abs(start)).min(axis=1)
+        diff = p0 - holes
+        hole_gap = np.sqrt((diff * diff).sum(axis=2).min(axis=1)) - self.layout.hole_radius
+        close = np.flatnonzero(np.minimum(np.minimum(wall_gap, border_gap), hole_gap) <= moved)
+        if len(close) == 0:
+            return first
+        check, lo, hi, holes = check[close], lo[close], hi[close], holes[close]
         path = paths[:, check, None, :]  # (s, m, 1, 2)
-        cand = grid.step_walls[i[check], j[check]]  # (m, k)
-        diff = path - np.minimum(np.maximum(path, grid.wall_lo[cand]), grid.wall_hi[cand])
+        diff = path - np.minimum(np.maximum(path, lo), hi)
         event = ((diff * diff).sum(axis=3) < self.reach**2).any(axis=2)  # (s, m)
         event |= (np.abs(path[:, :, 0]) > grid.half_extent - self.layout.ball_radius).any(axis=2)
-        diff = path - grid.holes[grid.step_holes[i[check], j[check]]]
+        diff = path - holes
         event |= ((diff * diff).sum(axis=3) < self.layout.hole_radius**2).any(axis=2)
         hit = event.any(axis=0)
         first[check[hit]] = event[:, hit].argmax(axis=0)

@@ -14,7 +14,7 @@ import numpy as np
 from actors.kalman import KalmanFilter
 from actors.physics import BallPhysics
 from actors.rig_config import RigConfig
-from common.geometry import BoardGeometry, PathTracker
+from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
 
 RUNNING, GOAL, FELL, TIMEOUT = "running", "goal", "fell", "timeout"
@@ -68,14 +68,15 @@ class SimRig:
         self.steps = 0
         self.codes = np.full(self.n, _RUN)
         self.end_step = np.full(self.n, -1)
-        self.truth_tracker = PathTracker(self.geometry, self.n, check_jumps=False)
-        self.estimate_tracker = PathTracker(self.geometry, self.n)
-        self.truth_tracker.reset(positions)
-        self.estimate_tracker.reset(positions)
+        # One tracker for both: rows [0, n) follow the true state (what the
+        # evaluation scores; it never tunnels), rows [n, 2n) the estimate (what
+        # a controller may use).
+        self.tracker = PathTracker(self.geometry, 2 * self.n, check_jumps=np.repeat([False, True], self.n))
+        self.tracker.reset(np.concatenate([positions, positions]))
         self._last_pos = self.physics.pos.copy()
         pos_meas, tilt_meas = self._measure()
         self.kalman.reset(pos_meas, tilt_meas)
-        return RigStep(self.kalman.estimate, self.estimate_tracker.last_waypoint, self.codes.copy(), 0)
+        return RigStep(self.kalman.estimate, self.waypoint, self.codes.copy(), 0)
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         c = self.config
@@ -94,8 +95,7 @@ class SimRig:
         self.steps += 1
         pos_meas, tilt_meas = self._measure()
         estimate = self.kalman.update(pos_meas, tilt_meas, commands)
-        self.truth_tracker.update(self.physics.pos)
-        self.estimate_tracker.update(estimate[:, :2])
+        self.tracker.update(np.concatenate([self.physics.pos, estimate[:, :2]]))
         c = self.config
         goal = np.linalg.norm(self.physics.pos - self.layout.goal, axis=1) < c.goal_tolerance_m
         new = np.where(fell, _FELL, np.where(goal, _GOAL, _RUN if self.steps < c.max_steps else _TIMEOUT))
@@ -104,12 +104,25 @@ class SimRig:
             self.codes[ended] = new[ended]
             self.end_step[ended] = self.steps
             self.physics.alive[ended] = False
-        return RigStep(estimate, self.estimate_tracker.last_waypoint, self.codes.copy(), self.steps)
+        return RigStep(estimate, self.waypoint, self.codes.copy(), self.steps)
 
     @property
     def status(self) -> np.ndarray:
         """(n,) status names of the current episodes."""
         return STATUS_NAMES[self.codes]
+
+    @property
+    def waypoint(self) -> np.ndarray:
+        """(n,) last waypoint reached, tracked on the estimate."""
+        return self.tracker.last_waypoint[self.n :]
+
+    def true_progress(self, i: int = 0) -> Progress:
+        """Progress of ball ``i`` on its true state (what the evaluation scores)."""
+        return self.tracker.progress(i)
+
+    def start_progress_at(self, positions: np.ndarray) -> None:
+        """Start progress from the balls' projections on the path (balls placed mid-course)."""
+        self.tracker.place(np.concatenate([positions, positions]))
 
     @property
     def true_state(self) -> np.ndarray:

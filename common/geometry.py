@@ -81,9 +81,17 @@ class BoardGeometry:
         """
         a = np.atleast_2d(a)
         b = np.atleast_2d(b)
+        out = np.zeros(len(a), dtype=bool)
         if len(self.walls) == 0 or len(a) == 0:
-            return np.zeros(len(a), dtype=bool)
-        return segments.hits_boxes(a, b, self._box_lo, self._box_hi).any(axis=1)
+            return out
+        # Broad phase: only walls whose box overlaps the move's bounding box.
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        overlap = ((lo[:, None] <= self._box_hi) & (hi[:, None] >= self._box_lo)).all(axis=2)  # (n, walls)
+        move, wall = np.nonzero(overlap)
+        if len(move):
+            hits = segments.hits_boxes(a[move], b[move], self._box_lo[wall][:, None], self._box_hi[wall][:, None])[:, 0]
+            out[move[hits]] = True
+        return out
 
     # -- progress ----------------------------------------------------------
     def project(self, point: np.ndarray, first: int = 0, last: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,13 +131,14 @@ class PathTracker:
     to ``window`` ahead and accepts the furthest projection within
     ``corridor`` metres that lies ahead of the progress so far. A projection
     on a new segment must be in line of sight of the ball, and a move since
-    the last update that crosses a wall counts no progress (``check_jumps``;
-    the simulator's true state never tunnels, so its tracker may skip this).
+    the last update that crosses a wall counts no progress (``check_jumps``,
+    for all balls or as a per-ball mask: the simulator's true state never
+    tunnels, so its rows may skip the test).
     """
 
-    def __init__(self, geometry: BoardGeometry, n: int = 1, *, window: int = 4, corridor: float = 0.03, check_jumps: bool = True):
+    def __init__(self, geometry: BoardGeometry, n: int = 1, *, window: int = 4, corridor: float = 0.03, check_jumps: bool | np.ndarray = True):
         self.geometry = geometry
-        self.check_jumps = check_jumps
+        self.check_jumps = np.broadcast_to(np.asarray(check_jumps, dtype=bool), (n,)).copy()
         self.window = window
         self.corridor = corridor
         self.reset(np.tile(geometry.layout.start, (n, 1)))
@@ -159,10 +168,11 @@ class PathTracker:
         cand = g.window(self.segment, self.window)
         s, dist, foot = g.project_on(pos, cand)
         ok = (dist < self.corridor) & (s > self.arc_length[:, None])
-        if self.check_jumps:
+        if self.check_jumps.any():
             # Crossing a wall needs a move of at least the wall's thickness.
             step = pos - self.previous
-            moved = np.flatnonzero((step * step).sum(axis=1) > (2 * g.layout.wall_half_thickness) ** 2)
+            far = (step * step).sum(axis=1) > (2 * g.layout.wall_half_thickness) ** 2
+            moved = np.flatnonzero(far & self.check_jumps)
             if len(moved):
                 ok[moved[g.crosses_wall(self.previous[moved], pos[moved])]] = False
             self.previous = pos.copy()

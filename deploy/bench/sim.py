@@ -91,9 +91,7 @@ def _vector(layout, cfg, n: int, rng, seconds: float) -> float:
     while timed < seconds:
         positions = _on_path(layout, n, rng)
         obs = rig.reset(int(rng.integers(1 << 30)), positions=positions)
-        # Start each ball's progress where it was placed.
-        for tracker in (rig.truth_tracker, rig.estimate_tracker):
-            tracker.place(positions)
+        rig.start_progress_at(positions)
         for _ in range(50):
             u = load.commands(obs)
             running = int(obs.running.sum())
