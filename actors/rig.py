@@ -7,6 +7,7 @@ may use) and on the true state (what the evaluation scores).
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,8 @@ from actors.physics import BallPhysics
 from actors.rig_config import RigConfig
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
+
+logger = logging.getLogger(__name__)
 
 RUNNING, GOAL, FELL, TIMEOUT = "running", "goal", "fell", "timeout"
 STATUS_NAMES = np.array([RUNNING, GOAL, FELL, TIMEOUT])
@@ -55,6 +58,8 @@ class SimRig:
         c = self.config
         self.kalman = KalmanFilter(c.model, c.dt, c.position_noise_m, np.radians(c.tilt_noise_deg), c.latency_frames)
         self.n = n
+        self.bad_commands = 0
+        """Non-finite commands received (replaced by zero)."""
         self.rng = np.random.default_rng(0)
         self.steps = 0
 
@@ -86,8 +91,22 @@ class SimRig:
         return pos, tilt
 
     def step(self, commands: np.ndarray) -> RigStep:
-        """Apply (n, 2) commands (or (2,) for one ball) for one control period."""
-        commands = np.asarray(commands, dtype=float).reshape(self.n, 2)
+        """Apply (n, 2) commands (or (2,) for one ball) for one control period.
+
+        A non-finite command (a controller's NaN) is replaced by zero, which
+        holds the board's tilt, and counted in ``bad_commands`` with a warning:
+        the episode and what it collected go on.
+        """
+        commands = np.asarray(commands, dtype=float)
+        if commands.size != 2 * self.n:
+            raise ValueError(f"rig: expected {self.n} x 2 commands, got shape {commands.shape}")
+        commands = commands.reshape(self.n, 2)
+        bad = ~np.isfinite(commands)
+        if bad.any():
+            rows = int(bad.any(axis=1).sum())
+            self.bad_commands += rows
+            logger.warning("rig: %d non-finite command(s) replaced by 0 (hold tilt); %d so far", rows, self.bad_commands)
+            commands = np.where(bad, 0.0, commands)
         running = self.codes == _RUN
         commands = np.where(running[:, None], commands, 0.0)
         self._last_pos = self.physics.pos.copy()

@@ -1,6 +1,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from actors.baseline import BaselineController
 from actors.episode import run_episode, summarize
@@ -76,3 +77,25 @@ def test_vectorised_rig_reports_per_ball_status(test_board):
         obs = rig.step(np.zeros((8, 2)))
     assert obs.estimate.shape == (8, 6)
     assert list(obs.status) == ["running"] * 8
+
+
+def test_nan_commands_hold_the_tilt_and_are_counted(test_board, caplog):
+    rig = SimRig(test_board, RigConfig(surface_deg=0.0))
+    rig.reset(0)
+    for _ in range(5):
+        rig.step(np.array([0.5, -0.5]))
+    tilt = rig.true_state[0, 4:6].copy()
+    with caplog.at_level("WARNING"):
+        obs = rig.step(np.array([np.nan, np.inf]))
+    assert rig.bad_commands == 1
+    assert "non-finite command" in caplog.text
+    assert obs.status[0] == "running"
+    # The actuators decay toward zero rate: the tilt moves less than one full-rate step.
+    assert np.all(np.abs(rig.true_state[0, 4:6] - tilt) < rig.config.model.rate_max * rig.config.dt)
+
+
+def test_wrong_command_shape_is_refused(test_board):
+    rig = SimRig(test_board, n=2)
+    rig.reset(0)
+    with pytest.raises(ValueError, match="expected 2 x 2 commands"):
+        rig.step(np.zeros(3))
