@@ -69,6 +69,15 @@ class SimRig:
         self.rng = np.random.default_rng(seed)
         if positions is None:
             positions = self.layout.start + self.rng.normal(0.0, c.start_noise_m, (self.n, 2))
+        positions = np.asarray(positions, dtype=float).reshape(self.n, 2)
+        limit = self.layout.half_extent - self.layout.ball_radius
+        bad = ~np.all(np.isfinite(positions) & (np.abs(positions) <= limit), axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"rig: start position {positions[i].tolist()} of ball {i} is not on the board; "
+                f"a ball centre needs |x| <= {limit[0]:.4f} and |y| <= {limit[1]:.4f} (metres from the centre)"
+            )
         self.physics.place(slice(None), positions)
         self.steps = 0
         self.codes = np.full(self.n, _RUN)

@@ -99,3 +99,9 @@ def test_wrong_command_shape_is_refused(test_board):
     rig.reset(0)
     with pytest.raises(ValueError, match="expected 2 x 2 commands"):
         rig.step(np.zeros(3))
+
+
+@pytest.mark.parametrize("start", [[0.2, 0.0], [np.nan, 0.0]])
+def test_start_off_the_board_is_refused(test_board, start):
+    with pytest.raises(ValueError, match="is not on the board"):
+        SimRig(test_board).reset(0, positions=np.array([start]))
