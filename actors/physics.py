@@ -67,7 +67,7 @@ class BallPhysics:
         self.alive[index] = True
 
     def step(self, commands: np.ndarray) -> np.ndarray:
-        """Advance one control period under (n, 2) tilt-rate commands.
+        """Advance one control period under (n, 2) finite tilt-rate commands.
 
         Returns the mask of balls that fell into a hole during this step.
         """
@@ -78,7 +78,7 @@ class BallPhysics:
             return fell
         T = self.config.dt
         rmax = self.model.rate_max
-        u = np.minimum(np.maximum(np.nan_to_num(commands[alive], nan=0.0), -rmax), rmax)
+        u = np.minimum(np.maximum(commands[alive], -rmax), rmax)  # finite: the rig replaces NaN
         # Views when every ball is alive (the common case), copies otherwise.
         pos, vel, tilt, rate = self.pos[alive], self.vel[alive], self.tilt[alive], self.rate[alive]
 
