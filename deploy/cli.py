@@ -6,11 +6,13 @@ import logging
 import sys
 
 from common.config import ConfigError
+from common.dataset import DatasetError
 from common.layout import LayoutError
-from deploy.commands import bench, layout, run, show, sim
+from common.modelfile import ModelFileError
+from deploy.commands import bench, collect, layout, run, show, sim, train
 from deploy.errors import UsageError
 
-SUBCOMMANDS = (run, sim, layout, show, bench)
+SUBCOMMANDS = (run, sim, layout, show, collect, train, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args.handler(args) or 0)
-    except (LayoutError, ConfigError, UsageError) as exc:
+    except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

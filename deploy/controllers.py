@@ -9,7 +9,9 @@ from typing import Callable
 
 from actors.baseline import BaselineController
 from actors.controller import Controller
+from actors.policy import EVALUATORS, NetworkController
 from actors.rig_config import RigConfig
+from common import modelfile
 from common.layout import Layout
 from deploy.errors import UsageError
 
@@ -20,7 +22,14 @@ def _baseline(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Contr
     return BaselineController(layout, rig.model)
 
 
-CONTROLLERS: dict[str, Factory] = {"baseline": _baseline}
+def _network(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
+    if not getattr(args, "model", None):
+        raise UsageError("--controller nn needs --model MODEL (a file written by `labyrinth train`)")
+    policy = modelfile.load(args.model, board=layout.name)
+    return NetworkController(policy, inference=getattr(args, "inference", "auto"))
+
+
+CONTROLLERS: dict[str, Factory] = {"baseline": _baseline, "nn": _network}
 
 
 def make(name: str, layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
@@ -31,7 +40,14 @@ def make(name: str, layout: Layout, rig: RigConfig, args: argparse.Namespace) ->
     return factory(layout, rig, args)
 
 # Functions that add a controller's own flags to ``sim`` (and other loop commands).
-OPTION_HOOKS: list[Callable[[argparse.ArgumentParser], None]] = []
+def _network_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("network controller (--controller nn)")
+    group.add_argument("--model", metavar="MODEL", help="model file written by `labyrinth train`")
+    group.add_argument("--inference", default="auto", choices=["auto", *EVALUATORS],
+                       help="inference path (default: auto, the fastest measured at start)")
+
+
+OPTION_HOOKS: list[Callable[[argparse.ArgumentParser], None]] = [_network_options]
 
 
 def describe(controller: Controller) -> dict:

@@ -1,0 +1,204 @@
+"""Policy model files: weights, input normalisation, architecture and metadata.
+
+A model file is a safetensors file (it loads without executing code). Its
+tensors are ``layer<i>.weight`` (out, in), ``layer<i>.bias`` and
+``norm.mean`` / ``norm.std`` (the training data's state statistics). Its
+safetensors metadata holds one JSON document under ``labyrinth``: format name
+and version, the architecture, the training metadata (board, dataset size,
+policy version, creation time, training config) and a SHA-256 of the tensor
+bytes, so that a corrupted file is refused rather than silently run.
+
+Both the learner (which writes) and the actor (which reads, without torch)
+use this module.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load as st_load
+from safetensors.numpy import save as st_save
+
+FORMAT = "labyrinth-policy"
+FORMAT_VERSION = 1
+_KEY = "labyrinth"
+
+
+class ModelFileError(ValueError):
+    """A model file that is missing, corrupt, truncated or does not match what was asked for."""
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """Shape of the policy network: an MLP with ReLU between layers."""
+
+    inputs: int = 6
+    """State dimensions fed in (x, y, vx, vy, alpha, beta)."""
+    hidden: tuple[int, ...] = (1024, 1024)
+    """Units of each hidden layer."""
+    outputs: int = 2
+    """Commands out (u_alpha, u_beta)."""
+    activation: str = "relu"
+    """Nonlinearity after every hidden layer."""
+
+    @property
+    def layer_shapes(self) -> list[tuple[int, int]]:
+        """(out, in) of each linear layer."""
+        sizes = [self.inputs, *self.hidden, self.outputs]
+        return [(o, i) for i, o in zip(sizes[:-1], sizes[1:])]
+
+
+@dataclass(frozen=True)
+class ModelMeta:
+    """Where a model came from."""
+
+    board: str
+    """Name of the board the training data was collected on."""
+    dataset_size: int
+    """Labelled samples the model was trained on (training split plus validation)."""
+    policy_version: int = 0
+    """Version number of this policy (the online pipeline counts increments)."""
+    created: float = field(default_factory=time.time)
+    """Unix time the model was written."""
+    training: dict = field(default_factory=dict)
+    """The training config and results (losses, epochs), as plain JSON."""
+
+
+@dataclass(frozen=True)
+class PolicyWeights:
+    """A policy network as numpy float32 arrays, framework-free."""
+
+    architecture: Architecture
+    weights: tuple[np.ndarray, ...]
+    """Per layer, (out, in) float32."""
+    biases: tuple[np.ndarray, ...]
+    """Per layer, (out,) float32."""
+    mean: np.ndarray
+    """(inputs,) state mean subtracted before the first layer."""
+    std: np.ndarray
+    """(inputs,) state scale divided out before the first layer."""
+    meta: ModelMeta
+
+    def __post_init__(self) -> None:
+        _check_shapes(self.architecture, self.tensors(), "weights")
+
+    def tensors(self) -> dict[str, np.ndarray]:
+        named = {"norm.mean": self.mean, "norm.std": self.std}
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            named[f"layer{i}.weight"] = w
+            named[f"layer{i}.bias"] = b
+        return named
+
+
+def save(path: str | Path, policy: PolicyWeights) -> Path:
+    """Write ``policy`` to ``path`` atomically (a reader never sees half a file)."""
+    path = Path(path)
+    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in policy.tensors().items()}
+    header = {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "architecture": asdict(policy.architecture),
+        "meta": asdict(policy.meta),
+        "sha256": _digest(tensors),
+    }
+    data = st_save(tensors, metadata={_KEY: json.dumps(header)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load(path: str | Path, *, board: str | None = None, architecture: Architecture | None = None) -> PolicyWeights:
+    """Read and verify a model file; refuse it with a reason if it is not what was asked for."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ModelFileError(f"model {path}: no such file; train one with `labyrinth train --out {path}`") from None
+    header = _read_header(path, data)
+    try:
+        tensors = st_load(data)
+    except SafetensorError as exc:
+        raise ModelFileError(f"model {path}: corrupt or truncated tensor data ({exc})") from None
+    if _digest(tensors) != header.get("sha256"):
+        raise ModelFileError(f"model {path}: tensor bytes do not match the stored checksum; the file is corrupt")
+    try:
+        raw_arch = header["architecture"]
+        arch = Architecture(
+            inputs=int(raw_arch["inputs"]), hidden=tuple(int(h) for h in raw_arch["hidden"]),
+            outputs=int(raw_arch["outputs"]), activation=str(raw_arch["activation"]),
+        )
+        meta = ModelMeta(**header["meta"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"model {path}: malformed architecture or metadata ({exc})") from None
+    if arch.activation != "relu":
+        raise ModelFileError(f"model {path}: activation {arch.activation!r} is not supported (only relu)")
+    if architecture is not None and arch != architecture:
+        raise ModelFileError(f"model {path}: architecture {arch} does not match the expected {architecture}")
+    if board is not None and meta.board != board:
+        raise ModelFileError(
+            f"model {path}: trained on board {meta.board!r}, not {board!r}; pass the matching --layout or retrain"
+        )
+    _check_shapes(arch, tensors, f"model {path}")
+    n = len(arch.layer_shapes)
+    return PolicyWeights(
+        architecture=arch,
+        weights=tuple(tensors[f"layer{i}.weight"] for i in range(n)),
+        biases=tuple(tensors[f"layer{i}.bias"] for i in range(n)),
+        mean=tensors["norm.mean"],
+        std=tensors["norm.std"],
+        meta=meta,
+    )
+
+
+def _read_header(path: Path, data: bytes) -> dict:
+    if len(data) < 8:
+        raise ModelFileError(f"model {path}: truncated ({len(data)} bytes); not a model file")
+    (size,) = struct.unpack_from("<Q", data)
+    if size > len(data) - 8:
+        raise ModelFileError(f"model {path}: truncated (header says {size} bytes, file has {len(data) - 8} after it)")
+    try:
+        raw = json.loads(data[8 : 8 + size])
+        header = json.loads(raw["__metadata__"][_KEY])
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError):
+        raise ModelFileError(f"model {path}: not a {FORMAT} file (no readable '{_KEY}' metadata)") from None
+    if header.get("format") != FORMAT:
+        raise ModelFileError(f"model {path}: format {header.get('format')!r}, expected {FORMAT!r}")
+    if header.get("version") != FORMAT_VERSION:
+        raise ModelFileError(
+            f"model {path}: format version {header.get('version')}, this build reads version {FORMAT_VERSION}; retrain or upgrade"
+        )
+    return header
+
+
+def _check_shapes(arch: Architecture, tensors: dict[str, np.ndarray], where: str) -> None:
+    expected = {"norm.mean": (arch.inputs,), "norm.std": (arch.inputs,)}
+    for i, (o, n_in) in enumerate(arch.layer_shapes):
+        expected[f"layer{i}.weight"] = (o, n_in)
+        expected[f"layer{i}.bias"] = (o,)
+    if set(tensors) != set(expected):
+        raise ModelFileError(f"{where}: tensors {sorted(tensors)} do not match the architecture's {sorted(expected)}")
+    for name, shape in expected.items():
+        if tuple(tensors[name].shape) != shape:
+            raise ModelFileError(f"{where}: {name} has shape {tuple(tensors[name].shape)}, the architecture needs {shape}")
+    if not np.all(np.asarray(tensors["norm.std"]) > 0):
+        raise ModelFileError(f"{where}: norm.std must be positive")
+
+
+def _digest(tensors: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(tensors[name], dtype=np.float32).tobytes())
+    return h.hexdigest()

@@ -1,0 +1,44 @@
+"""Training settings of the policy network (a frozen dataclass, overridable from JSON and flags)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Network shape, optimiser and loop of behaviour-cloning training."""
+
+    hidden_units: int = 1024
+    """Units in each hidden layer."""
+    hidden_layers: int = 2
+    """Number of fully connected hidden layers (ReLU after each)."""
+    epochs: int = 300
+    """Passes over the training split."""
+    batch_size: int = 512
+    """Samples per optimiser step; each epoch draws a fresh shuffle."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    weight_decay: float = 0.0
+    """Adam L2 weight decay."""
+    validation_fraction: float = 0.05
+    """Share of the data held out to report a validation loss (whole episodes where there are several)."""
+    std_floor: float = 1e-6
+    """Smallest state standard deviation used for normalisation (guards constant inputs)."""
+    seed: int = 0
+    """Seed of the weight initialisation, the validation split and the shuffles."""
+    device: str = "auto"
+    """``auto`` (CUDA when present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
+
+    def __post_init__(self) -> None:
+        for name in ("hidden_units", "hidden_layers", "epochs", "batch_size"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"train: {name} must be positive, got {getattr(self, name)}")
+        if self.lr <= 0:
+            raise ValueError(f"train: lr must be positive, got {self.lr}")
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError(f"train: validation_fraction must lie in [0, 1), got {self.validation_fraction}")
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        """Hidden layer widths."""
+        return (self.hidden_units,) * self.hidden_layers

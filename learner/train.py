@@ -1,0 +1,188 @@
+"""Behaviour-cloning training of the policy network.
+
+The whole dataset lives on the training device; each epoch draws a fresh
+permutation there and slices it into index batches, so no Python runs per
+sample::
+
+    trainer = Trainer(net, config, device=device, generator=generator)
+    for epoch in range(config.epochs):
+        loss = trainer.epoch(x_train, y_train)      # shuffled batches, Adam steps
+        val = trainer.evaluate(x_val, y_val)
+"""
+from __future__ import annotations
+
+import csv
+import logging
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from common.dataset import Samples
+from common.modelfile import Architecture, ModelMeta, PolicyWeights
+from learner.config import TrainConfig
+from learner.network import PolicyNet, state_statistics
+
+log = logging.getLogger(__name__)
+
+LOG_FIELDS = ("epoch", "learner/loss", "learner/val_loss", "learner/samples_per_s", "learner/epoch_s")
+
+
+def pick_device(name: str) -> torch.device:
+    """``auto`` is CUDA when a GPU is present and the CPU otherwise."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train: device {name!r} asked for, but torch sees no CUDA GPU; use --device cpu or auto")
+    return device
+
+
+class Trainer:
+    """Adam on MSE over index batches of tensors already on ``device``."""
+
+    def __init__(self, net: PolicyNet, config: TrainConfig, *, device: torch.device, generator: torch.Generator):
+        self.net = net.to(device)
+        self.config = config
+        self.device = device
+        self.generator = generator
+        self.optimizer = torch.optim.Adam(
+            net.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True
+        )
+        self.loss_fn = nn.MSELoss()
+
+    def step(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        """One forward, backward and optimiser step; the loss stays on the device."""
+        loss = self.loss_fn(self.net(states), commands)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return loss.detach()
+
+    def epoch(self, states: torch.Tensor, commands: torch.Tensor) -> float:
+        """One pass over a fresh shuffle in batches of ``batch_size``; the mean training loss."""
+        self.net.train()
+        n, size = len(states), self.config.batch_size
+        order = torch.randperm(n, device=self.device, generator=self.generator)
+        total = torch.zeros((), device=self.device)
+        for start in range(0, n, size):
+            index = order[start : start + size]
+            total += self.step(states.index_select(0, index), commands.index_select(0, index)) * len(index)
+        return float(total) / n
+
+    @torch.no_grad()
+    def evaluate(self, states: torch.Tensor, commands: torch.Tensor, chunk: int = 65536) -> float:
+        """Mean MSE over a set, in large chunks without gradients (nan for an empty set)."""
+        if len(states) == 0:
+            return float("nan")
+        self.net.eval()
+        total = torch.zeros((), device=self.device)
+        for start in range(0, len(states), chunk):
+            pred = self.net(states[start : start + chunk])
+            total += ((pred - commands[start : start + chunk]) ** 2).mean(dim=1).sum()
+        return float(total) / len(states)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """The trained policy and how training went."""
+
+    policy: PolicyWeights
+    train_loss: float
+    val_loss: float
+    history: tuple[dict, ...]
+    """One row per epoch with the LOG_FIELDS."""
+    device: str
+
+
+def split(samples: Samples, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Training and validation row indices; whole episodes are held out when there are several."""
+    n = len(samples)
+    if fraction <= 0 or n < 2:
+        return np.arange(n), np.zeros(0, np.int64)
+    episodes = np.unique(samples.episode)
+    if len(episodes) >= 2:
+        held = rng.choice(episodes, size=max(1, int(round(fraction * len(episodes)))), replace=False)
+        is_val = np.isin(samples.episode, held)
+    else:
+        is_val = np.zeros(n, bool)
+        is_val[rng.choice(n, size=max(1, int(round(fraction * n))), replace=False)] = True
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def fit(
+    samples: Samples,
+    config: TrainConfig,
+    *,
+    board: str,
+    init: PolicyWeights | None = None,
+    policy_version: int | None = None,
+    log_path: str | Path | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train from scratch (statistics from the training split) or fine-tune ``init`` (keeping its statistics)."""
+    if len(samples) == 0:
+        raise ValueError("train: the dataset holds no samples")
+    device = pick_device(config.device)
+    rng = np.random.default_rng(config.seed)
+    generator = torch.Generator(device=device).manual_seed(config.seed)
+    train_idx, val_idx = split(samples, config.validation_fraction, rng)
+    states, commands = samples.states, samples.commands
+    architecture = Architecture(hidden=config.hidden)
+    if init is None:
+        mean, std = state_statistics(states[train_idx], config.std_floor)
+        net = PolicyNet(architecture, mean, std).initialize(torch.Generator().manual_seed(config.seed))
+    else:
+        if init.architecture != architecture:
+            raise ValueError(f"train: --init model has architecture {init.architecture}, the config asks for {architecture}")
+        net = PolicyNet.from_weights(init)
+    trainer = Trainer(net, config, device=device, generator=generator)
+    on_device = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    x_train, y_train = on_device(states[train_idx]), on_device(commands[train_idx])
+    x_val, y_val = on_device(states[val_idx]), on_device(commands[val_idx])
+    history = []
+    writer, log_file = _csv_log(log_path)
+    bar = tqdm(range(config.epochs), desc=f"train {board}", unit="epoch", file=sys.stderr,
+               disable=not (progress and sys.stderr.isatty()))
+    train_loss = val_loss = float("nan")
+    try:
+        for epoch in bar:
+            t0 = time.perf_counter()
+            train_loss = trainer.epoch(x_train, y_train)
+            val_loss = trainer.evaluate(x_val, y_val)
+            seconds = time.perf_counter() - t0
+            row = dict(zip(LOG_FIELDS, (epoch, train_loss, val_loss, len(x_train) / seconds, seconds)))
+            history.append(row)
+            if writer:
+                writer.writerow(row)
+                log_file.flush()
+            bar.set_postfix(loss=f"{train_loss:.3g}", val=f"{val_loss:.3g}")
+            log.debug("epoch %d: loss %.4g, val_loss %.4g, %.2f s", epoch, train_loss, val_loss, seconds)
+    finally:
+        if log_file:
+            log_file.close()
+    version = policy_version if policy_version is not None else (init.meta.policy_version + 1 if init else 0)
+    meta = ModelMeta(
+        board=board,
+        dataset_size=len(samples),
+        policy_version=version,
+        training=dict(asdict(config), train_loss=train_loss, val_loss=val_loss, train_samples=len(train_idx),
+                      val_samples=len(val_idx), device=str(device), fine_tuned=init is not None),
+    )
+    return TrainResult(trainer.net.to_weights(meta), train_loss, val_loss, tuple(history), str(device))
+
+
+def _csv_log(path: str | Path | None):
+    if path is None:
+        return None, None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f = open(path, "w", newline="")
+    writer = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+    writer.writeheader()
+    return writer, f
