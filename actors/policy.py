@@ -23,6 +23,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from actors.controller import Controller, StepContext
+from actors.threads import limit_blas_threads
 from common.modelfile import PolicyWeights
 
 log = logging.getLogger(__name__)
@@ -218,6 +219,7 @@ class NetworkController(Controller):
 
     def __init__(self, policy: PolicyWeights, *, inference: str = "auto", probe_states: np.ndarray | None = None):
         self.policy = policy
+        limit_blas_threads(1)
         if inference == "auto":
             probe = probe_states if probe_states is not None else _probe_states(policy, 300)
             self.evaluator = fastest(policy, probe)
@@ -225,6 +227,11 @@ class NetworkController(Controller):
             self.evaluator = EVALUATORS[inference](policy)
         else:
             raise ValueError(f"nn: unknown inference path {inference!r}; choose auto or one of {sorted(EVALUATORS)}")
+
+    def reset(self, seed: int) -> None:
+        reset = getattr(self.evaluator, "reset", None)
+        if reset is not None:
+            reset()
 
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
         return self.evaluator(state).astype(np.float64)

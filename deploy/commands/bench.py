@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import argparse
 
-from deploy.bench import sim
+from deploy.bench import policy, sim, train
 
-BENCHES = [sim]
+BENCHES = [sim, policy, train]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+import torch
+
+from actors.controller import StepContext
+from actors.policy import EVALUATORS, EXACT, IncrementalEvaluator, NetworkController, forward_batch
+from common.modelfile import Architecture, ModelMeta
+from learner.network import PolicyNet
+
+
+@pytest.fixture(scope="module")
+def policy():
+    mean = np.array([0.02, -0.01, 0.0, 0.0, 0.0, 0.0], np.float32)
+    std = np.array([0.06, 0.05, 0.03, 0.03, 0.02, 0.02], np.float32)
+    net = PolicyNet(Architecture(), mean, std).initialize(torch.Generator().manual_seed(3))
+    return net.to_weights(ModelMeta(board="test", dataset_size=0))
+
+
+def _trajectory(policy, n=400, seed=0):
+    """A smooth state sequence, like a control loop's, with one jump (an episode reset)."""
+    rng = np.random.default_rng(seed)
+    walk = np.cumsum(rng.normal(0, 0.05, (n, 6)), axis=0)
+    walk[n // 2:] -= walk[n // 2]
+    return (policy.mean + policy.std * walk).astype(np.float32)
+
+
+def _reference(policy, states):
+    with torch.inference_mode():
+        return PolicyNet.from_weights(policy)(torch.from_numpy(states)).numpy()
+
+
+@pytest.mark.parametrize("name", EXACT)
+def test_exact_paths_match_the_torch_model(policy, name):
+    states = _trajectory(policy)
+    shuffled = np.random.default_rng(1).permutation(states)  # incoherent states: many sign flips
+    evaluator = EVALUATORS[name](policy)
+    for seq in (states, shuffled, states):
+        out = np.array([evaluator(s) for s in seq])
+        np.testing.assert_allclose(out, _reference(policy, seq), atol=1e-5, rtol=0)
+
+
+def test_incremental_path_does_not_drift_over_a_long_run(policy):
+    states = np.concatenate([_trajectory(policy, 1500, seed) for seed in range(4)])
+    evaluator = IncrementalEvaluator(policy, refresh_every=10**9)  # never refreshed: updates alone
+    out = np.array([evaluator(s) for s in states])
+    np.testing.assert_allclose(out, _reference(policy, states), atol=1e-5, rtol=0)
+
+
+def test_controller_acts_and_batches(policy):
+    ctrl = NetworkController(policy, inference="numpy")
+    states = _trajectory(policy, 20)
+    ctrl.reset(0)
+    u = ctrl.act(states[0], StepContext(0, 0))
+    assert u.shape == (2,) and u.dtype == np.float64
+    np.testing.assert_allclose(ctrl.act_batch(states, np.zeros(20, int), 0), _reference(policy, states), atol=1e-5)
+    np.testing.assert_allclose(forward_batch(policy, states), _reference(policy, states), atol=1e-5)
+    auto = NetworkController(policy, probe_states=states)
+    assert auto.describe()["inference"] in EXACT
+    with pytest.raises(ValueError, match="unknown inference path"):
+        NetworkController(policy, inference="abacus")

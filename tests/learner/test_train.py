@@ -1,0 +1,78 @@
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from common import modelfile
+from common.dataset import Samples, concat
+from learner.config import TrainConfig
+from learner.network import PolicyNet
+from learner.train import fit, split
+
+SMALL = dict(hidden_units=32, epochs=20, batch_size=64, lr=3e-3)
+
+
+def _linear_task(n: int = 900, episodes: int = 6) -> Samples:
+    """Commands that are a fixed linear map of states far from zero mean and unit scale."""
+    rng = np.random.default_rng(1)
+    states = rng.normal(size=(n, 6)) * [0.05, 0.04, 0.03, 0.03, 0.05, 0.04] + [0.1, -0.05, 0, 0, 0.01, 0]
+    commands = np.tanh(states[:, :2] * 20 - states[:, 2:4] * 10)
+    per = n // episodes
+    return concat([Samples.labelled(states[i * per:(i + 1) * per], commands[i * per:(i + 1) * per], i,
+                                    np.arange(per), source="offline", solver="test") for i in range(episodes)])
+
+
+def test_normalisation_is_computed_from_training_data_stored_and_applied(tmp_path):
+    samples = _linear_task()
+    result = fit(samples, TrainConfig(**dict(SMALL, epochs=1)), board="test", progress=False)
+    train_idx, _ = split(samples, TrainConfig().validation_fraction, np.random.default_rng(0))
+    np.testing.assert_allclose(result.policy.mean, samples.states[train_idx].mean(0), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(result.policy.std, samples.states[train_idx].std(0), rtol=1e-4)
+    path = modelfile.save(tmp_path / "m.safetensors", result.policy)
+    back = modelfile.load(path)
+    np.testing.assert_array_equal(back.mean, result.policy.mean)
+    net = PolicyNet.from_weights(back)
+    x = torch.from_numpy(samples.states[:5])
+    manual = net.layers((x - torch.from_numpy(back.mean)) / torch.from_numpy(back.std))
+    torch.testing.assert_close(net(x), manual)
+    assert not torch.allclose(net(x), net.layers(x))  # the statistics matter
+
+
+def test_training_learns_reports_validation_and_logs(tmp_path):
+    samples = _linear_task()
+    log = tmp_path / "loss.csv"
+    result = fit(samples, TrainConfig(**SMALL), board="test", log_path=log, progress=False)
+    rows = list(csv.DictReader(open(log)))
+    assert len(rows) == 20 and set(rows[0]) == {"epoch", "learner/loss", "learner/val_loss", "learner/samples_per_s", "learner/epoch_s"}
+    first, last = float(rows[0]["learner/loss"]), float(rows[-1]["learner/loss"])
+    assert last < 0.2 * first
+    assert np.isfinite(result.val_loss) and result.val_loss < 0.2 * float(rows[0]["learner/val_loss"])
+    assert result.policy.meta.training["val_samples"] == 150  # one of six episodes held out
+    assert result.policy.meta.dataset_size == len(samples) and result.policy.meta.board == "test"
+
+
+def test_seeded_runs_are_identical_and_seeds_differ():
+    samples = _linear_task(400, 4)
+    cfg = TrainConfig(**dict(SMALL, epochs=2))
+    a = fit(samples, cfg, board="test", progress=False).policy
+    b = fit(samples, cfg, board="test", progress=False).policy
+    c = fit(samples, TrainConfig(**dict(SMALL, epochs=2, seed=1)), board="test", progress=False).policy
+    for wa, wb, wc in zip(a.weights, b.weights, c.weights):
+        np.testing.assert_array_equal(wa, wb)
+        assert not np.array_equal(wa, wc)
+
+
+def test_fine_tuning_starts_from_earlier_weights_and_keeps_their_statistics():
+    samples = _linear_task()
+    cfg = TrainConfig(**SMALL)
+    base = fit(samples, cfg, board="test", progress=False)
+    shifted = concat([Samples.labelled(samples.states + 1.0, samples.commands, 99, samples.step,
+                                       source="online", solver="test")])
+    tuned = fit(shifted, TrainConfig(**dict(SMALL, epochs=1, lr=1e-5)), board="test", init=base.policy, progress=False)
+    np.testing.assert_array_equal(tuned.policy.mean, base.policy.mean)
+    assert tuned.policy.meta.policy_version == base.policy.meta.policy_version + 1
+    drift = max(np.abs(a - b).max() for a, b in zip(tuned.policy.weights, base.policy.weights))
+    assert 0 < drift < 0.01  # a small step from the earlier weights, not a fresh start
+    with pytest.raises(ValueError, match="architecture"):
+        fit(samples, TrainConfig(**dict(SMALL, hidden_units=16)), board="test", init=base.policy, progress=False)
