@@ -18,7 +18,6 @@ import json
 import os
 
 import numpy as np
-import torch
 
 from actors.baseline import BaselineController
 from actors.collect import collect
@@ -28,7 +27,6 @@ from actors.threads import limit_blas_threads
 from common import dataset, layout as layouts, modelfile
 from common.modelfile import Architecture, ModelMeta
 from deploy import options
-from learner.network import PolicyNet, state_statistics
 
 NUMPY_PATHS = ("numpy", "numpy-incremental")
 TORCH_PATHS = ("torch",)
@@ -46,6 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import torch  # torch loads only when benchmarking
+
+    from learner.network import PolicyNet, state_statistics
+
     core = args.core if args.core is not None else min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {core})
     torch.set_num_threads(1)
@@ -99,6 +101,10 @@ class _Sink:
 
 
 def _reference(policy, states: np.ndarray) -> np.ndarray:
+    import torch
+
+    from learner.network import PolicyNet
+
     net = PolicyNet.from_weights(policy).eval()
     with torch.inference_mode():
         return net(torch.from_numpy(np.ascontiguousarray(states, np.float32))).numpy()

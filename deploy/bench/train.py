@@ -16,16 +16,19 @@ import argparse
 import json
 import time
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
-from torch.utils.data import DataLoader, TensorDataset
 
 from common import dataset
 from common.modelfile import Architecture
 from deploy import options
 from learner.config import TrainConfig
-from learner.network import PolicyNet, state_statistics
-from learner.train import Trainer, pick_device
+
+if TYPE_CHECKING:
+    import torch
+
+    from learner.train import Trainer
 
 SEED_SET = 960_700
 
@@ -43,6 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import torch  # torch loads only when benchmarking
+
+    from learner.train import pick_device
+
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = TrainConfig(batch_size=args.batch, seed=args.seed, device=args.device)
@@ -87,14 +94,22 @@ def _data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
     return states, rng.uniform(-1.5, 1.5, (args.samples, 2)).astype(np.float32)
 
 
-def _trainer(cfg: TrainConfig, states: np.ndarray, device: torch.device) -> Trainer:
+def _trainer(cfg: TrainConfig, states: np.ndarray, device: "torch.device") -> "Trainer":
+    import torch
+
+    from learner.network import PolicyNet, state_statistics
+    from learner.train import Trainer
+
     mean, std = state_statistics(states, cfg.std_floor)
     net = PolicyNet(Architecture(hidden=cfg.hidden), mean, std).initialize(torch.Generator().manual_seed(cfg.seed))
     return Trainer(net, cfg, device=device, generator=torch.Generator(device=device).manual_seed(cfg.seed))
 
 
-def _naive_epoch(trainer: Trainer, states, commands, cfg: TrainConfig, device) -> None:
+def _naive_epoch(trainer: "Trainer", states, commands, cfg: TrainConfig, device) -> None:
     """The textbook loop: a DataLoader that indexes and collates sample by sample, then copies to the device."""
+    import torch
+    from torch.utils.data import DataLoader, TensorDataset
+
     loader = DataLoader(TensorDataset(torch.from_numpy(states), torch.from_numpy(commands)),
                         batch_size=cfg.batch_size, shuffle=True, generator=torch.Generator().manual_seed(cfg.seed))
     for xb, yb in loader:
@@ -105,7 +120,9 @@ def _naive_epoch(trainer: Trainer, states, commands, cfg: TrainConfig, device) -
         loss.item()
 
 
-def _timed(fn, device: torch.device) -> float:
+def _timed(fn, device: "torch.device") -> float:
+    import torch
+
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     t0 = time.perf_counter()

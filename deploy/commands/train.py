@@ -13,7 +13,6 @@ from common import config, dataset, modelfile
 from deploy import options
 from deploy.errors import UsageError
 from learner.config import TrainConfig
-from learner.train import fit
 
 _FLAGS = {"epochs": "epochs", "batch": "batch_size", "lr": "lr", "device": "device", "seed": "seed"}
 
@@ -41,6 +40,8 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def main(args: argparse.Namespace) -> int:
+    from learner.train import fit  # torch loads only when training
+
     cfg = train_config(args)
     board = args.board or _board(args.data)
     samples = dataset.read(args.data)
