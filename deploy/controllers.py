@@ -20,7 +20,33 @@ def _baseline(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Contr
     return BaselineController(layout, rig.model)
 
 
-CONTROLLERS: dict[str, Factory] = {"baseline": _baseline}
+class _Adapted(Controller):
+    """A labeler policy behind the actors' Controller interface (the roles stay apart)."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.name = policy.name
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset(seed)
+
+    def act(self, state, context):
+        return self.policy.act(state, context)
+
+    def describe(self) -> dict:
+        return self.policy.describe()
+
+
+def _mpc(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
+    from labeler.config import ExpertConfig
+    from labeler.expert import Expert
+    from labeler.policy import MpcPolicy
+
+    expert = Expert(layout, rig.model, ExpertConfig.for_period(rig.dt))
+    return _Adapted(MpcPolicy(expert, dt=rig.dt, timing=getattr(args, "mpc_timing", "realistic")))
+
+
+CONTROLLERS: dict[str, Factory] = {"baseline": _baseline, "mpc": _mpc}
 
 
 def make(name: str, layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
@@ -31,7 +57,18 @@ def make(name: str, layout: Layout, rig: RigConfig, args: argparse.Namespace) ->
     return factory(layout, rig, args)
 
 # Functions that add a controller's own flags to ``sim`` (and other loop commands).
-OPTION_HOOKS: list[Callable[[argparse.ArgumentParser], None]] = []
+def _mpc_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("mpc controller")
+    group.add_argument(
+        "--mpc-timing",
+        choices=("realistic", "ideal"),
+        default="realistic",
+        help="realistic: plans and commands take effect after their measured solve time; "
+        "ideal: computation takes no time (default: realistic)",
+    )
+
+
+OPTION_HOOKS: list[Callable[[argparse.ArgumentParser], None]] = [_mpc_options]
 
 
 def describe(controller: Controller) -> dict:

@@ -1,0 +1,131 @@
+"""The nonlinear MPC: the plan problem, solved by fatrop or IPOPT.
+
+The solver is built once per board (two instances of it: one tuned for cold
+starts, one for warm starts with a small initial barrier parameter); every
+solve passes the state, the obstacles and the reference as parameters. A warm
+start takes the previous solution's primal and dual values, shifted by the
+stages elapsed since.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from common.dynamics import PlateModel
+from common.geometry import BoardGeometry
+from common.layout import Layout
+from labeler.config import NmpcConfig
+from labeler.problem import PlanProblem
+from labeler.scene import Scene, SceneBuilder
+
+log = logging.getLogger(__name__)
+
+SOLVERS = ("fatrop", "ipopt")
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """One solve of the nonlinear MPC."""
+
+    success: bool
+    """Converged, finite and within the time limit."""
+    status: str
+    """The solver's return status (or why the solve was rejected)."""
+    iterations: int
+    solve_ms: float
+    """Wall time of the solve call (ms)."""
+    warm: bool
+    """Whether it started from a previous solution."""
+    states: np.ndarray
+    """(N+1, 6) planned states, the first being the given state."""
+    commands: np.ndarray
+    """(N, 2) planned tilt-rate commands."""
+    slack: np.ndarray
+    """(N, 2) hole and wall slack per stage (0 where the plan keeps clear)."""
+    scene: Scene
+    primal: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+
+class NonlinearMpc:
+    """Plans toward the waypoint ``lookahead`` ahead, clear of holes and walls."""
+
+    def __init__(self, layout: Layout, model: PlateModel, config: NmpcConfig | None = None, *, geometry: BoardGeometry | None = None):
+        self.config = c = config or NmpcConfig()
+        if c.solver not in SOLVERS:
+            raise ValueError(f"nmpc: unknown solver {c.solver!r}; choose one of {SOLVERS}")
+        self.problem = PlanProblem(layout, model, c)
+        self.scenes = SceneBuilder(geometry or BoardGeometry(layout), n_holes=c.n_holes, n_walls_h=c.n_walls_h, n_walls_v=c.n_walls_v)
+        t0 = time.perf_counter()
+        self._cold = _build(self.problem, c, warm=False)
+        self._warm = _build(self.problem, c, warm=True)
+        log.info("nmpc: built %s solvers for %s in %.1f s", c.solver, layout.name, time.perf_counter() - t0)
+
+    def scene(self, state: np.ndarray, waypoint: int) -> Scene:
+        c = self.config
+        return self.scenes.scene(state[:2], waypoint, lookahead=c.lookahead_waypoints, speed=c.reference_speed, dt=c.dt, stages=c.horizon)
+
+    def solve(self, state: np.ndarray, waypoint: int, *, previous: Plan | None = None, shift: int = 1) -> Plan:
+        """Plan from ``state``; warm-started from ``previous`` (``shift`` stages ago) if given."""
+        pb, c = self.problem, self.config
+        scene = self.scene(state, waypoint)
+        p = pb.parameters(state, scene)
+        if previous is not None:
+            w0, lam_x0, lam_g0 = pb.shift(previous.primal, previous.lam_x, previous.lam_g, shift)
+            w0 = w0.copy()
+            w0[: len(state)] = state
+            solver, args = self._warm, {"x0": w0, "lam_x0": lam_x0, "lam_g0": lam_g0}
+        else:
+            solver, args = self._cold, {"x0": pb.cold_guess(state, scene)}
+        t0 = time.perf_counter()
+        out = solver(p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg, **args)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        stats = solver.stats()
+        w = np.asarray(out["x"]).reshape(-1)
+        states, commands, slack = pb.unpack(w)
+        status = str(stats.get("return_status", "unknown"))
+        success = bool(stats.get("success", False))
+        if success and not np.all(np.isfinite(w)):
+            success, status = False, "non-finite solution"
+        if success and solve_ms > c.time_limit_s * 1e3:
+            success, status = False, f"over the time limit ({solve_ms:.1f} > {c.time_limit_s * 1e3:.0f} ms)"
+        return Plan(
+            success=success,
+            status=status,
+            iterations=int(stats.get("iter_count", -1)),
+            solve_ms=solve_ms,
+            warm=previous is not None,
+            states=states,
+            commands=commands,
+            slack=slack,
+            scene=scene,
+            primal=w,
+            lam_x=np.asarray(out["lam_x"]).reshape(-1),
+            lam_g=np.asarray(out["lam_g"]).reshape(-1),
+        )
+
+
+def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool) -> ca.Function:
+    common = {"expand": True, "print_time": False, "error_on_fail": False, "calc_lam_p": False}
+    if c.solver == "fatrop":
+        s = problem.structure
+        inner = {"print_level": c.print_level, "max_iter": c.max_iter, "tol": c.tol}
+        if warm:
+            inner.update(mu_init=c.warm_mu_init, bound_push=c.warm_bound_push, bound_frac=c.warm_bound_push)
+        opts = dict(common, structure_detection="manual", N=s.N, nx=s.nx, nu=s.nu, ng=s.ng, equality=problem.equality, fatrop=inner)
+        return ca.nlpsol("nmpc", "fatrop", problem.nlp, opts)
+    inner = {"print_level": 0, "max_iter": c.max_iter, "tol": c.tol, "sb": "yes"}
+    if warm:
+        inner.update(
+            warm_start_init_point="yes",
+            mu_init=c.warm_mu_init,
+            warm_start_bound_push=c.warm_bound_push,
+            warm_start_bound_frac=c.warm_bound_push,
+            warm_start_mult_bound_push=c.warm_bound_push,
+        )
+    return ca.nlpsol("nmpc", "ipopt", problem.nlp, dict(common, ipopt=inner))

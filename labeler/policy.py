@@ -1,0 +1,115 @@
+"""The expert in closed loop: nonlinear plans followed by the low-level tracker.
+
+Each control step the tracker (18 stages, well within the period) steers from
+the newest estimate along the newest available plan. A new plan is started
+from the current estimate whenever the previous one has arrived, as the
+planning thread on the real rig does.
+
+Two timing modes:
+
+* ``realistic``: a plan becomes available only after its measured solve time
+  (so a 40 ms plan is used from the third control step after its state), and
+  each tracker command takes effect after the tracker's measured solve time
+  (the previous command holds until then; the rig sees the time-weighted
+  mean over the period);
+* ``ideal``: computation takes no time: a fresh plan every step, commands
+  applied at once. An upper bound on what the expert can do.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from labeler.expert import LMPC, NMPC, Expert, Label, LabelContext
+from labeler.tracker import Tracker
+
+log = logging.getLogger(__name__)
+
+TIMING_MODES = ("realistic", "ideal")
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    states: np.ndarray
+    commands: np.ndarray
+    step: int
+    """Control step of the state it was planned from."""
+    ready_step: int
+    """First control step at which it may be used."""
+
+
+class MpcPolicy:
+    """Maps state estimates to tilt-rate commands through the expert and tracker."""
+
+    name = "mpc"
+
+    def __init__(self, expert: Expert, *, dt: float, timing: str = "realistic"):
+        if timing not in TIMING_MODES:
+            raise ValueError(f"mpc: unknown timing mode {timing!r}; choose one of {TIMING_MODES}")
+        self.expert = expert
+        self.tracker = Tracker(expert.model, expert.config.tracker)
+        self.dt = dt
+        self.timing = timing
+        self.counts = {NMPC: 0, LMPC: 0, "failed": 0, "tracker_failed": 0}
+        self.plan_ms: list[float] = []
+        self.reset(0)
+
+    def reset(self, seed: int) -> None:
+        self.expert.forget()
+        self._plan: _Plan | None = None
+        self._pending: _Plan | None = None
+        self._command = np.zeros(2)
+
+    def act(self, state: np.ndarray, context: LabelContext) -> np.ndarray:
+        step = context.step
+        if self._pending is not None and self._pending.ready_step <= step:
+            self._plan, self._pending = self._pending, None
+        if self._pending is None:
+            self._start_plan(state, context)
+        if self._plan is None:
+            return self._apply(self._command, 0.0)
+        result = self.tracker.track(state, self._plan.states, self._plan.commands, step - self._plan.step)
+        if result.success:
+            command = result.commands[0]
+        else:
+            self.counts["tracker_failed"] += 1
+            stage = min(step - self._plan.step, len(self._plan.commands) - 1)
+            command = self._plan.commands[stage]
+        return self._apply(command, result.solve_ms)
+
+    def _start_plan(self, state: np.ndarray, context: LabelContext) -> None:
+        label: Label = self.expert.label(state, context)
+        self.plan_ms.append(label.solve_ms)
+        if not label.ok:
+            self.counts["failed"] += 1
+            log.debug("mpc: no label at step %d (%s)", context.step, label.status)
+            return
+        self.counts[label.solver] += 1
+        delay = int(np.ceil(label.solve_ms * 1e-3 / self.dt - 1e-9)) if self.timing == "realistic" else 0
+        plan = _Plan(label.plan_states, label.plan_commands, context.step, context.step + delay)
+        if delay == 0:
+            self._plan = plan
+        else:
+            self._pending = plan
+
+    def _apply(self, command: np.ndarray, solve_ms: float) -> np.ndarray:
+        """The command the rig sees this period (realistic: the old one until the new is ready)."""
+        command = np.asarray(command, dtype=float)
+        if self.timing == "realistic":
+            late = min(solve_ms * 1e-3 / self.dt, 1.0)
+            applied = late * self._command + (1.0 - late) * command
+        else:
+            applied = command
+        self._command = command
+        return applied
+
+    def describe(self) -> dict:
+        """Summary fields for ``labyrinth sim``: the timing mode and how plans went."""
+        ms = np.asarray(self.plan_ms) if self.plan_ms else np.zeros(1)
+        return {
+            "timing": self.timing,
+            "plans": dict(self.counts),
+            "plan_ms": {"median": round(float(np.median(ms)), 3), "p90": round(float(np.percentile(ms, 90)), 3)},
+        }

@@ -1,0 +1,266 @@
+"""The nonlinear plan as an optimal control problem (no solver here).
+
+Multiple shooting over ``N`` stages of the shared ball model
+(:func:`common.dynamics.casadi_step`), with decision variables ordered stage
+by stage as a structure-exploiting solver wants them::
+
+    w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]
+    u_k = (u_alpha, u_beta, hole_slack_k, wall_slack_k)
+
+and constraints ordered the same way: for each stage the dynamics
+``x_{k+1} - F(x_k, u_k) = 0``, then the stage's own rows (the initial state at
+stage 0; then the holes, walls and border at every stage below N).
+
+Obstacle rows are dimensionless and softened by the stage's slacks (``h_k``
+for holes, ``w_k`` for walls and border, both ``>= 0``):
+
+* hole: ``|p - c| / (r_hole + margin) - 1 + h_k >= 0``;
+* wall, ``capsule`` (default): the smoothed distance to the wall segment over
+  the ball radius plus half-thickness, ``d_smooth / reach - 1 + w_k >= 0``;
+  ``superellipse``: ``((dx / a)^q + (dy / b)^q)^(1/q) - 1 + w_k >= 0`` around
+  the wall grown by ``reach``;
+* border: ``(half_extent - r_ball - |p|) / 1 cm + w_k >= 0``.
+
+The slacks cost linearly and quadratically, holes (where the ball is lost)
+much more than walls (where it bounces), so the plan keeps clear whenever it
+can and a perturbed state (already too close, or too fast to stop) still has
+a plan. Tilt and tilt rate are hard bounds; the initial state is not bounded,
+since measured tilts may sit slightly beyond the limits.
+
+All board-specific numbers that change from state to state (initial state,
+obstacles, reference) are parameters, so one build serves a whole board.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from common import dynamics
+from common.dynamics import NU, NX, PlateModel
+from common.layout import Layout
+from labeler.config import NmpcConfig
+from labeler.scene import Scene
+
+NS = 2
+"""Slack variables per stage: one for the holes, one for the walls and border."""
+BORDER_SCALE_M = 0.01
+
+
+@dataclass(frozen=True)
+class Structure:
+    """Stage sizes, as a structure-exploiting solver (fatrop) is told them."""
+
+    N: int
+    nx: list[int]
+    nu: list[int]
+    ng: list[int]
+
+
+class PlanProblem:
+    """Cost, constraints, bounds and parameter layout of the nonlinear plan."""
+
+    def __init__(self, layout: Layout, model: PlateModel, config: NmpcConfig):
+        self.config = config
+        self.model = model
+        self.layout = layout
+        c = config
+        self.N = N = c.horizon
+        self.n_obstacles = c.n_holes + c.n_walls_h + c.n_walls_v + 4
+        self.n_params = NX + 2 * (N + 1) + 2 * c.n_holes + 3 * c.n_walls_h + 3 * c.n_walls_v
+        self.stage_width = NX + NU + NS
+        self.n_w = N * self.stage_width + NX
+        p = ca.SX.sym("p", self.n_params)
+        x0, ref, holes, walls_h, walls_v = self._split(p)
+        w = ca.SX.sym("w", self.n_w)
+        xs = [w[k * self.stage_width : k * self.stage_width + NX] for k in range(N + 1)]
+        us = [w[k * self.stage_width + NX : k * self.stage_width + NX + NU] for k in range(N)]
+        ss = [w[k * self.stage_width + NX + NU : (k + 1) * self.stage_width] for k in range(N)]
+        step = discrete_step(model, c.dt, c.integrator)
+        g, lbg, ubg, eq = [], [], [], []
+        obstacle = self._obstacle_rows(holes, walls_h, walls_v)
+        for k in range(N):
+            g.append(xs[k + 1] - step(xs[k], us[k]))
+            _extend(lbg, ubg, eq, NX, 0.0, 0.0, True)
+            if k == 0:
+                g.append(xs[0] - x0)
+                _extend(lbg, ubg, eq, NX, 0.0, 0.0, True)
+            g.append(obstacle(xs[k][:2]) + ca.vertcat(ca.repmat(ss[k][0], c.n_holes, 1), ca.repmat(ss[k][1], self.n_obstacles - c.n_holes, 1)))
+            _extend(lbg, ubg, eq, self.n_obstacles, 0.0, np.inf, False)
+        self.nlp = {"x": w, "p": p, "f": self._cost(xs, us, ss, ref), "g": ca.vertcat(*g)}
+        self.lbg, self.ubg, self.equality = np.array(lbg), np.array(ubg), eq
+        self.structure = Structure(
+            N=N,
+            nx=[NX] * (N + 1),
+            nu=[NU + NS] * N + [0],
+            ng=[NX + self.n_obstacles] + [self.n_obstacles] * (N - 1) + [0],
+        )
+        self.lbx, self.ubx = self._bounds()
+        self.rows_stage0 = 2 * NX + self.n_obstacles
+        self.rows_stage = NX + self.n_obstacles
+        self._constraints = ca.Function("plan_g", [w, p], [self.nlp["g"]])
+
+    # -- formulation --------------------------------------------------------
+    def _split(self, p):
+        c, N = self.config, self.N
+        i = 0
+
+        def take(n):
+            nonlocal i
+            out = p[i : i + n]
+            i += n
+            return out
+
+        x0 = take(NX)
+        ref = ca.reshape(take(2 * (N + 1)), 2, N + 1)
+        holes = ca.reshape(take(2 * c.n_holes), 2, c.n_holes)
+        walls_h = ca.reshape(take(3 * c.n_walls_h), 3, c.n_walls_h)
+        walls_v = ca.reshape(take(3 * c.n_walls_v), 3, c.n_walls_v)
+        return x0, ref, holes, walls_h, walls_v
+
+    def _obstacle_rows(self, holes, walls_h, walls_v):
+        c, lay = self.config, self.layout
+        radius = lay.hole_radius + c.hole_margin_m
+        reach = lay.ball_radius + lay.wall_half_thickness + c.wall_margin_m
+        q = c.wall_exponent
+        limit = lay.half_extent - lay.ball_radius
+        capsule = c.wall_shape == "capsule"
+        if c.wall_shape not in ("capsule", "superellipse"):
+            raise ValueError(f"nmpc: unknown wall_shape {c.wall_shape!r}; choose capsule or superellipse")
+
+        def rows(pos):
+            out = []
+            for j in range(c.n_holes):
+                d = pos - holes[:, j]
+                out.append(ca.sqrt(ca.sumsqr(d) + 1e-12) / radius - 1.0)
+            for j in range(c.n_walls_h):
+                x0, x1, y = walls_h[0, j], walls_h[1, j], walls_h[2, j]
+                dx, dy, half = pos[0] - (x0 + x1) / 2, pos[1] - y, (x1 - x0) / 2
+                out.append(_capsule(dx, dy, half, reach) if capsule else _superellipse(dx, dy, half + reach, reach, q))
+            for j in range(c.n_walls_v):
+                y0, y1, x = walls_v[0, j], walls_v[1, j], walls_v[2, j]
+                dx, dy, half = pos[0] - x, pos[1] - (y0 + y1) / 2, (y1 - y0) / 2
+                out.append(_capsule(dy, dx, half, reach) if capsule else _superellipse(dx, dy, reach, half + reach, q))
+            for axis in range(2):
+                out.append((limit[axis] - pos[axis]) / BORDER_SCALE_M)
+                out.append((limit[axis] + pos[axis]) / BORDER_SCALE_M)
+            return ca.vertcat(*out)
+
+        return rows
+
+    def _cost(self, xs, us, ss, ref):
+        c = self.config
+        f = 0
+        for k in range(self.N):
+            f += c.weight_position * ca.sumsqr(xs[k][:2] - ref[:, k]) / c.position_scale_m**2
+            v_ref = (ref[:, k + 1] - ref[:, k]) / c.dt
+            f += c.weight_velocity * ca.sumsqr(xs[k][2:4] - v_ref) / c.speed_scale**2
+            f += c.weight_tilt * ca.sumsqr(xs[k][4:6]) / c.tilt_scale_rad**2
+            f += c.weight_rate * ca.sumsqr(us[k]) / c.rate_scale**2
+            f += c.weight_hole_slack * ss[k][0] + c.weight_hole_slack_sq * ss[k][0] ** 2
+            f += c.weight_wall_slack * ss[k][1] + c.weight_wall_slack_sq * ss[k][1] ** 2
+        xn = xs[self.N]
+        f += c.weight_terminal * (
+            ca.sumsqr(xn[:2] - ref[:, self.N]) / c.position_scale_m**2 + ca.sumsqr(xn[2:4]) / c.speed_scale**2
+        )
+        return f
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lbx = np.full((self.N + 1, self.stage_width), -np.inf)
+        ubx = np.full((self.N + 1, self.stage_width), np.inf)
+        tilt = self.model.tilt_max
+        lbx[1:, 4:6], ubx[1:, 4:6] = -tilt, tilt
+        lbx[:, NX : NX + NU], ubx[:, NX : NX + NU] = -self.model.rate_max, self.model.rate_max
+        lbx[:, NX + NU :], ubx[:, NX + NU :] = 0.0, np.inf
+        return lbx.reshape(-1)[: self.n_w], ubx.reshape(-1)[: self.n_w]
+
+    # -- numbers in and out ---------------------------------------------------
+    def parameters(self, state: np.ndarray, scene: Scene) -> np.ndarray:
+        """The parameter vector for ``state`` in ``scene`` (column-major blocks)."""
+        return np.concatenate(
+            [state, scene.reference.reshape(-1), scene.holes.reshape(-1), scene.walls_h.reshape(-1), scene.walls_v.reshape(-1)]
+        )
+
+    def cold_guess(self, state: np.ndarray, scene: Scene) -> np.ndarray:
+        """A start with no previous solution: the reference positions, at rest, no slack."""
+        w = np.zeros((self.N + 1, self.stage_width))
+        w[:, :2] = scene.reference
+        w[0, :NX] = state
+        w[:, NX + NU :] = 1e-3
+        return w.reshape(-1)[: self.n_w]
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N+1, 6) states, (N, 2) commands and (N, 2) hole and wall slacks of a solution."""
+        full = np.concatenate([w, np.zeros(self.stage_width - NX)]).reshape(self.N + 1, self.stage_width)
+        return full[:, :NX].copy(), full[:-1, NX : NX + NU].copy(), full[:-1, NX + NU :].copy()
+
+    def shift(self, w: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, steps: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Primal and dual solution moved ``steps`` stages earlier, the tail repeated."""
+        if steps <= 0:
+            return w, lam_x, lam_g
+        return self._shift_stages(w, steps), self._shift_stages(lam_x, steps), self._shift_g(lam_g, steps)
+
+    def _shift_stages(self, v: np.ndarray, steps: int) -> np.ndarray:
+        width = self.stage_width
+        full = np.concatenate([v, np.zeros(width - NX)]).reshape(self.N + 1, width)
+        steps = min(steps, self.N)
+        out = np.concatenate([full[steps:], np.repeat(full[-1:], steps, axis=0)])
+        out[self.N - steps :, NX:] = full[self.N - 1, NX:]
+        return out.reshape(-1)[: self.n_w]
+
+    def _shift_g(self, lam_g: np.ndarray, steps: int) -> np.ndarray:
+        n0, n = self.rows_stage0, self.rows_stage
+        first = lam_g[:n0]
+        rest = lam_g[n0:].reshape(self.N - 1, n)
+        stages = np.concatenate([np.concatenate([first[:NX], first[2 * NX :]])[None], rest])  # (N, n)
+        steps = min(steps, self.N - 1)
+        stages = np.concatenate([stages[steps:], np.repeat(stages[-1:], steps, axis=0)])
+        head = np.concatenate([stages[0, :NX], first[NX : 2 * NX], stages[0, NX:]])
+        return np.concatenate([head, stages[1:].reshape(-1)])
+
+    def constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Constraint values of ``w`` (for checks and tests)."""
+        return np.asarray(self._constraints(w, p)).reshape(-1)
+
+
+def discrete_step(model: PlateModel, dt: float, method: str) -> ca.Function:
+    """``F(s, u) -> s(t + dt)`` of the shared model, by RK4 or by one midpoint step.
+
+    ``midpoint`` evaluates :func:`common.dynamics.derivative` once, at the
+    stage's mean tilt (the tilt moves linearly under a held rate command), and
+    moves the ball with that acceleration held over the stage: exact for the
+    tilt, second order for the ball, and a quarter of RK4's cost (which matters
+    most in the Hessian, the solver's dearest evaluation).
+    """
+    if method == "rk4":
+        return dynamics.casadi_step(model, dt, "SX")
+    if method != "midpoint":
+        raise ValueError(f"nmpc: unknown integrator {method!r}; choose rk4 or midpoint")
+    f = dynamics.casadi_dynamics(model, "SX")
+    s = ca.SX.sym("s", NX)
+    u = ca.SX.sym("u", NU)
+    mid = ca.vertcat(s[:4], s[4:6] + (dt / 2) * u)
+    acc = f(mid, u)[2:4]
+    nxt = ca.vertcat(s[:2] + dt * s[2:4] + (dt * dt / 2) * acc, s[2:4] + dt * acc, s[4:6] + dt * u)
+    return ca.Function("plate_midpoint", [s, u], [nxt], ["s", "u"], ["s_next"])
+
+
+def _capsule(along, across, half: float, reach: float, eps: float = 1e-3):
+    """Smoothed distance to a segment of half-length ``half`` (along one axis), over ``reach``, minus 1.
+
+    ``0.5 (|t - h| + |t + h|) - h`` is how far ``t`` lies beyond ``[-h, h]``;
+    each ``|.|`` is smoothed as ``sqrt(. ^ 2 + eps ^ 2)``.
+    """
+    beyond = 0.5 * (ca.sqrt((along - half) ** 2 + eps**2) + ca.sqrt((along + half) ** 2 + eps**2)) - ca.sqrt(half**2 + eps**2)
+    return ca.sqrt(beyond**2 + across**2 + 1e-12) / reach - 1.0
+
+
+def _superellipse(dx, dy, a, b, q: int):
+    return ((dx / a) ** q + (dy / b) ** q) ** (1.0 / q) - 1.0
+
+
+def _extend(lbg: list, ubg: list, eq: list, n: int, lo: float, hi: float, equality: bool) -> None:
+    lbg.extend([lo] * n)
+    ubg.extend([hi] * n)
+    eq.extend([equality] * n)
