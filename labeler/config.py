@@ -71,8 +71,8 @@ class NmpcConfig:
     """NLP solver: ``fatrop`` or ``ipopt``."""
     max_iter: int = 60
     """Iteration limit of one solve."""
-    tol: float = 1e-5
-    """Convergence tolerance of the NLP solver."""
+    tol: float = 1e-4
+    """Convergence tolerance of the NLP solver (1e-5 costs a warm iteration more for no visible change)."""
     warm_mu_init: float = 1e-5
     """Initial barrier parameter of a warm-started solve."""
     warm_bound_push: float = 1e-6

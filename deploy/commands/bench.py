@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import argparse
 
-from deploy.bench import sim
+from deploy.bench import mpc, sim
 
-BENCHES = [sim]
+BENCHES = [sim, mpc]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

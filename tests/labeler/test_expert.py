@@ -1,0 +1,73 @@
+"""The expert's fallback order, its failure report and its refusal of bad states."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from labeler.config import ExpertConfig
+from labeler.expert import LMPC, NMPC, NONE, Expert, StateError, Where
+
+
+def _state(layout, waypoint=1):
+    s = np.zeros(6)
+    s[:2] = layout.waypoints[waypoint]
+    return s
+
+
+def test_label_comes_from_the_nmpc(test_expert, test_board):
+    label = test_expert.label(_state(test_board), Where(1))
+    assert label.ok and label.solver == NMPC and label.status == "ok"
+    assert label.commands.shape == (2,) and np.all(np.isfinite(label.commands))
+    assert label.iterations > 0 and label.solve_ms > 0
+
+
+def test_fallback_taken_when_the_nmpc_fails(test_board):
+    base = ExpertConfig()
+    expert = Expert(test_board, config=replace(base, nmpc=replace(base.nmpc, max_iter=1)))
+    label = expert.label(_state(test_board), Where(1))
+    assert label.ok
+    assert label.solver == LMPC
+    assert "nmpc cold" in label.status
+    assert np.all(np.abs(label.commands) <= expert.model.rate_max + 1e-9)
+
+
+def test_double_failure_is_reported_without_commands(test_board):
+    base = ExpertConfig()
+    config = replace(base, nmpc=replace(base.nmpc, max_iter=1), lmpc=replace(base.lmpc, time_limit_s=0.0))
+    label = Expert(test_board, config=config).label(_state(test_board), Where(1))
+    assert not label.ok
+    assert label.commands is None
+    assert label.solver == NONE
+    assert "nmpc" in label.status and "lmpc" in label.status
+
+
+def test_warm_start_only_for_the_next_state_of_the_same_episode(test_expert, test_board):
+    s = _state(test_board, 2)
+    test_expert.forget()
+    assert not test_expert.label(s, Where(2, episode=7, step=0)).warm
+    assert test_expert.label(s, Where(2, episode=7, step=1)).warm
+    assert not test_expert.label(s, Where(2, episode=8, step=2)).warm  # another episode
+    assert not test_expert.label(s, Where(2, episode=8, step=2)).warm  # same step again
+    assert not test_expert.label(s, Where(2, episode=8, step=50)).warm  # too far ahead
+
+
+@pytest.mark.parametrize(
+    "state, hint",
+    [
+        (np.array([0.0, np.nan, 0, 0, 0, 0]), "non-finite"),
+        (np.array([0.0, 0.0, np.inf, 0, 0, 0]), "non-finite"),
+        (np.array([0.5, 0.0, 0, 0, 0, 0]), "off the board"),
+        (np.array([0.0, -0.2, 0, 0, 0, 0]), "off the board"),
+        (np.zeros(4), "shape"),
+    ],
+)
+def test_bad_states_are_refused(test_expert, state, hint):
+    with pytest.raises(StateError, match=hint):
+        test_expert.label(state, Where(0))
+
+
+def test_waypoint_out_of_range_is_refused(test_expert, test_board):
+    with pytest.raises(StateError, match="waypoint"):
+        test_expert.label(_state(test_board), Where(len(test_board.waypoints)))
