@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -56,16 +56,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_layout(p)
     p.add_argument("--states", type=options.positive_int, default=300, help="states to label (default: 300)")
     p.add_argument("--rollout", type=options.positive_int, default=6, help="consecutive states per rollout (default: 6)")
+    p.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop", help="NLP solver of the nonlinear MPC (default: fatrop)")
     p.add_argument("--seed", type=options.non_negative_int, default=0)
     p.set_defaults(handler=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    from labeler.config import ExpertConfig
     from labeler.expert import LMPC, NMPC, NONE, Expert, Where
 
     layout = options.load_layout(args)
     model = PlateModel()
-    expert = Expert(layout, model)
+    base = ExpertConfig()
+    expert = Expert(layout, model, replace(base, nmpc=replace(base.nmpc, solver=args.solver)))
     sampler = _Sampler(layout, model, Perturbation(), np.random.default_rng(args.seed))
     warm, cold, lmpc, solvers = [], [], [], []
     busy = 0.0
