@@ -131,6 +131,9 @@ class ExpertConfig:
     """The 18-stage tracking MPC that follows the plan in closed loop."""
     retry_cold: bool = True
     """After a failed warm start, try the nonlinear MPC once more from a cold start."""
+    board_tolerance_m: float = 0.005
+    """How far past the board's edge an estimate may lie before it is refused (m): the
+    filter knows no walls, so a ball pressed against the border reads a little outside."""
     warm_max_gap: int = 5
     """Warm-start only from a solution at most this many steps old (same episode)."""
 

@@ -143,11 +143,11 @@ class Expert:
                 f"expert: state {np.array2string(s, precision=4)} has non-finite entries; "
                 "label only finite estimates (drop frames where tracking was lost)"
             )
-        half = self.layout.half_extent
-        if np.any(np.abs(s[:2]) > half + 1e-9):
+        half = self.layout.half_extent + self.config.board_tolerance_m
+        if np.any(np.abs(s[:2]) > half):
             raise StateError(
                 f"expert: state position ({s[0]:.4f}, {s[1]:.4f}) m lies off the board "
-                f"(|x| <= {half[0]:.4f}, |y| <= {half[1]:.4f}); positions are metres from the board centre "
+                f"(|x| <= {half[0]:.4f}, |y| <= {half[1]:.4f} with the tolerance); positions are metres from the board centre "
                 f"of layout {self.layout.name!r}, check the board and the units"
             )
         n = len(self.layout.waypoints)

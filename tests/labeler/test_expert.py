@@ -71,3 +71,9 @@ def test_bad_states_are_refused(test_expert, state, hint):
 def test_waypoint_out_of_range_is_refused(test_expert, test_board):
     with pytest.raises(StateError, match="waypoint"):
         test_expert.label(_state(test_board), Where(len(test_board.waypoints)))
+
+
+def test_an_estimate_just_past_the_border_is_still_labelled(test_expert, test_board):
+    # A ball pressed against the border reads slightly outside (the filter knows no walls).
+    state = np.array([test_board.half_extent[0] + 0.002, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert test_expert.label(state, Where(0)).ok
