@@ -1,8 +1,8 @@
 """Ball-wall and ball-hole contact for the simulator, with a grid broad phase.
 
-Walls are capsules: an axis-aligned segment with the layout's half-thickness,
+Walls are the layout's rectangles (:attr:`common.layout.Layout.wall_boxes`),
 so the closest point of a wall to a ball is the ball centre clipped to the
-segment's bounding box. The board's
+box; a ball touches a wall when that point is within its radius. The board's
 border is a wall too. A precomputed grid gives, per cell, a lower bound on the
 clearance to any wall or hole (so a ball far from everything skips contact
 work) and a short list of candidate walls (so a ball near walls tests a few,
@@ -42,15 +42,14 @@ class CollisionGrid:
         gy = -self.half_extent[1] + (np.arange(self.shape[1]) + 0.5) * cell
         centres = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
         half_diag = cell * np.sqrt(0.5)
-        r, h = layout.ball_radius, layout.wall_half_thickness
-        walls = layout.wall_segments
+        r = layout.ball_radius
+        walls = layout.wall_boxes
         # One far-away degenerate wall (and hole) pads the candidate lists.
         padded = np.concatenate([walls, np.full((1, 4), self.FAR)], axis=0)
-        self.wall_lo = np.minimum(padded[:, :2], padded[:, 2:])
-        self.wall_hi = np.maximum(padded[:, :2], padded[:, 2:])
+        self.wall_lo, self.wall_hi = padded[:, :2], padded[:, 2:]
         self.holes = np.concatenate([layout.holes.reshape(-1, 2), np.full((1, 2), self.FAR)], axis=0)
         border = np.min(self.half_extent - np.abs(centres), axis=1) - r
-        wall_gap = segments.point_distance(centres, walls) - h - r if len(walls) else np.full((len(centres), 0), np.inf)
+        wall_gap = segments.point_box_distance(centres, walls) - r if len(walls) else np.full((len(centres), 0), np.inf)
         hole_gap = (
             np.linalg.norm(centres[:, None] - layout.holes[None], axis=2) - layout.hole_radius
             if len(layout.holes)
@@ -85,8 +84,8 @@ class CollisionGrid:
 def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.ndarray, reach: float, limit: np.ndarray, restitution: float, iterations: int = 2) -> bool:
     """Push balls out of walls and the border, in place; True if any contact.
 
-    ``lo``/``hi`` are the (n, k, 2) bounding boxes of each ball's candidate
-    walls; ``reach`` is ball radius plus wall half-thickness; ``limit`` the
+    ``lo``/``hi`` are the (n, k, 2) corners of each ball's candidate wall
+    boxes; ``reach`` is the ball radius; ``limit`` the
     largest |x|, |y| of a ball centre. Each pass resolves the deepest wall
     contact of every ball; a ball touching two walls (a corner) is resolved
     again in the next pass.

@@ -39,7 +39,10 @@ class BallPhysics:
         self.tau = np.array([config.lag_alpha_s, config.lag_beta_s])
         # Bound on the ball's acceleration, for how far it can travel in a step.
         self.accel_max = self.model.gain * (math.sin(float(self.tilt_max.max())) + self.surface.max_slope) + 0.5
-        self.reach = layout.ball_radius + layout.wall_half_thickness
+        self.reach = layout.ball_radius
+        """A ball touches a wall box when its centre is this close."""
+        self.crossing = layout.ball_radius + layout.wall_half_thickness
+        """Half of the shortest distance a centre must travel through a wall to tunnel."""
         self._decay: dict[int, np.ndarray] = {}
         self.resize(n)
 
@@ -86,7 +89,7 @@ class BallPhysics:
         # radius, whatever the speed: no tunnelling.
         speed = np.sqrt((vel * vel).sum(axis=1))
         travel = speed * T + 0.5 * self.accel_max * T * T
-        substeps = max(self.config.substeps, int(math.ceil(float(travel.max()) / (0.4 * self.reach))))
+        substeps = max(self.config.substeps, int(math.ceil(float(travel.max()) / (0.4 * self.crossing))))
         h = T / substeps
         tilts, rates = self._actuators(u, rate, tilt, h, substeps)
         # The surface slope is sampled once per control step, at the midpoint of

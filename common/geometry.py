@@ -33,9 +33,8 @@ class BoardGeometry:
     def __init__(self, layout: Layout):
         self.layout = layout
         self.walls = layout.wall_segments
-        h = layout.wall_half_thickness
-        self._box_lo = np.minimum(self.walls[:, :2], self.walls[:, 2:]) - h
-        self._box_hi = np.maximum(self.walls[:, :2], self.walls[:, 2:]) + h
+        self.boxes = layout.wall_boxes
+        self._box_lo, self._box_hi = self.boxes[:, :2], self.boxes[:, 2:]
         self.n_h = len(layout.walls_h)
         self.holes = layout.holes
         wp = layout.waypoints
@@ -53,12 +52,12 @@ class BoardGeometry:
 
     def nearest_walls_h(self, point: np.ndarray, k: int) -> np.ndarray:
         """Indices into ``layout.walls_h`` of the ``k`` closest horizontal walls."""
-        d = segments.point_distance(point, self.walls[: self.n_h])[0]
+        d = segments.point_box_distance(point, self.boxes[: self.n_h])[0]
         return _k_nearest(d, k)
 
     def nearest_walls_v(self, point: np.ndarray, k: int) -> np.ndarray:
         """Indices into ``layout.walls_v`` of the ``k`` closest vertical walls."""
-        d = segments.point_distance(point, self.walls[self.n_h :])[0]
+        d = segments.point_box_distance(point, self.boxes[self.n_h :])[0]
         return _k_nearest(d, k)
 
     def wall_clearance(self, points: np.ndarray) -> np.ndarray:
@@ -67,18 +66,13 @@ class BoardGeometry:
         border = np.min(self.layout.half_extent - np.abs(points), axis=1)
         if len(self.walls) == 0:
             return border
-        d = segments.point_distance(points, self.walls).min(axis=1) - self.layout.wall_half_thickness
+        d = segments.point_box_distance(points, self.boxes).min(axis=1)
         return np.minimum(d, border)
 
     # -- line of sight -----------------------------------------------------
     def crosses_wall(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Whether each straight move ``a[i] -> b[i]`` passes through a wall's body.
-
-        Walls are axis-aligned, so each is taken as a box (the segment grown by
-        the half-thickness, square-ended: a superset of the capsule that the
-        simulator collides with) and the test is the slab method on
-        (n, walls) arrays.
-        """
+        """Whether each straight move ``a[i] -> b[i]`` passes through a wall's body
+        (its box, :attr:`Layout.wall_boxes`), by the slab method."""
         a = np.atleast_2d(a)
         b = np.atleast_2d(b)
         out = np.zeros(len(a), dtype=bool)

@@ -57,6 +57,24 @@ class Layout:
         return np.concatenate([hs, vs], axis=0)
 
     @property
+    def wall_boxes(self) -> np.ndarray:
+        """All walls as (n, 4) rectangles ``[x_lo, y_lo, x_hi, y_hi]``, horizontal first.
+
+        A wall's ends are exactly its listed coordinates; its thickness is twice
+        the half-thickness across it. (The measured boards need flat ends: with
+        ends grown by the half-thickness some of their gaps are narrower than
+        the ball.)
+        """
+        h = self.wall_half_thickness
+        s = self.wall_segments
+        lo = np.minimum(s[:, :2], s[:, 2:])
+        hi = np.maximum(s[:, :2], s[:, 2:])
+        across = np.zeros_like(lo)
+        across[: len(self.walls_h), 1] = h
+        across[len(self.walls_h) :, 0] = h
+        return np.concatenate([lo - across, hi + across], axis=1)
+
+    @property
     def segment_lengths(self) -> np.ndarray:
         """Length of each path segment between consecutive waypoints."""
         return np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
@@ -220,7 +238,7 @@ def _validate_geometry(layout: Layout, parse: _Parser) -> None:
         if not inside(x, y):
             parse.fail(f"hole {i}", _outside(x, y, hx, hy))
 
-    walls = layout.wall_segments
+    walls = layout.wall_boxes
     names = [f"walls_h[{i}]" for i in range(len(layout.walls_h))] + [
         f"walls_v[{i}]" for i in range(len(layout.walls_v))
     ]
@@ -229,12 +247,11 @@ def _validate_geometry(layout: Layout, parse: _Parser) -> None:
         if not inside(x, y):
             parse.fail(f"waypoint {i}", _outside(x, y, hx, hy))
         if len(walls):
-            d = segments.point_distance(np.array([[x, y]]), walls)[0]
-            j = int(np.argmin(d))
-            if d[j] < h:
+            inside_wall = np.flatnonzero(segments.point_box_distance(np.array([[x, y]]), walls)[0] == 0.0)
+            if len(inside_wall):
                 parse.fail(
                     f"waypoint {i}",
-                    f"({x:.4f}, {y:.4f}) lies inside wall {names[j]} (distance {d[j]:.4f} < half-thickness {h}); move it off the wall",
+                    f"({x:.4f}, {y:.4f}) lies inside wall {names[inside_wall[0]]} (walls are {2 * h:.4f} m thick); move it off the wall",
                 )
         if len(layout.holes):
             d = np.linalg.norm(layout.holes - [x, y], axis=1)
@@ -246,9 +263,7 @@ def _validate_geometry(layout: Layout, parse: _Parser) -> None:
                 )
     if len(walls):
         wp = layout.waypoints
-        path = np.concatenate([wp[:-1], wp[1:]], axis=1)
-        dist = segments.segment_distance(path, walls)
-        bad = np.argwhere(dist < h)
+        bad = np.argwhere(segments.hits_boxes(wp[:-1], wp[1:], walls[None, :, :2], walls[None, :, 2:]))
         if len(bad):
             i, j = (int(v) for v in bad[0])
             parse.fail(

@@ -1,7 +1,8 @@
-"""Vectorised distances between points and line segments (numpy).
+"""Vectorised distances between points, line segments and boxes (numpy).
 
-Segments are rows ``[x0, y0, x1, y1]``. Every function broadcasts points
-against segments and returns an array of shape (n_points, n_segments).
+Segments are rows ``[x0, y0, x1, y1]``; axis-aligned boxes are rows
+``[x_lo, y_lo, x_hi, y_hi]``. Every function broadcasts points (or segments)
+against segments (or boxes) and returns an array of shape (n, m).
 """
 from __future__ import annotations
 
@@ -68,3 +69,11 @@ def hits_boxes(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
     t_near = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(t0, t1)).max(axis=2)
     t_far = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(t0, t1)).min(axis=2)
     return (t_near <= t_far) & (t_far >= 0.0) & (t_near <= 1.0)
+
+
+def point_box_distance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(n, m) distance from each point to each axis-aligned box (0 inside)."""
+    p = np.atleast_2d(points)[:, None, :]
+    lo, hi = boxes[None, :, :2], boxes[None, :, 2:]
+    gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    return np.sqrt((gap * gap).sum(axis=2))

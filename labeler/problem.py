@@ -134,13 +134,17 @@ class PlanProblem:
             for j in range(c.n_holes):
                 d = pos - holes[:, j]
                 out.append(ca.sqrt(ca.sumsqr(d) + 1e-12) / radius - 1.0)
+            # A wall is a box with flat ends; the capsule is inscribed in it (its
+            # segment shortened by the half-thickness at each end), so it meets
+            # the box's sides and ends and rounds only the corners.
+            h = lay.wall_half_thickness
             for j in range(c.n_walls_h):
                 x0, x1, y = walls_h[0, j], walls_h[1, j], walls_h[2, j]
-                dx, dy, half = pos[0] - (x0 + x1) / 2, pos[1] - y, (x1 - x0) / 2
+                dx, dy, half = pos[0] - (x0 + x1) / 2, pos[1] - y, ca.fmax((x1 - x0) / 2 - h, 0.0)
                 out.append(_capsule(dx, dy, half, reach) if capsule else _superellipse(dx, dy, half + reach, reach, q))
             for j in range(c.n_walls_v):
                 y0, y1, x = walls_v[0, j], walls_v[1, j], walls_v[2, j]
-                dx, dy, half = pos[0] - x, pos[1] - (y0 + y1) / 2, (y1 - y0) / 2
+                dx, dy, half = pos[0] - x, pos[1] - (y0 + y1) / 2, ca.fmax((y1 - y0) / 2 - h, 0.0)
                 out.append(_capsule(dy, dx, half, reach) if capsule else _superellipse(dx, dy, reach, half + reach, q))
             for axis in range(2):
                 out.append((limit[axis] - pos[axis]) / BORDER_SCALE_M)

@@ -16,23 +16,35 @@ def test_nearest_holes_and_walls_match_brute_force(brio):
     for point in rng.uniform(-0.12, 0.11, (50, 2)):
         d_holes = np.linalg.norm(b.holes - point, axis=1)
         assert list(brio.nearest_holes(point, 5)) == list(np.argsort(d_holes)[:5])
-        d_h = segments.point_distance(point, brio.walls[: brio.n_h])[0]
-        assert set(brio.nearest_walls_h(point, 4)) == set(np.argsort(d_h)[:4])
-        d_v = segments.point_distance(point, brio.walls[brio.n_h :])[0]
+        d_h = segments.point_box_distance(point, b.wall_boxes[: brio.n_h])[0]
+        assert np.allclose(np.sort(d_h[brio.nearest_walls_h(point, 4)]), np.sort(d_h)[:4])
+        d_v = segments.point_box_distance(point, b.wall_boxes[brio.n_h :])[0]
         got = brio.nearest_walls_v(point, 6)
         assert np.allclose(np.sort(d_v[got]), np.sort(d_v)[:6])
 
 
-def test_crosses_wall_never_misses_a_capsule_crossing(brio):
+def test_crosses_wall_agrees_with_sampling_the_move(brio):
     rng = np.random.default_rng(1)
-    a = rng.uniform(-0.13, 0.13, (5000, 2))
+    a = rng.uniform(-0.13, 0.13, (3000, 2))
     b = a + rng.normal(0, 0.02, a.shape)
     a[:50, 0] = b[:50, 0]  # axis-aligned moves
-    exact = (segments.segment_distance(np.concatenate([a, b], 1), brio.walls) < brio.layout.wall_half_thickness).any(axis=1)
+    t = np.linspace(0, 1, 400)[:, None, None]
+    samples = (a + t * (b - a)).reshape(-1, 2)
+    inside = (segments.point_box_distance(samples, brio.layout.wall_boxes) == 0).any(axis=1).reshape(len(t), len(a))
+    sampled = inside.any(axis=0)
     got = brio.crosses_wall(a, b)
-    assert not np.any(exact & ~got)
-    # The box is a superset of the capsule only at the square ends.
-    assert (got & ~exact).mean() < 0.03
+    assert not np.any(sampled & ~got)  # never misses a crossing
+    assert (got & ~sampled).mean() < 0.005  # only grazing moves between samples
+
+
+def test_walls_are_boxes_with_flat_ends():
+    board = layout.load("test")
+    g = BoardGeometry(board)
+    x1, y = board.walls_h[0, 1], board.walls_h[0, 2]  # the wall at y = 0 ends at x = 0.06
+    assert g.wall_clearance(np.array([[x1 + 0.001, y]]))[0] == pytest.approx(0.001)
+    assert g.wall_clearance(np.array([[x1 - 0.01, y + 0.004]]))[0] == pytest.approx(0.004 - board.wall_half_thickness)
+    assert g.crosses_wall(np.array([[x1 + 0.0005, -0.01]]), np.array([[x1 + 0.0005, 0.01]]))[0] == False  # noqa: E712
+    assert g.crosses_wall(np.array([[x1 - 0.0005, -0.01]]), np.array([[x1 - 0.0005, 0.01]]))[0] == True  # noqa: E712
 
 
 def _along_path(board, per_segment=8):

@@ -26,7 +26,7 @@ def _write(tmp_path, raw, text=None):
         (lambda r: r["walls_h"].append([0.0, 0.2, 0.05]), r"walls_h\[1\] lies outside the board"),
         (lambda r: r["walls_v"].append([-0.2, 0.0, 0.05]), r"walls_v\[1\] lies outside the board \(y=-0.2000"),
         (lambda r: r["walls_h"].append([0.05, 0.01, 0.05]), r"walls_h\[1\] has x_end 0.01 <= x_start 0.05"),
-        (lambda r: r["waypoints"].insert(1, [-0.05, 0.0]), r"waypoint 1 \(-0.0500, 0.0000\) lies inside wall walls_h\[0\].*move it off the wall"),
+        (lambda r: r["waypoints"].insert(1, [-0.05, 0.0]), r"waypoint 1 \(-0.0500, 0.0000\) lies inside wall walls_h\[0\] \(walls are 0.0050 m thick\); move it off the wall"),
         (lambda r: r["waypoints"].insert(1, [-0.06, -0.095]), r"waypoint 1 .* lies inside hole 1 .*move it out of the hole"),
         (lambda r: r["waypoints"].insert(1, [-0.04, 0.03]), r"path segment 0->1 crosses wall walls_h\[0\]; add a waypoint"),
         (lambda r: r.update(holes="none"), r"holes must be a JSON array, got str"),
@@ -67,8 +67,9 @@ def test_brio_meets_the_full_board_figures(brio_board):
     assert b.path_length >= 1.8
     # The loader already refuses a crossing; check it independently here too.
     wp = b.waypoints
-    path = np.concatenate([wp[:-1], wp[1:]], axis=1)
-    assert segments.segment_distance(path, b.wall_segments).min() >= b.wall_half_thickness
+    t = np.linspace(0, 1, 200)[:, None, None]
+    samples = (wp[:-1] + t * (wp[1:] - wp[:-1])).reshape(-1, 2)
+    assert segments.point_box_distance(samples, b.wall_boxes).min() > 0
 
 
 def test_builtin_boards_are_listed():
