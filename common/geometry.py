@@ -122,8 +122,10 @@ class PathTracker:
     """Monotonic progress of ``n`` balls along the path (vectorised).
 
     Each update projects every ball on the path segments from its current one
-    to ``window`` ahead and accepts the furthest projection within
-    ``corridor`` metres that lies ahead of the progress so far. A projection
+    to ``window`` ahead; the ball's place is its nearest projection (within
+    ``corridor`` metres), and progress is the furthest place so far. Taking
+    the nearest, not the furthest, projection keeps a ball on a zigzag leg
+    from being credited with the next leg that passes close by. A projection
     on a new segment must be in line of sight of the ball, and a move since
     the last update that crosses a wall counts no progress (``check_jumps``,
     for all balls or as a per-ball mask: the simulator's true state never
@@ -161,7 +163,7 @@ class PathTracker:
         pos = np.atleast_2d(np.asarray(positions, dtype=float))
         cand = g.window(self.segment, self.window)
         s, dist, foot = g.project_on(pos, cand)
-        ok = (dist < self.corridor) & (s > self.arc_length[:, None])
+        ok = dist < self.corridor
         if self.check_jumps.any():
             # Crossing a wall needs a move of at least the wall's thickness.
             step = pos - self.previous
@@ -170,9 +172,9 @@ class PathTracker:
             if len(moved):
                 ok[moved[g.crosses_wall(self.previous[moved], pos[moved])]] = False
             self.previous = pos.copy()
-        best = np.argmax(np.where(ok, s, -np.inf), axis=1)
+        best = np.argmin(np.where(ok, dist, np.inf), axis=1)
         rows = np.arange(len(pos))
-        take = ok[rows, best]
+        take = ok[rows, best] & (s[rows, best] > self.arc_length)
         new_seg = take & (cand[rows, best] != self.segment)
         if new_seg.any():
             idx = np.flatnonzero(new_seg)

@@ -63,6 +63,15 @@ def test_progress_follows_the_path_to_the_end(brio):
     assert tracker.last_waypoint[0] == len(brio.layout.waypoints) - 1
 
 
+def test_progress_on_a_zigzag_credits_the_leg_the_ball_is_on(brio):
+    wp = brio.layout.waypoints
+    tracker = PathTracker(brio)
+    for i in range(len(wp) - 1):
+        for t in (0.2, 0.5, 0.8):
+            tracker.update(wp[i] + t * (wp[i + 1] - wp[i]))
+            assert tracker.last_waypoint[0] == i
+
+
 def test_progress_counts_nothing_for_a_jump_through_a_wall():
     board = layout.load("test")  # two corridors split by the wall at y = 0
     g = BoardGeometry(board)
