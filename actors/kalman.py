@@ -95,6 +95,11 @@ class KalmanFilter:
         self.steps += 1
         return self.estimate
 
+    def correct(self, index: np.ndarray, position: np.ndarray, velocity: np.ndarray) -> None:
+        """Overwrite the position and velocity of balls ``index`` (a constraint the model lacks)."""
+        self.x[index, :, 0] = position
+        self.x[index, :, 1] = velocity
+
     @property
     def estimate(self) -> np.ndarray:
         x = self.x

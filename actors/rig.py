@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from actors.collision import resolve_contacts
 from actors.kalman import KalmanFilter
 from actors.physics import BallPhysics
 from actors.rig_config import RigConfig
@@ -36,6 +37,24 @@ class RigStep:
     codes: np.ndarray
     """(n,) status codes, indices into STATUS_NAMES."""
     step: int
+
+    def _keep_out_of_walls(self, estimate: np.ndarray) -> np.ndarray:
+        """The filter's model has no walls: a ball pressed against one by the tilt
+        would be estimated inside it, with a velocity it does not have. An
+        estimate inside a wall or the border is pushed out and its velocity
+        into the wall removed (a restitution of 0), in the filter's state too."""
+        grid = self.physics.grid
+        i, j = grid.cells(estimate[:, :2])
+        near = np.flatnonzero(grid.wall_clearance[i, j] < 0.0)
+        if len(near) == 0:
+            return estimate
+        pos, vel = estimate[near, 0:2].copy(), estimate[near, 2:4].copy()
+        cand = grid.candidates[i[near], j[near]]
+        limit = self.layout.half_extent - self.layout.ball_radius
+        if not resolve_contacts(pos, vel, grid.wall_lo[cand], grid.wall_hi[cand], self.layout.ball_radius, limit, 0.0):
+            return estimate
+        self.kalman.correct(near, pos, vel)
+        return self.kalman.estimate
 
     @property
     def status(self) -> np.ndarray:
@@ -122,7 +141,7 @@ class SimRig:
         fell = self.physics.step(commands)
         self.steps += 1
         pos_meas, tilt_meas = self._measure()
-        estimate = self.kalman.update(pos_meas, tilt_meas, commands)
+        estimate = self._keep_out_of_walls(self.kalman.update(pos_meas, tilt_meas, commands))
         self.tracker.update(np.concatenate([self.physics.pos, estimate[:, :2]]))
         c = self.config
         goal = np.linalg.norm(self.physics.pos - self.layout.goal, axis=1) < c.goal_tolerance_m
@@ -133,6 +152,24 @@ class SimRig:
             self.end_step[ended] = self.steps
             self.physics.alive[ended] = False
         return RigStep(estimate, self.waypoint, self.codes.copy(), self.steps)
+
+    def _keep_out_of_walls(self, estimate: np.ndarray) -> np.ndarray:
+        """The filter's model has no walls: a ball pressed against one by the tilt
+        would be estimated inside it, with a velocity it does not have. An
+        estimate inside a wall or the border is pushed out and its velocity
+        into the wall removed (a restitution of 0), in the filter's state too."""
+        grid = self.physics.grid
+        i, j = grid.cells(estimate[:, :2])
+        near = np.flatnonzero(grid.wall_clearance[i, j] < 0.0)
+        if len(near) == 0:
+            return estimate
+        pos, vel = estimate[near, 0:2].copy(), estimate[near, 2:4].copy()
+        cand = grid.candidates[i[near], j[near]]
+        limit = self.layout.half_extent - self.layout.ball_radius
+        if not resolve_contacts(pos, vel, grid.wall_lo[cand], grid.wall_hi[cand], self.layout.ball_radius, limit, 0.0):
+            return estimate
+        self.kalman.correct(near, pos, vel)
+        return self.kalman.estimate
 
     @property
     def status(self) -> np.ndarray:
