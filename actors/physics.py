@@ -55,6 +55,8 @@ class BallPhysics:
         self.alive = np.ones(n, dtype=bool)
         self.contacts = 0
         """Sub-steps, summed over balls, in which a contact was resolved."""
+        self.near_wall = np.ones(n, dtype=bool)
+        """Balls (alive at the last step) that were within a step's travel of a wall or the border."""
 
     @property
     def state(self) -> np.ndarray:
@@ -141,7 +143,9 @@ class BallPhysics:
         grid = self.grid
         s = len(paths)
         i, j = grid.cells(pos)
-        near = (grid.wall_clearance[i, j] < travel + 1e-3) | (grid.hole_clearance[i, j] < travel + 1e-3)
+        near_wall = grid.wall_clearance[i, j] < travel + 1e-3
+        self.near_wall = near_wall
+        near = near_wall | (grid.hole_clearance[i, j] < travel + 1e-3)
         first = np.where(near & (travel > grid.step_reach), 0, s)  # too fast for the step tables
         check = np.flatnonzero(near & (first == s))
         if len(check) == 0:

@@ -43,7 +43,10 @@ class RigStep:
         would be estimated inside it, with a velocity it does not have. An
         estimate inside a wall or the border is pushed out and its velocity
         into the wall removed (a restitution of 0), in the filter's state too."""
-        grid = self.physics.grid
+        physics = self.physics
+        if physics.alive.all() and not physics.near_wall.any():
+            return estimate  # every ball is clear of the walls; so are estimates a few mm off
+        grid = physics.grid
         i, j = grid.cells(estimate[:, :2])
         near = np.flatnonzero(grid.wall_clearance[i, j] < 0.0)
         if len(near) == 0:
@@ -136,7 +139,8 @@ class SimRig:
             logger.warning("rig: %d non-finite command(s) replaced by 0 (hold tilt); %d so far", rows, self.bad_commands)
             commands = np.where(bad, 0.0, commands)
         running = self.codes == _RUN
-        commands = np.where(running[:, None], commands, 0.0)
+        if not running.all():
+            commands = np.where(running[:, None], commands, 0.0)
         self._last_pos = self.physics.pos.copy()
         fell = self.physics.step(commands)
         self.steps += 1
@@ -158,7 +162,10 @@ class SimRig:
         would be estimated inside it, with a velocity it does not have. An
         estimate inside a wall or the border is pushed out and its velocity
         into the wall removed (a restitution of 0), in the filter's state too."""
-        grid = self.physics.grid
+        physics = self.physics
+        if physics.alive.all() and not physics.near_wall.any():
+            return estimate  # every ball is clear of the walls; so are estimates a few mm off
+        grid = physics.grid
         i, j = grid.cells(estimate[:, :2])
         near = np.flatnonzero(grid.wall_clearance[i, j] < 0.0)
         if len(near) == 0:

@@ -71,8 +71,8 @@ class NmpcConfig:
     """NLP solver: ``fatrop`` or ``ipopt``."""
     max_iter: int = 60
     """Iteration limit of one solve."""
-    tol: float = 1e-4
-    """Convergence tolerance of the NLP solver (1e-5 costs a warm iteration more for no visible change)."""
+    tol: float = 1e-3
+    """Convergence tolerance of the NLP solver (1e-4 costs about one warm iteration more, 1e-5 two)."""
     warm_mu_init: float = 1e-5
     """Initial barrier parameter of a warm-started solve."""
     warm_bound_push: float = 1e-6
@@ -132,8 +132,8 @@ class ExpertConfig:
     retry_cold: bool = True
     """After a failed warm start, try the nonlinear MPC once more from a cold start."""
     board_tolerance_m: float = 0.005
-    """How far past the board's edge an estimate may lie before it is refused (m): the
-    filter knows no walls, so a ball pressed against the border reads a little outside."""
+    """How far past the board's edge an estimate may lie before it is refused (m): a noisy
+    estimate of a ball pressed against the border can read a little outside."""
     warm_max_gap: int = 5
     """Warm-start only from a solution at most this many steps old (same episode)."""
 
