@@ -38,27 +38,6 @@ class RigStep:
     """(n,) status codes, indices into STATUS_NAMES."""
     step: int
 
-    def _keep_out_of_walls(self, estimate: np.ndarray) -> np.ndarray:
-        """The filter's model has no walls: a ball pressed against one by the tilt
-        would be estimated inside it, with a velocity it does not have. An
-        estimate inside a wall or the border is pushed out and its velocity
-        into the wall removed (a restitution of 0), in the filter's state too."""
-        physics = self.physics
-        if physics.alive.all() and not physics.near_wall.any():
-            return estimate  # every ball is clear of the walls; so are estimates a few mm off
-        grid = physics.grid
-        i, j = grid.cells(estimate[:, :2])
-        near = np.flatnonzero(grid.wall_clearance[i, j] < 0.0)
-        if len(near) == 0:
-            return estimate
-        pos, vel = estimate[near, 0:2].copy(), estimate[near, 2:4].copy()
-        cand = grid.candidates[i[near], j[near]]
-        limit = self.layout.half_extent - self.layout.ball_radius
-        if not resolve_contacts(pos, vel, grid.wall_lo[cand], grid.wall_hi[cand], self.layout.ball_radius, limit, 0.0):
-            return estimate
-        self.kalman.correct(near, pos, vel)
-        return self.kalman.estimate
-
     @property
     def status(self) -> np.ndarray:
         """(n,) one of running, goal, fell, timeout."""
