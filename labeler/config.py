@@ -32,8 +32,10 @@ class NmpcConfig:
     """Nearest horizontal walls kept out of."""
     n_walls_v: int = 6
     """Nearest vertical walls kept out of."""
-    hole_margin_m: float = 0.002
-    """Clearance beyond the hole radius that the ball centre keeps from a hole centre (m)."""
+    hole_margin_m: float = 0.003
+    """Clearance beyond the hole radius that the ball centre keeps from a hole centre (m).
+    15 realistic runs on cyberrunner_hard: 2 mm 80 % success, 3 mm 87 %, 4 mm 60 % (too
+    wide for its tightest passage); brio 100 % at 3 mm."""
     wall_margin_m: float = 0.0
     """Clearance beyond ball radius plus wall half-thickness kept from a wall (m)."""
     wall_shape: str = "capsule"
