@@ -1,6 +1,6 @@
-"""End to end on the test board: states labelled by the baseline, a network trained on them, driven in the sim.
+"""End to end on the test board: labelled states, a network trained on them, driven in the sim.
 
-The labels come from the baseline controller until the MPC expert (issue 3) exists; the collection
+Two labellers: the baseline controller (fast) and the MPC expert (slow-marked). The collection
 noise (0.5 rad/s on the executed command, never on the label) shows the network how to recover.
 """
 import numpy as np
@@ -20,16 +20,33 @@ from learner.network import PolicyNet
 from learner.train import fit
 
 
-@pytest.fixture(scope="module")
-def cloned(test_board, tmp_path_factory):
+def _mpc_expert(board, model):
+    from deploy.controllers import _Adapted
+    from labeler.config import ExpertConfig
+    from labeler.expert import Expert
+    from labeler.policy import MpcPolicy
+
+    dt = RigConfig().dt
+    return _Adapted(MpcPolicy(Expert(board, model, ExpertConfig.for_period(dt)), dt=dt, timing="ideal"))
+
+
+LABELLERS = {
+    "baseline": (lambda board, model: BaselineController(board, model), 6, 3000),
+    "mpc": (_mpc_expert, 3, 1200),
+}
+
+
+@pytest.fixture(scope="module", params=["baseline", pytest.param("mpc", marks=pytest.mark.slow)])
+def cloned(request, test_board, tmp_path_factory):
+    make, episodes, minimum = LABELLERS[request.param]
     out = tmp_path_factory.mktemp("bc")
     rig = SimRig(test_board, RigConfig(timeout_s=25.0))
-    expert = BaselineController(test_board, rig.config.model)
+    expert = make(test_board, rig.config.model)
     with dataset.ShardWriter(out, meta={"board": "test"}) as writer:
-        stats = collect(rig, driver=expert, labeller=expert, seeds=range(6), writer=writer, noise=0.5,
+        stats = collect(rig, driver=expert, labeller=expert, seeds=range(episodes), writer=writer, noise=0.5,
                         rng=np.random.default_rng(0))
     samples = dataset.read([out])
-    assert stats.samples == len(samples) > 3000 and set(samples.solver_names()) == {"baseline"}
+    assert stats.samples == len(samples) > minimum and set(samples.solver_names()) == {expert.name}
     config = TrainConfig(epochs=15, batch_size=128, seed=0)
     trained = fit(samples, config, board="test", progress=False).policy
     # the same network before training: the statistics fit stored, the initialisation it drew
