@@ -36,6 +36,10 @@ class NmpcConfig:
     """Clearance beyond the hole radius that the ball centre keeps from a hole centre (m).
     15 realistic runs on cyberrunner_hard: 2 mm 80 % success, 3 mm 87 %, 4 mm 60 % (too
     wide for its tightest passage); brio 100 % at 3 mm."""
+    obstacle_stride_after: int = 20
+    """Stages from this one on keep out of holes and walls only every ``obstacle_stride``-th stage (fewer rows to solve)."""
+    obstacle_stride: int = 2
+    """Spacing of the obstacle rows from ``obstacle_stride_after`` on."""
     wall_margin_m: float = 0.0
     """Clearance beyond ball radius plus wall half-thickness kept from a wall (m)."""
     wall_shape: str = "capsule"
@@ -75,8 +79,8 @@ class NmpcConfig:
     """Iteration limit of one solve."""
     tol: float = 1e-3
     """Convergence tolerance of the NLP solver (1e-4 costs about one warm iteration more, 1e-5 two)."""
-    warm_mu_init: float = 1e-5
-    """Initial barrier parameter of a warm-started solve."""
+    warm_mu_init: float = 3e-4
+    """Initial barrier parameter of a warm-started solve (3e-4: a median of 4 iterations, 1e-5: 5)."""
     warm_bound_push: float = 1e-6
     """How far a warm start is pushed inside its bounds (bound_push and bound_frac)."""
     time_limit_s: float = 0.2

@@ -9,7 +9,9 @@ by stage as a structure-exploiting solver wants them::
 
 and constraints ordered the same way: for each stage the dynamics
 ``x_{k+1} - F(x_k, u_k) = 0``, then the stage's own rows (the initial state at
-stage 0; then the holes, walls and border at every stage below N).
+stage 0; then the holes, walls and border at every stage below
+``obstacle_stride_after`` and at every ``obstacle_stride``-th stage from there
+to N, since the far part of a plan is replanned long before it is reached).
 
 Obstacle rows are dimensionless and softened by the stage's slacks (``h_k``
 for holes, ``w_k`` for walls and border, both ``>= 0``):
@@ -80,28 +82,36 @@ class PlanProblem:
         step = discrete_step(model, c.dt, c.integrator)
         g, lbg, ubg, eq = [], [], [], []
         obstacle = self._obstacle_rows(holes, walls_h, walls_v)
+        self.guarded = [self._guards(k) for k in range(N)]
         for k in range(N):
             g.append(xs[k + 1] - step(xs[k], us[k]))
             _extend(lbg, ubg, eq, NX, 0.0, 0.0, True)
             if k == 0:
                 g.append(xs[0] - x0)
                 _extend(lbg, ubg, eq, NX, 0.0, 0.0, True)
-            g.append(obstacle(xs[k][:2]) + ca.vertcat(ca.repmat(ss[k][0], c.n_holes, 1), ca.repmat(ss[k][1], self.n_obstacles - c.n_holes, 1)))
-            _extend(lbg, ubg, eq, self.n_obstacles, 0.0, np.inf, False)
+            if self.guarded[k]:
+                g.append(obstacle(xs[k][:2]) + ca.vertcat(ca.repmat(ss[k][0], c.n_holes, 1), ca.repmat(ss[k][1], self.n_obstacles - c.n_holes, 1)))
+                _extend(lbg, ubg, eq, self.n_obstacles, 0.0, np.inf, False)
         self.nlp = {"x": w, "p": p, "f": self._cost(xs, us, ss, ref), "g": ca.vertcat(*g)}
         self.lbg, self.ubg, self.equality = np.array(lbg), np.array(ubg), eq
         self.structure = Structure(
             N=N,
             nx=[NX] * (N + 1),
             nu=[NU + NS] * N + [0],
-            ng=[NX + self.n_obstacles] + [self.n_obstacles] * (N - 1) + [0],
+            ng=[NX * (k == 0) + self.n_obstacles * self.guarded[k] for k in range(N)] + [0],
         )
         self.lbx, self.ubx = self._bounds()
-        self.rows_stage0 = 2 * NX + self.n_obstacles
-        self.rows_stage = NX + self.n_obstacles
+        self.rows = [NX + ng for ng in self.structure.ng[:N]]
+        """Constraint rows of each stage below N (dynamics, initial state at stage 0, obstacles)."""
         self._constraints = ca.Function("plan_g", [w, p], [self.nlp["g"]])
 
     # -- formulation --------------------------------------------------------
+    def _guards(self, k: int) -> bool:
+        """Whether stage ``k`` has obstacle rows: all stages before ``obstacle_stride_after``, every
+        ``obstacle_stride``-th one from there on."""
+        c = self.config
+        return k < c.obstacle_stride_after or (k - c.obstacle_stride_after) % max(c.obstacle_stride, 1) == 0
+
     def _split(self, p):
         c, N = self.config, self.N
         i = 0
@@ -214,14 +224,22 @@ class PlanProblem:
         return out.reshape(-1)[: self.n_w]
 
     def _shift_g(self, lam_g: np.ndarray, steps: int) -> np.ndarray:
-        n0, n = self.rows_stage0, self.rows_stage
-        first = lam_g[:n0]
-        rest = lam_g[n0:].reshape(self.N - 1, n)
-        stages = np.concatenate([np.concatenate([first[:NX], first[2 * NX :]])[None], rest])  # (N, n)
-        steps = min(steps, self.N - 1)
-        stages = np.concatenate([stages[steps:], np.repeat(stages[-1:], steps, axis=0)])
-        head = np.concatenate([stages[0, :NX], first[NX : 2 * NX], stages[0, NX:]])
-        return np.concatenate([head, stages[1:].reshape(-1)])
+        N, n_obs = self.N, self.n_obstacles
+        bounds = np.cumsum([0] + self.rows)
+        stages = [lam_g[bounds[k] : bounds[k + 1]] for k in range(N)]
+        initial = stages[0][NX : 2 * NX]
+        dyn = [s[:NX] for s in stages]
+        obs = [s[-n_obs:] if self.guarded[k] else None for k, s in enumerate(stages)]
+        out = []
+        for k in range(N):
+            src = min(k + steps, N - 1)
+            part = [dyn[src]] + ([initial] if k == 0 else [])
+            if self.guarded[k]:
+                # The nearest stage to src that has obstacle rows (src itself when strides line up).
+                near = next((obs[j] for j in (src, src - 1, src + 1, k) if 0 <= j < N and obs[j] is not None), None)
+                part.append(near if near is not None else np.zeros(n_obs))
+            out.extend(part)
+        return np.concatenate(out)
 
     def constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Constraint values of ``w`` (for checks and tests)."""
