@@ -34,8 +34,8 @@ class NmpcConfig:
     """Nearest vertical walls kept out of."""
     hole_margin_m: float = 0.003
     """Clearance beyond the hole radius that the ball centre keeps from a hole centre (m).
-    15 realistic runs on cyberrunner_hard: 2 mm 80 % success, 3 mm 87 %, 4 mm 60 % (too
-    wide for its tightest passage); brio 100 % at 3 mm."""
+    15 realistic runs on cyberrunner_hard (before the obstacle stride): 2 mm 80 % success,
+    3 mm 87 %, 4 mm 60 % (too wide for its tightest passage); with the stride, 3 mm 100 %."""
     obstacle_stride_after: int = 20
     """Stages from this one on keep out of holes and walls only every ``obstacle_stride``-th stage (fewer rows to solve)."""
     obstacle_stride: int = 2
