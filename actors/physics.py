@@ -161,7 +161,7 @@ class BallPhysics:
         p0 = start[:, None]
         diff = p0 - np.minimum(np.maximum(p0, lo), hi)
         wall_gap = np.sqrt((diff * diff).sum(axis=2).min(axis=1)) - self.reach
-        border_gap = (grid.half_extent - self.layout.ball_radius - np.abs(start)).min(axis=1)
+        border_gap = (self.layout.centre_limit - np.abs(start)).min(axis=1)
         diff = p0 - holes
         hole_gap = np.sqrt((diff * diff).sum(axis=2).min(axis=1)) - self.layout.hole_radius
         close = np.flatnonzero(np.minimum(np.minimum(wall_gap, border_gap), hole_gap) <= moved)
@@ -171,7 +171,7 @@ class BallPhysics:
         path = paths[:, check, None, :]  # (s, m, 1, 2)
         diff = path - np.minimum(np.maximum(path, lo), hi)
         event = ((diff * diff).sum(axis=3) < self.reach**2).any(axis=2)  # (s, m)
-        event |= (np.abs(path[:, :, 0]) > grid.half_extent - self.layout.ball_radius).any(axis=2)
+        event |= (np.abs(path[:, :, 0]) > self.layout.centre_limit).any(axis=2)
         diff = path - holes
         event |= ((diff * diff).sum(axis=3) < self.layout.hole_radius**2).any(axis=2)
         hit = event.any(axis=0)
@@ -187,7 +187,7 @@ class BallPhysics:
         a ball is faster than the step tables allow (``fast``).
         """
         grid, e = self.grid, self.config.restitution
-        limit = grid.half_extent - self.layout.ball_radius
+        limit = self.layout.centre_limit
         radius = self.layout.hole_radius
         for k in range(len(acc)):
             if k == 0 or fast:

@@ -71,7 +71,7 @@ class SimRig:
         if positions is None:
             positions = self.layout.start + self.rng.normal(0.0, c.start_noise_m, (self.n, 2))
         positions = np.asarray(positions, dtype=float).reshape(self.n, 2)
-        limit = self.layout.half_extent - self.layout.ball_radius
+        limit = self.layout.centre_limit
         bad = ~np.all(np.isfinite(positions) & (np.abs(positions) <= limit), axis=1)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
@@ -82,7 +82,6 @@ class SimRig:
         self.physics.place(slice(None), positions)
         self.steps = 0
         self.codes = np.full(self.n, _RUN)
-        self.end_step = np.full(self.n, -1)
         # One tracker for both: rows [0, n) follow the true state (what the
         # evaluation scores; it never tunnels), rows [n, 2n) the estimate (what
         # a controller may use).
@@ -132,7 +131,6 @@ class SimRig:
         ended = running & (new != _RUN)
         if ended.any():
             self.codes[ended] = new[ended]
-            self.end_step[ended] = self.steps
             self.physics.alive[ended] = False
         return RigStep(estimate, self.waypoint, self.codes.copy(), self.steps)
 
@@ -151,7 +149,7 @@ class SimRig:
             return estimate
         pos, vel = estimate[near, 0:2].copy(), estimate[near, 2:4].copy()
         cand = grid.candidates[i[near], j[near]]
-        limit = self.layout.half_extent - self.layout.ball_radius
+        limit = self.layout.centre_limit
         if not resolve_contacts(pos, vel, grid.wall_lo[cand], grid.wall_hi[cand], self.layout.ball_radius, limit, 0.0):
             return estimate
         self.kalman.correct(near, pos, vel)

@@ -57,6 +57,11 @@ class Layout:
         return np.concatenate([hs, vs], axis=0)
 
     @property
+    def centre_limit(self) -> np.ndarray:
+        """Largest |x| and |y| of the ball's centre: the border less the ball radius."""
+        return self.half_extent - self.ball_radius
+
+    @property
     def wall_boxes(self) -> np.ndarray:
         """All walls as (n, 4) rectangles ``[x_lo, y_lo, x_hi, y_hi]``, horizontal first.
 

@@ -134,7 +134,7 @@ class PlanProblem:
         radius = lay.hole_radius + c.hole_margin_m
         reach = lay.ball_radius + lay.wall_half_thickness + c.wall_margin_m
         q = c.wall_exponent
-        limit = lay.half_extent - lay.ball_radius
+        limit = lay.centre_limit
         capsule = c.wall_shape == "capsule"
         if c.wall_shape not in ("capsule", "superellipse"):
             raise ValueError(f"nmpc: unknown wall_shape {c.wall_shape!r}; choose capsule or superellipse")

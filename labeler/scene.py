@@ -57,9 +57,9 @@ class SceneBuilder:
 
         The ball is projected on the segments from ``BEHIND`` before the last
         waypoint reached to ``lookahead`` after it, and the nearest projection
-        wins: progress tracking may credit a waypoint early where the path
-        doubles back, and a reference that starts ahead of the ball would make
-        the plan rush to catch up.
+        wins: the waypoint reached comes from a tracker on a noisy estimate, and
+        a reference that starts ahead of the ball would make the plan rush to
+        catch up.
         """
         g = self.geometry
         last = len(g.cumulative) - 1
@@ -71,21 +71,12 @@ class SceneBuilder:
         s_end = g.cumulative[target]
         s0 = min(float(s[nearest]), s_end)
         arcs = np.minimum(s0 + speed * dt * np.arange(stages + 1), s_end)
-        return points_at(g, arcs), target
+        return g.point_at(arcs), target
 
     def scene(self, position: np.ndarray, waypoint: int, *, lookahead: int, speed: float, dt: float, stages: int) -> Scene:
         holes, walls_h, walls_v = self.obstacles(position)
         ref, target = self.reference(position, waypoint, lookahead, speed, dt, stages)
         return Scene(holes, walls_h, walls_v, ref, target)
-
-
-def points_at(g: BoardGeometry, arcs: np.ndarray) -> np.ndarray:
-    """(n, 2) points of the path at arc lengths ``arcs``."""
-    arcs = np.clip(arcs, 0.0, g.length)
-    i = np.clip(np.searchsorted(g.cumulative, arcs, side="right") - 1, 0, len(g.path) - 1)
-    seg = np.maximum(g.segment_length[i], 1e-12)
-    t = np.clip((arcs - g.cumulative[i]) / seg, 0.0, 1.0)
-    return g.path[i, :2] + t[:, None] * g.direction[i]
 
 
 def _padded(rows: np.ndarray, idx: np.ndarray, k: int, pad: list[float]) -> np.ndarray:

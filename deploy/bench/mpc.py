@@ -128,7 +128,7 @@ class _Sampler:
     def on_board(self, state: np.ndarray) -> bool:
         """Inside the border, out of every hole and wall (a ball that could be there)."""
         lay, pos = self.layout, state[:2]
-        if np.any(np.abs(pos) > lay.half_extent - lay.ball_radius):
+        if np.any(np.abs(pos) > lay.centre_limit):
             return False
         if len(lay.holes) and np.min(np.linalg.norm(lay.holes - pos, axis=1)) < lay.hole_radius:
             return False

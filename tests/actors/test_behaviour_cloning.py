@@ -3,6 +3,8 @@
 Two labellers: the baseline controller (fast) and the MPC expert (slow-marked). The collection
 noise (0.5 rad/s on the executed command, never on the label) shows the network how to recover.
 """
+import argparse
+
 import numpy as np
 import pytest
 import torch
@@ -21,13 +23,10 @@ from learner.train import fit
 
 
 def _mpc_expert(board, model):
-    from deploy.controllers import _Adapted
-    from labeler.config import ExpertConfig
-    from labeler.expert import Expert
-    from labeler.policy import MpcPolicy
+    """The expert as the ``mpc`` controller, planning with no computation delay (labels, not a rig run)."""
+    from deploy import controllers
 
-    dt = RigConfig().dt
-    return _Adapted(MpcPolicy(Expert(board, model, ExpertConfig.for_period(dt)), dt=dt, timing="ideal"))
+    return controllers.make("mpc", board, RigConfig(model=model), argparse.Namespace(mpc_timing="ideal"))
 
 
 LABELLERS = {
