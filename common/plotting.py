@@ -9,13 +9,51 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from common.layout import Layout  # noqa: E402
+from common.recording import RecordedEpisode  # noqa: E402
 
 STATUS_COLOURS = {"goal": "tab:green", "fell": "tab:red", "timeout": "tab:orange", "running": "tab:gray"}
 
 
-def draw_board(layout: Layout, episodes: list[dict], out: Path) -> None:
-    """Save a PNG of the board; ``episodes`` carry ``trajectory`` and ``status``."""
+def draw_board(layout: Layout, episodes: list[RecordedEpisode], out: Path) -> None:
+    """Save a PNG of the board with the episodes' true trajectories, coloured by how they ended."""
+    fig, ax = _board(layout)
+    for ep in episodes:
+        if len(ep.trajectory) < 2:
+            continue
+        xs, ys = ep.trajectory[:, 0], ep.trajectory[:, 1]
+        colour = STATUS_COLOURS.get(ep.status, "tab:purple")
+        ax.plot(xs, ys, "-", color=colour, linewidth=1.2, alpha=0.8)
+        ax.plot(xs[-1], ys[-1], "x", color=colour)
+    _save(fig, out)
+
+
+def draw_tube(layout: Layout, nominal: np.ndarray, positions: np.ndarray, bounds: np.ndarray, out: Path, *,
+              title: str, arrows: np.ndarray | None = None) -> None:
+    """Save a PNG of the board with the offline tube: its states' positions, bounds and centre line.
+
+    ``nominal`` is the (points, 2) centre line, ``positions`` the (m, 2) tube
+    positions, ``bounds`` the (points, 2, 2) left and right bound positions;
+    ``arrows`` (k, 4) draws velocities ``[x, y, vx, vy]`` (the steering back at the bounds).
+    """
+    fig, ax = _board(layout)
+    ax.scatter(positions[:, 0], positions[:, 1], s=0.8, color="tab:orange", alpha=0.6, linewidths=0, label="tube states")
+    for side in range(2):
+        ax.plot(bounds[:, side, 0], bounds[:, side, 1], "-", color="tab:red", linewidth=0.8,
+                label="bounds" if side == 0 else None)
+    ax.plot(nominal[:, 0], nominal[:, 1], "-", color="black", linewidth=1.0, label="smoothed run")
+    if arrows is not None and len(arrows):
+        ax.quiver(arrows[:, 0], arrows[:, 1], arrows[:, 2], arrows[:, 3], color="tab:purple", angles="xy",
+                  scale_units="xy", scale=6.0, width=0.002, label="velocity at the bounds (x 1/6 s)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.03), ncol=4, fontsize=7, markerscale=6, frameon=False)
+    ax.set_title(title)
+    _save(fig, out)
+
+
+def _board(layout: Layout):
+    """A figure with the board, its walls, holes and numbered waypoints."""
     w, h = layout.width, layout.height
     fig, ax = plt.subplots(figsize=(9, 9 * h / w))
     ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor="#f3e3c3", edgecolor="black", linewidth=3))
@@ -33,18 +71,14 @@ def draw_board(layout: Layout, episodes: list[dict], out: Path) -> None:
         ax.annotate(str(i), wp[i], fontsize=6, color="tab:blue", ha="center", va="bottom")
     ax.plot(*wp[0], "o", color="tab:green", markersize=8)
     ax.plot(*wp[-1], "*", color="tab:green", markersize=14)
-    for ep in episodes:
-        traj = ep.get("trajectory") or []
-        if len(traj) < 2:
-            continue
-        xs, ys = zip(*traj)
-        colour = STATUS_COLOURS.get(ep.get("status"), "tab:purple")
-        ax.plot(xs, ys, "-", color=colour, linewidth=1.2, alpha=0.8)
-        ax.plot(xs[-1], ys[-1], "x", color=colour)
     ax.set_xlim(-w / 2 - 0.005, w / 2 + 0.005)
     ax.set_ylim(-h / 2 - 0.005, h / 2 + 0.005)
     ax.set_aspect("equal")
     ax.set_title(f"{layout.name}: {len(layout.holes)} holes, {len(layout.walls_h) + len(layout.walls_v)} walls, path {layout.path_length:.2f} m")
+    return fig, ax
+
+
+def _save(fig, out: Path) -> None:
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -9,11 +9,15 @@ from common.config import ConfigError
 from common.dataset import DatasetError
 from common.layout import LayoutError
 from common.modelfile import ModelFileError
+from common.recording import RecordingError
+from common.statefile import StateFileError
 from common.transport import TransportError
-from deploy.commands import actor, bench, collect, dagger, labeler, layout, learner, monitor, router, run, show, sim, train
+from deploy.commands import (actor, augment, bench, collect, dagger, data, label, labeler, layout, learner, monitor, router,
+                             run, show, sim, train)
 from deploy.errors import UsageError
 
-SUBCOMMANDS = (run, dagger, router, actor, labeler, learner, monitor, sim, layout, show, collect, train, bench)
+SUBCOMMANDS = (run, dagger, router, actor, labeler, learner, monitor, sim, layout, show, collect, augment, label, data, train,
+               bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args.handler(args) or 0)
-    except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, TransportError) as exc:
+    except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError, TransportError) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -10,6 +10,7 @@ from tqdm import tqdm
 
 from actors.episode import EpisodeResult, run_episode, summarize
 from actors.rig import SimRig
+from common import recording
 from deploy import controllers, options
 
 
@@ -20,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=options.positive_int, default=3, help="number of episodes (default: 3)")
     p.add_argument("--seed", type=options.non_negative_int, default=0, help="seed of the first episode; episode i uses seed+i")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.add_argument("--record", metavar="FILE", help="write the episodes' trajectories to FILE (JSON) for `labyrinth show`")
+    p.add_argument("--record", metavar="FILE", help="write the episodes' trajectories and state estimates to FILE (JSON) for `labyrinth show` and `augment`")
     options.add_rig(p)
     for add in controllers.OPTION_HOOKS:
         add(p)
@@ -65,12 +66,4 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _record(path: Path, layout_name: str, results: list[EpisodeResult]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = {
-        "layout": layout_name,
-        "episodes": [
-            dict(r.to_json(), trajectory=[[round(float(x), 5), round(float(y), 5)] for x, y in r.trajectory])
-            for r in results
-        ],
-    }
-    path.write_text(json.dumps(data))
+    recording.save(path, recording.Recording(layout_name, tuple(r.recorded() for r in results)))
