@@ -383,6 +383,39 @@ def read_shard(path: str | Path) -> tuple[dict, list[Samples]]:
     return header, chunks
 
 
+def truncate_torn_tail(path: str | Path) -> int:
+    """Cut a torn last frame (a write interrupted by a crash) off the shard at ``path``; the bytes cut.
+
+    Only a frame that runs past the end of the file is cut (a shard torn
+    inside its header holds no samples and is removed). A complete frame
+    whose checksum fails is damage, not a torn write: DatasetError, since
+    cutting there would drop the good frames after it.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    if len(data) < len(MAGIC) and MAGIC.startswith(data):
+        path.unlink()  # created, then the crash: not even the magic bytes, nothing to keep
+        return len(data)
+    if not data.startswith(MAGIC):
+        raise DatasetError(f"shard {path}: not a labyrinth dataset shard (bad magic bytes); is this the right file?")
+    _, torn_at = _frames(data, len(MAGIC))
+    if torn_at is None:
+        return 0
+    if torn_at + _FRAME.size <= len(data):
+        length, _ = _FRAME.unpack_from(data, torn_at)
+        if torn_at + _FRAME.size + length <= len(data) and length <= _MAX_FRAME:
+            raise DatasetError(f"shard {path}: the frame at byte {torn_at} is damaged (checksum mismatch), not torn; "
+                               "move the shard away to label its states again")
+    if torn_at == len(MAGIC):
+        path.unlink()  # the header itself is torn: the shard never held a sample
+        return len(data)
+    with open(path, "r+b") as f:
+        f.truncate(torn_at)
+        f.flush()
+        os.fsync(f.fileno())
+    return len(data) - torn_at
+
+
 def headers(paths: Iterable[str | Path]) -> list[dict]:
     """The header of every shard named by ``paths`` (schema, version, created, the writer's meta)."""
     out = []
@@ -440,3 +473,30 @@ def _header(path: Path, payload: bytes) -> dict:
             "convert the dataset or use a matching build"
         )
     return header
+
+
+def summary(paths: Iterable[str | Path]) -> dict:
+    """What a dataset holds: samples, distinct state ids, counts by solver and by source, boards, shards.
+
+    Where the shards name the states file they label (``labyrinth label``), also
+    how many of its states are missing and how many rows repeat a state id.
+    """
+    shards = shard_paths(paths)
+    samples = read(shards)
+    metas = [h.get("meta", {}) for h in headers(shards)]
+    numbered = samples.state_id[samples.state_id != NO_STATE_ID]
+    unique = np.unique(numbered)
+    solvers = dict.fromkeys(("nmpc", "lmpc", "none"), 0)
+    names, counts = np.unique(samples.solver_names(), return_counts=True)
+    solvers.update({str(k): int(v) for k, v in zip(names, counts)})
+    sources = {name: int((samples.source == i).sum()) for i, name in enumerate(SOURCES)}
+    out = {"samples": len(samples), "unique_states": int(len(unique)), "repeated_state_ids": int(len(numbered) - len(unique)),
+           "solvers": solvers, "sources": sources, "trainable": int(samples.trainable.sum()),
+           "boards": sorted({str(m["board"]) for m in metas if "board" in m}), "shards": len(shards)}
+    expected = {(m.get("states_digest"), m.get("states")) for m in metas if "states_digest" in m}
+    if len(expected) == 1:
+        digest, count = expected.pop()
+        inside = unique[(unique >= 0) & (unique < count)]
+        out.update(states_file=next(m.get("states_file") for m in metas if "states_digest" in m), states_digest=digest,
+                   states=int(count), missing=int(count - len(inside)))
+    return out

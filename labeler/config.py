@@ -137,3 +137,13 @@ class ExpertConfig:
     estimate of a ball pressed against the border can read a little outside."""
     warm_max_gap: int = 5
     """Warm-start only from a solution at most this many steps old (same episode)."""
+    warm_shift: bool = True
+    """Shift a warm start by the steps elapsed since the previous solution (time successors: an episode).
+    False reuses the previous solution as it is: for neighbouring states that are not time successors,
+    such as the offline tube labelled in order (see :func:`offline`)."""
+
+
+def offline() -> ExpertConfig:
+    """The expert as ``labyrinth label`` runs it on the offline tube: consecutive states of a chunk
+    are neighbours, not time successors, so a warm start reuses the neighbour's plan unshifted."""
+    return ExpertConfig(warm_shift=False)

@@ -9,7 +9,9 @@
 
 ``label`` warm-starts the nonlinear MPC from its previous solution when the
 context names the next state(s) of the same episode, and starts cold
-otherwise. When the nonlinear MPC fails (not converged, infeasible, non-finite,
+otherwise. The previous plan is shifted by the steps elapsed, or reused as it
+is with ``ExpertConfig.warm_shift`` off (neighbouring states that are not
+time successors, as in the offline tube). When the nonlinear MPC fails (not converged, infeasible, non-finite,
 over its time limit) a warm start is retried cold once, then the linear MPC
 answers. When both fail the label says so and carries no commands: the caller
 skips the state rather than learn a made-up command.
@@ -88,7 +90,7 @@ class Expert:
         shift = context.step - step
         if episode != context.episode or not 0 < shift <= self.config.warm_max_gap:
             return None, 0
-        return plan, shift
+        return plan, shift if self.config.warm_shift else 0
 
     def check(self, state: np.ndarray, waypoint: int) -> np.ndarray:
         """``state`` as a float (6,) array, or :class:`StateError` saying what is wrong."""
