@@ -2,7 +2,10 @@
 
 The solver is built once per board (two instances of it: one tuned for cold
 starts, one for warm starts with a small initial barrier parameter); every
-solve passes the state, the obstacles and the reference as parameters. A warm
+solve passes the state, the obstacles and the reference as parameters. With
+``NmpcConfig.compiled`` the problem's functions run as compiled C
+(:mod:`labeler.compiled`), else on CasADi's virtual machine; the numbers are
+the same. A warm
 start takes the previous solution's primal and dual values, shifted by the
 stages elapsed since.
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -18,6 +22,7 @@ import numpy as np
 from common.dynamics import PlateModel
 from common.geometry import BoardGeometry
 from common.layout import Layout
+from labeler import compiled
 from labeler.config import NmpcConfig
 from labeler.problem import PlanProblem
 from labeler.result import SolveResult, iterations, judge
@@ -60,7 +65,13 @@ class NonlinearMpc:
         t0 = time.perf_counter()
         self._cold = _build(self.problem, c, warm=False)
         self._warm = _build(self.problem, c, warm=True)
-        log.info("nmpc: built %s solvers for %s in %.1f s", c.solver, layout.name, time.perf_counter() - t0)
+        self.library = compiled.library(self._cold, flags=tuple(c.compile_flags.split())) if c.compiled else None
+        """The compiled library of the plan's functions, or None (CasADi's virtual machine evaluates them)."""
+        if self.library is not None:
+            self._cold = _build(self.problem, c, warm=False, source=self.library)
+            self._warm = _build(self.problem, c, warm=True, source=self.library)
+        log.info("nmpc: built %s solvers for %s in %.1f s (%s)", c.solver, layout.name, time.perf_counter() - t0,
+                 "compiled" if self.library else "virtual machine")
 
     def scene(self, state: np.ndarray, waypoint: int) -> Scene:
         c = self.config
@@ -101,15 +112,19 @@ class NonlinearMpc:
         )
 
 
-def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool) -> ca.Function:
-    common = {"expand": True, "print_time": False, "error_on_fail": False, "calc_lam_p": False}
+def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool, source: Path | None = None) -> ca.Function:
+    """The solver of ``problem``, its functions from the compiled library ``source`` if given."""
+    nlp = str(source) if source is not None else problem.nlp
+    common = {"print_time": False, "error_on_fail": False, "calc_lam_p": False}
+    if source is None:
+        common["expand"] = True
     if c.solver == "fatrop":
         s = problem.structure
         inner = {"print_level": c.print_level, "max_iter": c.max_iter, "tol": c.tol}
         if warm:
             inner.update(mu_init=c.warm_mu_init, bound_push=c.warm_bound_push, bound_frac=c.warm_bound_push)
         opts = dict(common, structure_detection="manual", N=s.N, nx=s.nx, nu=s.nu, ng=s.ng, equality=problem.equality, fatrop=inner)
-        return ca.nlpsol("nmpc", "fatrop", problem.nlp, opts)
+        return ca.nlpsol("nmpc", "fatrop", nlp, opts)
     inner = {"print_level": 0, "max_iter": c.max_iter, "tol": c.tol, "sb": "yes"}
     if warm:
         inner.update(
@@ -119,4 +134,4 @@ def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool) -> ca.Function:
             warm_start_bound_frac=c.warm_bound_push,
             warm_start_mult_bound_push=c.warm_bound_push,
         )
-    return ca.nlpsol("nmpc", "ipopt", problem.nlp, dict(common, ipopt=inner))
+    return ca.nlpsol("nmpc", "ipopt", nlp, dict(common, ipopt=inner))

@@ -83,3 +83,17 @@ def test_an_estimate_just_past_the_border_is_still_labelled(test_expert, test_bo
     # A ball pressed against the border reads slightly outside (the filter knows no walls).
     state = np.array([test_board.half_extent[0] + 0.002, 0.0, 0.0, 0.0, 0.0, 0.0])
     assert test_expert.label(state, _at(0)).ok
+
+
+def test_without_the_time_shift_a_neighbours_plan_is_reused_as_it_is(test_board):
+    # The same state twice: reused unshifted, the previous plan is the answer; shifted by a stage, it is not.
+    unshifted = Expert(test_board, dt=DT, config=replace(ExpertConfig(), warm_shift=False))
+    shifted = Expert(test_board, dt=DT)
+    s = _state(test_board, 3)
+    s[2:4] = 0.04
+    for expert in (unshifted, shifted):
+        expert.label(s, _at(3, episode=1, step=0))
+    again = unshifted.label(s, _at(3, episode=1, step=1))
+    later = shifted.label(s, _at(3, episode=1, step=1))
+    assert again.warm and later.warm
+    assert again.iterations <= 2 < later.iterations
