@@ -68,11 +68,13 @@ class LabelWorker:
         self.decoder = wire.Decoder(StateBatch, where=f"worker {name}")
         self.busy_s = 0.0
         """Seconds spent labelling."""
+        self.cpu_s = 0.0
+        """CPU seconds of this process spent labelling (on a shared machine, less than ``busy_s``)."""
         self.labelled = 0
 
     def label(self, batch: StateBatch) -> LabelledBatch:
         """The expert's label for every state of ``batch``, exactly as it was visited."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         n = len(batch.states)
         commands = np.full((n, 2), np.nan, np.float32)
         solvers, statuses = [], []
@@ -94,6 +96,7 @@ class LabelWorker:
             if label.ok:
                 commands[i] = label.commands
         self.busy_s += time.perf_counter() - t0
+        self.cpu_s += time.process_time() - c0
         self.labelled += n
         return LabelledBatch(
             rig=batch.rig, seq=batch.seq, episode=batch.episode, worker=self.name,
@@ -116,4 +119,5 @@ class LabelWorker:
         return os.getpid()
 
     def stats(self) -> dict:
-        return {"busy_s": self.busy_s, "labelled": self.labelled}
+        return {"busy_s": self.busy_s, "cpu_s": self.cpu_s, "labelled": self.labelled,
+                "compiled": self.expert.nmpc.library is not None}
