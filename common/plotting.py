@@ -46,7 +46,7 @@ def draw_tube(layout: Layout, nominal: np.ndarray, positions: np.ndarray, bounds
     ax.plot(nominal[:, 0], nominal[:, 1], "-", color="black", linewidth=1.0, label="smoothed run")
     if arrows is not None and len(arrows):
         ax.quiver(arrows[:, 0], arrows[:, 1], arrows[:, 2], arrows[:, 3], color="tab:purple", angles="xy",
-                  scale_units="xy", scale=6.0, width=0.002, label="velocity at the bounds (x 1/6 s)")
+                  scale_units="xy", scale=6.0, width=0.002, label="velocity at the bounds (distance in 1/6 s)")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.03), ncol=4, fontsize=7, markerscale=6, frameon=False)
     ax.set_title(title)
     _save(fig, out)

@@ -35,6 +35,8 @@ States are numbered along the path: state id ``(point * across + k) * copies
 + j`` for path point ``point``, place ``k`` across the tube (0 at the left
 bound) and copy ``j``. Each carries the last waypoint reached at its path
 point, tracked along the smoothed path (the context the expert needs).
+``drop_in_holes`` (not part of the method) leaves out the tube states whose
+ball is inside a hole, with their copies; the rest keep that order.
 """
 from __future__ import annotations
 
@@ -69,6 +71,8 @@ class AugmentConfig:
     """Width of the uniform noise range, in units of Delta, the run's largest |value| (step 6)."""
     correlated: bool = False
     """Draw each axis's velocity noise and tilt noise from one uniform draw (step 6)."""
+    drop_in_holes: bool = False
+    """Leave out tube states whose ball centre lies inside a hole (a ball the rig has lost); not the method's."""
     seed: int = 0
     """Seed of the noise."""
 
@@ -245,14 +249,23 @@ def augment(run: np.ndarray, layout: Layout, config: AugmentConfig) -> Tube:
     bounds = tube_bounds(nominal, normals(nominal[:, :2]), c.tube_radii * layout.ball_radius,
                          c.velocity_weight, np.radians(c.tilt_weight_deg))
     tube = fill_tube(bounds, c.across).reshape(-1, NX)
+    point = np.repeat(np.arange(len(nominal), dtype=np.int32), c.across)
     states = noisy_copies(tube, c.copies, delta, c.noise_span, np.random.default_rng(c.seed), correlated=c.correlated)
-    points = np.arange(len(nominal), dtype=np.int32)
-    per_point = c.across * c.copies
+    if c.drop_in_holes:  # after the noise, so that every state kept is the one the method makes
+        keep = ~in_holes(layout, tube[:, :2])
+        states, point = states[keep], point[keep]
     return Tube(
         states=states.reshape(-1, NX).astype(np.float32),
-        waypoints=np.repeat(path_waypoints(layout, nominal[:, :2]), per_point),
-        path=np.repeat(points, per_point),
+        waypoints=np.repeat(path_waypoints(layout, nominal[:, :2])[point], c.copies),
+        path=np.repeat(point, c.copies),
         nominal=nominal,
         bounds=bounds,
         delta=delta,
     )
+
+
+def in_holes(layout: Layout, positions: np.ndarray) -> np.ndarray:
+    """(m,) whether each ball centre lies within a hole's radius (the rig's rule for a lost ball)."""
+    if len(layout.holes) == 0:
+        return np.zeros(len(positions), bool)
+    return np.linalg.norm(positions[:, None] - layout.holes[None], axis=2).min(axis=1) < layout.hole_radius

@@ -40,5 +40,6 @@ def small_states(path: Path, layout: Layout, *, n: int, across: int = 3, copies:
     first = int(start * len(tube.states))
     cut = slice(first, first + n)
     statefile.write(path, layout, tube.states[cut], tube.waypoints[cut], tube.path[cut] - tube.path[first],
-                    {"method": {"across": across, "copies": copies}})
+                    {"method": {"across": across, "copies": copies}, "nominal": tube.nominal.tolist(),
+                     "bounds": tube.bounds.tolist()})
     return statefile.open_states(path)

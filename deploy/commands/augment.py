@@ -20,7 +20,8 @@ from deploy.errors import UsageError
 
 _FLAGS = {"window": "window", "spacing_mm": "spacing_mm", "tube_radii": "tube_radii",
           "velocity_weight": "velocity_weight", "tilt_weight": "tilt_weight_deg", "across": "across",
-          "copies": "copies", "noise_span": "noise_span", "correlated": "correlated", "seed": "seed"}
+          "copies": "copies", "noise_span": "noise_span", "correlated": "correlated", "seed": "seed",
+          "drop_in_holes": "drop_in_holes"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--correlated", action="store_true", default=None,
                    help="draw the velocity noise correlated with the tilt noise (one draw per axis)")
     m.add_argument("--seed", type=options.non_negative_int, help="seed of the noise (default: 0)")
+    m.add_argument("--drop-in-holes", action="store_true", default=None,
+                   help="leave out tube states whose ball is inside a hole (lost on the rig); not part of the method")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=main)
 
@@ -80,7 +83,7 @@ def pick_episode(run: recording.Recording, index: int | None, where: str) -> rec
 
 
 def main(args: argparse.Namespace) -> int:
-    from labeler.augment import AugmentError, augment
+    from labeler.augment import AugmentError, augment, in_holes
 
     cfg = augment_config(args)
     run = recording.load(args.run)
@@ -94,12 +97,11 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.run}: {exc}") from None
     meta = {"run": str(args.run), "episode_seed": episode.seed, "method": config.to_dict(cfg),
             "path_points": tube.path_points, "delta": tube.delta.tolist(),
-            "nominal": np.round(tube.nominal, 6).tolist()}
+            "nominal": np.round(tube.nominal, 6).tolist(), "bounds": np.round(tube.bounds, 6).tolist()}
     statefile.write(args.out, board, tube.states, tube.waypoints, tube.path, meta)
     positions = tube.states[:: cfg.copies, :2].astype(float)  # one per tube state: copies share positions
     clearance = BoardGeometry(board).wall_clearance(positions)
-    in_hole = (np.linalg.norm(positions[:, None] - board.holes[None], axis=2).min(axis=1) < board.hole_radius
-               if len(board.holes) else np.zeros(len(positions), bool))
+    in_hole = in_holes(board, positions)
     result = {"states": len(tube.states), "path_points": tube.path_points, "out": str(args.out),
               "board": board.name, "run": str(args.run), "episode_seed": episode.seed,
               "delta": {"vx": round(float(tube.delta[0]), 4), "vy": round(float(tube.delta[1]), 4),
@@ -110,6 +112,6 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"{result['states']} states ({result['path_points']} path points x {cfg.across} across x {cfg.copies} copies) "
-              f"written to {args.out}")
+        print(f"{result['states']} states ({result['path_points']} path points x {cfg.across} across x {cfg.copies} copies"
+              f"{', without those in holes' if cfg.drop_in_holes else ''}) written to {args.out}")
     return 0

@@ -46,29 +46,24 @@ def _tube(args: argparse.Namespace) -> int:
 
     states = statefile.open_states(args.states)
     states.check_board(options.load_layout(args))
-    method = states.meta.get("method", {})
-    across, copies = int(method.get("across", 1)), int(method.get("copies", 1))
-    per_point = across * copies
-    if per_point < 1 or states.count % per_point:
-        raise UsageError(f"states {args.states}: {states.count} states do not split into path points of "
-                         f"{across} x {copies}; was it written by `labyrinth augment`?")
-    records = states.records
-    tube = records["state"][::copies]  # copies share their tube state's position
-    points = states.count // per_point
-    left = records["state"][0::per_point][:points]
-    right = records["state"][(across - 1) * copies::per_point][:points]
-    bounds = np.stack([left[:, :2], right[:, :2]], axis=1)
-    nominal = np.asarray(states.meta.get("nominal", tube[across // 2::across, :6]), float)[:, :2]
-    every = max(1, points // 60)
-    arrows = []
-    for bound in (left, right):  # the mean velocity of each bound's noisy copies shows the steering back
-        base = np.arange(0, points, every)
-        ids = (base * per_point)[:, None] + (np.arange(copies) if bound is left else (across - 1) * copies + np.arange(copies))
-        v = records["state"][ids][:, :, 2:4].mean(axis=1)
-        arrows.append(np.concatenate([bound[base, :2], v], axis=1))
-    title = (f"{states.layout.name}: {states.count:,} states, {points} path points x {across} across x {copies} copies"
-             f" (tube +-{method.get('tube_radii', '?')} ball radii)")
-    plotting.draw_tube(states.layout, nominal, tube[:, :2], bounds, Path(args.out), title=title,
-                       arrows=np.concatenate(arrows))
+    meta, method = states.meta, states.meta.get("method", {})
+    try:
+        copies = int(method["copies"])
+        nominal = np.asarray(meta["nominal"], float)
+        bounds = np.asarray(meta["bounds"], float)
+    except (KeyError, TypeError, ValueError):
+        raise UsageError(f"states {args.states}: its header lacks the tube (nominal path, bounds, copies); "
+                         "was it written by `labyrinth augment`?") from None
+    if copies < 1 or states.count % copies or bounds.shape != (len(nominal), 2, 6):
+        raise UsageError(f"states {args.states}: {states.count} states and a tube of shape {bounds.shape} do not fit "
+                         f"{copies} copies per tube state; write it again with `labyrinth augment`")
+    positions = states.records["state"][::copies, :2]  # copies share their tube state's position
+    every = max(1, len(nominal) // 60)
+    arrows = np.concatenate([np.concatenate([bounds[::every, side, :2], bounds[::every, side, 2:4]], axis=1)
+                             for side in range(2)])
+    title = (f"{states.layout.name}: {states.count:,} states, {len(nominal)} path points x {method.get('across', '?')} across"
+             f" x {copies} copies (tube +-{method.get('tube_radii', '?')} ball radii)")
+    plotting.draw_tube(states.layout, nominal[:, :2], positions, bounds[:, :, :2], Path(args.out), title=title,
+                       arrows=arrows)
     print(args.out)
     return 0

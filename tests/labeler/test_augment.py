@@ -137,3 +137,14 @@ def test_a_run_that_never_moves_is_refused(test_board):
     still = np.zeros((200, 6))
     with pytest.raises(AugmentError, match="less than one spacing"):
         aug.augment(still, test_board, AugmentConfig(window=10))
+
+
+def test_dropping_the_states_in_holes_keeps_the_rest_in_order(test_board):
+    run = synthetic_run(test_board)
+    full = aug.augment(run, test_board, AugmentConfig(window=10, across=7, copies=2, tube_radii=4.0))
+    kept = aug.augment(run, test_board, AugmentConfig(window=10, across=7, copies=2, tube_radii=4.0, drop_in_holes=True))
+    inside = aug.in_holes(test_board, full.states[:, :2].astype(float))
+    assert inside.any() and not aug.in_holes(test_board, kept.states[:, :2].astype(float)).any()
+    np.testing.assert_array_equal(kept.states, full.states[~inside])  # the same noise: each state keeps its draws
+    np.testing.assert_array_equal(kept.path, full.path[~inside])
+    np.testing.assert_array_equal(kept.waypoints, full.waypoints[~inside])
