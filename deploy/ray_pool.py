@@ -26,16 +26,19 @@ AUTH_ENV = "RAY_AUTH_MODE"
 
 
 def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "labyrinth") -> None:
-    """Join the cluster at ``address``, or start a local Ray with ``num_cpus`` CPUs.
+    """Join the cluster at ``address`` (or at ``$RAY_ADDRESS``), or start a local Ray with ``num_cpus`` CPUs.
 
     A local Ray runs without token authentication (``RAY_AUTH_MODE=disabled``)
     unless the environment says otherwise; a shared cluster should keep Ray's
-    token authentication on (see the README's cluster section).
+    token authentication on (see the README's cluster section). ``$RAY_ADDRESS``
+    lets commands without an address flag (``labyrinth dagger``'s labeller)
+    join a cluster.
     """
     import ray
 
     if ray.is_initialized():
         return
+    address = address or os.environ.get("RAY_ADDRESS") or None
     if address is None:
         os.environ.setdefault(AUTH_ENV, "disabled")
     kwargs = dict(namespace=namespace, log_to_driver=False, configure_logging=False)
