@@ -91,6 +91,7 @@ def main(args: argparse.Namespace) -> int:
                                   on_progress=lambda p: (view.update(p), watch and watch.update(p)))
     except OfflineError as exc:
         raise UsageError(str(exc)) from None
+        cpu_s = _worker_cpu_s(backend)
     except KeyboardInterrupt:
         view.close()
         print(f"labyrinth label: interrupted; {args.out} keeps every chunk written so far. "
@@ -113,6 +114,7 @@ def main(args: argparse.Namespace) -> int:
         "resumed": p.resumed,
         "workers": workers,
         "labels_per_s_per_core": round(p.labels_per_s / workers, 1),
+        "labels_per_cpu_s": round(p.done / cpu_s, 1) if cpu_s else None,
         "this_run": {"labelled": p.done, "fallback": p.fallback, "failed": p.failed},
         "resubmitted": result.resubmitted,
         "check": {"ok": chk.ok, "samples": chk.samples, "unique_states": chk.unique, "duplicates": chk.duplicates,
@@ -129,6 +131,15 @@ def main(args: argparse.Namespace) -> int:
         print(f"labyrinth label: error: the final check failed: {summary['check']}", file=sys.stderr)
         return 1
     return 0
+
+
+def _worker_cpu_s(backend) -> float:
+    """CPU seconds the workers spent labelling (0 when the pool cannot say): on a shared machine, the
+    per-core rate that wall time hides."""
+    stats = getattr(backend, "stats", None)
+    if stats is None:
+        return 0.0
+    return float(sum(s.get("cpu_s", 0.0) for s in stats().values()))
 
 
 def _interrupt(signum, frame) -> None:
