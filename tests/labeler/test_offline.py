@@ -8,8 +8,8 @@ import pytest
 from common import config, dataset, layout as layouts
 from labeler.config import offline
 from labeler.dispatch import LocalBackend, WorkerLost
-from labeler.offline import (DirectoryLock, OfflineConfig, OfflineError, check, label_states, neighbour_order,
-                             pending_chunks)
+from labeler.offline import (DirectoryLock, OfflineConfig, OfflineError, _batch, check, label_states,
+                             neighbour_order, pending_chunks)
 from labeler.worker import LabelWorker, WorkerSpec
 from tests.labeler.conftest import DT
 from tests.offline_data import small_states
@@ -79,6 +79,19 @@ def test_the_tour_visits_every_state_once_each_next_the_nearest():
         visited.add(b)
 
 
+def test_a_chunk_goes_to_its_worker_in_tour_order_as_one_episode(states):
+    ids = np.arange(6, 12)
+    batch = _batch(states, ids, OfflineConfig(chunk=CHUNK))
+    chosen, _ = states.take(ids)
+    order = neighbour_order(chosen, OfflineConfig().order_scale)
+    np.testing.assert_array_equal(batch.state_ids, ids[order])
+    np.testing.assert_array_equal(batch.states, chosen[order])
+    np.testing.assert_array_equal(batch.steps, np.arange(6))  # consecutive steps: each warm-starts from the one before
+    assert batch.episode == 6 and batch.seq == 1 and not batch.urgent
+    by_id = _batch(states, ids, OfflineConfig(chunk=CHUNK, order="ids"))
+    np.testing.assert_array_equal(by_id.state_ids, ids)
+
+
 def test_pending_chunks_are_aligned_blocks_of_what_is_not_done():
     done = np.zeros(10, bool)
     done[[0, 1, 2, 5]] = True
@@ -129,6 +142,7 @@ def test_a_torn_last_frame_is_cut_off_and_its_states_labelled_again(tmp_path, st
     result = label_states(states, LocalBackend(workers), out, OfflineConfig(chunk=CHUNK))
     assert result.progress.done == CHUNK and result.check.ok
     np.testing.assert_array_equal(_ids(out), np.arange(N))
+    assert dataset.truncate_torn_tail(shard) == 0  # the torn bytes are gone, not just skipped by readers
 
 
 def test_a_lost_worker_call_is_labelled_again_elsewhere_once(tmp_path, states, workers):
