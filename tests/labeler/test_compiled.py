@@ -37,6 +37,9 @@ def test_compiled_functions_give_the_same_labels(test_board, tmp_path, monkeypat
     vm = Expert(test_board, dt=DT)
     cc = Expert(test_board, config=ExpertConfig(nmpc=NmpcConfig(compiled=True)), dt=DT)
     assert vm.nmpc.library is None and cc.nmpc.library is not None and cc.nmpc.library.parent == tmp_path / "nmpc"
+    for solver in (cc.nmpc._cold, cc.nmpc._warm):  # both solvers evaluate the library, not the virtual machine
+        assert solver.get_function("nlp_hess_l").class_name() == "External"
+    assert vm.nmpc._warm.get_function("nlp_hess_l").class_name() == "SXFunction"
     again = Expert(test_board, config=ExpertConfig(nmpc=replace(NmpcConfig(compiled=True), tol=1e-4)), dt=DT)
     assert again.nmpc.library == cc.nmpc.library  # solver settings do not change the code: compiled once
     rng = np.random.default_rng(0)
