@@ -12,12 +12,12 @@ from common.modelfile import ModelFileError
 from common.recording import RecordingError
 from common.statefile import StateFileError
 from common.transport import TransportError
-from deploy.commands import (actor, augment, bench, collect, dagger, data, label, labeler, layout, learner, monitor, router,
-                             run, show, sim, train)
+from deploy.commands import (actor, augment, bench, collect, dagger, data, eval, label, labeler, layout, learner, moe,
+                             monitor, router, run, show, sim, train)
 from deploy.errors import UsageError
 
-SUBCOMMANDS = (run, dagger, router, actor, labeler, learner, monitor, sim, layout, show, collect, augment, label, data, train,
-               bench)
+SUBCOMMANDS = (run, dagger, router, actor, labeler, learner, monitor, sim, eval, layout, show, collect, augment, label, data,
+               train, moe, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args.handler(args) or 0)
-    except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError, TransportError) as exc:
+    except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError,
+            TransportError) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

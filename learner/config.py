@@ -17,7 +17,11 @@ class TrainConfig:
     batch_size: int = 512
     """Samples per optimiser step; each epoch draws a fresh shuffle."""
     lr: float = 1e-3
-    """Adam learning rate."""
+    """Adam learning rate (at the start, with a schedule)."""
+    lr_schedule: str = "constant"
+    """``constant``, or ``cosine``: decay per epoch to ``lr * lr_final_fraction`` at the last epoch."""
+    lr_final_fraction: float = 0.01
+    """Where the cosine schedule ends, as a fraction of ``lr``."""
     weight_decay: float = 0.0
     """Adam L2 weight decay."""
     validation_fraction: float = 0.05
@@ -33,8 +37,16 @@ class TrainConfig:
         for name in ("hidden_units", "hidden_layers", "epochs", "batch_size"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"train: {name} must be positive, got {getattr(self, name)}")
-        if self.lr <= 0:
+        if not self.lr > 0:
             raise ValueError(f"train: lr must be positive, got {self.lr}")
+        if not self.weight_decay >= 0:
+            raise ValueError(f"train: weight_decay must be >= 0, got {self.weight_decay}")
+        if not self.std_floor > 0:
+            raise ValueError(f"train: std_floor must be positive, got {self.std_floor}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"train: lr_schedule {self.lr_schedule!r} must be constant or cosine")
+        if not 0.0 < self.lr_final_fraction <= 1.0:
+            raise ValueError(f"train: lr_final_fraction must lie in (0, 1], got {self.lr_final_fraction}")
         if not 0.0 <= self.validation_fraction < 1.0:
             raise ValueError(f"train: validation_fraction must lie in [0, 1), got {self.validation_fraction}")
 
@@ -50,15 +62,16 @@ class DaggerConfig:
 
     increment_samples: int = 1000
     """Retrain each time this many new labelled pairs have arrived since the last training began."""
-    first_epochs: int = 60
+    first_epochs: int = 150
     """Epochs of the first training (from scratch) on the first increment."""
-    epochs: int = 15
-    """Epochs of each later training, fine-tuning the previous version on everything gathered so far."""
+    epochs: int = 80
+    """Epochs of each later training, fine-tuning the previous version on everything gathered so far
+    (on brio 80 reached a training loss of 0.011 at 11k samples where 30 stayed at 0.05)."""
     min_steps: int = 300
     """At least this many optimiser steps per training (small datasets get more epochs)."""
     renormalise: bool = True
     """Refit the input statistics to all the data at each increment (the network's function is refolded, not lost)."""
-    train: TrainConfig = TrainConfig(batch_size=256, validation_fraction=0.05)
+    train: TrainConfig = TrainConfig(batch_size=256, validation_fraction=0.05, lr_schedule="cosine", lr_final_fraction=0.05)
     """Optimiser, batch size, device and seed of every training (its ``epochs`` is set per training)."""
 
     def __post_init__(self) -> None:

@@ -11,13 +11,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 
-from common import layout as layouts, metrics as m, modelfile
+from common import layout as layouts, metrics as m, mixture
 from common.keys import Keys
 from common.transport import Bus
 from deploy import net, options
 
 log = logging.getLogger(__name__)
+
+SWITCH_INTERVAL_S = 0.0005
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,10 +33,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=options.positive_int, default=8, help="states per batch (default: 8)")
     p.add_argument("--max-outstanding", type=options.positive_int, default=64,
                    help="states sent and not yet labelled, at most (default: 64)")
+    p.add_argument("--label-every", type=options.positive_int, default=1, metavar="K",
+                   help="stream every K-th visited state for labelling (default: 1, all)")
     p.add_argument("--realtime", action="store_true",
                    help="hold the rig's control rate; states beyond --max-outstanding are dropped, oldest first")
     p.add_argument("--beta", type=float, default=0.0, help="the expert's share of control steps at version 0 (default: 0)")
     p.add_argument("--beta-decay", type=float, default=0.5, help="factor on beta per policy version (default: 0.5)")
+    p.add_argument("--beta-rounds", type=options.non_negative_int, default=0, metavar="R",
+                   help="beta falls linearly to 0 over R versions instead of by --beta-decay (default: 0, off)")
     p.add_argument("--deadline-ms", type=float, help="wait this long for the expert's command (default: one control period)")
     p.add_argument("--inference", default="auto", help="network inference path (default: auto, the fastest measured)")
     p.add_argument("--evaluate", type=options.positive_int, metavar="N",
@@ -48,11 +55,18 @@ def main(args: argparse.Namespace) -> int:
     from actors.rig import SimRig
     from actors.rig_actor import ROLE, ActorConfig, PolicySlot, RigActor, initial_policy
 
+    # New weights are decoded on Zenoh's thread; a short GIL switch interval keeps
+    # the control loop from waiting behind it for long (Python's default is 5 ms).
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     keys = Keys(net.run_id(args.run_id))
     board = layouts.load(args.layout)
     rig_cfg = options.rig_config(args)
-    if args.init:
-        policy = modelfile.load(args.init, board=board.name)
+    if args.init:  # a network, or a mixture of experts (`labyrinth moe`)
+        policy = mixture.load_policy(args.init, board=board.name)
+        if isinstance(policy, mixture.MixtureWeights):
+            from actors.mixture import MixtureController
+
+            policy = MixtureController(policy, board, inference=args.inference)
     else:
         policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=args.seed)
     role = EVAL_ROLE if args.evaluate else ROLE
@@ -66,7 +80,8 @@ def main(args: argparse.Namespace) -> int:
             else:
                 try:
                     cfg = ActorConfig(batch=args.batch, max_outstanding=args.max_outstanding, realtime=args.realtime,
-                                      beta=args.beta, beta_decay=args.beta_decay, deadline_ms=args.deadline_ms, seed=args.seed)
+                                      beta=args.beta, beta_decay=args.beta_decay, deadline_ms=args.deadline_ms, seed=args.seed,
+                                      label_every=args.label_every, beta_rounds=args.beta_rounds)
                 except ValueError as exc:
                     from deploy.errors import UsageError
 

@@ -89,9 +89,9 @@ def main(args: argparse.Namespace) -> int:
         with _metrics(args) as watch:
             result = label_states(states, backend, Path(args.out), cfg, expert=spec.expert,
                                   on_progress=lambda p: (view.update(p), watch and watch.update(p)))
+        cpu_s = _worker_cpu_s(backend)
     except OfflineError as exc:
         raise UsageError(str(exc)) from None
-        cpu_s = _worker_cpu_s(backend)
     except KeyboardInterrupt:
         view.close()
         print(f"labyrinth label: interrupted; {args.out} keeps every chunk written so far. "
