@@ -15,9 +15,12 @@ deployment, an in-process worker in tests)::
   the worker's queue. Urgent batches (the actor waits on them to drive) jump
   to the front of their queue.
 * **Nothing lost**: a call whose worker died is submitted again, at the front
-  of that worker's queue (the pool restarts the worker); a worker that keeps
-  failing is given up and its queue moves to the others. A job's result is
-  returned once.
+  of that worker's queue (the pool restarts the worker), after
+  ``retry_backoff_s`` doubled per loss in a row (0: at once), so that a
+  worker that is restarting is not given up in the time it takes to restart;
+  a worker that keeps failing is given up and its queue moves to the others.
+  A job's result is returned once: a call of a given-up worker that still
+  comes back is dropped, since its job was handed to another worker.
 """
 from __future__ import annotations
 
@@ -27,7 +30,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Hashable, Protocol
+from typing import Callable, Hashable, Protocol
 
 from common.messages import StateBatch
 
@@ -70,6 +73,8 @@ class _Worker:
     in_flight: dict = field(default_factory=dict)
     losses: int = 0
     dead: bool = False
+    resume_at: float = 0.0
+    """No calls are submitted to it before this time (after a loss, with a backoff)."""
 
 
 class NoWorkersError(RuntimeError):
@@ -79,12 +84,15 @@ class NoWorkersError(RuntimeError):
 class Dispatcher:
     """Sticky, bounded, loss-free dispatch of state batches (see the module docstring)."""
 
-    def __init__(self, backend: Backend, *, max_in_flight: int = 2, give_up_after: int = 5):
+    def __init__(self, backend: Backend, *, max_in_flight: int = 2, give_up_after: int = 5,
+                 retry_backoff_s: float = 0.0, clock: Callable[[], float] = time.monotonic):
         if max_in_flight < 1:
             raise ValueError("dispatcher: max_in_flight must be at least 1")
         self.backend = backend
         self.max_in_flight = max_in_flight
         self.give_up_after = give_up_after
+        self.retry_backoff_s = retry_backoff_s
+        self.clock = clock
         self.workers = {name: _Worker(name) for name in backend.workers()}
         if not self.workers:
             raise NoWorkersError("dispatcher: the pool has no workers")
@@ -133,7 +141,11 @@ class Dispatcher:
         done = []
         for handle, result in self.backend.wait(handles, timeout):
             with self._lock:
-                worker, job = self._owner(handle)
+                owner = self._owner(handle)
+                if owner is None:  # a call of a worker given up meanwhile: its job went to another worker
+                    log.info("labeller: dropped a late result of a given-up worker (its job was handed on)")
+                    continue
+                worker, job = owner
                 if isinstance(result, WorkerLost):
                     self._lost(worker, job, result)
                 else:
@@ -142,15 +154,17 @@ class Dispatcher:
         self._submit()
         return done
 
-    def _owner(self, handle) -> tuple[_Worker, Job]:
+    def _owner(self, handle) -> tuple[_Worker, Job] | None:
         for worker in self.workers.values():
             if handle in worker.in_flight:
                 return worker, worker.in_flight.pop(handle)
-        raise KeyError(f"dispatcher: unknown call {handle!r}")
+        return None
 
     def _lost(self, worker: _Worker, job: Job, error: WorkerLost) -> None:
         worker.losses += 1
         self.resubmitted += 1
+        if self.retry_backoff_s > 0:
+            worker.resume_at = self.clock() + self.retry_backoff_s * 2 ** (worker.losses - 1)
         log.warning("labeller worker %s lost a call (%s); submitting batch %s/%d again",
                     worker.name, error, job.batch.rig, job.batch.seq)
         worker.queue.appendleft(job)
@@ -171,7 +185,10 @@ class Dispatcher:
 
     def _submit(self) -> None:
         with self._lock:
+            now = self.clock()
             for worker in self.workers.values():
+                if worker.resume_at > now:
+                    continue
                 while not worker.dead and worker.queue and len(worker.in_flight) < self.max_in_flight:
                     job = worker.queue.popleft()
                     job.attempts += 1

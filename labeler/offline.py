@@ -38,7 +38,7 @@ from common.dataset import NO_POLICY, Samples, ShardWriter, episode_id
 from common.messages import LabelledBatch, StateBatch
 from common.roles import LMPC, NONE
 from common.statefile import StateFile
-from labeler.dispatch import Backend, Dispatcher
+from labeler.dispatch import Backend, Dispatcher, NoWorkersError
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +63,11 @@ class OfflineConfig:
     """Calls in flight per worker."""
     ahead: int = 2
     """Chunks queued per worker beyond those in flight."""
-    give_up_after: int = 5
+    give_up_after: int = 6
     """A worker that loses this many calls in a row is given up."""
+    retry_backoff_s: float = 0.5
+    """A worker's lost call is submitted again after this, doubled per loss in a row (with 6 losses:
+    about 30 s to come back, as a restarting worker on a lost node needs)."""
     stall_s: float = 900.0
     """With calls in flight and no chunk back for this long, stop (the rerun continues): workers lost for good."""
     shard_samples: int = 65536
@@ -253,14 +256,19 @@ def label_states(states: StateFile, backend: Backend, out: Path, config: Offline
     if out.exists() and not out.is_dir():
         raise OfflineError(f"{out}: exists and is not a directory; pass a directory for the labels")
     with DirectoryLock(out):
-        return _label(states, backend, out, c, expert, on_progress, on_labels)
+        try:
+            return _label(states, backend, out, c, expert, on_progress, on_labels)
+        except NoWorkersError:
+            raise OfflineError("label: every worker was given up (they kept failing); what was labelled is kept, "
+                               "check the nodes and rerun the same command to continue") from None
 
 
 def _label(states, backend, out, c, expert, on_progress, on_labels) -> Result:
     done = done_ids(out, states)
     resumed = int(done.sum())
     chunks = pending_chunks(states.count, done, c.chunk)
-    dispatcher = Dispatcher(backend, max_in_flight=c.max_in_flight, give_up_after=c.give_up_after)
+    dispatcher = Dispatcher(backend, max_in_flight=c.max_in_flight, give_up_after=c.give_up_after,
+                            retry_backoff_s=c.retry_backoff_s)
     decoder = wire.Decoder(LabelledBatch, where="offline labels")
     window = (c.max_in_flight + c.ahead) * len(dispatcher.workers)
     counts = {"done": 0, "fallback": 0, "failed": 0}

@@ -128,3 +128,45 @@ def test_a_worker_that_keeps_dying_is_given_up_and_its_queue_moves():
             d.pump(0)
             backend.finish("w1", lost=True)
             d.pump(0)
+
+
+def test_a_late_result_of_a_given_up_worker_is_dropped_not_returned_twice():
+    backend = FakeBackend(["w0", "w1"])
+    d = Dispatcher(backend, max_in_flight=2, give_up_after=1)
+    d.add(*batch(0, episode=1))
+    d.add(*batch(1, episode=1))
+    d.pump(0)  # both calls in flight on w0
+    first, second = sorted(backend.calls)
+    backend.outcome[first] = WorkerLost("node gone")  # w0 is given up at once; its other call still comes back
+    backend.outcome[second] = backend.calls[second][1]
+    assert d.pump(0) == [] and d.live_workers == 1
+    done = []
+    for _ in range(3):
+        backend.finish("w1")
+        done += [j.batch.seq for j, _ in d.pump(0)]
+    assert sorted(done) == [0, 1]  # each once, from w1
+
+
+def test_a_lost_call_waits_for_the_backoff_before_it_is_submitted_again():
+    now = [0.0]
+    backend = FakeBackend(["w0"])
+    d = Dispatcher(backend, max_in_flight=1, retry_backoff_s=1.0, clock=lambda: now[0])
+    d.add(*batch(0))
+    d.pump(0)
+    backend.finish(lost=True)
+    d.pump(0)
+    assert len(backend.submitted) == 1 and d.queued == 1  # not yet: the worker may be restarting
+    now[0] = 0.9
+    d.pump(0)
+    assert len(backend.submitted) == 1
+    now[0] = 1.0
+    d.pump(0)
+    assert len(backend.submitted) == 2
+    backend.finish(lost=True)
+    d.pump(0)
+    now[0] = 2.5  # the second loss in a row doubles the wait (to 2 s)
+    d.pump(0)
+    assert len(backend.submitted) == 2
+    now[0] = 3.0
+    d.pump(0)
+    assert len(backend.submitted) == 3
