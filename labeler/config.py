@@ -156,8 +156,15 @@ class ExpertConfig:
     such as the offline tube labelled in order (see :func:`offline`)."""
 
 
+OFFLINE_TIME_LIMIT_S = 10.0
+"""Time limit of the offline expert's solves: labelling offline has no deadline, and a wall-clock limit
+would make the labels depend on the machine's load (a solve descheduled past 200 ms fell back to the LMPC)."""
+
+
 def offline() -> ExpertConfig:
     """The expert as ``labyrinth label`` runs it on the offline tube: consecutive states of a chunk
     are neighbours, not time successors, so a warm start reuses the neighbour's plan unshifted; the
-    problem's functions run compiled (the same plans, faster)."""
-    return ExpertConfig(nmpc=NmpcConfig(compiled=True), warm_shift=False)
+    problem's functions run compiled (the same plans, faster); no solve is rejected for its wall time
+    (iteration limits bound the work)."""
+    return ExpertConfig(nmpc=NmpcConfig(compiled=True, time_limit_s=OFFLINE_TIME_LIMIT_S),
+                        lmpc=QpConfig(time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False)

@@ -82,8 +82,8 @@ def main(args: argparse.Namespace) -> int:
     expert = expert_config(args.expert_config)
     spec = WorkerSpec(layout=states.header["layout"], dt=rig.dt, model=config.to_dict(rig.model),
                       expert=config.to_dict(expert))
-    signal.signal(signal.SIGTERM, _interrupt)  # `kill` ends like Ctrl-C: the shard being written is closed
     backend, workers = _backend(args, spec)
+    signal.signal(signal.SIGTERM, _interrupt)  # `kill` ends like Ctrl-C (after ray.init, which sets its own)
     view = _Progress(states.count, workers)
     try:
         with _metrics(args) as watch:

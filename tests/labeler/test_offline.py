@@ -184,3 +184,11 @@ def test_the_check_counts_a_repeated_state(tmp_path, states, workers):
 def test_bad_settings_are_refused(field, value):
     with pytest.raises(ValueError, match="offline"):
         OfflineConfig(**{field: value})
+
+
+def test_the_offline_expert_never_rejects_a_solve_for_its_wall_time():
+    # On a loaded machine a solve descheduled past the closed loop's 200 ms fell back to the LMPC:
+    # offline, the labels must not depend on the load.
+    expert = offline()
+    assert expert.nmpc.time_limit_s >= 10 and expert.lmpc.time_limit_s >= 10
+    assert expert.warm_shift is False and expert.nmpc.compiled
