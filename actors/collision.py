@@ -7,8 +7,12 @@ border is a wall too. A precomputed grid gives, per cell, a lower bound on the
 clearance to any wall or hole (so a ball far from everything skips contact
 work) and a short list of candidate walls (so a ball near walls tests a few,
 not all). Contacts push the ball out along the contact normal and reflect the
-normal velocity with the coefficient of restitution; tangential velocity is
-kept, so a collision never adds energy.
+normal velocity with the coefficient of restitution; the tangential velocity
+is slowed by Coulomb friction (at most the friction coefficient times the
+normal impulse, never reversed; kept unchanged at zero friction), so a
+collision never adds energy. A ball pressed against a wall by the tilt meets
+it at every sub-step, so the friction of the impulses adds up to the sliding
+friction of the pressing force.
 """
 from __future__ import annotations
 
@@ -81,14 +85,15 @@ class CollisionGrid:
         return ij[:, 0], ij[:, 1]
 
 
-def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.ndarray, reach: float, limit: np.ndarray, restitution: float, iterations: int = 2) -> bool:
+def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.ndarray, reach: float, limit: np.ndarray, restitution: float, iterations: int = 2, *, friction: float = 0.0) -> bool:
     """Push balls out of walls and the border, in place; True if any contact.
 
     ``lo``/``hi`` are the (n, k, 2) corners of each ball's candidate wall
     boxes; ``reach`` is the ball radius; ``limit`` the
     largest |x|, |y| of a ball centre. Each pass resolves the deepest wall
     contact of every ball; a ball touching two walls (a corner) is resolved
-    again in the next pass.
+    again in the next pass. ``friction`` is the Coulomb coefficient of the
+    tangential impulse.
     """
     touched = False
     active = np.arange(len(pos))
@@ -108,7 +113,14 @@ def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.nd
         idx = active[hit]
         pos[idx] += n * (reach - d)[:, None]
         vn = (vel[idx] * n).sum(axis=1)
-        vel[idx] -= ((1 + restitution) * np.minimum(vn, 0.0))[:, None] * n
+        impulse = (1 + restitution) * np.minimum(vn, 0.0)  # <= 0: into the wall
+        vel[idx] -= impulse[:, None] * n
+        if friction > 0.0:
+            v = vel[idx]
+            tangent = v - (v * n).sum(axis=1)[:, None] * n
+            speed = np.sqrt((tangent * tangent).sum(axis=1))
+            cut = np.minimum(speed, -friction * impulse) / np.maximum(speed, 1e-12)
+            vel[idx] = v - cut[:, None] * tangent
         # Only a ball that touched two walls at once needs another pass.
         active = idx[inside[hit].sum(axis=1) > 1]
         if len(active) == 0:
@@ -118,6 +130,10 @@ def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.nd
         touched = True
         np.minimum(np.maximum(pos, -limit, out=pos), limit, out=pos)
         outward = over & (vel * np.sign(pos) > 0)
+        if friction > 0.0:
+            # The border's normal impulse on one axis brakes the other axis's velocity.
+            brake = friction * (1 + restitution) * np.where(outward, np.abs(vel), 0.0)[:, ::-1]
+            vel[:] = np.where(outward, vel, np.sign(vel) * np.maximum(np.abs(vel) - brake, 0.0))
         vel[outward] *= -restitution
     return touched
 

@@ -11,6 +11,14 @@ resistance) enter as process noise.
 The filter is linear and every ball is measured at the same instants, so the
 covariance and gains do not depend on the data: they are computed once and
 shared by every ball of a batch, and a step is a few small matrix products.
+When a camera frame is lost (for the whole batch at once) the filter predicts
+through it and corrects with the tilt measurement alone; from a lost frame on
+it carries its (shared) covariance step by step instead of reading the
+precomputed gains, until the covariance is back at the steady state.
+
+The filter knows only the nominal rig: the nominal ball model, the nominal
+camera latency, no tilt latency, offset or backlash. Under the ``real``
+preset those differ from the truth (:mod:`actors.mismatch`).
 
 Documented accuracy (tests/actors/test_kalman.py: default rig, surface on,
 baseline controller on the ``test`` board): position RMS error below 0.8 mm
@@ -60,20 +68,27 @@ class KalmanFilter:
         q[0, 0] = (cfg.accel_noise * dt * dt / 2) ** 2
         q[2, 2] = (cfg.tilt_rate_noise * dt) ** 2
         r = np.diag([position_noise**2, max(tilt_noise, 1e-6) ** 2])
-        self.gains = self._gains(a, q, r, cfg.gain_steps)
+        self.q, self.r = q, r
+        self.gains, self.priors = self._gains(a, q, r, cfg.gain_steps)
+        self._h_tilt, self._r_tilt = self.h[1:], self.r[1:, 1:]
+        self._memo: dict[tuple[bytes, bool], tuple[np.ndarray, np.ndarray | None]] = {}
+        self.p: np.ndarray | None = None
+        """The covariance carried step by step once a frame was lost (None: the precomputed gains)."""
         self.steps = 0
         self.x = np.zeros((0, 2, 4))
 
-    def _gains(self, a, q, r, steps) -> np.ndarray:
+    def _gains(self, a, q, r, steps) -> tuple[np.ndarray, np.ndarray]:
+        """Gains of the first ``steps`` updates, and the covariance before each."""
         p = np.diag([1e-4, 1e-2, 1e-3, 1e-4])
-        out = []
+        out, priors = [], []
         for _ in range(steps):
+            priors.append(p)
             s = self.h @ p @ self.h.T + r
             k = p @ self.h.T @ np.linalg.inv(s)
             out.append(k)
             p = (np.eye(4) - k @ self.h) @ p
             p = a @ p @ a.T + q
-        return np.array(out)
+        return np.array(out), np.array(priors)
 
     def reset(self, position: np.ndarray, tilt: np.ndarray) -> None:
         """Start ``n`` balls at rest at the measured (n, 2) position and tilt."""
@@ -83,17 +98,60 @@ class KalmanFilter:
         self.x[..., 3] = position
         self.x[..., 2] = tilt
         self.steps = 0
+        self.p = None
 
-    def update(self, position_meas: np.ndarray, tilt_meas: np.ndarray, last_command: np.ndarray) -> np.ndarray:
+    def update(self, position_meas: np.ndarray, tilt_meas: np.ndarray, last_command: np.ndarray, *, camera: bool = True) -> np.ndarray:
         """Predict with the command applied since the last step, correct with the
-        measurements, and return the (n, 6) estimate (x, y, vx, vy, alpha, beta)."""
+        measurements, and return the (n, 6) estimate (x, y, vx, vy, alpha, beta).
+
+        ``camera=False`` says the frame was lost: ``position_meas`` is ignored and
+        the tilt alone corrects the prediction.
+        """
         x = self.x @ self.a.T + last_command[..., None] * self.b
-        z = np.stack([position_meas, tilt_meas], axis=-1)  # (n, 2 axes, 2 meas)
-        k = self.gains[min(self.steps, len(self.gains) - 1)]
-        innovation = z - x @ self.h.T
-        self.x = x + innovation @ k.T
+        if camera and self.p is None:
+            z = np.stack([position_meas, tilt_meas], axis=-1)  # (n, 2 axes, 2 meas)
+            k = self.gains[min(self.steps, len(self.gains) - 1)]
+            innovation = z - x @ self.h.T
+            self.x = x + innovation @ k.T
+        else:
+            self._update_carried(x, position_meas, tilt_meas, camera)
         self.steps += 1
         return self.estimate
+
+    def _update_carried(self, x: np.ndarray, position_meas, tilt_meas, camera: bool) -> None:
+        """One update with the covariance carried step by step (from a lost frame on)."""
+        if self.p is None:
+            self.p = self.priors[min(self.steps, len(self.priors) - 1)]
+        k, self.p = self._carried_gain(self.p, camera)
+        if camera:
+            h, z = self.h, np.stack([position_meas, tilt_meas], axis=-1)
+        else:
+            h, z = self._h_tilt, tilt_meas[..., None]
+        self.x = x + (z - x @ h.T) @ k.T
+
+    def _carried_gain(self, p: np.ndarray, camera: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Gain for prior ``p`` and the next prior (None once back at the steady state, past the
+        precomputed schedule, within 1e-7 relative: the precomputed steady gain takes over).
+
+        The covariance does not depend on the data, so the sequences after a lost
+        frame repeat exactly: they are remembered by prior and measurement.
+        """
+        key = (p.tobytes(), camera)
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        h, r = (self.h, self.r) if camera else (self._h_tilt, self._r_tilt)
+        ph = p @ h.T
+        k = ph @ np.linalg.inv(h @ ph + r)
+        nxt = p - k @ ph.T
+        nxt = self.a @ nxt @ self.a.T + self.q
+        nxt = 0.5 * (nxt + nxt.T)  # the short form's asymmetric round-off would grow step by step
+        steady = self.priors[-1]
+        if camera and self.steps >= len(self.priors) and np.abs(nxt - steady).max() <= 1e-7 * np.abs(steady).max():
+            nxt = None
+        if len(self._memo) < 100_000:
+            self._memo[key] = (k, nxt)
+        return k, nxt
 
     def correct(self, index: np.ndarray, position: np.ndarray, velocity: np.ndarray) -> None:
         """Overwrite the position and velocity of balls ``index`` (a constraint the model lacks)."""

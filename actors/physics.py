@@ -3,8 +3,14 @@
 Each control step holds the tilt-rate commands and integrates the shared ball
 model (:mod:`common.dynamics`) over ``substeps`` physics steps with
 semi-implicit Euler: the actuators as first-order lags with rate and angle
-limits, the surface slope as a disturbance, and contacts from
-:mod:`actors.collision`.
+limits, the servo backlash between actuator and board, the surface slope as a
+disturbance, and contacts from :mod:`actors.collision`.
+
+The model, lags, tilt offset and backlash are the rig's *true* parameters
+(:class:`actors.mismatch.Truth`), which the rig draws per episode; until then
+they are the config's nominal ones. ``tilt`` is the actuator's angle, what the
+tilt sensor reads; the ball feels the board's angle, which lags it by the
+backlash and leans by the calibration offset.
 
 Speed comes from doing the common case in bulk. Every ball's motion over the
 whole control step is first integrated in one vectorised pass as if nothing
@@ -20,8 +26,9 @@ import math
 import numpy as np
 
 from actors.collision import CollisionGrid, in_hole, resolve_contacts
+from actors.mismatch import Truth, nominal_truth
 from actors.rig_config import RigConfig
-from actors.surface import HeightField
+from actors.surface import build_surface
 from common import dynamics
 from common.layout import Layout
 
@@ -32,19 +39,28 @@ class BallPhysics:
     def __init__(self, layout: Layout, config: RigConfig, n: int = 1):
         self.layout = layout
         self.config = config
-        self.model = config.model
         self.grid = CollisionGrid(layout)
-        self.surface = HeightField(math.radians(config.surface_deg), config.surface_wavelength_m, config.surface_seed)
-        self.tilt_max = self.model.tilt_max
-        self.tau = np.array([config.lag_alpha_s, config.lag_beta_s])
-        # Bound on the ball's acceleration, for how far it can travel in a step.
-        self.accel_max = self.model.gain * (math.sin(float(self.tilt_max.max())) + self.surface.max_slope) + 0.5
+        self.surface = build_surface(layout, config)
+        self.tilt_max = config.model.tilt_max
         self.reach = layout.ball_radius
         """A ball touches a wall box when its centre is this close."""
         self.crossing = layout.ball_radius + layout.wall_half_thickness
         """Half of the shortest distance a centre must travel through a wall to tunnel."""
-        self._decay: dict[int, np.ndarray] = {}
         self.resize(n)
+
+    def set_truth(self, truth: Truth) -> None:
+        """Use ``truth`` (for all ``n`` balls) as the rig's true parameters from now on."""
+        self.truth = truth
+        self.model = truth.model
+        """The true ball model (per-ball arrays when drawn)."""
+        self.tau = truth.lag_s
+        self._decay: dict[int, np.ndarray] = {}
+        # Bound on the ball's acceleration, for how far it can travel in a step.
+        if truth.nominal:
+            self.accel_max = self.model.gain * (math.sin(float(self.tilt_max.max())) + self.surface.max_slope) + 0.5
+        else:
+            lean = 0.0 if truth.tilt_offset is None else float(np.abs(truth.tilt_offset).max())
+            self.accel_max = truth.max_gain() * (math.sin(float(self.tilt_max.max()) + lean) + self.surface.max_slope) + 0.5
 
     def resize(self, n: int) -> None:
         self.n = n
@@ -52,11 +68,17 @@ class BallPhysics:
         self.vel = np.zeros((n, 2))
         self.tilt = np.zeros((n, 2))
         self.rate = np.zeros((n, 2))
+        self.board = np.zeros((n, 2))
+        """Angle of the board itself (rad): the actuator's ``tilt`` less the servo play not yet taken up."""
+        self.tilt_before = np.zeros((n, 2))
+        """Actuator angles at the start of the last step (for a tilt sensor with latency)."""
         self.alive = np.ones(n, dtype=bool)
         self.contacts = 0
         """Sub-steps, summed over balls, in which a contact was resolved."""
         self.near_wall = np.ones(n, dtype=bool)
         """Balls (alive at the last step) that were within a step's travel of a wall or the border."""
+        if getattr(self, "truth", None) is None or not self.truth.nominal:
+            self.set_truth(nominal_truth(self.config))
 
     @property
     def state(self) -> np.ndarray:
@@ -68,6 +90,8 @@ class BallPhysics:
         self.pos[index] = pos
         self.vel[index] = 0.0 if vel is None else vel
         self.tilt[index] = 0.0 if tilt is None else tilt
+        self.board[index] = self.tilt[index]
+        self.tilt_before[index] = self.tilt[index]
         self.rate[index] = 0.0
         self.alive[index] = True
 
@@ -86,6 +110,8 @@ class BallPhysics:
         u = np.minimum(np.maximum(commands[alive], -rmax), rmax)  # finite: the rig replaces NaN
         # Views when every ball is alive (the common case), copies otherwise.
         pos, vel, tilt, rate = self.pos[alive], self.vel[alive], self.tilt[alive], self.rate[alive]
+        truth = self.truth if full or self.truth.nominal else self.truth.subset(alive)
+        self.tilt_before[:] = self.tilt
 
         # Keep the distance per sub-step well under wall half-thickness plus ball
         # radius, whatever the speed: no tunnelling.
@@ -93,12 +119,13 @@ class BallPhysics:
         travel = speed * T + 0.5 * self.accel_max * T * T
         substeps = max(self.config.substeps, int(math.ceil(float(travel.max()) / (0.4 * self.crossing))))
         h = T / substeps
-        tilts, rates = self._actuators(u, rate, tilt, h, substeps)
+        tilts, rates = self._actuators(u, rate, tilt, h, substeps, alive)
+        leans = self._board_angles(tilts, truth, alive)
         # The surface slope is sampled once per control step, at the midpoint of
         # the step's predicted path (second-order accurate in the step).
         slope = 0.0 if self.surface.flat else self.surface.slope(pos + vel * (0.5 * T))
 
-        acc, vels, paths = self._free_paths(pos, vel, tilts, slope, h)
+        acc, vels, paths = self._free_paths(pos, vel, leans, slope, h, truth.model)
         first = self._first_event(pos, paths, travel)
         lost = np.zeros(len(pos), dtype=bool)
         blocked = first < substeps
@@ -126,14 +153,33 @@ class BallPhysics:
             self.pos[alive], self.vel[alive], self.tilt[alive], self.rate[alive] = pos, vel, tilt, rate
         return fell
 
-    def _free_paths(self, pos, vel, tilts, slope, h) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _board_angles(self, tilts, truth: Truth, alive) -> np.ndarray:
+        """(s, n, 2) angles the ball feels: the actuator's through the servo play, plus the lean.
+
+        Backlash is the play operator: the board keeps its angle while the
+        actuator moves within the play, and is dragged along at half the play's
+        distance once it is taken up.
+        """
+        if truth.backlash is None:
+            board = tilts
+        else:
+            half = 0.5 * truth.backlash
+            lo, hi = tilts - half, tilts + half
+            board = np.empty_like(tilts)
+            b = self.board[alive]
+            for k in range(len(tilts)):
+                b = np.minimum(np.maximum(b, lo[k], out=board[k]), hi[k], out=board[k])
+            self.board[alive] = b
+        return board if truth.tilt_offset is None else board + truth.tilt_offset
+
+    def _free_paths(self, pos, vel, tilts, slope, h, model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, n, 2) accelerations, velocities and positions at every sub-step, ignoring contacts.
 
         Gravity along the tilt is taken at every sub-step; the velocity-dependent
         drag (damping, rolling resistance) is frozen at the step's start
         velocity, a relative error of order damping x period (< 1 %).
         """
-        acc = dynamics.ball_acceleration(vel, tilts, self.model, slope=slope)  # (s, n, 2)
+        acc = dynamics.ball_acceleration(vel, tilts, model, slope=slope)  # (s, n, 2)
         vels = vel + np.cumsum(acc, axis=0) * h
         return acc, vels, pos + np.cumsum(vels, axis=0) * h
 
@@ -186,7 +232,7 @@ class BallPhysics:
         (what a ball can reach in one control step), or at every sub-step when
         a ball is faster than the step tables allow (``fast``).
         """
-        grid, e = self.grid, self.config.restitution
+        grid, e, mu = self.grid, self.config.restitution, self.config.wall_friction
         limit = self.layout.centre_limit
         radius = self.layout.hole_radius
         for k in range(len(acc)):
@@ -198,12 +244,12 @@ class BallPhysics:
                 any_hole = bool((hole_xy[..., 0] < grid.FAR).any())
             vel += acc[k] * h
             pos += vel * h
-            if resolve_contacts(pos, vel, lo, hi, self.reach, limit, e):
+            if resolve_contacts(pos, vel, lo, hi, self.reach, limit, e, friction=mu):
                 self.contacts += 1
             if any_hole:
                 lost |= in_hole(hole_xy, radius, pos)
 
-    def _actuators(self, u, rate, tilt, h, substeps) -> tuple[np.ndarray, np.ndarray]:
+    def _actuators(self, u, rate, tilt, h, substeps, alive) -> tuple[np.ndarray, np.ndarray]:
         """Tilt at each sub-step under a held command, and the final actuator rate.
 
         The first-order lag has a closed form under a held command, so all
@@ -216,7 +262,9 @@ class BallPhysics:
         decay = self._decay.get(substeps)
         if decay is None:
             keep = np.exp(-h / np.maximum(self.tau, 1e-9))
-            decay = self._decay[substeps] = keep ** np.arange(1, substeps + 1)[:, None, None]  # (s, 1, 2)
+            decay = self._decay[substeps] = keep ** np.arange(1, substeps + 1)[:, None, None]  # (s, 1 or n, 2)
+        if decay.shape[1] > 1 and not isinstance(alive, slice):
+            decay = decay[:, alive]  # per-ball lags of the balls still running
         rates = u + (rate - u) * decay  # (s, n, 2)
         tilts = tilt + np.cumsum(rates, axis=0) * h
         lim = self.tilt_max

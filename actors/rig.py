@@ -4,6 +4,14 @@
 control step applies the commands, advances the physics, measures with noise
 and latency, filters, and tracks progress on the estimate (what a controller
 may use) and on the true state (what the evaluation scores).
+
+Each reset draws the episode's true rig parameters (:mod:`actors.mismatch`)
+from their own seeded stream; the filter and every controller keep the
+nominal ones. Sensing (:meth:`SimRig._measure`): the camera sees the position
+one frame late (``latency_frames``) give or take its jitter, now and then
+loses a frame, and the tilt sensor reads the actuator angle
+``tilt_latency_s`` late. Jitter and lost frames come from a third stream, so
+the measurement noise of a seed is the same whatever they are set to.
 """
 from __future__ import annotations
 
@@ -14,12 +22,16 @@ import numpy as np
 
 from actors.collision import resolve_contacts
 from actors.kalman import KalmanFilter
+from actors.mismatch import Truth, draw_truth, truth_rng
 from actors.physics import BallPhysics
 from actors.rig_config import RigConfig
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
 
 logger = logging.getLogger(__name__)
+
+SENSING_STREAM = 0x5E45
+"""Tag mixed with the episode seed for the camera's jitter and lost frames."""
 
 RUNNING, GOAL, FELL, TIMEOUT = "running", "goal", "fell", "timeout"
 STATUS_NAMES = np.array([RUNNING, GOAL, FELL, TIMEOUT])
@@ -62,7 +74,10 @@ class SimRig:
         self.bad_commands = 0
         """Non-finite commands received (replaced by zero)."""
         self.rng = np.random.default_rng(0)
+        self.sensing_rng = np.random.default_rng([0, SENSING_STREAM])
         self.steps = 0
+        self.frames_lost = 0
+        """Camera frames lost since the last reset."""
 
     def reset(self, seed: int, positions: np.ndarray | None = None) -> RigStep:
         """Start every ball near the first waypoint (or at ``positions``), at rest."""
@@ -71,6 +86,8 @@ class SimRig:
         if positions is None:
             positions = self.layout.start + self.rng.normal(0.0, c.start_noise_m, (self.n, 2))
         positions = np.asarray(positions, dtype=float).reshape(self.n, 2)
+        self.sensing_rng = np.random.default_rng([seed, SENSING_STREAM])
+        self.physics.set_truth(draw_truth(c, self.n, truth_rng(seed)))
         limit = self.layout.centre_limit
         bad = ~np.all(np.isfinite(positions) & (np.abs(positions) <= limit), axis=1)
         if bad.any():
@@ -88,16 +105,42 @@ class SimRig:
         self.tracker = PathTracker(self.geometry, 2 * self.n, check_jumps=np.repeat([False, True], self.n))
         self.tracker.reset(np.concatenate([positions, positions]))
         self._last_pos = self.physics.pos.copy()
+        self._prev_pos = self._last_pos
+        self.frames_lost = 0
         pos_meas, tilt_meas = self._measure()
         self.kalman.reset(pos_meas, tilt_meas)
         return RigStep(self.kalman.estimate, self.waypoint, self.codes.copy(), 0)
 
+    @property
+    def truth(self) -> Truth:
+        """The true rig parameters of the current episode (never given to a controller)."""
+        return self.physics.truth
+
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Camera position and tilt sensor reading of every ball, with noise and latency."""
         c = self.config
-        seen = self._last_pos if c.latency_frames else self.physics.pos
+        if c.camera_jitter_s > 0:
+            seen = self._seen_position()
+        else:
+            seen = self._last_pos if c.latency_frames else self.physics.pos
         pos = seen + self.rng.normal(0.0, c.position_noise_m, seen.shape)
-        tilt = self.physics.tilt + self.rng.normal(0.0, np.radians(c.tilt_noise_deg), (self.n, 2))
+        physics = self.physics
+        if c.tilt_latency_s > 0:  # the actuator's angle tilt_latency_s ago, within the last period
+            angle = physics.tilt - (c.tilt_latency_s / c.dt) * (physics.tilt - physics.tilt_before)
+        else:
+            angle = physics.tilt
+        tilt = angle + self.rng.normal(0.0, np.radians(c.tilt_noise_deg), (self.n, 2))
         return pos, tilt
+
+    def _seen_position(self) -> np.ndarray:
+        """Where the camera sees each ball: ``latency_frames`` periods plus a jitter ago,
+        interpolated between the positions of the last three control instants."""
+        c = self.config
+        jitter = self.sensing_rng.normal(0.0, c.camera_jitter_s / c.dt, (self.n, 1))
+        frames = np.maximum(c.latency_frames + np.minimum(np.maximum(jitter, -0.5), 0.5), 0.0)  # periods ago, <= 1.5
+        # Piecewise-linear in the delay through the positions now, one and two periods ago.
+        last = self._last_pos
+        return last + np.maximum(1.0 - frames, 0.0) * (self.physics.pos - last) + np.maximum(frames - 1.0, 0.0) * (self._prev_pos - last)
 
     def step(self, commands: np.ndarray) -> RigStep:
         """Apply (n, 2) commands (or (2,) for one ball) for one control period.
@@ -110,6 +153,7 @@ class SimRig:
         if commands.size != 2 * self.n:
             raise ValueError(f"rig: expected {self.n} x 2 commands, got shape {commands.shape}")
         commands = commands.reshape(self.n, 2)
+        c = self.config
         bad = ~np.isfinite(commands)
         if bad.any():
             rows = int(bad.any(axis=1).sum())
@@ -119,13 +163,16 @@ class SimRig:
         running = self.codes == _RUN
         if not running.all():
             commands = np.where(running[:, None], commands, 0.0)
+        self._prev_pos = self._last_pos
         self._last_pos = self.physics.pos.copy()
         fell = self.physics.step(commands)
         self.steps += 1
         pos_meas, tilt_meas = self._measure()
-        estimate = self._keep_out_of_walls(self.kalman.update(pos_meas, tilt_meas, commands))
+        camera = c.frame_drop_prob == 0 or self.sensing_rng.random() >= c.frame_drop_prob
+        if not camera:
+            self.frames_lost += 1
+        estimate = self._keep_out_of_walls(self.kalman.update(pos_meas, tilt_meas, commands, camera=camera))
         self.tracker.update(np.concatenate([self.physics.pos, estimate[:, :2]]))
-        c = self.config
         goal = np.linalg.norm(self.physics.pos - self.layout.goal, axis=1) < c.goal_tolerance_m
         new = np.where(fell, _FELL, np.where(goal, _GOAL, _RUN if self.steps < c.max_steps else _TIMEOUT))
         ended = running & (new != _RUN)
