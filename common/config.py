@@ -44,10 +44,11 @@ def merge(config: T, raw: dict, where: str = "config") -> T:
         raise ConfigError(str(exc)) from None
 
 
-def load(cls: type[T], path: str | Path | None) -> T:
-    """Defaults of ``cls``, overridden by the JSON file at ``path`` if given."""
+def load(cls: type[T], path: str | Path | None, base: T | None = None) -> T:
+    """``base`` (default: the defaults of ``cls``), overridden by the JSON file at ``path`` if given."""
+    base = cls() if base is None else base
     if path is None:
-        return cls()
+        return base
     path = Path(path)
     try:
         raw = json.loads(path.read_text())
@@ -55,7 +56,7 @@ def load(cls: type[T], path: str | Path | None) -> T:
         raise ConfigError(f"config {path}: no such file") from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
-    return from_dict(cls, raw, str(path))
+    return merge(base, raw, str(path))
 
 
 def to_dict(config: Any) -> dict:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from actors import presets
 from actors.rig_config import RigConfig
 from common import config, layout
 from common.layout import Layout
@@ -19,9 +20,17 @@ def add_layout(parser: argparse.ArgumentParser) -> None:
 
 def add_rig(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("simulated rig")
+    add_preset(group)
     group.add_argument("--rig-config", metavar="FILE", help="JSON file overriding RigConfig fields (see actors/rig_config.py)")
     group.add_argument("--surface", type=float, metavar="DEG", help="RMS slope of the surface irregularities in degrees (0: flat)")
     group.add_argument("--timeout", type=float, metavar="S", help="episode time limit in seconds")
+
+
+def add_preset(parser) -> None:
+    parser.add_argument("--preset", default=presets.DEFAULT, choices=sorted(presets.PRESETS),
+                        help="rig preset that --rig-config and the flags override: real (model mismatch, a real "
+                        "surface, sensing latency and lost frames; see actors/presets.py) or nominal (the ideal "
+                        f"rig of before) (default: {presets.DEFAULT})")
 
 
 def load_layout(args: argparse.Namespace) -> Layout:
@@ -29,8 +38,9 @@ def load_layout(args: argparse.Namespace) -> Layout:
 
 
 def rig_config(args: argparse.Namespace) -> RigConfig:
-    """Defaults, then ``--rig-config``, then the individual flags."""
-    cfg = config.load(RigConfig, getattr(args, "rig_config", None))
+    """The preset, then ``--rig-config``, then the individual flags."""
+    base = presets.preset(getattr(args, "preset", None) or presets.DEFAULT)
+    cfg = config.load(RigConfig, getattr(args, "rig_config", None), base=base)
     overrides = {}
     if getattr(args, "surface", None) is not None:
         overrides["surface_deg"] = args.surface
