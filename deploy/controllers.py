@@ -33,8 +33,23 @@ def _mpc(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller
     from labeler.expert import Expert
     from labeler.policy import MpcPolicy
 
-    expert = Expert(layout, rig.model, dt=rig.dt)
-    return MpcPolicy(expert, timing=getattr(args, "mpc_timing", "realistic"))
+    expert = Expert(layout, rig.model, dt=rig.dt)  # the nominal model: the rig's truth stays in the rig
+    latency = getattr(args, "mpc_latency_ms", None) or (0.0, 0.0)
+    try:
+        return MpcPolicy(expert, timing=getattr(args, "mpc_timing", "realistic"), latency_ms=latency)
+    except ValueError as exc:
+        raise UsageError(f"{exc}; check --mpc-timing and --mpc-latency-ms") from None
+
+
+def latency_ms(text: str) -> tuple[float, float]:
+    """``MEAN[,STD]`` in milliseconds, for ``--mpc-latency-ms``."""
+    try:
+        parts = [float(p) for p in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or any(not (p >= 0) for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected MEAN or MEAN,STD in ms, both >= 0 (e.g. 46,32)")
+    return (parts[0], parts[1] if len(parts) == 2 else 0.0)
 
 
 
@@ -65,6 +80,13 @@ def _mpc_options(parser: argparse.ArgumentParser) -> None:
         default="realistic",
         help="realistic: plans and commands take effect after their measured solve time; "
         "ideal: computation takes no time (default: realistic)",
+    )
+    group.add_argument(
+        "--mpc-latency-ms",
+        type=latency_ms,
+        metavar="MEAN[,STD]",
+        help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, seeded by "
+        "the episode); 46,32 emulates the real rig's expert (default: none)",
     )
 
 

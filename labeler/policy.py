@@ -14,6 +14,12 @@ Two timing modes:
   mean over the period);
 * ``ideal``: computation takes no time: a fresh plan every step, commands
   applied at once. An upper bound on what the expert can do.
+
+``latency_ms=(mean, std)`` emulates a slower expert in the realistic mode (the
+real rig's took 46 +- 32 ms per plan): each plan is delayed by its measured
+solve time plus an extra latency drawn per plan from a gamma distribution of
+that mean and standard deviation (positive and skewed, as solve times are;
+constant when ``std`` is 0), from a generator seeded by the episode.
 """
 from __future__ import annotations
 
@@ -29,6 +35,8 @@ from labeler.tracker import Tracker
 log = logging.getLogger(__name__)
 
 TIMING_MODES = ("realistic", "ideal")
+LATENCY_STREAM = 0x1A7E
+"""Tag mixed with the episode seed for the emulated latency's generator."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,18 +54,26 @@ class MpcPolicy(Controller):
 
     name = "mpc"
 
-    def __init__(self, expert: Expert, *, timing: str = "realistic"):
+    def __init__(self, expert: Expert, *, timing: str = "realistic", latency_ms: tuple[float, float] = (0.0, 0.0)):
         if timing not in TIMING_MODES:
             raise ValueError(f"mpc: unknown timing mode {timing!r}; choose one of {TIMING_MODES}")
+        mean, std = (float(v) for v in latency_ms)
+        if not (mean >= 0 and std >= 0) or (std > 0 and mean == 0):
+            raise ValueError(f"mpc: latency {mean} +- {std} ms must have mean >= 0 and std >= 0 (and a positive mean when std > 0)")
+        if mean > 0 and timing != "realistic":
+            raise ValueError("mpc: an emulated latency needs the realistic timing mode (the ideal mode counts no time)")
+        self.latency_ms = (mean, std)
         self.expert = expert
         self.dt = expert.dt
         self.tracker = Tracker(expert.model, expert.config.tracker, dt=expert.dt)
         self.timing = timing
         self.counts = {NMPC: 0, LMPC: 0, "failed": 0, "tracker_failed": 0}
         self.plan_ms: list[float] = []
+        self.extra_ms: list[float] = []
         self.reset(0)
 
     def reset(self, seed: int) -> None:
+        self._latency_rng = np.random.default_rng([int(seed), LATENCY_STREAM])
         self.expert.forget()
         self._plan: _Plan | None = None
         self._pending: _Plan | None = None
@@ -88,12 +104,22 @@ class MpcPolicy(Controller):
             log.debug("mpc: no label at step %d (%s)", context.step, label.status)
             return
         self.counts[label.solver] += 1
-        delay = int(np.ceil(label.solve_ms * 1e-3 / self.dt - 1e-9)) if self.timing == "realistic" else 0
+        latency_ms = label.solve_ms + self._extra_latency_ms()
+        delay = int(np.ceil(latency_ms * 1e-3 / self.dt - 1e-9)) if self.timing == "realistic" else 0
         plan = _Plan(label.plan_states, label.plan_commands, context.step, context.step + delay)
         if delay == 0:
             self._plan = plan
         else:
             self._pending = plan
+
+    def _extra_latency_ms(self) -> float:
+        """The emulated latency of one plan (0 without one)."""
+        mean, std = self.latency_ms
+        if mean == 0:
+            return 0.0
+        extra = mean if std == 0 else float(self._latency_rng.gamma((mean / std) ** 2, std * std / mean))
+        self.extra_ms.append(extra)
+        return extra
 
     def _apply(self, command: np.ndarray, solve_ms: float) -> np.ndarray:
         """The command the rig sees this period (realistic: the old one until the new is ready)."""
@@ -109,8 +135,13 @@ class MpcPolicy(Controller):
     def describe(self) -> dict:
         """Summary fields for ``labyrinth sim``: the timing mode and how plans went."""
         ms = np.asarray(self.plan_ms) if self.plan_ms else np.zeros(1)
-        return {
+        out = {
             "timing": self.timing,
             "plans": dict(self.counts),
             "plan_ms": {"median": round(float(np.median(ms)), 3), "p90": round(float(np.percentile(ms, 90)), 3)},
         }
+        if self.latency_ms[0] > 0:
+            extra = np.asarray(self.extra_ms) if self.extra_ms else np.zeros(1)
+            out["emulated_latency_ms"] = {"mean": self.latency_ms[0], "std": self.latency_ms[1],
+                                          "drawn_mean": round(float(extra.mean()), 3), "drawn_std": round(float(extra.std()), 3)}
+        return out
