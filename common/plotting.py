@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -14,11 +15,21 @@ from common.layout import Layout  # noqa: E402
 STATUS_COLOURS = {"goal": "tab:green", "fell": "tab:red", "timeout": "tab:orange", "running": "tab:gray"}
 
 
-def draw_board(layout: Layout, episodes: list[dict], out: Path) -> None:
-    """Save a PNG of the board; ``episodes`` carry ``trajectory`` and ``status``."""
+def draw_board(layout: Layout, episodes: list[dict], out: Path, surface: np.ndarray | None = None, surface_label: str = "") -> None:
+    """Save a PNG of the board; ``episodes`` carry ``trajectory`` and ``status``.
+
+    ``surface`` is an optional (nx, ny) grid of surface heights (micrometres) over
+    the board, x along the first axis; it is drawn beneath walls and holes.
+    """
     w, h = layout.width, layout.height
-    fig, ax = plt.subplots(figsize=(9, 9 * h / w))
-    ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor="#f3e3c3", edgecolor="black", linewidth=3))
+    fig, ax = plt.subplots(figsize=(9, 9 * h / w) if surface is None else (10.5, 9 * h / w))
+    ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor="#f3e3c3" if surface is None else "none",
+                           edgecolor="black", linewidth=3, zorder=2))
+    if surface is not None:
+        limit = float(np.abs(surface).max()) or 1.0
+        image = ax.imshow(surface.T, origin="lower", extent=(-w / 2, w / 2, -h / 2, h / 2), cmap="RdBu_r",
+                          vmin=-limit, vmax=limit, zorder=0, interpolation="bilinear")
+        fig.colorbar(image, ax=ax, fraction=0.04, pad=0.02, label="surface height (um)")
     t = layout.wall_half_thickness
     for x0, x1, y in layout.walls_h:
         ax.add_patch(Rectangle((x0, y - t), x1 - x0, 2 * t, color="#5b3a1a"))
@@ -44,7 +55,8 @@ def draw_board(layout: Layout, episodes: list[dict], out: Path) -> None:
     ax.set_xlim(-w / 2 - 0.005, w / 2 + 0.005)
     ax.set_ylim(-h / 2 - 0.005, h / 2 + 0.005)
     ax.set_aspect("equal")
-    ax.set_title(f"{layout.name}: {len(layout.holes)} holes, {len(layout.walls_h) + len(layout.walls_v)} walls, path {layout.path_length:.2f} m")
+    title = f"{layout.name}: {len(layout.holes)} holes, {len(layout.walls_h) + len(layout.walls_v)} walls, path {layout.path_length:.2f} m"
+    ax.set_title(title if not surface_label else f"{title}\n{surface_label}")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
