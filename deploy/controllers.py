@@ -36,7 +36,8 @@ def _mpc(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller
     expert = Expert(layout, rig.model, dt=rig.dt)  # the nominal model: the rig's truth stays in the rig
     latency = getattr(args, "mpc_latency_ms", None) or (0.0, 0.0)
     try:
-        return MpcPolicy(expert, timing=getattr(args, "mpc_timing", "realistic"), latency_ms=latency)
+        return MpcPolicy(expert, timing=getattr(args, "mpc_timing", "realistic"), latency_ms=latency,
+                         clock=getattr(args, "mpc_clock", "wall"))
     except ValueError as exc:
         raise UsageError(f"{exc}; check --mpc-timing and --mpc-latency-ms") from None
 
@@ -87,6 +88,13 @@ def _mpc_options(parser: argparse.ArgumentParser) -> None:
         metavar="MEAN[,STD]",
         help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, seeded by "
         "the episode); 46,32 emulates the real rig's expert (default: none)",
+    )
+    group.add_argument(
+        "--mpc-clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="how the realistic mode measures a solve: wall time, or the process's CPU time, which other "
+        "processes on a shared machine do not inflate (default: wall)",
     )
 
 

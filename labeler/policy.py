@@ -20,10 +20,16 @@ real rig's took 46 +- 32 ms per plan): each plan is delayed by its measured
 solve time plus an extra latency drawn per plan from a gamma distribution of
 that mean and standard deviation (positive and skewed, as solve times are;
 constant when ``std`` is 0), from a generator seeded by the episode.
+
+``clock`` says how the realistic mode measures a solve: ``wall`` (the
+default) is the solver's wall time, what a dedicated machine would see, but on
+a shared one it also counts the other processes that took the core;
+``cpu`` is the process's CPU time over the solve, which they do not inflate.
 """
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +41,7 @@ from labeler.tracker import Tracker
 log = logging.getLogger(__name__)
 
 TIMING_MODES = ("realistic", "ideal")
+CLOCKS = ("wall", "cpu")
 LATENCY_STREAM = 0x1A7E
 """Tag mixed with the episode seed for the emulated latency's generator."""
 
@@ -54,9 +61,13 @@ class MpcPolicy(Controller):
 
     name = "mpc"
 
-    def __init__(self, expert: Expert, *, timing: str = "realistic", latency_ms: tuple[float, float] = (0.0, 0.0)):
+    def __init__(self, expert: Expert, *, timing: str = "realistic", latency_ms: tuple[float, float] = (0.0, 0.0),
+                 clock: str = "wall"):
         if timing not in TIMING_MODES:
             raise ValueError(f"mpc: unknown timing mode {timing!r}; choose one of {TIMING_MODES}")
+        if clock not in CLOCKS:
+            raise ValueError(f"mpc: unknown clock {clock!r}; choose one of {CLOCKS}")
+        self.clock = clock
         mean, std = (float(v) for v in latency_ms)
         if not (mean >= 0 and std >= 0) or (std > 0 and mean == 0):
             raise ValueError(f"mpc: latency {mean} +- {std} ms must have mean >= 0 and std >= 0 (and a positive mean when std > 0)")
@@ -87,24 +98,28 @@ class MpcPolicy(Controller):
             self._start_plan(state, context)
         if self._plan is None:
             return self._apply(self._command, 0.0)
+        t0 = time.process_time()
         result = self.tracker.track(state, self._plan.states, self._plan.commands, step - self._plan.step)
+        solve_ms = result.solve_ms if self.clock == "wall" else (time.process_time() - t0) * 1e3
         if result.success:
             command = result.commands[0]
         else:
             self.counts["tracker_failed"] += 1
             stage = min(step - self._plan.step, len(self._plan.commands) - 1)
             command = self._plan.commands[stage]
-        return self._apply(command, result.solve_ms)
+        return self._apply(command, solve_ms)
 
     def _start_plan(self, state: np.ndarray, context: StepContext) -> None:
+        t0 = time.process_time()
         label: Label = self.expert.label(state, context)
-        self.plan_ms.append(label.solve_ms)
+        solve_ms = label.solve_ms if self.clock == "wall" else (time.process_time() - t0) * 1e3
+        self.plan_ms.append(solve_ms)
         if not label.ok:
             self.counts["failed"] += 1
             log.debug("mpc: no label at step %d (%s)", context.step, label.status)
             return
         self.counts[label.solver] += 1
-        latency_ms = label.solve_ms + self._extra_latency_ms()
+        latency_ms = solve_ms + self._extra_latency_ms()
         delay = int(np.ceil(latency_ms * 1e-3 / self.dt - 1e-9)) if self.timing == "realistic" else 0
         plan = _Plan(label.plan_states, label.plan_commands, context.step, context.step + delay)
         if delay == 0:
@@ -137,6 +152,7 @@ class MpcPolicy(Controller):
         ms = np.asarray(self.plan_ms) if self.plan_ms else np.zeros(1)
         out = {
             "timing": self.timing,
+            "clock": self.clock,
             "plans": dict(self.counts),
             "plan_ms": {"median": round(float(np.median(ms)), 3), "p90": round(float(np.percentile(ms, 90)), 3)},
         }
