@@ -54,10 +54,8 @@ class FakeClock:
         return self.now
 
 
-def _fake_clocks(kind: str):
-    """Install a fake clock in the labeller's modules for ``mpc-realistic-clock``; returns an undo."""
-    if kind != "mpc-realistic-clock":
-        return lambda: None
+def install_fake_clocks():
+    """Install a :class:`FakeClock` in each of the labeller's timed modules; returns an undo."""
     import labeler.condensed
     import labeler.expert
     import labeler.nmpc
@@ -117,7 +115,7 @@ def compute(make_config, cases=CASES, vector=True) -> dict:
             cfg = dataclasses.replace(cfg, timeout_s=timeout)
         rig = SimRig(board, cfg)
         controller = _controller(kind, board, cfg)
-        undo = _fake_clocks(kind)
+        undo = install_fake_clocks() if kind == "mpc-realistic-clock" else (lambda: None)
         try:
             out[name] = [episode_digest(rig, controller, s) for s in seeds]
         finally:

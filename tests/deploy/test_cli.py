@@ -22,7 +22,7 @@ def test_layout_json(capsys):
 
 
 def test_sim_json_has_episodes_and_summary(capsys):
-    code, out, _ = run(capsys, "sim", "--layout", "test", "--episodes", "2", "--seed", "3", "--json")
+    code, out, _ = run(capsys, "sim", "--layout", "test", "--episodes", "2", "--seed", "3", "--json", "--preset", "nominal")
     data = json.loads(out)
     assert code == 0
     assert [e["seed"] for e in data["episodes"]] == [3, 4]
