@@ -20,10 +20,17 @@ The filter knows only the nominal rig: the nominal ball model, the nominal
 camera latency, no tilt latency, offset or backlash. Under the ``real``
 preset those differ from the truth (:mod:`actors.mismatch`).
 
-Documented accuracy (tests/actors/test_kalman.py: default rig, surface on,
-baseline controller on the ``test`` board): position RMS error below 0.8 mm
-(the camera's noise is 1 mm), velocity RMS error below 10 mm/s, tilt RMS
-error below 0.22 degrees (the sensor's noise is 0.25).
+Documented accuracy (baseline controller on the ``test`` board, seeds 0-1,
+after the first 20 steps; tests/actors/test_kalman.py and test_kalman_real.py):
+
+* ``nominal`` rig (surface 0.15 degrees RMS): position RMS error 0.58 / 0.56 mm
+  (x / y; bound 0.8, the camera's noise is 1 mm), velocity 4.6 / 4.9 mm/s
+  (bound 10), tilt 0.18 / 0.17 degrees (bound 0.22; the sensor's noise is 0.25);
+* ``real`` rig (the filter knows only the nominal rig): position 0.65 / 0.59 mm
+  (bound 0.8), velocity 7.3 / 5.7 mm/s (bound 10), tilt 0.18 / 0.18 degrees
+  (bound 0.21); mean velocity error 1.0 / 1.6 mm/s (bound 2.5). The board's
+  unknown slopes (surface, dents, tilt offset) move or hold the ball against
+  what the tilt predicts, which the filter has no state for.
 """
 from __future__ import annotations
 

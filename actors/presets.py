@@ -1,10 +1,13 @@
 """Named rig presets: ``nominal`` (the simulator before issue 9) and ``real``.
 
 ``real`` is the default of every command that closes a loop on the rig. Each
-of its values below says where it comes from: a measured or published figure
-(source), or "calibrated" with the calibration run that set it (issue 9: the
-MPC with the real rig's 46 +- 32 ms expert on ``cyberrunner_hard`` should
-land where the real rig did, 20 % success and 61.5 % average distance).
+of its values says where it comes from (:data:`REAL_SOURCES`): a measured or
+published figure, or an engineering estimate of one ("source: ..."), or
+"calibrated: ..." with the calibration run that set it. The target of the
+calibration (issue 9): on ``cyberrunner_hard``, the MPC with the real rig's
+46 +- 32 ms expert emulated should land where the real rig did, 20 % success
+and 61.5 % average distance (10-35 % and 45-80 % over 15 runs).
+
 Flags and ``--rig-config`` files override single fields over the preset.
 """
 from __future__ import annotations
@@ -14,44 +17,52 @@ from actors.rig_config import RigConfig
 NOMINAL = RigConfig()
 """Every realism knob at zero: the rig, surface and sensing of commit b32da96, bit for bit."""
 
+_CALIBRATION = (
+    "calibrated: tools/calibrate_rig.py --seeds 1000:1092 --setting '{\"surface_deg\": 0.33, \"surface_dent_deg\": 0.5}' "
+    "(cyberrunner_hard, MPC with 46,32 ms emulated latency, --mpc-clock cpu): 27 % success, 55 % distance over the "
+    "92 tuning seeds (README, 'Calibration of the real preset')"
+)
+
 REAL_VALUES: dict[str, object] = {
-    # Model mismatch: the true parameters the planner, filter and network never get.
     "mismatch_damping": 0.4,
-    # source: viscous damping of a steel ball on a wooden board is poorly known; +-40 % covers
-    # the published identifications of such rigs (0.15-0.35 1/s)
     "mismatch_rolling_resistance": 0.5,
-    # source: rolling resistance of steel on painted wood, 0.001-0.003 (+-50 % around 0.002)
     "mismatch_gain": 0.08,
-    # source: the 5/7 of a solid sphere rolling without slipping is lowered by the ball's
-    # groove contact and slip on a real board; +-8 %
     "mismatch_lag": 0.25,
-    # source: identified actuator lags of 18 ms and 38 ms, with +-25 % between rigs and loads
     "tilt_offset_deg": 0.2,
-    # source: residual error of the tilt sensor's zero after a calibration, about 0.2 degrees
     "backlash_deg": 0.1,
-    # source: play of hobby-grade servo gearing plus linkage, 0.05-0.1 degrees at the board
-    # Contacts.
     "wall_friction": 0.3,
-    # source: sliding friction of steel on wood, 0.2-0.4
-    # Surface: each board its own irregularities, plus local dents and ridges.
     "surface_from_board": True,
-    "surface_deg": 0.4,
-    # calibrated (see actors/presets.py's CALIBRATION note below)
+    "surface_deg": 0.33,
     "surface_dents": 12,
-    # source: a board's visible dents and warps at its joints and screw holes, about a dozen
-    "surface_dent_deg": 0.6,
-    # calibrated together with surface_deg
+    "surface_dent_deg": 0.5,
     "surface_dent_radius_m": 0.012,
-    # source: dents and warps about a ball's width across (12 mm)
-    # Sensing.
-    "tilt_latency_s": 0.008,
-    # source: servo position read back over the bus about half a period after it is sampled
+    "tilt_latency_s": 0.004,
     "camera_jitter_s": 0.002,
-    # source: exposure-to-timestamp jitter of a USB camera at 55 Hz, about 2 ms
     "frame_drop_prob": 0.02,
-    # source: frames lost by the camera and the tracking, about 1 in 50
 }
-"""The ``real`` preset's values over the nominal defaults, each with its source (comment below it)."""
+"""The ``real`` preset's values over the nominal defaults."""
+
+REAL_SOURCES: dict[str, str] = {
+    "mismatch_damping": "source: estimate; the viscous damping of a steel ball on a wooden board is poorly known, "
+    "+-40 % around 0.25 1/s covers the identifications of such rigs",
+    "mismatch_rolling_resistance": "source: estimate; steel rolling on lacquered wood, 0.001-0.003 (+-50 % around 0.002)",
+    "mismatch_gain": "source: estimate; the 5/7 of a solid sphere rolling without slip is changed by slip and by "
+    "the ball's contact on a lacquered, slightly soft surface, a few per cent",
+    "mismatch_lag": "source: reference README, actuator lags 18 ms and 38 ms identified on one rig; +-25 % between "
+    "rigs, servos and loads",
+    "tilt_offset_deg": "source: estimate; the residual zero error of a tilt calibration, a few tenths of a degree",
+    "backlash_deg": "source: estimate; play of hobby-servo gears and linkage seen at the board, about 0.1 degrees",
+    "wall_friction": "source: sliding friction of steel on wood, 0.2-0.4",
+    "surface_from_board": "source: issue 9; each board has its own irregularities",
+    "surface_deg": _CALIBRATION,
+    "surface_dents": "source: estimate; a used board's visible dents and warps at joints and screw holes, about a dozen",
+    "surface_dent_deg": _CALIBRATION + "; kept at about 1.5 x surface_deg",
+    "surface_dent_radius_m": "source: estimate; dents and warps about two ball radii across",
+    "tilt_latency_s": "source: estimate; the servo angle is read back over the servo bus, some milliseconds late",
+    "camera_jitter_s": "source: estimate; exposure-to-timestamp jitter of a USB camera at 55 Hz, about 2 ms",
+    "frame_drop_prob": "source: estimate; frames lost by the camera or the ball tracking, about 1 in 50",
+}
+"""Where each value of :data:`REAL_VALUES` comes from."""
 
 REAL = RigConfig(**REAL_VALUES)
 """The simulated rig about as hard as the real one (the default of ``sim``, ``collect``, ``run``)."""
