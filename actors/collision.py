@@ -96,35 +96,40 @@ def resolve_contacts(pos: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.nd
     tangential impulse.
     """
     touched = False
-    active = np.arange(len(pos))
+    active = None  # every ball, in the first pass
     reach2 = reach * reach
     for _ in range(iterations):
-        p = pos[active, None]
-        diff = p - np.minimum(np.maximum(p, lo[active]), hi[active])
+        if active is None:
+            p, box_lo, box_hi = pos[:, None], lo, hi
+        else:
+            p, box_lo, box_hi = pos[active, None], lo[active], hi[active]
+        diff = p - np.minimum(np.maximum(p, box_lo), box_hi)
         dist2 = (diff * diff).sum(axis=2)
-        inside = dist2 < reach2
-        if not inside.any():
+        touching = (dist2 < reach2).sum(axis=1)  # walls each ball touches
+        hit = np.flatnonzero(touching)
+        if len(hit) == 0:
             break
         touched = True
-        hit = np.flatnonzero(inside.any(axis=1))
         deepest = dist2[hit].argmin(axis=1)
         d = np.sqrt(dist2[hit, deepest])
         n = diff[hit, deepest] / np.maximum(d, 1e-12)[:, None]
-        idx = active[hit]
+        idx = hit if active is None else active[hit]
         pos[idx] += n * (reach - d)[:, None]
-        vn = (vel[idx] * n).sum(axis=1)
+        v = vel[idx]
+        vn = (v * n).sum(axis=1)
         impulse = (1 + restitution) * np.minimum(vn, 0.0)  # <= 0: into the wall
-        vel[idx] -= impulse[:, None] * n
         if friction > 0.0:
-            v = vel[idx]
-            tangent = v - (v * n).sum(axis=1)[:, None] * n
+            tangent = v - vn[:, None] * n  # the normal impulse leaves it as it is
             speed = np.sqrt((tangent * tangent).sum(axis=1))
             cut = np.minimum(speed, -friction * impulse) / np.maximum(speed, 1e-12)
-            vel[idx] = v - cut[:, None] * tangent
+            vel[idx] = v - impulse[:, None] * n - cut[:, None] * tangent
+        else:
+            vel[idx] = v - impulse[:, None] * n
         # Only a ball that touched two walls at once needs another pass.
-        active = idx[inside[hit].sum(axis=1) > 1]
-        if len(active) == 0:
+        corner = touching[hit] > 1
+        if not corner.any():
             break
+        active = idx[corner]
     over = np.abs(pos) > limit
     if over.any():
         touched = True

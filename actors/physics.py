@@ -120,7 +120,7 @@ class BallPhysics:
         substeps = max(self.config.substeps, int(math.ceil(float(travel.max()) / (0.4 * self.crossing))))
         h = T / substeps
         tilts, rates = self._actuators(u, rate, tilt, h, substeps, alive)
-        leans = self._board_angles(tilts, truth, alive)
+        leans = self._board_angles(tilt, tilts, truth, alive)
         # The surface slope is sampled once per control step, at the midpoint of
         # the step's predicted path (second-order accurate in the step).
         slope = 0.0 if self.surface.flat else self.surface.slope(pos + vel * (0.5 * T))
@@ -153,23 +153,29 @@ class BallPhysics:
             self.pos[alive], self.vel[alive], self.tilt[alive], self.rate[alive] = pos, vel, tilt, rate
         return fell
 
-    def _board_angles(self, tilts, truth: Truth, alive) -> np.ndarray:
+    def _board_angles(self, start, tilts, truth: Truth, alive) -> np.ndarray:
         """(s, n, 2) angles the ball feels: the actuator's through the servo play, plus the lean.
 
-        Backlash is the play operator: the board keeps its angle while the
-        actuator moves within the play, and is dragged along at half the play's
-        distance once it is taken up.
+        Backlash is the play operator ``b_k = clip(b_(k-1), x_k - p/2, x_k + p/2)``:
+        the board keeps its angle while the actuator moves within the play ``p``,
+        and is dragged along once it is taken up. Under a held command the
+        actuator's rate is monotone over the step, so its angle ``x`` has at most
+        one turning point, and the recursion has a closed form: with ``M`` and
+        ``m`` the running maximum and minimum of ``x``, ``b = min(max(b_0, M -
+        p/2), x + p/2)`` when ``x`` first rises (or is monotone) and ``b =
+        max(min(b_0, m + p/2), x - p/2)`` when it first falls.
         """
         if truth.backlash is None:
             board = tilts
         else:
             half = 0.5 * truth.backlash
-            lo, hi = tilts - half, tilts + half
-            board = np.empty_like(tilts)
-            b = self.board[alive]
-            for k in range(len(tilts)):
-                b = np.minimum(np.maximum(b, lo[k], out=board[k]), hi[k], out=board[k])
-            self.board[alive] = b
+            b0 = self.board[alive]
+            board = np.minimum(np.maximum(b0, np.maximum.accumulate(tilts, axis=0) - half), tilts + half)
+            falls_first = tilts[0] < start
+            if falls_first.any():
+                falling = np.maximum(np.minimum(b0, np.minimum.accumulate(tilts, axis=0) + half), tilts - half)
+                board = np.where(falls_first, falling, board)
+            self.board[alive] = board[-1]
         return board if truth.tilt_offset is None else board + truth.tilt_offset
 
     def _free_paths(self, pos, vel, tilts, slope, h, model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -235,6 +241,7 @@ class BallPhysics:
         grid, e, mu = self.grid, self.config.restitution, self.config.wall_friction
         limit = self.layout.centre_limit
         radius = self.layout.hole_radius
+        dv = acc * h
         for k in range(len(acc)):
             if k == 0 or fast:
                 i, j = grid.cells(pos)
@@ -242,7 +249,7 @@ class BallPhysics:
                 lo, hi = grid.wall_lo[cand], grid.wall_hi[cand]
                 hole_xy = grid.holes[None] if fast else grid.holes[grid.step_holes[i, j]]
                 any_hole = bool((hole_xy[..., 0] < grid.FAR).any())
-            vel += acc[k] * h
+            vel += dv[k]
             pos += vel * h
             if resolve_contacts(pos, vel, lo, hi, self.reach, limit, e, friction=mu):
                 self.contacts += 1

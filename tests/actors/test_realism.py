@@ -288,3 +288,24 @@ def test_dents_have_their_documented_steepest_slope():
     steepest = np.degrees(np.linalg.norm(dents.slope(ring), axis=1))
     assert 0.3 - 1e-9 <= steepest.min() and steepest.max() <= 0.6 + 1e-9
     assert np.ptp(steepest) < 1e-9  # the same all around, at one radius
+
+
+def test_the_closed_form_backlash_equals_the_play_recursion():
+    """The physics' closed form against the recursion it replaces, on random commands and lags."""
+    rng = np.random.default_rng(4)
+    n = 300
+    truth = Truth(model=FLAT.model, lag_s=rng.uniform(0.01, 0.05, (n, 2)), tilt_offset=None,
+                  backlash=np.radians(rng.uniform(0.05, 0.5, (n, 2))))
+    ph = _physics(FLAT, truth, n=n)
+    ph.place(slice(None), np.zeros((n, 2)))
+    for _ in range(40):
+        start, rate, board = ph.tilt.copy(), ph.rate.copy(), ph.board.copy()
+        u = rng.normal(0, 1.0, (n, 2))
+        tilts, _ = ph._actuators(np.clip(u, -1.5, 1.5), rate, start, FLAT.dt / FLAT.substeps, FLAT.substeps, slice(None))
+        expected = np.empty_like(tilts)
+        b = board
+        for k in range(len(tilts)):
+            b = np.clip(b, tilts[k] - truth.backlash / 2, tilts[k] + truth.backlash / 2)
+            expected[k] = b
+        ph.step(u)
+        np.testing.assert_array_equal(ph.board, expected[-1])
