@@ -40,11 +40,17 @@ class Evaluator(Protocol):
 
 
 def folded_layers(policy: PolicyWeights) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(W (out, in), b) float32 per layer, with ``(s - mean) / std`` folded into the first."""
+    """(W (out, in), b) float32 per layer, with ``(s - mean) / std`` folded into the first.
+
+    Only the first layer changes (folded in float64); the others are the stored
+    float32 arrays themselves, so a new network is ready in a few milliseconds.
+    """
     w0 = np.asarray(policy.weights[0], np.float64) / np.asarray(policy.std, np.float64)
     b0 = np.asarray(policy.biases[0], np.float64) - w0 @ np.asarray(policy.mean, np.float64)
-    layers = [(w0, b0)] + [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in zip(policy.weights[1:], policy.biases[1:])]
-    return [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32)) for w, b in layers]
+    first = (np.ascontiguousarray(w0, np.float32), np.ascontiguousarray(b0, np.float32))
+    rest = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
+            for w, b in zip(policy.weights[1:], policy.biases[1:])]
+    return [first, *rest]
 
 
 def forward_batch(policy: PolicyWeights, states: np.ndarray) -> np.ndarray:
@@ -147,6 +153,8 @@ class IncrementalEvaluator:
         self.m_t = np.zeros((self.first.shape[1], self.w1t.shape[1]))  # M_P^T, (7, out), float64
         self.m_t32 = np.zeros(self.m_t.shape, np.float32)
         self.since_rebuild = refresh_every  # build on the first call
+        self.rebuilds = 0
+        """Calls that rebuilt ``M_P`` from scratch (a jump, a refresh or a reset)."""
 
     def reset(self) -> None:
         """Rebuild ``M_P`` at the next call (e.g. at an episode start)."""
@@ -160,6 +168,7 @@ class IncrementalEvaluator:
             np.matmul(self.first_t * active, self.w1t, out=self.m_t32)
             self.m_t[:] = self.m_t32
             self.since_rebuild = 0
+            self.rebuilds += 1
         elif len(flipped):
             signed = self.first[flipped]
             signed[~active[flipped]] *= -1.0

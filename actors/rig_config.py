@@ -93,11 +93,6 @@ class RigConfig:
         return 1.0 / self.control_hz
 
     @property
-    def physics_dt(self) -> float:
-        """Physics sub-step (s)."""
-        return self.dt / self.substeps
-
-    @property
     def max_steps(self) -> int:
         """Control steps before a timeout."""
         return int(round(self.timeout_s * self.control_hz))
@@ -132,3 +127,7 @@ class RigConfig:
             )
         if not 0.0 <= self.frame_drop_prob < 1.0:
             raise ValueError(f"rig: frame_drop_prob {self.frame_drop_prob} must lie in [0, 1)")
+        if not 0 < self.timeout_s < float("inf"):
+            raise ValueError(f"rig: timeout_s must be a positive number of seconds, got {self.timeout_s}")
+        if not self.goal_tolerance_m > 0:
+            raise ValueError(f"rig: goal_tolerance_m must be > 0 (metres from the last waypoint), got {self.goal_tolerance_m}")

@@ -141,7 +141,12 @@ def load(name_or_path: str | Path) -> Layout:
     """Load and validate a board by built-in name or path."""
     path = resolve(name_or_path)
     try:
-        raw = json.loads(path.read_text())
+        raw = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise LayoutError(
+            f"layout {path}: not a text file (byte {exc.start} is not UTF-8); "
+            "pass a layout JSON file (see the layout format in the README)"
+        ) from None
     except json.JSONDecodeError as exc:
         raise LayoutError(
             f"layout {path}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg}); "
@@ -173,6 +178,22 @@ def from_dict(raw: object, origin: str = "<dict>") -> Layout:
     )
     _validate_geometry(layout, parse)
     return layout
+
+
+def to_dict(layout: Layout) -> dict:
+    """The board as layout JSON (what :func:`from_dict` reads back)."""
+    return {
+        "name": layout.name,
+        "board": {"width": layout.width, "height": layout.height},
+        "ball_radius": layout.ball_radius,
+        "hole_radius": layout.hole_radius,
+        "wall_half_thickness": layout.wall_half_thickness,
+        "walls_h": layout.walls_h.tolist(),
+        "walls_v": layout.walls_v.tolist(),
+        "holes": layout.holes.tolist(),
+        "waypoints": layout.waypoints.tolist(),
+        "source": layout.source,
+    }
 
 
 class _Parser:

@@ -1,45 +1,86 @@
-"""Controllers by name, for every command that closes a loop on the rig.
+"""Controllers and labellers by name, for every command that closes a loop on the rig.
 
-Each role builds its own controller; this table only wires names to them.
+Each role builds its own controller; this table only wires names to them, and
+hands the expert to the actors' collection loop (which must not import the
+labeller's code) as a :class:`common.roles.Labeller`.
 """
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from typing import Callable
 
 from actors.baseline import BaselineController
-from common.roles import Controller
+from actors.mixture import MixtureController
+from actors.collect import ControllerLabeller
 from actors.policy import EVALUATORS, NetworkController
 from actors.rig_config import RigConfig
-from common import modelfile
+from common import mixture
 from common.layout import Layout
+from common.roles import Controller, Labeller
 from deploy.errors import UsageError
+from labeler.config import TIMING_MODES
 
-Factory = Callable[[Layout, RigConfig, argparse.Namespace], Controller]
+INFERENCE = ("auto", *EVALUATORS)
+"""``--inference`` choices: the fastest measured at start, or one path by name."""
 
 
-def _baseline(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Which controller, and the settings of each kind."""
+
+    name: str = "baseline"
+    """One of :data:`CONTROLLERS`."""
+    model: str | None = None
+    """Model file of the network controller (written by ``labyrinth train``)."""
+    inference: str = "auto"
+    """Inference path of the network controller: one of :data:`INFERENCE`."""
+    mpc_timing: str = "realistic"
+    """Timing mode of the MPC in closed loop: one of ``labeler.config.TIMING_MODES``."""
+    mpc_latency_ms: tuple[float, float] = (0.0, 0.0)
+    """Emulated extra latency of each MPC plan in the realistic mode, (mean, std) in ms (0: none)."""
+    mpc_clock: str = "wall"
+    """How the realistic mode times a solve: ``wall`` or ``cpu`` (the process's CPU time)."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, name: str) -> "ControllerOptions":
+        """The options for controller ``name`` from the flags of :func:`add_settings`."""
+        return cls(name=name, model=args.model, inference=args.inference, mpc_timing=args.mpc_timing,
+                   mpc_latency_ms=args.mpc_latency_ms or (0.0, 0.0), mpc_clock=args.mpc_clock)
+
+
+Factory = Callable[[Layout, RigConfig, ControllerOptions], Controller]
+
+
+def _baseline(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controller:
     return BaselineController(layout, rig.model)
 
 
-def _network(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
-    if not getattr(args, "model", None):
-        raise UsageError("--controller nn needs --model MODEL (a file written by `labyrinth train`)")
-    policy = modelfile.load(args.model, board=layout.name)
-    return NetworkController(policy, inference=getattr(args, "inference", "auto"))
+def _network(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controller:
+    """The network of a model file, or the mixture of experts of a mixture file (``labyrinth moe``)."""
+    if not options.model:
+        raise UsageError("--controller nn needs --model MODEL (a file written by `labyrinth train` or `labyrinth moe`)")
+    policy = mixture.load_policy(options.model, board=layout.name)
+    if isinstance(policy, mixture.MixtureWeights):
+        return MixtureController(policy, layout, inference=options.inference)
+    return NetworkController(policy, inference=options.inference)
 
 
-def _mpc(layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
-    from labeler.expert import Expert
+def _expert(layout: Layout, rig: RigConfig):
+    from labeler.expert import Expert  # CasADi loads only for the MPC
+
+    return Expert(layout, rig.model, dt=rig.dt)
+
+
+def _mpc(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controller:
     from labeler.policy import MpcPolicy
 
-    expert = Expert(layout, rig.model, dt=rig.dt)  # the nominal model: the rig's truth stays in the rig
-    latency = getattr(args, "mpc_latency_ms", None) or (0.0, 0.0)
+    # The expert gets the nominal model (rig.model): the rig's true parameters stay in the rig.
     try:
-        return MpcPolicy(expert, timing=getattr(args, "mpc_timing", "realistic"), latency_ms=latency,
-                         clock=getattr(args, "mpc_clock", "wall"))
+        return MpcPolicy(_expert(layout, rig), timing=options.mpc_timing, latency_ms=options.mpc_latency_ms,
+                         clock=options.mpc_clock)
     except ValueError as exc:
-        raise UsageError(f"{exc}; check --mpc-timing and --mpc-latency-ms") from None
+        raise UsageError(f"{exc}; check --mpc-timing, --mpc-latency-ms and --mpc-clock") from None
 
 
 def latency_ms(text: str) -> tuple[float, float]:
@@ -48,58 +89,55 @@ def latency_ms(text: str) -> tuple[float, float]:
         parts = [float(p) for p in text.split(",")]
     except ValueError:
         parts = []
-    if len(parts) not in (1, 2) or any(not (p >= 0) for p in parts):
+    if len(parts) not in (1, 2) or any(not (0 <= p < float("inf")) for p in parts):
         raise argparse.ArgumentTypeError(f"{text!r}: expected MEAN or MEAN,STD in ms, both >= 0 (e.g. 46,32)")
     return (parts[0], parts[1] if len(parts) == 2 else 0.0)
 
 
-
 CONTROLLERS: dict[str, Factory] = {"baseline": _baseline, "mpc": _mpc, "nn": _network}
+NAMES = tuple(sorted(CONTROLLERS))
 
 
-def make(name: str, layout: Layout, rig: RigConfig, args: argparse.Namespace) -> Controller:
+def make(options: ControllerOptions, layout: Layout, rig: RigConfig) -> Controller:
     try:
-        factory = CONTROLLERS[name]
+        factory = CONTROLLERS[options.name]
     except KeyError:
-        raise UsageError(f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)}") from None
-    return factory(layout, rig, args)
-
-# Functions that add a controller's own flags to ``sim`` (and other loop commands).
-def _network_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("network controller (--controller nn)")
-    group.add_argument("--model", metavar="MODEL", help="model file written by `labyrinth train`")
-    group.add_argument("--inference", default="auto", choices=["auto", *EVALUATORS],
-                       help="inference path (default: auto, the fastest measured at start)")
+        raise UsageError(f"unknown controller {options.name!r}; choose one of {list(NAMES)}") from None
+    return factory(layout, rig, options)
 
 
-
-def _mpc_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("mpc controller")
-    group.add_argument(
-        "--mpc-timing",
-        choices=("realistic", "ideal"),
-        default="realistic",
-        help="realistic: plans and commands take effect after their measured solve time; "
-        "ideal: computation takes no time (default: realistic)",
-    )
-    group.add_argument(
-        "--mpc-latency-ms",
-        type=latency_ms,
-        metavar="MEAN[,STD]",
-        help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, seeded by "
-        "the episode); 46,32 emulates the real rig's expert (default: none)",
-    )
-    group.add_argument(
-        "--mpc-clock",
-        choices=("wall", "cpu"),
-        default="wall",
-        help="how the realistic mode measures a solve: wall time, or the process's CPU time, which other "
-        "processes on a shared machine do not inflate (default: wall)",
-    )
+def make_labeller(options: ControllerOptions, layout: Layout, rig: RigConfig) -> Labeller:
+    """The labeller of that name: for ``mpc`` the expert itself (its label for exactly the state, NMPC
+    first, the linear MPC as fallback); a stateless controller answers with its own command."""
+    if options.name == "mpc":
+        return _expert(layout, rig)
+    return ControllerLabeller(make(options, layout, rig))
 
 
+def add_choice(parser: argparse.ArgumentParser, flag: str = "--controller", *, default: str | None = "baseline",
+               help: str = "controller") -> None:
+    """A flag that names a controller, with the names as choices."""
+    shown = f" (default: {default})" if default else ""
+    parser.add_argument(flag, choices=NAMES, default=default, help=f"{help}: one of {', '.join(NAMES)}{shown}")
 
-OPTION_HOOKS: list[Callable[[argparse.ArgumentParser], None]] = [_mpc_options, _network_options]
+
+def add_settings(parser: argparse.ArgumentParser) -> None:
+    """The settings of each kind of controller (once per command)."""
+    defaults = ControllerOptions()
+    nn = parser.add_argument_group("network controller (nn)")
+    nn.add_argument("--model", metavar="MODEL", help="model file written by `labyrinth train`")
+    nn.add_argument("--inference", default=defaults.inference, choices=INFERENCE,
+                    help=f"inference path (default: {defaults.inference}, the fastest measured at start)")
+    mpc = parser.add_argument_group("mpc controller")
+    mpc.add_argument("--mpc-timing", choices=TIMING_MODES, default=defaults.mpc_timing,
+                     help="realistic: plans and commands take effect after their measured solve time; "
+                     f"ideal: computation takes no time (default: {defaults.mpc_timing})")
+    mpc.add_argument("--mpc-latency-ms", type=latency_ms, metavar="MEAN[,STD]",
+                     help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, "
+                     "seeded by the episode); 46,32 emulates the real rig's expert (default: none)")
+    mpc.add_argument("--mpc-clock", choices=("wall", "cpu"), default=defaults.mpc_clock,
+                     help="how the realistic mode times a solve: wall time, or the process's CPU time, which other "
+                     f"processes on a shared machine do not inflate (default: {defaults.mpc_clock})")
 
 
 def describe(controller: Controller) -> dict:

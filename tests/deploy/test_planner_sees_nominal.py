@@ -1,7 +1,6 @@
 """The planner, the filter and the baseline are built from the nominal model, never the rig's truth."""
 from __future__ import annotations
 
-import argparse
 import dataclasses
 
 import numpy as np
@@ -13,14 +12,14 @@ from common.roles import StepContext
 from deploy import controllers
 
 
-def _args(**kw):
-    return argparse.Namespace(mpc_timing="ideal", mpc_latency_ms=None, **kw)
+def _options(name: str = "mpc") -> controllers.ControllerOptions:
+    return controllers.ControllerOptions(name=name, mpc_timing="ideal")
 
 
 def test_the_expert_keeps_the_nominal_model_while_the_rig_runs_its_true_one(test_board):
     cfg = dataclasses.replace(presets.REAL, mismatch_damping=0.9, mismatch_gain=0.5, mismatch_rolling_resistance=0.9)
     rig = SimRig(test_board, cfg)
-    policy = controllers.make("mpc", test_board, cfg, _args())
+    policy = controllers.make(_options(), test_board, cfg)
     obs = rig.reset(4)
     policy.reset(4)
     truth = rig.truth.model
@@ -43,7 +42,7 @@ def test_the_expert_labels_the_same_whatever_the_rig_s_true_parameters(test_boar
     for cfg in (presets.NOMINAL, dataclasses.replace(presets.REAL, mismatch_gain=0.5, tilt_offset_deg=2.0)):
         rig = SimRig(test_board, cfg)
         rig.reset(0)
-        policy = controllers.make("mpc", test_board, cfg, _args())
+        policy = controllers.make(_options(), test_board, cfg)
         labels.append(policy.expert.label(state, StepContext(0, 0, 0)))
     np.testing.assert_allclose(labels[0].commands, labels[1].commands, rtol=0, atol=1e-12)
     np.testing.assert_allclose(labels[0].plan_states, labels[1].plan_states, rtol=0, atol=1e-12)
@@ -56,5 +55,5 @@ def test_the_filter_and_the_baseline_use_the_nominal_model(test_board):
     nominal = SimRig(test_board, presets.NOMINAL)
     np.testing.assert_array_equal(rig.kalman.a, nominal.kalman.a)
     np.testing.assert_array_equal(rig.kalman.gains, nominal.kalman.gains)
-    baseline = controllers.make("baseline", test_board, cfg, _args())
+    baseline = controllers.make(_options("baseline"), test_board, cfg)
     assert baseline.model == PlateModel()
