@@ -40,6 +40,10 @@ class HeightField:
         self.max_slope = float(np.abs(self._grad_weights).sum(axis=0).max())
         """Upper bound of the slope magnitude on either axis."""
 
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Surface height at (n, 2) points (m): what ``labyrinth show --surface`` draws."""
+        return np.sin(points @ self.wavevectors.T + self.phase) @ self.amplitude
+
     def slope(self, points: np.ndarray) -> np.ndarray:
         """(n, 2) gradient of the height at the points (rad, small-angle)."""
         if self.flat:

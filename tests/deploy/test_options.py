@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from actors import presets
 from actors.rig_config import RigConfig
 from common import config
 from deploy.cli import build_parser
@@ -33,8 +34,13 @@ def test_every_scalar_rig_field_has_a_flag_that_sets_it():
     argv = ["sim", "--layout", "test"]
     expected = {}
     for f in fields:
-        value = _other_value(getattr(defaults, f.name))
-        argv += [f"--{f.name.replace('_', '-')}", str(value)]
+        default = getattr(defaults, f.name)
+        if isinstance(default, bool):
+            value = not default
+            argv += [f"--{'' if value else 'no-'}{f.name.replace('_', '-')}"]
+        else:
+            value = _other_value(default)
+            argv += [f"--{f.name.replace('_', '-')}", str(value)]
         expected[f.name] = value
     options = SimOptions.from_args(build_parser().parse_args(argv))
     cfg = options.rig.config()
@@ -49,7 +55,9 @@ def test_rig_flags_show_the_fields_doc_line_and_default(capsys):
     for f in _scalar_fields(RigConfig):
         flag = f"--{f.name.replace('_', '-')}"
         assert flag in text
-        assert f"{docs[f.name].rstrip('.')} (default: {getattr(RigConfig(), f.name)})" in text
+        doc = " ".join(docs[f.name].replace("``", "").rstrip(".").split())
+        # The defaults shown are those of the preset the flags override (real, unless --preset says otherwise).
+        assert f"{doc} (default: {getattr(presets.REAL, f.name)} in the real preset)" in text
     assert "--surface-deg DEG, --surface DEG" in text and "--timeout-s S, --timeout S" in text
 
 
