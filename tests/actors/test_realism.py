@@ -65,6 +65,20 @@ def test_every_real_knob_is_covered():
     assert set(presets.REAL_VALUES) <= covered, f"knobs without an effect test: {set(presets.REAL_VALUES) - covered}"
 
 
+def test_the_surface_amplitude_acts_and_zero_is_a_flat_board(test_board, nominal_digest):
+    """``surface_deg`` is on in the nominal rig too (0.15): its zero is a flat board, not the nominal rig."""
+    assert _digest(dataclasses.replace(NOMINAL, surface_deg=REAL.surface_deg), test_board) != nominal_digest
+    flat = build_surface(test_board, dataclasses.replace(NOMINAL, surface_deg=0.0))
+    pts = np.random.default_rng(2).uniform(-0.1, 0.1, (100, 2))
+    assert flat.flat and np.all(flat.slope(pts) == 0.0)
+
+
+def test_the_dent_radius_acts_on_the_dents(test_board):
+    dents = dataclasses.replace(NOMINAL, surface_dents=12, surface_dent_deg=0.5)
+    wider = dataclasses.replace(dents, surface_dent_radius_m=0.02)
+    assert _digest(dents, test_board) != _digest(wider, test_board)
+
+
 @pytest.mark.parametrize("knob", sorted(KNOBS))
 def test_a_knob_has_an_effect_when_set(test_board, nominal_digest, knob):
     value = presets.REAL_VALUES.get(knob, KNOBS.get(knob))
