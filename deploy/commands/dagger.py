@@ -49,12 +49,14 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     g = p.add_argument_group("rig actor")
-    g.add_argument("--beta", type=float, default=0.0, help="the expert's share of control steps at version 0 (default: 0)")
-    g.add_argument("--beta-decay", type=float, default=0.5, help="factor on beta per policy version (default: 0.5)")
-    g.add_argument("--beta-rounds", type=options.non_negative_int, metavar="R",
-                   help="beta falls linearly to 0 over R versions instead (default: off)")
+    g.add_argument("--beta", type=float, default=1.0,
+                   help="the expert's share of control steps at version 0 (default: 1; 0 is the method's pure form)")
+    g.add_argument("--beta-rounds", type=options.non_negative_int, default=15, metavar="R",
+                   help="beta falls linearly to 0 over R versions (default: 15; 0 uses --beta-decay instead)")
+    g.add_argument("--beta-decay", type=float, default=0.5, help="with --beta-rounds 0: factor on beta per version (default: 0.5)")
     g.add_argument("--batch", type=options.positive_int, help="states per batch (default: 8)")
-    g.add_argument("--label-every", type=options.positive_int, metavar="K", help="label every K-th visited state (default: 1)")
+    g.add_argument("--label-every", type=options.positive_int, default=2, metavar="K",
+                   help="label every K-th visited state (default: 2; 1 labels all)")
     g.add_argument("--max-outstanding", type=options.positive_int, help="states sent and not labelled, at most (default: 64)")
     g.add_argument("--realtime", action="store_true", help="hold the rig's control rate, dropping states beyond the bound")
     g.add_argument("--deadline-ms", type=float, help="wait for the expert's command this long (default: one period)")
@@ -89,8 +91,19 @@ def dagger_options(args: argparse.Namespace):
     if args.budget_s <= 0:
         raise UsageError(f"--budget-s must be positive, got {args.budget_s}")
     run = net.run_id(args.run_id)
-    options.rig_config(args)  # refuse a bad rig config before anything starts
-    options.load_layout(args)
+    # Refuse what would stop a role at its start before anything starts: the board, the rig and learner
+    # configs, the model to start from.
+    options.rig_config(args)
+    board = options.load_layout(args)
+    if args.learner_config:
+        from common import config
+        from learner.config import DaggerConfig
+
+        config.load(DaggerConfig, args.learner_config)
+    if args.init:
+        from common import mixture
+
+        mixture.load_policy(args.init, board=board.name)
     threads = args.threads or max(1, (os.cpu_count() or 2) - args.labelers)
     return DaggerOptions(
         layout=args.layout, labelers=args.labelers, increments=args.increments,
@@ -128,7 +141,7 @@ def main(args: argparse.Namespace) -> int:
     summary["final_model"] = str(final_path) if weights else None
     from actors.evaluator import eval_seeds
 
-    seeds = eval_seeds(o.final_episodes) if o.final_episodes else []
+    seeds = eval_seeds(o.final_episodes) if o.final_episodes and not summary.get("failure") else []
     if seeds:
         controllers = {"network": ("nn", str(final_path))} if weights else {}
         controllers["expert"] = ("mpc", None)
@@ -148,6 +161,9 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(summary, default=str))
     else:
         _print_summary(summary, seeds)
+    if summary.get("failure"):
+        print(f"labyrinth dagger: error: {summary['failure']}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
+        return 1
     return 0
 
 
