@@ -38,12 +38,15 @@ class ControllerOptions:
     mpc_timing: str = "realistic"
     """Timing mode of the MPC in closed loop: one of ``labeler.config.TIMING_MODES``."""
     mpc_latency_ms: tuple[float, float] = (0.0, 0.0)
-    """Emulated extra latency of every plan, mean and standard deviation (ms; 0: none)."""
+    """Emulated extra latency of each MPC plan in the realistic mode, (mean, std) in ms (0: none)."""
+    mpc_clock: str = "wall"
+    """How the realistic mode times a solve: ``wall`` or ``cpu`` (the process's CPU time)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, name: str) -> "ControllerOptions":
         """The options for controller ``name`` from the flags of :func:`add_settings`."""
-        return cls(name=name, model=args.model, inference=args.inference, mpc_timing=args.mpc_timing)
+        return cls(name=name, model=args.model, inference=args.inference, mpc_timing=args.mpc_timing,
+                   mpc_latency_ms=args.mpc_latency_ms or (0.0, 0.0), mpc_clock=args.mpc_clock)
 
 
 Factory = Callable[[Layout, RigConfig, ControllerOptions], Controller]
@@ -72,9 +75,23 @@ def _expert(layout: Layout, rig: RigConfig):
 def _mpc(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controller:
     from labeler.policy import MpcPolicy
 
-    if options.mpc_latency_ms[0] > 0:
-        return MpcPolicy(_expert(layout, rig), timing=options.mpc_timing, latency_ms=options.mpc_latency_ms)
-    return MpcPolicy(_expert(layout, rig), timing=options.mpc_timing)
+    # The expert gets the nominal model (rig.model): the rig's true parameters stay in the rig.
+    try:
+        return MpcPolicy(_expert(layout, rig), timing=options.mpc_timing, latency_ms=options.mpc_latency_ms,
+                         clock=options.mpc_clock)
+    except ValueError as exc:
+        raise UsageError(f"{exc}; check --mpc-timing, --mpc-latency-ms and --mpc-clock") from None
+
+
+def latency_ms(text: str) -> tuple[float, float]:
+    """``MEAN[,STD]`` in milliseconds, for ``--mpc-latency-ms``."""
+    try:
+        parts = [float(p) for p in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or any(not (0 <= p < float("inf")) for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected MEAN or MEAN,STD in ms, both >= 0 (e.g. 46,32)")
+    return (parts[0], parts[1] if len(parts) == 2 else 0.0)
 
 
 CONTROLLERS: dict[str, Factory] = {"baseline": _baseline, "mpc": _mpc, "nn": _network}
@@ -115,6 +132,12 @@ def add_settings(parser: argparse.ArgumentParser) -> None:
     mpc.add_argument("--mpc-timing", choices=TIMING_MODES, default=defaults.mpc_timing,
                      help="realistic: plans and commands take effect after their measured solve time; "
                      f"ideal: computation takes no time (default: {defaults.mpc_timing})")
+    mpc.add_argument("--mpc-latency-ms", type=latency_ms, metavar="MEAN[,STD]",
+                     help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, "
+                     "seeded by the episode); 46,32 emulates the real rig's expert (default: none)")
+    mpc.add_argument("--mpc-clock", choices=("wall", "cpu"), default=defaults.mpc_clock,
+                     help="how the realistic mode times a solve: wall time, or the process's CPU time, which other "
+                     f"processes on a shared machine do not inflate (default: {defaults.mpc_clock})")
 
 
 def describe(controller: Controller) -> dict:

@@ -16,6 +16,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
+from actors import presets
 from actors.rig_config import RigConfig
 from common import config, layout
 from common.layout import Layout
@@ -68,9 +69,14 @@ class ConfigFlags(Generic[T]):
     already defines by hand is left to that flag. Unset flags override nothing.
     """
 
-    def __init__(self, cls: type[T], *, aliases: dict[str, str] | None = None):
+    def __init__(self, cls: type[T], *, aliases: dict[str, str] | None = None, defaults: T | None = None,
+                 defaults_name: str = ""):
         self.cls = cls
         self.aliases = dict(aliases or {})
+        self.defaults = defaults
+        """The values the help shows as defaults (those of ``cls()`` unless given)."""
+        self.defaults_name = defaults_name
+        """Where those defaults come from, for the help (``real preset``)."""
         self.dests: dict[str, str] = {}
         """Field name -> argparse dest, for the flags this instance added."""
         hints = typing.get_type_hints(cls)
@@ -82,7 +88,8 @@ class ConfigFlags(Generic[T]):
 
     def add(self, group: argparse._ActionsContainer) -> None:
         docs = config.field_docs(self.cls)
-        defaults = self.cls()
+        defaults = self.defaults if self.defaults is not None else self.cls()
+        where = f" in the {self.defaults_name}" if self.defaults_name else ""
         taken = getattr(group, "_option_string_actions", {})
         for f in self.fields:
             names = [f"--{f.name.replace('_', '-')}"] + ([self.aliases[f.name]] if f.name in self.aliases else [])
@@ -92,7 +99,7 @@ class ConfigFlags(Generic[T]):
             dest = f"{self.cls.__name__}.{f.name}"
             doc = docs.get(f.name, f.name).replace("``", "").rstrip(".")
             default = getattr(defaults, f.name)
-            kwargs: dict[str, Any] = {"dest": dest, "default": None, "help": f"{doc} (default: {default})"}
+            kwargs: dict[str, Any] = {"dest": dest, "default": None, "help": f"{doc} (default: {default}{where})"}
             if kind is bool:
                 kwargs["action"] = argparse.BooleanOptionalAction
             else:
@@ -108,9 +115,10 @@ class ConfigFlags(Generic[T]):
         return {name: value for name, value in values if value is not None}
 
 
-def apply(cls: type[T], path: str | None, overrides: dict[str, Any]) -> T:
-    """Defaults of ``cls``, then the JSON file at ``path``, then ``overrides``; immutable after."""
-    cfg = config.load(cls, path)
+def apply(cls: type[T], path: str | None, overrides: dict[str, Any], base: T | None = None) -> T:
+    """``base`` (default: the defaults of ``cls``), then the JSON file at ``path``, then ``overrides``;
+    immutable after."""
+    cfg = config.load(cls, path, base=base)
     return config.merge(cfg, overrides, "command line") if overrides else cfg
 
 
@@ -155,8 +163,17 @@ class Episodes:
         return cls(count=args.episodes, seed=args.seed)
 
 
-RIG_FLAGS = ConfigFlags(RigConfig, aliases={"surface_deg": "--surface", "timeout_s": "--timeout"})
+RIG_FLAGS = ConfigFlags(RigConfig, aliases={"surface_deg": "--surface", "timeout_s": "--timeout"},
+                        defaults=presets.preset(presets.DEFAULT), defaults_name=f"{presets.DEFAULT} preset")
 """A flag per scalar RigConfig field (``--surface`` and ``--timeout`` are the short names of two)."""
+
+
+def add_preset(parser: argparse._ActionsContainer) -> None:
+    """``--preset``: the rig preset that the file and the flags override."""
+    parser.add_argument("--preset", default=presets.DEFAULT, choices=sorted(presets.PRESETS),
+                        help="rig preset that --rig-config and the flags override: real (model mismatch, a real "
+                        "surface, sensing latency and lost frames; actors/presets.py) or nominal (the ideal "
+                        f"rig of before) (default: {presets.DEFAULT})")
 
 
 @dataclass(frozen=True)
@@ -167,24 +184,29 @@ class RigOptions:
     """JSON file overriding RigConfig fields."""
     overrides: tuple[tuple[str, Any], ...] = ()
     """(field, value) pairs set by flags, applied after the file."""
+    preset: str = presets.DEFAULT
+    """The preset (actors/presets.py) that the file and the flags override."""
 
     @staticmethod
     def add(parser: argparse.ArgumentParser) -> None:
         group = parser.add_argument_group("simulated rig (actors/rig_config.py; nested fields such as model: --rig-config)")
-        group.add_argument("--rig-config", metavar="FILE", help="JSON file overriding RigConfig fields")
+        add_preset(group)
+        group.add_argument("--rig-config", metavar="FILE", help="JSON file overriding RigConfig fields over the preset")
         RIG_FLAGS.add(group)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "RigOptions":
-        return cls(file=args.rig_config, overrides=tuple(RIG_FLAGS.overrides(args).items()))
+        return cls(file=args.rig_config, overrides=tuple(RIG_FLAGS.overrides(args).items()),
+                   preset=getattr(args, "preset", None) or presets.DEFAULT)
 
     def config(self) -> RigConfig:
-        """Defaults, then the file, then the flags."""
-        return apply(RigConfig, self.file, dict(self.overrides))
+        """The preset, then the file, then the flags."""
+        return apply(RigConfig, self.file, dict(self.overrides), base=presets.preset(self.preset))
 
     def argv(self) -> list[str]:
         """The same settings as flags, for a child process of the same command line."""
-        out = ["--rig-config", self.file] if self.file else []
+        out = ["--preset", self.preset]
+        out += ["--rig-config", self.file] if self.file else []
         for name, value in self.overrides:
             flag = f"--{name.replace('_', '-')}"
             if isinstance(value, bool):
@@ -200,8 +222,8 @@ def add_rig(parser: argparse.ArgumentParser) -> None:
 
 
 def rig_config(args: argparse.Namespace) -> RigConfig:
-    """The rig's settings from :func:`add_rig`'s flags: defaults, then ``--rig-config``, then the flags
-    (a command without those flags gets the defaults)."""
+    """The rig's settings from :func:`add_rig`'s flags: the preset, then ``--rig-config``, then the flags
+    (a command without those flags gets the default preset)."""
     if "rig_config" not in vars(args):
-        return RigConfig()
+        return presets.preset(presets.DEFAULT)
     return RigOptions.from_args(args).config()

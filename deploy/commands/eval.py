@@ -42,7 +42,7 @@ class Spec:
         return re.sub(r"[^A-Za-z0-9_.-]+", "_", self.label).strip("_")
 
 
-def parse_spec(text: str) -> Spec:
+def parse_spec(text: str, mpc_clock: str = "wall") -> Spec:
     m = _SPEC.match(text.strip())
     if not m:
         raise UsageError(f"--controllers: {text!r} is not a controller; use baseline, mpc, mpc@MEAN,STD, nn:MODEL or moe:POLICY")
@@ -50,7 +50,9 @@ def parse_spec(text: str) -> Spec:
         return Spec(text, ControllerOptions(name="nn", model=m.group("model")))
     if text.startswith("mpc@"):
         latency = (float(m.group("mean")), float(m.group("std") or 0.0))
-        return Spec(text, ControllerOptions(name="mpc", mpc_latency_ms=latency))
+        return Spec(text, ControllerOptions(name="mpc", mpc_latency_ms=latency, mpc_clock=mpc_clock))
+    if text == "mpc":
+        return Spec(text, ControllerOptions(name="mpc", mpc_clock=mpc_clock))
     return Spec(text, ControllerOptions(name=text))
 
 
@@ -69,7 +71,7 @@ class EvalOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "EvalOptions":
-        specs = tuple(parse_spec(s) for s in args.controllers.split(",") if s.strip())
+        specs = tuple(parse_spec(s, args.mpc_clock) for s in args.controllers.split(",") if s.strip())
         if not specs:
             raise UsageError("--controllers: name at least one controller")
         labels = [s.label for s in specs]
@@ -89,6 +91,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="eval", metavar="DIR", help="where the report goes (default: eval)")
     p.add_argument("--core", type=int, help="CPU to pin to (default: the first one allowed)")
     p.add_argument("--json", action="store_true", help="print report.json's content")
+    p.add_argument("--mpc-clock", choices=("wall", "cpu"), default="wall",
+                   help="how the MPC's realistic timing measures a solve: wall time, or the process's CPU time, "
+                   "which other jobs on a shared machine do not inflate (default: wall)")
     RigOptions.add(p)
     p.set_defaults(handler=lambda args: main(EvalOptions.from_args(args)))
 
