@@ -42,6 +42,18 @@ class Spec:
         return re.sub(r"[^A-Za-z0-9_.-]+", "_", self.label).strip("_")
 
 
+def split_specs(text: str) -> list[str]:
+    """The SPECs of a comma-separated list: ``mpc@46,32`` keeps its own comma (a bare number after an
+    ``mpc@MEAN`` is its STD)."""
+    specs: list[str] = []
+    for part in (p.strip() for p in text.split(",")):
+        if specs and re.fullmatch(r"mpc@[0-9.]+", specs[-1]) and re.fullmatch(r"[0-9.]+", part):
+            specs[-1] += f",{part}"
+        elif part:
+            specs.append(part)
+    return specs
+
+
 def parse_spec(text: str, mpc_clock: str = "wall") -> Spec:
     m = _SPEC.match(text.strip())
     if not m:
@@ -71,7 +83,7 @@ class EvalOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "EvalOptions":
-        specs = tuple(parse_spec(s, args.mpc_clock) for s in args.controllers.split(",") if s.strip())
+        specs = tuple(parse_spec(s, args.mpc_clock) for s in split_specs(args.controllers))
         if not specs:
             raise UsageError("--controllers: name at least one controller")
         labels = [s.label for s in specs]

@@ -42,3 +42,13 @@ def test_eval_reports_every_controller_on_the_same_seeds(capsys, tmp_path, test_
 def test_bad_specs_are_refused(capsys, spec, hint):
     assert main(["eval", "--controllers", spec, "--layout", "test", "--runs", "1"]) == 2
     assert hint in capsys.readouterr().err
+
+
+def test_spec_lists_keep_the_comma_of_an_emulated_latency():
+    from deploy.commands.eval import parse_spec, split_specs
+
+    assert split_specs("baseline,mpc,mpc@46,32,nn:m.safetensors") == ["baseline", "mpc", "mpc@46,32", "nn:m.safetensors"]
+    assert split_specs("mpc@46,mpc@46,32") == ["mpc@46", "mpc@46,32"]
+    spec = parse_spec("mpc@46,32", mpc_clock="cpu")
+    assert spec.controller.mpc_latency_ms == (46.0, 32.0) and spec.controller.mpc_clock == "cpu"
+    assert parse_spec("mpc@46").controller.mpc_latency_ms == (46.0, 0.0)
