@@ -133,3 +133,39 @@ def from_dict(raw: object, *, board: str, waypoints: int, half_extent: np.ndarra
         raise RegionError(f"{where}: the last region ends at waypoint {regions[-1].last}, but the path ends at {end} "
                           f"(the goal is waypoint {end - 1}); end the last region at {end}")
     return RegionMap(board=board, regions=tuple(regions), waypoints=waypoints)
+
+
+def plan_from_failures(last_waypoints: dict[str, list[int]], *, board: str, waypoints: int, stretches: int) -> dict:
+    """A region map (as :func:`from_dict` reads it) made from where each network fails.
+
+    ``last_waypoints`` maps a model file to the last waypoint of each of its
+    evaluation runs (``labyrinth eval``'s ``last_waypoints``; the goal is
+    ``waypoints - 1``). The borders go in the ``stretches - 1`` widest gaps
+    between the waypoints where any network's runs ended short of the goal,
+    so that each failure cluster lies inside one stretch. Each stretch
+    ``[a, b)`` then goes to the network whose runs, having reached ``a``, most
+    often got past it: ``(passed + 1) / (reached + 2)``, passed meaning a
+    last waypoint at or beyond ``b`` (the goal, for the last stretch); a
+    network that never reached the stretch counts as 1/2. The figures are
+    kept in each region's ``pass_rates`` for the record.
+    """
+    if stretches < 1:
+        raise RegionError(f"stretches must be at least 1, got {stretches}")
+    if not last_waypoints or not all(last_waypoints.values()):
+        raise RegionError("plan a region map from at least one network's evaluation runs")
+    goal = waypoints - 1
+    fails = sorted({w for runs in last_waypoints.values() for w in runs if w < goal})
+    gaps = sorted(((b - a, a, b) for a, b in zip(fails, fails[1:]) if b - a > 1), reverse=True)[: stretches - 1]
+    borders = sorted((a + b + 1) // 2 for _, a, b in gaps)
+    edges = [0, *borders, waypoints]
+    planned = []
+    for a, b in zip(edges, edges[1:]):
+        target = goal if b == waypoints else b
+        rates = {}
+        for model, runs in last_waypoints.items():
+            reached = sum(w >= a for w in runs)
+            passed = sum(w >= target for w in runs)
+            rates[model] = round((passed + 1) / (reached + 2), 4)
+        best = max(rates, key=lambda m: rates[m])  # the first listed on a tie
+        planned.append({"name": f"w{a}-{b}", "waypoints": [a, b], "model": best, "pass_rates": rates})
+    return {"board": board, "regions": planned}

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,3 +53,30 @@ def test_spec_lists_keep_the_comma_of_an_emulated_latency():
     spec = parse_spec("mpc@46,32", mpc_clock="cpu")
     assert spec.controller.mpc_latency_ms == (46.0, 32.0) and spec.controller.mpc_clock == "cpu"
     assert parse_spec("mpc@46").controller.mpc_latency_ms == (46.0, 0.0)
+
+
+def test_moe_plans_its_map_from_an_eval_report(capsys, tmp_path, test_board, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for name, seed in (("a", 1), ("b", 2)):
+        modelfile.save(tmp_path / f"{name}.safetensors", initial_policy("test", half_extent=test_board.half_extent,
+                                                                        tilt_max=np.radians([9, 6]), seed=seed))
+    goal = len(test_board.waypoints) - 1
+    report = tmp_path / "report.json"  # a fails at 1, b at 5: b drives the start, a the end
+    report.write_text(json.dumps({"board": "test", "controllers": {
+        "nn:a.safetensors": {"last_waypoints": [1, 1, goal]}, "nn:b.safetensors": {"last_waypoints": [5, 5, 5]},
+        "baseline": {"last_waypoints": [goal] * 3}}}))
+    assert main(["moe", "--from-eval", str(report), "--stretches", "2", "--out", "sub/moe.safetensors"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    planned = json.loads((tmp_path / "sub/moe.regions.json").read_text())
+    assert [(r["waypoints"], Path(r["model"]).name) for r in planned["regions"]] == [
+        ([0, 3], "b.safetensors"), ([3, goal + 1], "a.safetensors")]
+    assert out["experts"] == 2 and (tmp_path / "sub/moe.safetensors").exists()
+
+
+@pytest.mark.parametrize("content, hint", [("{}", "no \"controllers\""), ('{"controllers": {"mpc": {}}}', "no nn:MODEL"),
+                                           ("[1", "not valid JSON")])
+def test_moe_refuses_a_report_it_cannot_plan_from(capsys, tmp_path, content, hint):
+    report = tmp_path / "report.json"
+    report.write_text(content)
+    assert main(["moe", "--from-eval", str(report), "--out", str(tmp_path / "m.safetensors")]) == 2
+    assert hint in capsys.readouterr().err
