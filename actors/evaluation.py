@@ -24,7 +24,8 @@ REAL_RIG = {
     "real rig: network (MoE)": {"control_ms": {"mean": 1.0, "std": 0.1}, "avg_distance": 0.644, "success_rate": 0.133,
                                 "time_per_waypoint_s": 0.76, "success_time_s": 59.0},
     "real rig: NMPC": {"control_ms": {"mean": 46.0, "std": 32.0}, "avg_distance": 0.615, "success_rate": 0.20,
-                       "time_per_waypoint_s": 0.71, "success_time_s": 57.8},
+                       "time_per_waypoint_s": 0.71, "success_time_s": 57.8,
+                       "plan_latency_ms": {"mean": 46.0, "std": 32.0}},
 }
 """The method's table 3.1: 15 runs each on the real BRIO rig (reference, not measured here)."""
 
@@ -34,7 +35,12 @@ ROWS = (
     ("success rate", lambda r: f"{r['success_rate']:.1%}"),
     ("time per waypoint", lambda r: "n/a" if r["time_per_waypoint_s"] is None else f"{r['time_per_waypoint_s']:.2f} s"),
     ("time of a successful run", lambda r: "n/a" if r["success_time_s"] is None else f"{r['success_time_s']:.1f} s"),
+    ("MPC plan latency (solve + emulated)",
+     lambda r: f"{r['plan_latency_ms']['mean']:.3g} ms ± {r['plan_latency_ms']['std']:.2g}" if r.get("plan_latency_ms") else "n/a"),
 )
+"""The table's rows. The real rig's NMPC column gives its solve time as control time; here the MPC's
+control time is the wall time of a control step (plans are solved once per plan, the tracker every step),
+and the time a plan takes to take effect is the last row."""
 
 
 def report(results: list[EpisodeResult]) -> dict:
@@ -91,4 +97,4 @@ class Table:
     def to_json(self) -> dict:
         keep = ("control_ms", "avg_distance", "success_rate", "time_per_waypoint_s", "success_time_s", "last_waypoints",
                 "statuses", "seeds", "runs")
-        return {name: {k: r[k] for k in keep} for name, r in self.reports.items()}
+        return {name: {k: r[k] for k in (*keep, "plan_latency_ms") if k in r} for name, r in self.reports.items()}

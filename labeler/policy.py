@@ -81,6 +81,8 @@ class MpcPolicy(Controller):
         self.timing = timing
         self.counts = {NMPC: 0, LMPC: 0, "failed": 0, "tracker_failed": 0}
         self.plan_ms: list[float] = []
+        self.latency_ms_log: list[float] = []
+        """Per plan that succeeded: its solve time plus the emulated latency (ms), what it waited to take effect."""
         self.extra_ms: list[float] = []
         self.reset(0)
 
@@ -121,6 +123,7 @@ class MpcPolicy(Controller):
             return
         self.counts[label.solver] += 1
         latency_ms = solve_ms + self._extra_latency_ms()
+        self.latency_ms_log.append(latency_ms)
         delay = int(np.ceil(latency_ms * 1e-3 / self.dt - 1e-9)) if self.timing == "realistic" else 0
         plan = _Plan(label.plan_states, label.plan_commands, context.step, context.step + delay)
         if delay == 0:
@@ -157,6 +160,9 @@ class MpcPolicy(Controller):
             "plans": dict(self.counts),
             "plan_ms": {"median": round(float(np.median(ms)), 3), "p90": round(float(np.percentile(ms, 90)), 3)},
         }
+        if self.latency_ms_log:
+            total = np.asarray(self.latency_ms_log)
+            out["plan_latency_ms"] = {"mean": round(float(total.mean()), 3), "std": round(float(total.std()), 3)}
         if self.latency_ms[0] > 0:
             extra = np.asarray(self.extra_ms) if self.extra_ms else np.zeros(1)
             out["emulated_latency_ms"] = {"mean": self.latency_ms[0], "std": self.latency_ms[1],

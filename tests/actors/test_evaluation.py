@@ -41,3 +41,11 @@ def test_the_markdown_table_has_a_column_per_controller_and_the_real_rig_beside_
     assert "| success rate | 50.0% | 50.0% | 13.3% | 20.0% |" in md
     assert "| 2 | timeout, waypoint 0 | timeout, waypoint 0 |" in md
     assert set(table.to_json()) == {"nn", "mpc"}
+
+
+def test_the_mpc_plan_latency_row_shows_only_where_a_controller_has_plans():
+    runs = _runs()
+    mpc = {**report(runs), "plan_latency_ms": {"mean": 57.25, "std": 31.0}}
+    table = Table("test", tuple(r.seed for r in runs), {"nn": report(runs), "mpc": mpc})
+    assert "| MPC plan latency (solve + emulated) | n/a | 57.2 ms ± 31 | n/a | 46 ms ± 32 |" in table.markdown()
+    assert "plan_latency_ms" not in table.to_json()["nn"] and table.to_json()["mpc"]["plan_latency_ms"]["mean"] == 57.25

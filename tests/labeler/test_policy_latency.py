@@ -42,6 +42,7 @@ def test_a_constant_latency_delays_the_first_plan_by_that_much(test_expert, fake
     assert (native, late) == (1, 6)
     assert slow.extra_ms[0] == 100.0
     assert slow.describe()["emulated_latency_ms"]["mean"] == 100.0
+    assert slow.describe()["plan_latency_ms"]["mean"] == pytest.approx(104.0)  # what the plan waited: solve + emulated
 
 
 def test_drawn_latencies_are_reproducible_by_seed_with_the_given_mean_and_spread(test_expert):
