@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 import threading
 import time
@@ -112,6 +113,22 @@ class DaggerRun:
         self.end_reason = ""
         self.failure: str | None = None
         """What went wrong, when a role failed (the run still stops the others and reports)."""
+        self.interrupted: str | None = None
+        """The signal (SIGINT, SIGTERM) that asked the run to end early, if one did."""
+
+    def _on_signal(self, signum, frame) -> None:  # noqa: ARG002
+        if self.interrupted:  # a second signal: stop waiting for the roles to finish in order
+            raise KeyboardInterrupt
+        self.interrupted = signal.Signals(signum).name
+        print(f"dagger: {self.interrupted}: stopping the roles in order, keeping what they hold "
+              "(send it again to stop at once)", file=sys.stderr, flush=True)
+
+    def _catch_signals(self) -> dict:
+        """SIGINT and SIGTERM end the run like its budget would (roles stopped in order, summary written);
+        returns the handlers to restore."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        return {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     # -- callbacks (Zenoh's threads) ------------------------------------------
     def _write(self, record: dict) -> None:
@@ -165,6 +182,7 @@ class DaggerRun:
             session, connect = open_session(TransportConfig(connect=o.connect)), o.connect
         bus = Bus(session, self.keys, role="dagger", process="dagger")
         self._bus = bus
+        handlers = self._catch_signals()
         try:
             bus.subscribe(self.keys.all_metrics, wire.Decoder(Metrics, where="dagger metrics"), self._on_metrics)
             bus.subscribe(self.keys.weights, wire.Decoder(Weights, where="dagger weights"), self._on_weights)
@@ -181,6 +199,8 @@ class DaggerRun:
                 log.error("dagger: %s", exc)
             self._stop_roles(bus, control)
         finally:
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
             self.launcher.stop_all()
             try:
                 self._alive_sub.undeclare()
@@ -227,6 +247,9 @@ class DaggerRun:
                 break
             if elapsed >= o.budget_s:
                 self.end_reason = f"time budget of {o.budget_s:.0f} s"
+                break
+            if self.interrupted:
+                self.end_reason = f"interrupted by {self.interrupted}"
                 break
             if o.progress and time.monotonic() - last_print >= 2.0:
                 last_print = time.monotonic()
@@ -284,6 +307,7 @@ class DaggerRun:
             "run_dir": str(self.run_dir),
             "end": self.end_reason,
             "failure": self.failure,
+            "interrupted": self.interrupted,
             "wall_s": round(time.time() - w.started, 1),
             "increments": increments,
             "evals": {v: {"samples": e.samples, "distance": e.distance, "success_rate": e.success_rate}

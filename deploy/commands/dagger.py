@@ -141,7 +141,9 @@ def main(args: argparse.Namespace) -> int:
     summary["final_model"] = str(final_path) if weights else None
     from actors.evaluator import eval_seeds
 
-    seeds = eval_seeds(o.final_episodes) if o.final_episodes and not summary.get("failure") else []
+    # an interrupted run is not held up by the final comparison (minutes): `labyrinth eval` can do it later
+    seeds = (eval_seeds(o.final_episodes) if o.final_episodes and not summary.get("failure") and not summary.get("interrupted")
+             else [])
     if seeds:
         controllers = {"network": ("nn", str(final_path))} if weights else {}
         controllers["expert"] = ("mpc", None)
@@ -164,6 +166,10 @@ def main(args: argparse.Namespace) -> int:
     if summary.get("failure"):
         print(f"labyrinth dagger: error: {summary['failure']}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
         return 1
+    if summary.get("interrupted"):
+        print(f"labyrinth dagger: interrupted ({summary['interrupted']}); everything gathered is in {o.run_dir} "
+              f"(compare its final model with `labyrinth eval --controllers mpc,nn:{final_path}`)", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -197,6 +197,41 @@ def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_
     assert len(stored) > 0 and len(np.unique(stored.state_id)) == len(stored)
 
 
+def test_sigterm_ends_the_run_in_order_and_keeps_everything(tmp_path):
+    """`kill` on the dagger: the roles are stopped in order (no process left behind), the summary is written,
+    the totals reconcile and it exits 130."""
+    env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
+    run_dir = tmp_path / "run"
+    dagger = subprocess.Popen(
+        _cli("dagger", "--layout", "test", "--labelers", "1", "--increment", "100000", "--until-distance", "0",
+             "--budget-s", "300", "--final-episodes", "2", "--eval-episodes", "1", "--timeout", "20",
+             "--run-id", "term", "--run-dir", str(run_dir), "--json", "--quiet"),
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and dagger.poll() is None:
+            time.sleep(0.5)
+            shards = list((run_dir / "data").glob("*.lds"))
+            if shards and shards[0].stat().st_size > 5000:
+                dagger.send_signal(signal.SIGTERM)
+                break
+        out, err = dagger.communicate(timeout=240)
+    finally:
+        if dagger.poll() is None:
+            os.killpg(dagger.pid, signal.SIGKILL)
+    assert dagger.returncode == 130, err[-2000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["end"] == "interrupted by SIGTERM" and summary["interrupted"] == "SIGTERM"
+    assert summary["reconciled"], summary["counts"]
+    assert "comparison" not in summary  # not held up by the final comparison
+    assert json.loads((run_dir / "summary.json").read_text())["counts"] == summary["counts"]
+    left = [line for line in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout.splitlines()
+            if "deploy.cli" in line and "--run-id term" in line]
+    assert left == []
+    stored = dataset.read([run_dir / "data"])
+    assert len(stored) == summary["counts"]["stored"] > 0
+
+
 def test_a_bad_start_is_refused_before_any_process_starts(tmp_path, capsys):
     from deploy.cli import main
 
