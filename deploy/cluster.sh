@@ -27,6 +27,9 @@ DASHBOARD_PORT=${DASHBOARD_PORT:-8265}
 RUN_ID=${RUN_ID:-offline}
 STATE=${XDG_STATE_HOME:-$HOME/.local/state}/labyrinth-cluster
 export RAY_AUTH_MODE=token
+# The expert workers at normal priority (Ray nices workers to 15 by default; on a node that runs the
+# learner or the actor too, they would get only what those leave).
+export RAY_worker_niceness=${RAY_worker_niceness:-0}
 
 die() { echo "cluster.sh: $*" >&2; exit 2; }
 need_venv() { [ -x "$VENV/labyrinth" ] || die "no $VENV/labyrinth; run bash deploy/setup.sh in $LABYRINTH first"; }

@@ -40,7 +40,7 @@ setup_commands:
 head_start_ray_commands:
   - ~/labyrinth-dagger/.venv/bin/ray stop
   - >-
-    RAY_AUTH_MODE=token ~/labyrinth-dagger/.venv/bin/ray start --head --port=6379 --num-cpus=$(nproc)
+    RAY_AUTH_MODE=token RAY_worker_niceness=0 ~/labyrinth-dagger/.venv/bin/ray start --head --port=6379 --num-cpus=$(nproc)
     --dashboard-host=0.0.0.0 --autoscaling-config=~/ray_bootstrap_config.yaml
   - >-
     mkdir -p ~/.local/state/labyrinth-cluster && hostname -I | awk '{print $1}' > ~/.local/state/labyrinth-cluster/head_ip &&
@@ -49,4 +49,4 @@ head_start_ray_commands:
 
 worker_start_ray_commands:
   - ~/labyrinth-dagger/.venv/bin/ray stop
-  - RAY_AUTH_MODE=token ~/labyrinth-dagger/.venv/bin/ray start --address=$RAY_HEAD_IP:6379 --num-cpus=$(nproc)
+  - RAY_AUTH_MODE=token RAY_worker_niceness=0 ~/labyrinth-dagger/.venv/bin/ray start --address=$RAY_HEAD_IP:6379 --num-cpus=$(nproc)

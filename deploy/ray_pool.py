@@ -23,6 +23,8 @@ from labeler.worker import LabelWorker, WorkerSpec
 log = logging.getLogger(__name__)
 
 AUTH_ENV = "RAY_AUTH_MODE"
+NICENESS_ENV = "RAY_worker_niceness"
+"""Ray's niceness of its worker processes (read when the node starts; Ray's default is 15)."""
 
 
 def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "labyrinth") -> None:
@@ -33,6 +35,12 @@ def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "lab
     token authentication on (see the README's cluster section). ``$RAY_ADDRESS``
     lets commands without an address flag (``labyrinth dagger``'s labeller)
     join a cluster.
+
+    A local Ray's workers run at normal priority (``RAY_worker_niceness=0``,
+    unless the environment says otherwise): Ray nices them to 15 by default,
+    and on shared cores the expert workers, the pipeline's bottleneck, then
+    get only what the learner's training, the actor and any other job leave
+    (measured: 10 labels/s instead of about 40 beside a one-core job).
     """
     import ray
 
@@ -41,6 +49,7 @@ def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "lab
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address is None:
         os.environ.setdefault(AUTH_ENV, "disabled")
+        os.environ.setdefault(NICENESS_ENV, "0")
     kwargs = dict(namespace=namespace, log_to_driver=False, configure_logging=False)
     if address is None:
         ray.init(num_cpus=num_cpus, include_dashboard=False, **kwargs)
