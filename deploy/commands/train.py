@@ -13,6 +13,7 @@ from pathlib import Path
 
 from common import dataset, modelfile
 from deploy.errors import UsageError
+from deploy import options
 from deploy.options import ConfigFlags, apply
 from learner.config import TrainConfig
 
@@ -37,11 +38,14 @@ class TrainOptions:
     """Board name to record (None: the one in the shards' metadata)."""
     region: tuple[int, int] | None = None
     """Train only on states whose waypoint lies in [first, last) (a region of a mixture of experts)."""
+    threads: int | None = None
+    """Torch CPU threads (None: torch's choice, one per core)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "TrainOptions":
         return cls(data=tuple(args.data), out=Path(args.out), config=apply(TrainConfig, args.config, TRAIN_FLAGS.overrides(args)),
-                   init=args.init, log=Path(args.log) if args.log else None, board=args.board, region=args.region)
+                   init=args.init, log=Path(args.log) if args.log else None, board=args.board, region=args.region,
+                   threads=args.threads)
 
 
 def region(text: str) -> tuple[int, int]:
@@ -66,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", metavar="MODEL", help="start from this model's weights and normalisation (fine-tuning)")
     p.add_argument("--log", metavar="CSV", help="per-epoch loss log (default: MODEL with .csv)")
     p.add_argument("--board", help="board name to record (default: the one in the shards' metadata)")
+    p.add_argument("--threads", type=options.positive_int, metavar="N",
+                   help="torch CPU threads (default: torch's, one per core; on a machine busy with other jobs, such as "
+                   "labellers, 1 is several times faster: measured 1.5k against 11k samples/s beside two labellers)")
     group = p.add_argument_group("training (learner/config.py)")
     group.add_argument("--config", metavar="FILE", help="JSON file overriding TrainConfig fields")
     TRAIN_FLAGS.add(group)
@@ -75,6 +82,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(options: TrainOptions) -> int:
     from learner.train import TrainingError, fit  # torch loads only when training
 
+    if options.threads:
+        import torch
+
+        torch.set_num_threads(options.threads)
     cfg = options.config
     board = options.board or _board(options.data)
     samples = dataset.read(options.data)

@@ -113,3 +113,25 @@ def test_train_on_one_region_and_on_several_datasets(capsys, tmp_path):
     assert json.loads(capsys.readouterr().out)["samples"] == 10 + 40  # waypoints 2 and 3 of a, all of b
     assert main(["train", "--data", str(tmp_path / "a"), "--region", "9:12", *small]) == 2
     assert "no state of the data lies on waypoints 9 to 12" in capsys.readouterr().err
+
+
+def test_train_threads_sets_torch_s_cpu_threads(capsys, tmp_path):
+    import torch
+
+    from common import dataset
+    from deploy.cli import main
+
+    rng = np.random.default_rng(1)
+    with dataset.ShardWriter(tmp_path / "d", meta={"board": "test"}) as w:
+        w.append(dataset.Samples.build(rng.normal(size=(20, 6)), rng.normal(size=(20, 2)), episode=1,
+                                       step=np.arange(20), source="offline", solver="nmpc"))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        args = ["train", "--data", str(tmp_path / "d"), "--epochs", "1", "--hidden-units", "8",
+                "--out", str(tmp_path / "m.safetensors")]
+        assert main([*args, "--threads", "1"]) == 0 and torch.get_num_threads() == 1
+        with pytest.raises(SystemExit):
+            main([*args, "--threads", "0"])
+    finally:
+        torch.set_num_threads(before)
