@@ -145,9 +145,11 @@ def plan_from_failures(last_waypoints: dict[str, list[int]], *, board: str, wayp
     so that each failure cluster lies inside one stretch. Each stretch
     ``[a, b)`` then goes to the network whose runs, having reached ``a``, most
     often got past it: ``(passed + 1) / (reached + 2)``, passed meaning a
-    last waypoint at or beyond ``b`` (the goal, for the last stretch); a
-    network that never reached the stretch counts as 1/2. The figures are
-    kept in each region's ``pass_rates`` for the record.
+    last waypoint at or beyond ``b`` (the goal, for the last stretch). A
+    network none of whose runs reached the stretch is untested there and is
+    not a candidate (its rate is None); when no network reached it, it goes
+    to the one that got farthest on average. The figures are kept in each
+    region's ``pass_rates`` for the record.
     """
     if stretches < 1:
         raise RegionError(f"stretches must be at least 1, got {stretches}")
@@ -161,11 +163,15 @@ def plan_from_failures(last_waypoints: dict[str, list[int]], *, board: str, wayp
     planned = []
     for a, b in zip(edges, edges[1:]):
         target = goal if b == waypoints else b
-        rates = {}
+        rates: dict[str, float | None] = {}
         for model, runs in last_waypoints.items():
             reached = sum(w >= a for w in runs)
             passed = sum(w >= target for w in runs)
-            rates[model] = round((passed + 1) / (reached + 2), 4)
-        best = max(rates, key=lambda m: rates[m])  # the first listed on a tie
+            rates[model] = round((passed + 1) / (reached + 2), 4) if reached else None
+        tested = [m for m in rates if rates[m] is not None]
+        if tested:
+            best = max(tested, key=lambda m: rates[m])  # the first listed on a tie
+        else:
+            best = max(last_waypoints, key=lambda m: sum(last_waypoints[m]) / len(last_waypoints[m]))
         planned.append({"name": f"w{a}-{b}", "waypoints": [a, b], "model": best, "pass_rates": rates})
     return {"board": board, "regions": planned}

@@ -29,3 +29,11 @@ def test_bad_plans_are_refused():
         regions.plan_from_failures({"a": [1]}, board="brio", waypoints=90, stretches=0)
     with pytest.raises(regions.RegionError, match="evaluation runs"):
         regions.plan_from_failures({}, board="brio", waypoints=90, stretches=2)
+
+
+def test_a_network_that_never_reached_a_stretch_is_not_chosen_for_it():
+    # "far" fails past 50 half the time; "short" never gets beyond 4, so it is untested on [27, 90)
+    runs = {"short": [3, 4, 3, 4], "far": [50, 89, 50, 89]}
+    raw = regions.plan_from_failures(runs, board="brio", waypoints=90, stretches=2)
+    assert [(r["waypoints"], r["model"]) for r in raw["regions"]] == [([0, 27], "far"), ([27, 90], "far")]
+    assert raw["regions"][1]["pass_rates"]["short"] is None
