@@ -163,27 +163,38 @@ def test_a_killed_labeller_worker_is_restarted_and_its_states_labelled(dagger_ru
 
 
 @pytest.mark.integration
+def _long_dagger(run_dir, run_id: str, *extra: str) -> subprocess.Popen:
+    """A dagger on `test` that would run for minutes (no increment, no distance target) unless stopped."""
+    env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
+    return subprocess.Popen(
+        _cli("dagger", "--layout", "test", "--labelers", "1", "--increment", "100000", "--until-distance", "0",
+             "--budget-s", "300", "--eval-episodes", "1", "--timeout", "20", "--run-id", run_id,
+             "--run-dir", str(run_dir), "--json", "--quiet", *extra),
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+
+
+def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 180) -> bool:
+    """Wait until the learner has stored some labels (True), or the dagger ended or the time ran out."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and dagger.poll() is None:
+        time.sleep(0.5)
+        shards = list((run_dir / "data").glob("*.lds"))
+        if shards and shards[0].stat().st_size > 5000:
+            return True
+    return False
+
+
 def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_stored(tmp_path):
     """The learner is killed once it has stored labels: dagger stops the others, reports, exits 1."""
-    env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
     run_dir = tmp_path / "run"
-    dagger = subprocess.Popen(
-        _cli("dagger", "--layout", "test", "--labelers", "1", "--increment", "100000", "--until-distance", "0",
-             "--budget-s", "200", "--final-episodes", "0", "--eval-episodes", "1", "--timeout", "20",
-             "--run-id", "dies", "--run-dir", str(run_dir), "--json", "--quiet"),
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+    dagger = _long_dagger(run_dir, "dies", "--final-episodes", "0")
     try:
-        deadline = time.monotonic() + 180
         learner_pid = None
-        while time.monotonic() < deadline and dagger.poll() is None:
-            time.sleep(0.5)
-            shards = list((run_dir / "data").glob("*.lds"))
-            if shards and shards[0].stat().st_size > 5000:
-                for line in subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout.splitlines():
-                    if "deploy.cli" in line and " learner " in line and "--run-id dies" in line:
-                        learner_pid = int(line.split()[0])
-                os.kill(learner_pid, signal.SIGKILL)
-                break
+        if _stored_some(run_dir, dagger):
+            for line in subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout.splitlines():
+                if "deploy.cli" in line and " learner " in line and "--run-id dies" in line:
+                    learner_pid = int(line.split()[0])
+            os.kill(learner_pid, signal.SIGKILL)
         out, err = dagger.communicate(timeout=180)
     finally:
         if dagger.poll() is None:
@@ -200,21 +211,11 @@ def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_
 def test_sigterm_ends_the_run_in_order_and_keeps_everything(tmp_path):
     """`kill` on the dagger: the roles are stopped in order (no process left behind), the summary is written,
     the totals reconcile and it exits 130."""
-    env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
     run_dir = tmp_path / "run"
-    dagger = subprocess.Popen(
-        _cli("dagger", "--layout", "test", "--labelers", "1", "--increment", "100000", "--until-distance", "0",
-             "--budget-s", "300", "--final-episodes", "2", "--eval-episodes", "1", "--timeout", "20",
-             "--run-id", "term", "--run-dir", str(run_dir), "--json", "--quiet"),
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+    dagger = _long_dagger(run_dir, "term", "--final-episodes", "2")
     try:
-        deadline = time.monotonic() + 180
-        while time.monotonic() < deadline and dagger.poll() is None:
-            time.sleep(0.5)
-            shards = list((run_dir / "data").glob("*.lds"))
-            if shards and shards[0].stat().st_size > 5000:
-                dagger.send_signal(signal.SIGTERM)
-                break
+        if _stored_some(run_dir, dagger):
+            dagger.send_signal(signal.SIGTERM)
         out, err = dagger.communicate(timeout=240)
     finally:
         if dagger.poll() is None:
