@@ -19,7 +19,7 @@ from common import mixture
 from common.layout import Layout
 from common.roles import Controller, Labeller
 from deploy.errors import UsageError
-from labeler.config import TIMING_MODES
+from labeler.config import CLOCKS, TIMING_MODES
 
 INFERENCE = ("auto", *EVALUATORS)
 """``--inference`` choices: the fastest measured at start, or one path by name."""
@@ -135,9 +135,15 @@ def add_settings(parser: argparse.ArgumentParser) -> None:
     mpc.add_argument("--mpc-latency-ms", type=latency_ms, metavar="MEAN[,STD]",
                      help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, "
                      "seeded by the episode); 46,32 emulates the real rig's expert (default: none)")
-    mpc.add_argument("--mpc-clock", choices=("wall", "cpu"), default=defaults.mpc_clock,
-                     help="how the realistic mode times a solve: wall time, or the process's CPU time, which other "
-                     f"processes on a shared machine do not inflate (default: {defaults.mpc_clock})")
+    add_mpc_clock(mpc)
+
+
+def add_mpc_clock(parser: argparse._ActionsContainer) -> None:
+    """``--mpc-clock``: how the MPC's realistic mode times a solve (for ``sim`` and ``eval`` alike)."""
+    default = ControllerOptions().mpc_clock
+    parser.add_argument("--mpc-clock", choices=CLOCKS, default=default,
+                        help="how the realistic mode times a solve: wall time, or the process's CPU time, which other "
+                        f"processes on a shared machine do not inflate (default: {default})")
 
 
 def describe(controller: Controller) -> dict:

@@ -18,6 +18,8 @@ QP_SOLVERS = ("daqp", "qpoases")
 """CasADi conic solvers of the condensed linear MPCs."""
 TIMING_MODES = ("realistic", "ideal")
 """How the closed loop counts computation time (see :mod:`labeler.policy`)."""
+CLOCKS = ("wall", "cpu")
+"""How the MPC's realistic timing mode times a solve: wall time, or the process's CPU time."""
 
 
 @dataclass(frozen=True)

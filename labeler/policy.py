@@ -35,14 +35,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.roles import LMPC, NMPC, Controller, Label, StepContext
-from labeler.config import TIMING_MODES
+from labeler.config import CLOCKS, TIMING_MODES
 from labeler.expert import Expert
 from labeler.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
-CLOCKS = ("wall", "cpu")
-"""How the realistic mode times a solve (see the module docstring)."""
 LATENCY_STREAM = 0x1A7E
 """Tag mixed with the episode seed for the emulated latency's generator."""
 

@@ -103,9 +103,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="eval", metavar="DIR", help="where the report goes (default: eval)")
     p.add_argument("--core", type=int, help="CPU to pin to (default: the first one allowed)")
     p.add_argument("--json", action="store_true", help="print report.json's content")
-    p.add_argument("--mpc-clock", choices=("wall", "cpu"), default="wall",
-                   help="how the MPC's realistic timing measures a solve: wall time, or the process's CPU time, "
-                   "which other jobs on a shared machine do not inflate (default: wall)")
+    controllers.add_mpc_clock(p)
     RigOptions.add(p)
     p.set_defaults(handler=lambda args: main(EvalOptions.from_args(args)))
 

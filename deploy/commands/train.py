@@ -13,8 +13,7 @@ from pathlib import Path
 
 from common import dataset, modelfile
 from deploy.errors import UsageError
-from deploy import options
-from deploy.options import ConfigFlags, apply
+from deploy.options import ConfigFlags, apply, positive_int
 from learner.config import TrainConfig
 
 TRAIN_FLAGS = ConfigFlags(TrainConfig, aliases={"batch_size": "--batch"})
@@ -70,7 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", metavar="MODEL", help="start from this model's weights and normalisation (fine-tuning)")
     p.add_argument("--log", metavar="CSV", help="per-epoch loss log (default: MODEL with .csv)")
     p.add_argument("--board", help="board name to record (default: the one in the shards' metadata)")
-    p.add_argument("--threads", type=options.positive_int, metavar="N",
+    p.add_argument("--threads", type=positive_int, metavar="N",
                    help="torch CPU threads (default: torch's, one per core; on a machine busy with other jobs, such as "
                    "labellers, 1 is several times faster: measured 1.5k against 11k samples/s beside two labellers)")
     group = p.add_argument_group("training (learner/config.py)")
