@@ -25,6 +25,7 @@ dispatcher and workers as the online labeller service::
 """
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass
@@ -170,8 +171,11 @@ def shard_meta(states: StateFile, expert: dict) -> dict:
             "states_digest": states.digest, "states": states.count, "expert": expert}
 
 
-def done_ids(out: Path, states: StateFile) -> np.ndarray:
-    """The state ids already labelled in ``out`` (after cutting off a torn last frame), as a bool mask."""
+def done_ids(out: Path, states: StateFile, expert: dict | None = None) -> np.ndarray:
+    """The state ids already labelled in ``out`` (after cutting off a torn last frame), as a bool mask.
+
+    With ``expert`` (the settings this run labels with), every shard must have been written with the
+    same settings: a resumed directory holds the labels of one expert, never of two."""
     done = np.zeros(states.count, bool)
     for path in sorted(out.glob(f"*{dataset.SUFFIX}")) if out.is_dir() else []:
         cut = dataset.truncate_torn_tail(path)
@@ -186,6 +190,13 @@ def done_ids(out: Path, states: StateFile) -> np.ndarray:
             raise OfflineError(
                 f"{out} holds labels of another states file ({header.get('meta', {}).get('states_file', '?')}, "
                 f"{digest}); label {states.path} into a new directory, or pass the states file those labels came from")
+        written = header.get("meta", {}).get("expert")
+        if expert is not None and written is not None and _plain(written) != _plain(expert):
+            changed = sorted(_differences(written, expert))
+            raise OfflineError(
+                f"{out} holds labels of an expert with other settings ({', '.join(changed[:6])} differ); "
+                "resume with the same --expert-config (and labyrinth-dagger version) as the first run, "
+                "or label into a new directory")
     ids = dataset.read([out]).state_id
     if len(ids) and (ids.min() < 0 or ids.max() >= states.count):
         raise OfflineError(f"{out}: state ids outside 0..{states.count - 1}; the directory is not from this states file")
@@ -195,6 +206,23 @@ def done_ids(out: Path, states: StateFile) -> np.ndarray:
                            "the directory was written by something else than `labyrinth label`")
     done[ids] = True
     return done
+
+
+def _plain(value):
+    """``value`` as it reads back from a shard header (tuples become lists)."""
+    return json.loads(json.dumps(value))
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted names of the fields where the nested settings ``a`` and ``b`` differ."""
+    out = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += _differences(x, y, f"{prefix}{key}.")
+        elif _plain(x) != _plain(y):
+            out.append(f"{prefix}{key}")
+    return out
 
 
 def check(out: Path, states: StateFile) -> Check:
@@ -264,7 +292,7 @@ def label_states(states: StateFile, backend: Backend, out: Path, config: Offline
 
 
 def _label(states, backend, out, c, expert, on_progress, on_labels) -> Result:
-    done = done_ids(out, states)
+    done = done_ids(out, states, expert)
     resumed = int(done.sum())
     chunks = pending_chunks(states.count, done, c.chunk)
     dispatcher = Dispatcher(backend, max_in_flight=c.max_in_flight, give_up_after=c.give_up_after,

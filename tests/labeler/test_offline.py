@@ -161,6 +161,19 @@ def test_labels_of_another_states_file_are_not_mixed_in(tmp_path, states, worker
         label_states(other, LocalBackend(workers), out, OfflineConfig(chunk=CHUNK))
 
 
+def test_labels_of_an_expert_with_other_settings_are_not_mixed_in(tmp_path, states, workers, spec):
+    out = tmp_path / "labels"
+    with pytest.raises(KeyboardInterrupt):
+        label_states(states, Interrupting(workers, after=1), out, OfflineConfig(chunk=CHUNK, max_in_flight=1),
+                     expert=spec.expert)
+    other = dict(spec.expert, nmpc=dict(spec.expert["nmpc"], horizon=spec.expert["nmpc"]["horizon"] + 10))
+    with pytest.raises(OfflineError, match=r"other settings \(nmpc.horizon differ\).*same --expert-config"):
+        label_states(states, LocalBackend(workers), out, OfflineConfig(chunk=CHUNK), expert=other)
+    assert len(_ids(out)) == CHUNK  # nothing lost
+    result = label_states(states, LocalBackend(workers), out, OfflineConfig(chunk=CHUNK), expert=spec.expert)
+    assert result.progress.resumed == CHUNK and result.check.ok
+
+
 def test_a_second_run_on_the_same_directory_is_refused(tmp_path, states, workers):
     out = tmp_path / "labels"
     with DirectoryLock(out):
