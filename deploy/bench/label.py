@@ -46,6 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chunk", type=options.positive_int, default=1000, help="states per chunk (default: 1000)")
     p.add_argument("--chunks", type=options.positive_int, default=4,
                    help="chunks to label per worker count, spread along the path (default: 4)")
+    p.add_argument("--expert-config", metavar="FILE",
+                   help="JSON file overriding ExpertConfig fields of the offline expert, as `labyrinth label --expert-config`")
     p.add_argument("--baseline", action="store_true", help="also label the chunks as before this work (one worker)")
     p.add_argument("--json", action="store_true", help="print JSON only")
     p.set_defaults(handler=main)
@@ -62,20 +64,22 @@ def _counts(text: str) -> list[int]:
 
 
 def main(args: argparse.Namespace) -> int:
+    from deploy.commands.label import expert_config
     from deploy.ray_pool import init_ray
-    from labeler.config import ExpertConfig, offline
+    from labeler.config import ExpertConfig
 
     counts = _counts(args.labelers)
+    expert = expert_config(args.expert_config)
     rig = options.rig_config(args)
     with tempfile.TemporaryDirectory(prefix="bench-label-") as tmp:
         source = _source(args, Path(tmp))
         sample = _sample(source, Path(tmp) / "sample.states", args.chunk, args.chunks)
         init_ray(address=None, num_cpus=max(counts))
         result: dict = {"layout": source.layout.name, "states": sample.count, "chunk": args.chunk,
-                        "source_states": source.count, "labels_per_s_per_core": {}, "labels_per_cpu_s": {}}
+                        "source_states": source.count, "horizon": expert.nmpc.horizon, "labels_per_s_per_core": {}, "labels_per_cpu_s": {}}
         runs = {}
         for n in counts:
-            runs[n] = _measure(sample, offline(), rig, n, Path(tmp) / f"labels-{n}", args.chunk, "neighbours")
+            runs[n] = _measure(sample, expert, rig, n, Path(tmp) / f"labels-{n}", args.chunk, "neighbours")
             result["labels_per_s_per_core"][str(n)] = round(runs[n]["per_core"], 1)
             result["labels_per_cpu_s"][str(n)] = round(runs[n]["per_cpu_s"], 1)
         if 1 in runs and 2 in runs:

@@ -86,3 +86,23 @@ def test_label_refuses_a_file_that_is_not_a_states_file(capsys, tmp_path, record
 def test_data_info_refuses_a_directory_without_shards(capsys, tmp_path):
     code, _, err = run(capsys, "data", "info", str(tmp_path))
     assert code == 2 and "no *.lds shards" in err
+
+
+def test_label_runs_the_expert_of_expert_config_and_records_it(capsys, tmp_path, recorded):
+    from common import dataset
+
+    states = tmp_path / "s.states"
+    assert run(capsys, "augment", "--run", str(recorded), "--out", str(states), "--window", "10", "--across", "2",
+               "--copies", "1", "--spacing-mm", "40")[0] == 0
+    short = tmp_path / "short.json"
+    short.write_text(json.dumps({"nmpc": {"horizon": 30}}))
+    code, _, err = run(capsys, "label", "--states", str(states), "--out", str(tmp_path / "labels"), "--local",
+                       "--chunk", "4", "--expert-config", str(short), "--json")
+    assert code == 0, err
+    expert = dataset.headers([tmp_path / "labels"])[0]["meta"]["expert"]
+    assert expert["nmpc"]["horizon"] == 30 and expert["warm_shift"] is False  # the offline expert, overridden
+    plans = dataset.read([tmp_path / "labels"])
+    assert len(plans) == statefile.open_states(states).count
+    # Resuming with the default expert would mix two experts' labels: refused, with the fix.
+    code, _, err = run(capsys, "label", "--states", str(states), "--out", str(tmp_path / "labels"), "--local", "--json")
+    assert code == 2 and "nmpc.horizon" in err and "--expert-config" in err
