@@ -141,14 +141,15 @@ class Bus:
 
     @staticmethod
     def wait_for_subscribers(publisher: zenoh.Publisher, stop: threading.Event | None = None, *,
-                             what: str = "a subscriber", log_every_s: float = 10.0) -> bool:
+                             what: str = "a subscriber", log_every_s: float = 10.0,
+                             give_up: Callable[[], bool] | None = None) -> bool:
         """Block until ``publisher`` has a matching subscriber (Zenoh keeps nothing for absent ones).
 
-        False if ``stop`` was set first. Logs every ``log_every_s`` while it waits.
+        False if ``stop`` was set, or ``give_up()`` returned True, first. Logs every ``log_every_s`` while it waits.
         """
         start = last = time.monotonic()
         while not publisher.matching_status.matching:
-            if stop is not None and stop.is_set():
+            if (stop is not None and stop.is_set()) or (give_up is not None and give_up()):
                 return False
             now = time.monotonic()
             if now - last >= log_every_s:

@@ -85,7 +85,7 @@ class Watch:
             return [values for r, values in self.finals.values() if r == role]
 
 
-_SUMMED = {m.STATES_VISITED, m.STATES_SENT, m.DROPPED, m.LABELLED, m.FAILED, m.STORED, m.REJECTED, m.WARM,
+_SUMMED = {m.STATES_VISITED, m.STATES_SENT, m.DROPPED, m.UNDELIVERED, m.LABELLED, m.FAILED, m.STORED, m.REJECTED, m.WARM,
            m.BUSY_S, m.FALLBACK, m.EXPERT_STEPS, m.EXPERT_LATE, m.EPISODES, m.GOALS, m.FALLS, m.TIMEOUTS}
 """Totals that add up over processes of one role; other figures are taken from the last process heard."""
 
@@ -286,13 +286,14 @@ class DaggerRun:
             "labelled": int(lab.get(m.LABELLED, 0)),
             "failed": int(lab.get(m.FAILED, 0)),
             "dropped": int(a.get(m.DROPPED, 0)),
+            "undelivered": int(lab.get(m.UNDELIVERED, 0)),
             "stored": int(lrn.get(m.STORED, 0)),
             "rejected": int(sum(f.get(m.REJECTED, 0) for f in finals.values()) + self._bus.rejected),
             "gaps": int(lab.get(m.GAPS, 0)),
         }
         rejected_by_role = {role: int(f.get(m.REJECTED, 0)) for role, f in finals.items()}
         rejected_by_role["dagger"] = self._bus.rejected
-        reconciled = (counts["states_sent"] == counts["labelled"] + counts["failed"] + counts["dropped"]
+        reconciled = (counts["states_sent"] == counts["labelled"] + counts["failed"] + counts["dropped"] + counts["undelivered"]
                       and counts["stored"] == counts["labelled"] + counts["failed"])
         increments = []
         for row in sorted(w.weights, key=lambda r: r["version"]):

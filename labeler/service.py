@@ -10,7 +10,10 @@ sequence numbers, hands the batch to the dispatcher (sticky by episode, a
 bounded number of calls per worker), and publishes each :class:`LabelledBatch`
 on ``labels/<rig>`` (with BLOCK congestion control: labelled data must
 arrive), where the learner stores it and the actor counts it as answered.
-On ``stop`` it labels what it has received and exits with its totals.
+On ``stop`` it labels what it has received and exits with its totals; if no
+learner listens by then (it stopped first, or died), it waits for one at most
+``undelivered_after_s`` and then drops those labels, counted as
+``labeler/undelivered`` and logged, instead of waiting for ever.
 """
 from __future__ import annotations
 
@@ -33,8 +36,12 @@ ROLE = "labeler"
 class LabelService:
     """Feeds the dispatcher from Zenoh and publishes what it returns."""
 
-    def __init__(self, bus: Bus, dispatcher: Dispatcher, reporter: m.Reporter, *, poll_s: float = 0.02):
+    def __init__(self, bus: Bus, dispatcher: Dispatcher, reporter: m.Reporter, *, poll_s: float = 0.02,
+                 undelivered_after_s: float = 10.0):
         self.bus = bus
+        self.undelivered_after_s = undelivered_after_s
+        """Once stopping, how long a result waits for a learner to listen before it is dropped (and counted)."""
+        self._stop_seen: float | None = None
         self.dispatcher = dispatcher
         self.report = reporter
         self.poll_s = poll_s
@@ -88,6 +95,14 @@ class LabelService:
             self._first_state = time.monotonic()
         self.dispatcher.add(batch, wire.encode(batch))
 
+    def _give_up(self) -> bool:
+        """Whether a result waiting for a learner is dropped: only once stopping, after the bound."""
+        if not self.stopping.is_set():
+            return False
+        now = time.monotonic()
+        self._stop_seen = self._stop_seen or now
+        return now - self._stop_seen >= self.undelivered_after_s
+
     def _on_control(self, message: Control) -> None:
         if message.command == STOP and message.role in ("*", ROLE):
             log.info("labeler: stop received; labelling what is queued, then exiting")
@@ -119,9 +134,14 @@ class LabelService:
         publisher = self._publishers.get(labels.rig)
         if publisher is None:
             publisher = self._publishers[labels.rig] = self.bus.publisher(self.bus.keys.labels(labels.rig), priority=HIGH)
-        self.bus.wait_for_subscribers(publisher, what="the learner")
-        publisher.put(payload)
         n = len(labels.states)
+        if not self.bus.wait_for_subscribers(publisher, what="the learner", give_up=self._give_up):
+            self.report.count(m.UNDELIVERED, n)
+            log.error("labeler: no learner listens on %s %.0f s after the stop; dropped %d labels of %s "
+                      "(%d undelivered in all); stop the labeller before the learner to keep them",
+                      publisher.key_expr, self.undelivered_after_s, n, labels.rig, self.report.counters[m.UNDELIVERED])
+            return
+        publisher.put(payload)
         failed = labels.failed
         if self._first_state is not None:
             self.report.gauge(m.ACTIVE_S, time.monotonic() - self._first_state)
