@@ -25,6 +25,7 @@ from common import modelfile, wire
 from common.keys import Keys, parse_alive
 from common.messages import STOP, Control, EvalResult, Metrics, Weights
 from common.transport import Bus, TransportConfig, open_session, router_config
+from deploy import net
 from deploy.launch import Launcher
 
 log = logging.getLogger(__name__)
@@ -116,19 +117,17 @@ class DaggerRun:
         self.interrupted: str | None = None
         """The signal (SIGINT, SIGTERM) that asked the run to end early, if one did."""
 
-    def _on_signal(self, signum, frame) -> None:  # noqa: ARG002
-        if self.interrupted:  # a second signal: stop waiting for the roles to finish in order
-            raise KeyboardInterrupt
-        self.interrupted = signal.Signals(signum).name
-        print(f"dagger: {self.interrupted}: stopping the roles in order, keeping what they hold "
+    def _on_signal(self, name: str) -> None:
+        self.interrupted = name
+        print(f"dagger: {name}: stopping the roles in order, keeping what they hold "
               "(send it again to stop at once)", file=sys.stderr, flush=True)
 
     def _catch_signals(self) -> dict:
-        """SIGINT and SIGTERM end the run like its budget would (roles stopped in order, summary written);
-        returns the handlers to restore."""
+        """SIGINT and SIGTERM end the run like its budget would (roles stopped in order, summary written),
+        a second one at once; returns the handlers to restore."""
         if threading.current_thread() is not threading.main_thread():
             return {}
-        return {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return net.on_signals(self._on_signal, again_raises=(signal.SIGINT, signal.SIGTERM))
 
     # -- callbacks (Zenoh's threads) ------------------------------------------
     def _write(self, record: dict) -> None:

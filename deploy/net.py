@@ -9,6 +9,7 @@ import socket
 import threading
 import time
 import uuid
+from typing import Callable
 
 from common.keys import check_name
 from common.transport import DEFAULT_ENDPOINT, TransportConfig
@@ -59,15 +60,25 @@ def process_name(role: str, given: str | None = None) -> str:
     return f"{role}-{host}-{os.getpid()}"
 
 
-def stop_on_signals(event: threading.Event) -> None:
-    """SIGTERM (and SIGINT) set ``event``: the process finishes what is in flight and reports."""
-    def handler(signum, frame):
-        if event.is_set() and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        event.set()
+def on_signals(first: Callable[[str], None], *, again_raises: tuple[int, ...] = (signal.SIGINT,)) -> dict:
+    """SIGTERM and SIGINT call ``first`` with the signal's name once; a later signal of ``again_raises``
+    raises KeyboardInterrupt (stop at once). Returns the handlers it replaced, to restore."""
+    seen = []
 
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, handler)
+    def handler(signum, frame):  # noqa: ARG001
+        if seen and signum in again_raises:
+            raise KeyboardInterrupt
+        if not seen:
+            seen.append(signum)
+            first(signal.Signals(signum).name)
+
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+
+def stop_on_signals(event: threading.Event) -> None:
+    """SIGTERM (and SIGINT) set ``event``: the process finishes what is in flight and reports; a second
+    Ctrl-C stops it at once."""
+    on_signals(lambda name: event.set())
 
 
 def free_port() -> int:
