@@ -170,17 +170,22 @@ def test_new_weights_are_swapped_in_between_steps_and_bad_ones_refused(endpoint,
     pub = source.publisher(keys.weights)
     other = initial_policy(test_board.name, half_extent=test_board.half_extent, tilt_max=np.radians([9, 6]), seed=5)
     thread = threading.Thread(target=actor.run, daemon=True)
-    def until(condition, what):
+    def until(condition, what, again=None):
         deadline = time.monotonic() + 20
         while not condition():
             assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            if again is not None and int(time.monotonic() * 100) % 50 == 0:
+                again()  # a repeat of an offered version is refused as stale, so repeating is harmless
             time.sleep(0.01)
 
     try:
         source.wait_for_subscribers(pub)
         thread.start()
-        source.put(pub, _weights(other, 1))
-        until(lambda: actor.versions[-1] == 1, "v1 to be swapped in")
+        # The first put right after matching can be lost while the router's route to the actor settles (about
+        # 1 run in 4 here); in a deployment the learner's queryable answers a starting actor. So v1 is repeated.
+        first = _weights(other, 1)
+        source.put(pub, first)
+        until(lambda: actor.versions[-1] == 1, "v1 to be swapped in", again=lambda: source.put(pub, first))
         source.put(pub, _weights(other, 2, sha="0" * 64))  # corrupt: refused and counted
         until(lambda: report.counters.get(m.REJECTED, 0) >= 1, "the corrupt v2 to be refused")
         source.put(pub, _weights(other, 3))
