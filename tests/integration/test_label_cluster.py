@@ -70,6 +70,7 @@ def scenario(out: Path) -> dict:
             "placed_on_distinct_nodes": len(set(placed.values())) == 2,
             "before": events["before"], "after": events["after"], "removed": events["removed"] is not None,
             "victim": victim, "victim_now_on_survivor": after[victim] == survivor,
+            "after_on_survivor": bool(events["after"]) and all(after[w] == survivor for w in events["after"]),
             "alive_nodes": sum(1 for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU", 0) > 0),
             "resubmitted": result.resubmitted, "check_ok": result.check.ok, "samples": result.check.samples,
             "duplicates": result.check.duplicates, "missing": result.check.missing,
@@ -93,7 +94,9 @@ def test_labelling_spreads_over_two_nodes_and_survives_losing_one(tmp_path):
     assert report["removed"] and report["alive_nodes"] == 1
     assert set(report["before"]) == {"w0", "w1"}  # both nodes labelled before one went away
     assert report["resubmitted"] >= 1  # the chunks in flight on the lost node were submitted again ...
-    assert report["victim_now_on_survivor"] and report["victim"] in report["after"]  # ... and labelled on the other
+    # ... and labelled on the other node: by the survivor's worker, or by the victim restarted there (which one
+    # depends on how fast the victim comes back; on a loaded machine its chunks go to the survivor's worker).
+    assert report["victim_now_on_survivor"] and report["after_on_survivor"], report
     assert report["check_ok"] and report["samples"] == N and report["duplicates"] == 0 and report["missing"] == 0
 
     from common import dataset
