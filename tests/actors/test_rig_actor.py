@@ -172,17 +172,24 @@ def test_new_weights_are_swapped_in_between_steps_and_bad_ones_refused(endpoint,
     thread = threading.Thread(target=actor.run, daemon=True)
     def until(condition, what, again=None):
         deadline = time.monotonic() + 20
+        repeat_at = time.monotonic() + 0.5
         while not condition():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
-            if again is not None and int(time.monotonic() * 100) % 50 == 0:
+            assert time.monotonic() < deadline, (
+                f"timed out waiting for {what}: versions {actor.versions}, offered up to v{actor.slot.latest_seen}, "
+                f"{actor.outstanding} states outstanding, {len(labeller.batches)} batches at the labeller")
+            if again is not None and time.monotonic() >= repeat_at:
                 again()  # a repeat of an offered version is refused as stale, so repeating is harmless
+                repeat_at = time.monotonic() + 0.5
             time.sleep(0.01)
 
     try:
         source.wait_for_subscribers(pub)
         thread.start()
-        # The first put right after matching can be lost while the router's route to the actor settles (about
-        # 1 run in 4 here); in a deployment the learner's queryable answers a starting actor. So v1 is repeated.
+        # Messages sent in the first moments after the sessions open are sometimes lost here, matching or not:
+        # v1 itself (so it is repeated; in a deployment the learner's queryable answers a starting actor), and in
+        # some runs (from none in 9 to 5 in 8 between two loops) state batches or labels, which leaves the actor
+        # waiting on its outstanding states before it reaches a swap: an open gap of the actor, which never
+        # expires states lost in transit. The assertion's message says which case a failure is.
         first = _weights(other, 1)
         source.put(pub, first)
         until(lambda: actor.versions[-1] == 1, "v1 to be swapped in", again=lambda: source.put(pub, first))
