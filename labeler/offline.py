@@ -191,8 +191,8 @@ def done_ids(out: Path, states: StateFile, expert: dict | None = None) -> np.nda
                 f"{out} holds labels of another states file ({header.get('meta', {}).get('states_file', '?')}, "
                 f"{digest}); label {states.path} into a new directory, or pass the states file those labels came from")
         written = header.get("meta", {}).get("expert")
-        if expert is not None and written is not None and _plain(written) != _plain(expert):
-            changed = sorted(_differences(written, expert))
+        changed = _differences(written, expert) if expert is not None and written is not None else []
+        if changed:
             raise OfflineError(
                 f"{out} holds labels of an expert with other settings ({', '.join(changed[:6])} differ); "
                 "resume with the same --expert-config (and labyrinth-dagger version) as the first run, "
@@ -214,7 +214,7 @@ def _plain(value):
 
 
 def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted names of the fields where the nested settings ``a`` and ``b`` differ."""
+    """Dotted names of the fields where the nested settings ``a`` and ``b`` differ, sorted (none: the same)."""
     out = []
     for key in sorted(set(a) | set(b)):
         x, y = a.get(key), b.get(key)

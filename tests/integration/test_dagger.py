@@ -162,7 +162,6 @@ def test_a_killed_labeller_worker_is_restarted_and_its_states_labelled(dagger_ru
     assert summary["reconciled"]
 
 
-@pytest.mark.integration
 def _long_dagger(run_dir, run_id: str, *extra: str) -> subprocess.Popen:
     """A dagger on `test` that would run for minutes (no increment, no distance target) unless stopped."""
     env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
@@ -184,6 +183,7 @@ def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 180) -> b
     return False
 
 
+@pytest.mark.integration
 def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_stored(tmp_path):
     """The learner is killed once it has stored labels: dagger stops the others, reports, exits 1."""
     run_dir = tmp_path / "run"
@@ -208,6 +208,7 @@ def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_
     assert len(stored) > 0 and len(np.unique(stored.state_id)) == len(stored)
 
 
+@pytest.mark.integration
 def test_sigterm_ends_the_run_in_order_and_keeps_everything(tmp_path):
     """`kill` on the dagger: the roles are stopped in order (no process left behind), the summary is written,
     the totals reconcile and it exits 130."""
