@@ -23,7 +23,10 @@ Each control step:
    answered. On the simulated rig the actor waits for answers (nothing is
    dropped, the sim runs as fast as the labellers allow); with ``realtime``
    it holds the control rate and drops the oldest unsent states instead
-   (counted);
+   (counted). A batch whose labels have not come back within
+   ``label_timeout_s`` is written off as lost in transit (counted as
+   ``actor/expired``), so that lost messages cannot stall the actor on its
+   bound; labels that come later still reach the learner;
 6. the rig steps; an episode that ends (goal, fell, timeout) restarts at the start.
 """
 from __future__ import annotations
@@ -77,12 +80,16 @@ class ActorConfig:
     """Seed of the first training episode (episode i uses seed + i) and of the expert's turns."""
     drain_timeout_s: float = 60.0
     """At stop, how long to wait for the labels of states already sent."""
+    label_timeout_s: float = 30.0
+    """A batch not answered within this long is written off as lost in transit (counted), freeing its room."""
 
     def __post_init__(self) -> None:
         if self.batch < 1 or self.max_outstanding < self.batch:
             raise ValueError(f"actor: need batch >= 1 and max_outstanding >= batch, got {self.batch} and {self.max_outstanding}")
         if self.beta_rounds < 0:
             raise ValueError(f"actor: beta_rounds must be >= 0, got {self.beta_rounds}")
+        if self.label_timeout_s <= 0:
+            raise ValueError(f"actor: label_timeout_s must be positive, got {self.label_timeout_s}")
         if self.label_every < 1:
             raise ValueError(f"actor: label_every must be at least 1, got {self.label_every}")
         if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
@@ -159,8 +166,9 @@ class RigActor:
         self.versions: list[int] = [slot.version]
         """Policy versions driven, in the order they were swapped in."""
         self._answered = threading.Condition()
-        self._labelled_rows = 0
-        self._sent_rows = 0
+        self._pending: dict[int, tuple[int, float]] = {}
+        """Batches sent and not yet answered: seq -> (states, monotonic time sent)."""
+        self._outstanding = 0
         self._urgent: dict[int, LabelledBatch] = {}
         self._seq = itertools.count()
         self._state_ids = itertools.count()
@@ -185,7 +193,11 @@ class RigActor:
 
     def _on_labels(self, labels: LabelledBatch) -> None:
         with self._answered:
-            self._labelled_rows += len(labels.states)
+            pending = self._pending.pop(labels.seq, None)
+            if pending is None:  # written off before it came, or a repeat: the learner has it all the same
+                self.report.count(m.LABELS_LATE, len(labels.states))
+            else:
+                self._outstanding -= pending[0]
             if labels.urgent:
                 self._urgent[labels.seq] = labels
             self._answered.notify_all()
@@ -208,7 +220,21 @@ class RigActor:
     # -- the loop ---------------------------------------------------------------
     @property
     def outstanding(self) -> int:
-        return self._sent_rows - self._labelled_rows
+        """States sent and neither answered nor written off."""
+        return self._outstanding
+
+    def _expire(self) -> None:
+        """Write off the batches older than ``label_timeout_s`` (call with ``_answered`` held)."""
+        cutoff = time.monotonic() - self.config.label_timeout_s
+        old = [seq for seq, (_, sent) in self._pending.items() if sent < cutoff]
+        for seq in old:
+            n, _ = self._pending.pop(seq)
+            self._outstanding -= n
+            self.report.count(m.EXPIRED, n)
+        if old:
+            log.warning("actor %s: %d batches unanswered after %.0f s, written off as lost in transit "
+                        "(counted as %s; the labeller counts lost state batches as gaps)",
+                        self.name, len(old), self.config.label_timeout_s, m.EXPIRED)
 
     def run(self, *, max_episodes: int | None = None) -> dict:
         """Episodes until stopped (or ``max_episodes``); then send what is left, wait for its labels, report."""
@@ -279,7 +305,10 @@ class RigActor:
         self._send_outbox(episode, flush=True)  # keep the episode's states in order for warm starts
         if not self.config.realtime:
             self._wait_for_room(self.config.max_outstanding)
-        elif self.outstanding + 1 > self.config.max_outstanding:
+        else:
+            with self._answered:
+                self._expire()
+        if self.config.realtime and self.outstanding + 1 > self.config.max_outstanding:
             self.report.count(m.EXPERT_STEPS)
             self.report.count(m.EXPERT_LATE)
             self._outbox.append(row)
@@ -294,6 +323,7 @@ class RigActor:
                     break
                 self._answered.wait(left)
             labels = self._urgent.pop(seq, None)
+            self._urgent.clear()  # answers that came after their turn ended are of no use now
         if labels is None:
             self.report.count(m.EXPERT_LATE)
             return network_command
@@ -306,6 +336,8 @@ class RigActor:
         while self._outbox and (flush or len(self._outbox) >= cfg.batch):
             rows = [self._outbox.popleft() for _ in range(min(cfg.batch, len(self._outbox)))]
             if cfg.realtime:
+                with self._answered:
+                    self._expire()
                 room = cfg.max_outstanding - self.outstanding
                 if room < len(rows):
                     self._outbox.extendleft(reversed(rows))
@@ -323,9 +355,11 @@ class RigActor:
 
     def _wait_for_room(self, n: int) -> None:
         with self._answered:
+            self._expire()
             while self.outstanding + n > self.config.max_outstanding:
-                if not self._answered.wait(timeout=1.0) and self.stopping.is_set():
+                if not self._answered.wait(timeout=min(1.0, self.config.label_timeout_s)) and self.stopping.is_set():
                     return
+                self._expire()
 
     def _send(self, rows: list, episode: int, *, urgent: bool) -> int:
         seq = next(self._seq)
@@ -338,7 +372,8 @@ class RigActor:
         publisher = self._urgent_states if urgent else self._states
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
-            self._sent_rows += len(rows)
+            self._pending[seq] = (len(rows), time.monotonic())
+            self._outstanding += len(rows)
         self.bus.put(publisher, batch)
         self.report.count(m.STATES_SENT, len(rows))
         self.report.gauge(m.OUTSTANDING, self.outstanding)

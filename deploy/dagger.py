@@ -87,7 +87,8 @@ class Watch:
 
 
 _SUMMED = {m.STATES_VISITED, m.STATES_SENT, m.DROPPED, m.UNDELIVERED, m.LABELLED, m.FAILED, m.STORED, m.REJECTED, m.WARM,
-           m.BUSY_S, m.FALLBACK, m.EXPERT_STEPS, m.EXPERT_LATE, m.EPISODES, m.GOALS, m.FALLS, m.TIMEOUTS}
+           m.BUSY_S, m.FALLBACK, m.EXPERT_STEPS, m.EXPERT_LATE, m.EPISODES, m.GOALS, m.FALLS, m.TIMEOUTS,
+           m.EXPIRED, m.LABELS_LATE}
 """Totals that add up over processes of one role; other figures are taken from the last process heard."""
 
 
@@ -289,6 +290,8 @@ class DaggerRun:
             "stored": int(lrn.get(m.STORED, 0)),
             "rejected": int(sum(f.get(m.REJECTED, 0) for f in finals.values()) + self._bus.rejected),
             "gaps": int(lab.get(m.GAPS, 0)),
+            "expired": int(a.get(m.EXPIRED, 0)),  # written off by the actor; its labels may still have come (labels_late)
+            "labels_late": int(a.get(m.LABELS_LATE, 0)),
         }
         rejected_by_role = {role: int(f.get(m.REJECTED, 0)) for role, f in finals.items()}
         rejected_by_role["dagger"] = self._bus.rejected

@@ -35,11 +35,15 @@ def endpoint():
 
 
 class ScriptedLabeller:
-    """Answers state batches with fixed commands after ``delay_s``; records what it saw."""
+    """Answers state batches with fixed commands after ``delay_s``; records what it saw.
 
-    def __init__(self, endpoint, keys, *, delay_s=0.0, command=(0.3, -0.2)):
+    The first ``first`` batches are answered after ``first_delay_s`` instead (None: never), as if lost in transit.
+    """
+
+    def __init__(self, endpoint, keys, *, delay_s=0.0, command=(0.3, -0.2), first=0, first_delay_s=None):
         self.bus = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="labeler", process="scripted")
         self.delay_s, self.command = delay_s, np.asarray(command, np.float32)
+        self.first, self.first_delay_s = first, first_delay_s
         self.batches: list[StateBatch] = []
         self.max_pending = 0
         self._pending = 0
@@ -50,10 +54,12 @@ class ScriptedLabeller:
     def _on_states(self, batch: StateBatch) -> None:
         with self._lock:
             self.batches.append(batch)
-        threading.Thread(target=self._answer, args=(batch,), daemon=True).start()
+            delay = self.delay_s if len(self.batches) > self.first else self.first_delay_s
+        if delay is not None:
+            threading.Thread(target=self._answer, args=(batch, delay), daemon=True).start()
 
-    def _answer(self, batch: StateBatch) -> None:
-        time.sleep(self.delay_s)
+    def _answer(self, batch: StateBatch, delay_s: float) -> None:
+        time.sleep(delay_s)
         n = len(batch.states)
         self.bus.put(self._pub, LabelledBatch(
             rig=batch.rig, seq=batch.seq, episode=batch.episode, worker="w0", state_ids=batch.state_ids,
@@ -63,6 +69,20 @@ class ScriptedLabeller:
 
     def close(self):
         self.bus.close()
+
+
+def _run_bounded(actor, within_s=30.0, **run):
+    """``actor.run(**run)``, failing (not hanging) if it has not returned ``within_s``."""
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(actor.run(**run)), daemon=True)
+    thread.start()
+    thread.join(within_s)
+    stalled = thread.is_alive()
+    if stalled:
+        actor.stopping.set()
+        thread.join(10)
+    assert not stalled, f"the actor stalled: {actor.outstanding} states outstanding"
+    return result
 
 
 def _actor(endpoint, keys, test_board, config, *, timeout_s=3.0):
@@ -101,6 +121,27 @@ def test_on_the_sim_the_actor_waits_for_labels_and_never_exceeds_the_bound(endpo
     np.testing.assert_array_equal(ids, np.arange(len(ids)))  # every state once, in order
     assert [b.seq for b in labeller.batches] == list(range(len(labeller.batches)))
     assert all(len(set(b.steps)) == len(b.steps) for b in labeller.batches)
+
+
+@pytest.mark.parametrize("late", [False, True], ids=["never-answered", "answered-late"])
+def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goes_on(endpoint, test_board, late):
+    keys = Keys(f"expire-{late}")
+    labeller = ScriptedLabeller(endpoint, keys, first=3, first_delay_s=2.0 if late else None)  # 12 states "lost"
+    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=0.3),
+                                timeout_s=1.0)
+    try:
+        totals = _run_bounded(actor, max_episodes=1)  # without the write-off it waits on the 12 for ever
+        deadline = time.monotonic() + (10 if late else 0)
+        while late and report.counters.get(m.LABELS_LATE, 0) < 12 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        bus.close()
+        labeller.close()
+    assert totals[m.STATES_VISITED] == totals[m.STATES_SENT] == 55
+    assert totals[m.EXPIRED] == 12
+    assert totals[m.LABELS_RECEIVED] == 55 - 12
+    assert actor.outstanding == 0
+    assert report.counters.get(m.LABELS_LATE, 0) == (12 if late else 0)  # counted, not taken off twice
 
 
 def test_in_realtime_the_actor_holds_the_rate_and_drops_the_oldest_states(endpoint, test_board):
@@ -165,7 +206,7 @@ def _weights(policy, version, *, sha=None):
 def test_new_weights_are_swapped_in_between_steps_and_bad_ones_refused(endpoint, test_board):
     keys = Keys("swap")
     labeller = ScriptedLabeller(endpoint, keys)
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(), timeout_s=60.0)
+    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(label_timeout_s=2.0), timeout_s=60.0)
     source = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="learner", process="src")
     pub = source.publisher(keys.weights)
     other = initial_policy(test_board.name, half_extent=test_board.half_extent, tilt_max=np.radians([9, 6]), seed=5)
@@ -187,9 +228,8 @@ def test_new_weights_are_swapped_in_between_steps_and_bad_ones_refused(endpoint,
         thread.start()
         # Messages sent in the first moments after the sessions open are sometimes lost here, matching or not:
         # v1 itself (so it is repeated; in a deployment the learner's queryable answers a starting actor), and in
-        # some runs (from none in 9 to 5 in 8 between two loops) state batches or labels, which leaves the actor
-        # waiting on its outstanding states before it reaches a swap: an open gap of the actor, which never
-        # expires states lost in transit. The assertion's message says which case a failure is.
+        # some runs (from none in 9 to 5 in 8 between two loops) state batches or labels; the actor writes those
+        # off after label_timeout_s (2 s here) and goes on. The assertion's message says which case a failure is.
         first = _weights(other, 1)
         source.put(pub, first)
         until(lambda: actor.versions[-1] == 1, "v1 to be swapped in", again=lambda: source.put(pub, first))
