@@ -6,7 +6,10 @@ region whose stretch holds that arc length is chosen. At a border the active
 region is kept until the ball is ``hysteresis_m`` past it, so that noise on
 the estimate cannot flip between two networks step by step. A region with a
 polygon takes over inside its polygon. Only the active expert is evaluated,
-so a control costs one network.
+so a control costs one network. The projection itself (about 0.03 ms in
+numpy) is only done where it can matter: for a waypoint whose segments hold
+no border within the hysteresis, the region follows from the waypoint alone
+(precomputed), which chooses exactly what the projection would.
 """
 from __future__ import annotations
 
@@ -34,6 +37,8 @@ class MixtureController(Controller):
         self.experts = [NetworkController(e, inference=inference) for e in mixture.experts]
         self.borders = np.array([self.geometry.cumulative[min(r.first, len(self.geometry.cumulative) - 1)]
                                  for r in mixture.map.regions] + [np.inf])
+        self.shortcut = self._regions_without_projection()
+        """Per waypoint: the region any projection on its segments falls in, or -1 where a border is within reach."""
         self.region: int | None = None
         self.switches = 0
         """Region changes since the last reset."""
@@ -44,11 +49,28 @@ class MixtureController(Controller):
         for e in self.experts:
             e.reset(seed)
 
+    def _segments(self, waypoint: int) -> tuple[int, int]:
+        """The path segments [first, last) a position is projected on when ``waypoint`` was reached last."""
+        n = len(self.geometry.path)
+        return max(0, min(waypoint, n - 1) - 2), min(n, waypoint + 4)
+
+    def _regions_without_projection(self) -> np.ndarray:
+        cumulative, inner = self.geometry.cumulative, self.borders[1:-1]
+        out = np.full(len(cumulative), -1)
+        for waypoint in range(len(cumulative)):
+            first, last = self._segments(waypoint)
+            low, high = cumulative[first], cumulative[last]  # the arc lengths a projection can give
+            if not np.any((inner > low - self.hysteresis_m) & (inner < high + self.hysteresis_m)):
+                out[waypoint] = self._region_at(0.5 * (low + high))
+        return out
+
+    def _region_at(self, arc: float) -> int:
+        candidate = int(np.searchsorted(self.borders, arc, side="right") - 1)
+        return min(max(candidate, 0), len(self.mixture.map.regions) - 1)
+
     def arc_length(self, position: np.ndarray, waypoint: int) -> float:
         """Arc length of the position's nearest projection on the segments around ``waypoint``."""
-        g = self.geometry
-        first = max(0, min(waypoint, len(g.path) - 1) - 2)
-        s, d, _ = g.project(np.asarray(position, float), first, min(len(g.path), waypoint + 4))
+        s, d, _ = self.geometry.project(np.asarray(position, float), *self._segments(waypoint))
         return float(s[int(np.argmin(d))])
 
     def select(self, state: np.ndarray, context: StepContext) -> int:
@@ -56,9 +78,11 @@ class MixtureController(Controller):
         for i, r in enumerate(regions):
             if r.polygon and r.contains(state[:2]):
                 return self._switch(i)
+        known = self.shortcut[min(max(context.waypoint, 0), len(self.shortcut) - 1)]
+        if known >= 0:  # no border within reach: every hysteresis band is behind or ahead
+            return self._switch(int(known))
         arc = self.arc_length(state[:2], context.waypoint)
-        candidate = int(np.searchsorted(self.borders, arc, side="right") - 1)
-        candidate = min(max(candidate, 0), len(regions) - 1)
+        candidate = self._region_at(arc)
         if self.region is None or candidate == self.region or regions[self.region].polygon:
             return self._switch(candidate)
         low, high = self.borders[self.region], self.borders[self.region + 1]

@@ -99,3 +99,25 @@ def test_a_region_whose_model_is_for_another_board_is_refused(test_board, tmp_pa
                            initial_policy("brio", half_extent=test_board.half_extent, tilt_max=np.radians([9, 6]), seed=0))
     with pytest.raises(regions.RegionError, match="region 'r0'.*trained on board 'brio'"):
         _mixture(test_board, [((0, len(test_board.waypoints)), other)])
+
+
+def test_choosing_the_region_from_the_waypoint_picks_what_the_projection_picks(brio_board, tmp_path):
+    board, n = brio_board, len(brio_board.waypoints)
+    net = modelfile.save(tmp_path / "b.safetensors", initial_policy(board.name, half_extent=board.half_extent,
+                                                                   tilt_max=np.radians([9, 6]), seed=1))
+    moe = _mixture(board, [((0, 20), net), ((20, 50), net), ((50, n), net)])
+    fast = MixtureController(moe, board, inference="numpy", hysteresis_m=0.01)
+    slow = MixtureController(moe, board, inference="numpy", hysteresis_m=0.01)
+    slow.shortcut[:] = -1  # every step projected
+    assert (fast.shortcut >= 0).any() and (fast.shortcut < 0).any()  # both ways are exercised below
+    rng = np.random.default_rng(3)
+    g = fast.geometry
+    for ctrl in (fast, slow):
+        ctrl.reset(0)
+    for arc in np.concatenate([np.linspace(0, g.length, 3000), np.linspace(g.length, 0, 3000)]):
+        s = np.zeros(6)
+        s[:2] = g.point_at(np.array([arc]))[0] + rng.normal(0, 0.004, 2)
+        waypoint = int(np.searchsorted(g.cumulative, arc, side="right") - 1)
+        context = StepContext(0, min(waypoint, n - 1), 0)
+        assert fast.select(s, context) == slow.select(s, context), arc
+    assert fast.switches == slow.switches >= 4
