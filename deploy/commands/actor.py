@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=options.positive_int, default=8, help="states per batch (default: 8)")
     p.add_argument("--max-outstanding", type=options.positive_int, default=64,
                    help="states sent and not yet labelled, at most (default: 64)")
+    p.add_argument("--label-timeout-s", type=options.positive_float, default=30.0, metavar="S",
+                   help="write off a batch whose labels have not come back after S seconds (lost in transit; counted "
+                        "as actor/expired) so that it frees its room (default: 30)")
     p.add_argument("--label-every", type=options.positive_int, default=1, metavar="K",
                    help="stream every K-th visited state for labelling (default: 1, all)")
     p.add_argument("--realtime", action="store_true",
@@ -81,7 +84,8 @@ def main(args: argparse.Namespace) -> int:
                 try:
                     cfg = ActorConfig(batch=args.batch, max_outstanding=args.max_outstanding, realtime=args.realtime,
                                       beta=args.beta, beta_decay=args.beta_decay, deadline_ms=args.deadline_ms, seed=args.seed,
-                                      label_every=args.label_every, beta_rounds=args.beta_rounds)
+                                      label_every=args.label_every, beta_rounds=args.beta_rounds,
+                                      label_timeout_s=args.label_timeout_s)
                 except ValueError as exc:
                     from deploy.errors import UsageError
 

@@ -59,6 +59,8 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
                    help="label every K-th visited state (default: 2; 1 labels all)")
     g.add_argument("--max-outstanding", type=options.positive_int, help="states sent and not labelled, at most (default: 64)")
     g.add_argument("--realtime", action="store_true", help="hold the rig's control rate, dropping states beyond the bound")
+    g.add_argument("--label-timeout-s", type=options.positive_float, metavar="S",
+                   help="write off sent states unlabelled after S seconds as lost in transit (default: 30)")
     g.add_argument("--deadline-ms", type=float, help="wait for the expert's command this long (default: one period)")
     g = p.add_argument_group("learner")
     g.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
@@ -116,7 +118,7 @@ def dagger_options(args: argparse.Namespace):
                                  "batch": "--batch",
                                  "label_every": "--label-every",
                                  "max_outstanding": "--max-outstanding", "realtime": "--realtime",
-                                 "deadline_ms": "--deadline-ms"}),
+                                 "deadline_ms": "--deadline-ms", "label_timeout_s": "--label-timeout-s"}),
         learner_args=_flags(args, {"increment": "--increment", "learner_config": "--config", "device": "--device"})
         + ("--threads", str(threads)),
         labeler_args=_flags(args, {"max_in_flight": "--max-in-flight"}),

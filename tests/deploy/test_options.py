@@ -115,3 +115,15 @@ def test_options_are_frozen_values_with_the_controller_of_each_role():
         options.run = "other"
     default = CollectOptions.from_args(build_parser().parse_args(["collect", "--out", "d"]))
     assert default.driver == default.labeller and default.run.startswith("collect-")
+
+
+def test_dagger_passes_the_actor_flags_to_the_actor_process():
+    from deploy.commands.dagger import dagger_options
+
+    args = build_parser().parse_args(["dagger", "--label-timeout-s", "5", "--max-outstanding", "32", "--deadline-ms", "40"])
+    actor_args = list(dagger_options(args).actor_args)
+    for flag, value in (("--label-timeout-s", "5.0"), ("--max-outstanding", "32"), ("--deadline-ms", "40.0")):
+        assert actor_args[actor_args.index(flag) + 1] == value
+    parsed = build_parser().parse_args(["actor", "--run-id", "r", *actor_args])
+    assert parsed.label_timeout_s == 5.0 and parsed.max_outstanding == 32
+    assert "--label-timeout-s" not in dagger_options(build_parser().parse_args(["dagger"])).actor_args  # the actor's default
