@@ -60,8 +60,9 @@ def test_controller_acts_and_batches(policy):
         NetworkController(policy, inference="abacus")
 
 
-def _slowed(make, seconds=2e-4):
-    """An evaluator class like ``make`` that spends ``seconds`` more per call."""
+def _slowed(make, seconds=2e-3):
+    """An evaluator class like ``make`` that spends ``seconds`` more per call: far above any path's own time
+    (with 0.2 ms, torch's median exceeded the margin once in a fresh clone's CI run)."""
 
     def build(policy):
         inner = make(policy)
