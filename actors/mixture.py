@@ -63,7 +63,7 @@ class MixtureController(Controller):
         for waypoint in range(len(cumulative)):
             first, last = self._segments(waypoint)
             low, high = cumulative[first], cumulative[last]  # the arc lengths a projection can give
-            if not np.any((inner > low - self.hysteresis_m) & (inner < high + self.hysteresis_m)):
+            if not np.any((inner >= low - self.hysteresis_m) & (inner <= high + self.hysteresis_m)):  # closed: t = 1 gives high
                 out[waypoint] = self._region_at(0.5 * (low + high))
         return out
 

@@ -382,8 +382,10 @@ class RigActor:
     def _drain(self) -> None:
         deadline = time.monotonic() + self.config.drain_timeout_s
         with self._answered:
+            self._expire()
             while self.outstanding > 0 and time.monotonic() < deadline:
                 self._answered.wait(timeout=0.5)
+                self._expire()  # a lost batch among the last ones costs label_timeout_s, not the whole drain
         if self.outstanding:
             log.warning("actor %s: %d states sent were not labelled within %.0f s", self.name, self.outstanding,
                         self.config.drain_timeout_s)

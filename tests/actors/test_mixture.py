@@ -117,8 +117,8 @@ def test_choosing_the_region_from_the_waypoint_picks_what_the_projection_picks(b
     for arc in np.concatenate([np.linspace(0, g.length, 3000), np.linspace(g.length, 0, 3000)]):
         s = np.zeros(6)
         s[:2] = g.point_at(np.array([arc]))[0] + rng.normal(0, 0.004, 2)
-        waypoint = int(np.searchsorted(g.cumulative, arc, side="right") - 1)
-        context = StepContext(0, min(waypoint, n - 1), 0)
+        waypoint = int(np.searchsorted(g.cumulative, arc, side="right") - 1) - int(rng.integers(-1, 4))
+        context = StepContext(0, min(max(waypoint, 0), n - 1), 0)  # the ball anywhere in its window, behind or ahead
         assert fast.select(s, context) == slow.select(s, context), arc
     assert fast.switches == slow.switches >= 4
 

@@ -37,7 +37,8 @@ def endpoint():
 class ScriptedLabeller:
     """Answers state batches with fixed commands after ``delay_s``; records what it saw.
 
-    The first ``first`` batches are answered after ``first_delay_s`` instead (None: never), as if lost in transit.
+    The batches numbered below ``first`` are answered after ``first_delay_s`` instead (None: never), as if lost
+    in transit.
     """
 
     def __init__(self, endpoint, keys, *, delay_s=0.0, command=(0.3, -0.2), first=0, first_delay_s=None):
@@ -54,7 +55,7 @@ class ScriptedLabeller:
     def _on_states(self, batch: StateBatch) -> None:
         with self._lock:
             self.batches.append(batch)
-            delay = self.delay_s if len(self.batches) > self.first else self.first_delay_s
+        delay = self.delay_s if batch.seq >= self.first else self.first_delay_s
         if delay is not None:
             threading.Thread(target=self._answer, args=(batch, delay), daemon=True).start()
 
@@ -126,12 +127,12 @@ def test_on_the_sim_the_actor_waits_for_labels_and_never_exceeds_the_bound(endpo
 @pytest.mark.parametrize("late", [False, True], ids=["never-answered", "answered-late"])
 def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goes_on(endpoint, test_board, late):
     keys = Keys(f"expire-{late}")
-    labeller = ScriptedLabeller(endpoint, keys, first=3, first_delay_s=2.0 if late else None)  # 12 states "lost"
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=0.3),
+    labeller = ScriptedLabeller(endpoint, keys, first=3, first_delay_s=5.0 if late else None)  # 12 states "lost"
+    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=1.0),
                                 timeout_s=1.0)
     try:
         totals = _run_bounded(actor, max_episodes=1)  # without the write-off it waits on the 12 for ever
-        deadline = time.monotonic() + (10 if late else 0)
+        deadline = time.monotonic() + (15 if late else 0)
         while late and report.counters.get(m.LABELS_LATE, 0) < 12 and time.monotonic() < deadline:
             time.sleep(0.05)
     finally:
@@ -142,6 +143,20 @@ def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goe
     assert totals[m.LABELS_RECEIVED] == 55 - 12
     assert actor.outstanding == 0
     assert report.counters.get(m.LABELS_LATE, 0) == (12 if late else 0)  # counted, not taken off twice
+
+
+def test_at_stop_the_actor_writes_off_lost_batches_instead_of_waiting_the_whole_drain(endpoint, test_board):
+    keys = Keys("expire-drain")
+    labeller = ScriptedLabeller(endpoint, keys, first=10**9)  # nothing ever answered: every batch lost
+    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=0.5,
+                                                                       drain_timeout_s=60.0), timeout_s=1.0)
+    try:
+        totals = _run_bounded(actor, within_s=20.0, max_episodes=1)  # the drain alone would wait 60 s
+    finally:
+        bus.close()
+        labeller.close()
+    assert totals[m.STATES_SENT] == totals[m.EXPIRED] == 55
+    assert actor.outstanding == 0 and totals.get(m.LABELS_RECEIVED, 0) == 0
 
 
 def test_in_realtime_the_actor_holds_the_rate_and_drops_the_oldest_states(endpoint, test_board):
