@@ -167,8 +167,7 @@ class RigActor:
         """Policy versions driven, in the order they were swapped in."""
         self._answered = threading.Condition()
         self._pending: dict[int, tuple[int, float]] = {}
-        """Batches sent and not yet answered: seq -> (states, monotonic time sent)."""
-        self._outstanding = 0
+        """Batches sent and neither answered nor written off: seq -> (states, monotonic time sent)."""
         self._urgent: dict[int, LabelledBatch] = {}
         self._seq = itertools.count()
         self._state_ids = itertools.count()
@@ -193,11 +192,8 @@ class RigActor:
 
     def _on_labels(self, labels: LabelledBatch) -> None:
         with self._answered:
-            pending = self._pending.pop(labels.seq, None)
-            if pending is None:  # written off before it came, or a repeat: the learner has it all the same
+            if self._pending.pop(labels.seq, None) is None:  # written off before it came, or a repeat: the learner has it
                 self.report.count(m.LABELS_LATE, len(labels.states))
-            else:
-                self._outstanding -= pending[0]
             if labels.urgent:
                 self._urgent[labels.seq] = labels
             self._answered.notify_all()
@@ -221,16 +217,21 @@ class RigActor:
     @property
     def outstanding(self) -> int:
         """States sent and neither answered nor written off."""
-        return self._outstanding
+        with self._answered:
+            return sum(n for n, _ in self._pending.values())
+
+    def _room(self) -> int:
+        """States that may still be sent under the bound, once lost batches are written off."""
+        with self._answered:
+            self._expire()
+            return self.config.max_outstanding - self.outstanding
 
     def _expire(self) -> None:
         """Write off the batches older than ``label_timeout_s`` (call with ``_answered`` held)."""
         cutoff = time.monotonic() - self.config.label_timeout_s
         old = [seq for seq, (_, sent) in self._pending.items() if sent < cutoff]
         for seq in old:
-            n, _ = self._pending.pop(seq)
-            self._outstanding -= n
-            self.report.count(m.EXPIRED, n)
+            self.report.count(m.EXPIRED, self._pending.pop(seq)[0])
         if old:
             log.warning("actor %s: %d batches unanswered after %.0f s, written off as lost in transit "
                         "(counted as %s; the labeller counts lost state batches as gaps)",
@@ -305,10 +306,7 @@ class RigActor:
         self._send_outbox(episode, flush=True)  # keep the episode's states in order for warm starts
         if not self.config.realtime:
             self._wait_for_room(self.config.max_outstanding)
-        else:
-            with self._answered:
-                self._expire()
-        if self.config.realtime and self.outstanding + 1 > self.config.max_outstanding:
+        elif self._room() < 1:
             self.report.count(m.EXPERT_STEPS)
             self.report.count(m.EXPERT_LATE)
             self._outbox.append(row)
@@ -336,9 +334,7 @@ class RigActor:
         while self._outbox and (flush or len(self._outbox) >= cfg.batch):
             rows = [self._outbox.popleft() for _ in range(min(cfg.batch, len(self._outbox)))]
             if cfg.realtime:
-                with self._answered:
-                    self._expire()
-                room = cfg.max_outstanding - self.outstanding
+                room = self._room()
                 if room < len(rows):
                     self._outbox.extendleft(reversed(rows))
                     # The oldest go first; at an episode's end nothing of it may wait for the next.
@@ -373,7 +369,6 @@ class RigActor:
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
             self._pending[seq] = (len(rows), time.monotonic())
-            self._outstanding += len(rows)
         self.bus.put(publisher, batch)
         self.report.count(m.STATES_SENT, len(rows))
         self.report.gauge(m.OUTSTANDING, self.outstanding)
