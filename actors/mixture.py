@@ -6,8 +6,8 @@ region whose stretch holds that arc length is chosen. At a border the active
 region is kept until the ball is ``hysteresis_m`` past it, so that noise on
 the estimate cannot flip between two networks step by step. A region with a
 polygon takes over inside its polygon. Only the active expert is evaluated,
-so a control costs one network. The projection itself (about 0.03 ms in
-numpy) is only done where it can matter: for a waypoint whose segments hold
+so a control costs one network. The projection itself (on plain floats,
+``BoardGeometry.nearest_arc_length``) is only done where it can matter: for a waypoint whose segments hold
 no border within the hysteresis, the region follows from the waypoint alone
 (precomputed), which chooses exactly what the projection would.
 """
@@ -37,9 +37,6 @@ class MixtureController(Controller):
         self.experts = [NetworkController(e, inference=inference) for e in mixture.experts]
         self.borders = np.array([self.geometry.cumulative[min(r.first, len(self.geometry.cumulative) - 1)]
                                  for r in mixture.map.regions] + [np.inf])
-        g = self.geometry
-        self._segment_floats = [tuple(map(float, row)) for row in np.column_stack(
-            [g.path[:, :2], g.direction, g.length_sq, g.cumulative[:-1], g.segment_length])]
         self.shortcut = self._regions_without_projection()
         """Per waypoint: the region any projection on its segments falls in, or -1 where a border is within reach."""
         self.region: int | None = None
@@ -72,20 +69,8 @@ class MixtureController(Controller):
         return min(max(candidate, 0), len(self.mixture.map.regions) - 1)
 
     def arc_length(self, position: np.ndarray, waypoint: int) -> float:
-        """Arc length of the position's nearest projection on the segments around ``waypoint``.
-
-        The same projection as :meth:`BoardGeometry.project`, on plain floats: for the six segments of a
-        window, numpy's per-call overhead would cost more than the arithmetic (0.03 against 0.005 ms).
-        """
-        x, y = float(position[0]), float(position[1])
-        best_d2, best_s = float("inf"), 0.0
-        for ax, ay, dx, dy, length_sq, start, length in self._segment_floats[slice(*self._segments(waypoint))]:
-            t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
-            ox, oy = x - ax - t * dx, y - ay - t * dy
-            d2 = ox * ox + oy * oy
-            if d2 < best_d2:
-                best_d2, best_s = d2, start + t * length
-        return best_s
+        """Arc length of the position's nearest projection on the segments around ``waypoint``."""
+        return self.geometry.nearest_arc_length(position, *self._segments(waypoint))
 
     def select(self, state: np.ndarray, context: StepContext) -> int:
         regions = self.mixture.map.regions

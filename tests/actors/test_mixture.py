@@ -122,13 +122,3 @@ def test_choosing_the_region_from_the_waypoint_picks_what_the_projection_picks(b
         assert fast.select(s, context) == slow.select(s, context), arc
     assert fast.switches == slow.switches >= 4
 
-
-def test_the_arc_length_is_the_geometry_projection(brio_board, tmp_path):
-    net = modelfile.save(tmp_path / "b.safetensors", initial_policy(brio_board.name, half_extent=brio_board.half_extent,
-                                                                   tilt_max=np.radians([9, 6]), seed=1))
-    ctrl = MixtureController(_mixture(brio_board, [((0, len(brio_board.waypoints)), net)]), brio_board, inference="numpy")
-    rng = np.random.default_rng(5)
-    for _ in range(500):
-        waypoint, point = int(rng.integers(0, len(brio_board.waypoints))), rng.uniform(-0.14, 0.14, 2)
-        s, d, _ = ctrl.geometry.project(point, *ctrl._segments(waypoint))
-        assert ctrl.arc_length(point, waypoint) == pytest.approx(float(s[int(np.argmin(d))]), abs=1e-12)

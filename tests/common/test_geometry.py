@@ -101,3 +101,13 @@ def test_point_at_inverts_arc_length(brio):
     s, d, _ = brio.project_on(pts, cand)
     assert np.allclose(d.min(axis=1), 0, atol=1e-12)
     assert np.allclose(brio.point_at(arcs), pts)
+
+
+def test_the_float_projection_is_the_nearest_of_project(brio):
+    g = brio
+    rng = np.random.default_rng(5)
+    windows = [(0, None)] + [(int(f), int(f) + 6) for f in rng.integers(0, len(g.path) - 3, 500)]
+    for first, last in windows:
+        point = rng.uniform(-0.14, 0.14, 2)
+        s, d, _ = g.project(point, first, last)
+        assert g.nearest_arc_length(point, first, last) == pytest.approx(float(s[int(np.argmin(d))]), abs=1e-12)
