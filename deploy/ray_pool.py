@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 
 from labeler.dispatch import WorkerLost
 from labeler.worker import LabelWorker, WorkerSpec
@@ -27,34 +28,57 @@ NICENESS_ENV = "RAY_worker_niceness"
 """Ray's niceness of its worker processes (read when the node starts; Ray's default is 15)."""
 
 
-def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "labyrinth") -> None:
-    """Join the cluster at ``address`` (or at ``$RAY_ADDRESS``), or start a local Ray with ``num_cpus`` CPUs.
+def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "labyrinth") -> str:
+    """Join the cluster at ``address`` (or at ``$RAY_ADDRESS``), or start a local Ray of our own with ``num_cpus`` CPUs.
+
+    Returns the address of the cluster joined or started.
+
+    A local Ray is always a new one (``ray.init(address="local")``): Ray's own
+    default with no address joins whatever cluster ``ray start`` last left in
+    its session directory, which on a shared machine may be someone else's.
+    A cluster is named explicitly, by ``address`` or ``$RAY_ADDRESS``.
 
     A local Ray runs without token authentication (``RAY_AUTH_MODE=disabled``)
     unless the environment says otherwise; a shared cluster should keep Ray's
-    token authentication on (see the README's cluster section). ``$RAY_ADDRESS``
-    lets commands without an address flag (``labyrinth dagger``'s labeller)
-    join a cluster.
+    token authentication on (see the README's cluster section). Ray reads
+    ``RAY_AUTH_MODE`` once, when ``ray`` is first imported, so it is set here
+    before that import; in a process that imported ``ray`` earlier, the mode
+    it read stands and the local cluster is started in the same mode (a client
+    and a cluster that disagree refuse each other).
 
     A local Ray's workers run at normal priority (``RAY_worker_niceness=0``,
     unless the environment says otherwise): Ray nices them to 15 by default,
     and on shared cores the expert workers, the pipeline's bottleneck, then
-    get only what the learner's training, the actor and any other job leave
-    (measured: 10 labels/s instead of about 40 beside a one-core job).
+    get only what the learner's training, the actor and any other job leave.
     """
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if address is None:
+        _local_environment()
     import ray
 
     if ray.is_initialized():
-        return
-    address = address or os.environ.get("RAY_ADDRESS") or None
-    if address is None:
-        os.environ.setdefault(AUTH_ENV, "disabled")
-        os.environ.setdefault(NICENESS_ENV, "0")
+        return ray.get_runtime_context().gcs_address
     kwargs = dict(namespace=namespace, log_to_driver=False, configure_logging=False)
     if address is None:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, **kwargs)
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **kwargs)
     else:
         ray.init(address=address, **kwargs)
+    return ray.get_runtime_context().gcs_address
+
+
+def _local_environment() -> None:
+    """The environment a local Ray is started with: no token authentication and workers at normal priority,
+    unless the environment says otherwise, and one authentication mode for this client and its cluster."""
+    os.environ.setdefault(NICENESS_ENV, "0")
+    if "ray" not in sys.modules:
+        os.environ.setdefault(AUTH_ENV, "disabled")
+        return
+    try:
+        from ray._raylet import AuthenticationMode, get_authentication_mode
+    except ImportError:  # a Ray before token authentication
+        return
+    # ray is imported: its mode is fixed in this process; the cluster's processes inherit os.environ
+    os.environ[AUTH_ENV] = "token" if get_authentication_mode() == AuthenticationMode.TOKEN else "disabled"
 
 
 class _RayLabelWorker(LabelWorker):
@@ -80,6 +104,11 @@ class RayBackend:
             for i in range(n)
         }
         self._refs: dict = {}
+
+    @property
+    def address(self) -> str:
+        """The address of the Ray cluster the workers run on."""
+        return self.ray.get_runtime_context().gcs_address
 
     def workers(self) -> list[str]:
         return list(self.actors)

@@ -120,6 +120,7 @@ def main(args: argparse.Namespace) -> int:
         "check": {"ok": chk.ok, "samples": chk.samples, "unique_states": chk.unique, "duplicates": chk.duplicates,
                   "missing": chk.missing},
         "out": str(args.out),
+        "ray": getattr(backend, "address", None),
     }
     if args.json:
         print(json.dumps(summary))
@@ -159,11 +160,11 @@ def _backend(args: argparse.Namespace, spec):
     from deploy.ray_pool import RayBackend, init_ray
 
     local_cpus = args.labelers or os.cpu_count() or 1
-    init_ray(address=args.ray_address, num_cpus=None if args.ray_address else local_cpus)
+    address = init_ray(address=args.ray_address, num_cpus=None if args.ray_address else local_cpus)
     import ray
 
     n = args.labelers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-    log.info("label: %d workers on Ray (%s)", n, args.ray_address or "local")
+    log.info("label: %d workers on Ray at %s (%s)", n, address, "joined" if args.ray_address else "started locally")
     return RayBackend(spec, n, prefix="offline-w"), n
 
 
