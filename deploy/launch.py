@@ -3,7 +3,10 @@
 Each child is ``python -m deploy.cli ROLE ...`` with its log in
 ``RUN_DIR/logs/ROLE.log`` and its last line of stdout (a JSON summary)
 kept for the launcher. Children are ended in a ``finally`` whatever happens:
-asked (SIGTERM) first, killed after a grace period.
+asked (SIGTERM) first, killed after a grace period. ``RUN_DIR/pids.json``
+names the launcher's process and every child's (each child leads its own
+process group), so that whoever has to end a run from outside finds them
+without searching the process table.
 """
 from __future__ import annotations
 
@@ -18,6 +21,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 log = logging.getLogger(__name__)
+
+PIDS_FILE = "pids.json"
+"""In the run directory: the launcher's pid and its children's (see the module's docstring)."""
+
+
+def recorded_pids(run_dir: Path) -> dict[str, int]:
+    """Role -> pid of the children a launcher recorded in ``run_dir`` (empty when it recorded none)."""
+    try:
+        record = json.loads((Path(run_dir) / PIDS_FILE).read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return {role: int(entry["pid"]) for role, entry in record.get("children", {}).items()}
 
 
 @dataclass
@@ -67,6 +82,7 @@ class Launcher:
         self.env.setdefault("RAY_AUTH_MODE", "disabled")
         self.env["PYTHONUNBUFFERED"] = "1"
         self.children: list[Child] = []
+        self.pids_path = self.run_dir / PIDS_FILE
 
     def start(self, role: str, *args: str, name: str | None = None) -> Child:
         label = name or role
@@ -77,8 +93,17 @@ class Launcher:
             process = subprocess.Popen(argv, stdout=out, stderr=err, env=self.env, start_new_session=True)
         child = Child(label, argv, process, log_path, stdout_path)
         self.children.append(child)
+        self._record_pids()
         log.info("started %s (pid %d): %s", label, process.pid, " ".join(argv[3:]))
         return child
+
+    def _record_pids(self) -> None:
+        """Write ``pids.json`` anew (atomically): the launcher's pid and each child's pid and role."""
+        record = {"launcher": os.getpid(),
+                  "children": {c.role: {"pid": c.process.pid, "argv": c.argv[3:]} for c in self.children}}
+        tmp = self.pids_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(record, indent=1))
+        os.replace(tmp, self.pids_path)
 
     def dead(self) -> list[Child]:
         """Children that exited with an error."""

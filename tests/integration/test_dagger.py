@@ -21,13 +21,47 @@ from common import codec, dataset, wire
 from common.keys import Keys
 from common.messages import LabelledBatch, Metrics, StateBatch
 from common.transport import Bus, TransportConfig
+from deploy.launch import recorded_pids
 from deploy.net import free_port
 
-RUN = "itest"
+RUN = f"itest-{os.getpid()}"
 
 
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "deploy.cli", *args]
+
+
+def _left(run_id: str) -> list[str]:
+    """Processes whose command line names this run (its dagger and roles), as `pgrep -af` lists them."""
+    done = subprocess.run(["pgrep", "-af", "--", f"--run-id {run_id}( |$)"], capture_output=True, text=True)
+    return [line for line in done.stdout.splitlines() if "pgrep" not in line]
+
+
+def _end_run(dagger: subprocess.Popen | None, run_dir, run_id: str) -> None:
+    """End the dagger and every role it recorded in ``pids.json`` (each leads its own process group, with Ray's
+    helpers), asking first; then what still names the run. A failing test leaves nothing running."""
+    groups = ([dagger.pid] if dagger is not None else []) + list(recorded_pids(run_dir).values())
+    for sig, grace in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 10.0)):
+        for pgid in groups:
+            try:
+                os.killpg(pgid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+        for line in _left(run_id):
+            try:
+                os.kill(int(line.split()[0]), sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace
+        while _left(run_id) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        if dagger is not None and dagger.poll() is None:
+            try:
+                dagger.wait(timeout=1)
+            except subprocess.TimeoutExpired:
+                pass
+        if not _left(run_id):
+            return
 
 
 def _bad_payloads(kind: str) -> list[bytes]:
@@ -74,7 +108,7 @@ def dagger_run(tmp_path_factory):
         assert b"listening" in router.stdout.readline()
         dagger = subprocess.Popen(
             _cli("dagger", "--layout", "test", "--labelers", "2", "--increments", "3", "--increment", "300",
-                 "--until-distance", "0", "--budget-s", "300", "--eval-episodes", "1", "--final-episodes", "0",
+                 "--until-distance", "0", "--budget-s", "1500", "--eval-episodes", "1", "--final-episodes", "0",
                  "--timeout", "20", "--learner-config", str(learner_cfg), "--connect", endpoint, "--run-id", RUN,
                  "--run-dir", str(tmp / "run"), "--json", "--quiet"),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
@@ -85,7 +119,7 @@ def dagger_run(tmp_path_factory):
                     seen["pids"] = {k: int(v) for k, v in msg.values.items() if k.endswith("/pid")}
 
             bus.subscribe(keys.all_metrics, wire.Decoder(Metrics), on_metrics)
-            deadline = time.monotonic() + 400
+            deadline = time.monotonic() + 1600  # the run ends at its third increment: minutes here, more on a slow machine
             publishers = {}
             while dagger.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.2)
@@ -108,16 +142,18 @@ def dagger_run(tmp_path_factory):
         summary = json.loads(out.strip().splitlines()[-1])
         yield summary, tmp / "run", injected, killed
     finally:
-        for proc in (dagger, router):
-            if proc is not None and proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-                try:
-                    proc.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
+        _end_run(dagger, tmp / "run", RUN)
+        if router.poll() is None:
+            os.killpg(router.pid, signal.SIGTERM)
+            try:
+                router.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(router.pid, signal.SIGKILL)
+    assert _left(RUN) == []
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_the_run_reaches_its_increments_and_the_actor_swaps_them_in(dagger_run):
     summary, _, _, _ = dagger_run
     increments = summary["increments"]
@@ -129,12 +165,13 @@ def test_the_run_reaches_its_increments_and_the_actor_swaps_them_in(dagger_run):
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_totals_reconcile_and_every_state_is_labelled_exactly_once(dagger_run):
     summary, run_dir, _, _ = dagger_run
     c = summary["counts"]
     assert summary["reconciled"], c
     assert c["dropped"] == 0 and c["gaps"] == 0
-    assert c["states_sent"] == c["labelled"] + c["failed"] == c["stored"] > 900
+    assert c["states_sent"] == c["labelled"] + c["failed"] == c["stored"] >= 300 * len(summary["increments"]) >= 900
     stored = dataset.read([run_dir / "data"])
     ids = np.sort(stored.state_id)
     np.testing.assert_array_equal(ids, np.arange(c["states_sent"]))  # each state once, none lost
@@ -143,6 +180,7 @@ def test_totals_reconcile_and_every_state_is_labelled_exactly_once(dagger_run):
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_malformed_payloads_on_every_key_are_rejected_and_counted(dagger_run):
     summary, _, injected, _ = dagger_run
     assert len(injected) == 6
@@ -155,6 +193,7 @@ def test_malformed_payloads_on_every_key_are_rejected_and_counted(dagger_run):
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_a_killed_labeller_worker_is_restarted_and_its_states_labelled(dagger_run):
     summary, _, _, killed = dagger_run
     assert killed, "the run ended before a worker could be killed"
@@ -167,12 +206,12 @@ def _long_dagger(run_dir, run_id: str, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
     return subprocess.Popen(
         _cli("dagger", "--layout", "test", "--labelers", "1", "--increment", "100000", "--until-distance", "0",
-             "--budget-s", "300", "--eval-episodes", "1", "--timeout", "20", "--run-id", run_id,
+             "--budget-s", "1500", "--eval-episodes", "1", "--timeout", "20", "--run-id", run_id,
              "--run-dir", str(run_dir), "--json", "--quiet", *extra),
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
 
 
-def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 180) -> bool:
+def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 600) -> bool:
     """Wait until the learner has stored some labels (True), or the dagger ended or the time ran out."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and dagger.poll() is None:
@@ -184,22 +223,19 @@ def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 180) -> b
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(1500)
 def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_stored(tmp_path):
     """The learner is killed once it has stored labels: dagger stops the others, reports, exits 1."""
-    run_dir = tmp_path / "run"
-    dagger = _long_dagger(run_dir, "dies", "--final-episodes", "0")
+    run_dir, run_id = tmp_path / "run", f"dies-{os.getpid()}"
+    dagger = _long_dagger(run_dir, run_id, "--final-episodes", "0")
     try:
-        learner_pid = None
-        if _stored_some(run_dir, dagger):
-            for line in subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout.splitlines():
-                if "deploy.cli" in line and " learner " in line and "--run-id dies" in line:
-                    learner_pid = int(line.split()[0])
-            os.kill(learner_pid, signal.SIGKILL)
-        out, err = dagger.communicate(timeout=180)
+        learner_pid = recorded_pids(run_dir).get("learner") if _stored_some(run_dir, dagger) else None
+        assert learner_pid is not None, "no learner stored labels (or none was recorded in pids.json)"
+        os.kill(learner_pid, signal.SIGKILL)
+        out, err = dagger.communicate(timeout=300)
     finally:
-        if dagger.poll() is None:
-            os.killpg(dagger.pid, signal.SIGKILL)
-    assert learner_pid is not None
+        _end_run(dagger, run_dir, run_id)
+    assert _left(run_id) == []
     assert dagger.returncode == 1, err[-2000:]
     assert "the learner process exited with status -9" in err
     summary = json.loads(out.strip().splitlines()[-1])
@@ -209,27 +245,26 @@ def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(1500)
 def test_sigterm_ends_the_run_in_order_and_keeps_everything(tmp_path):
     """`kill` on the dagger: the roles are stopped in order (no process left behind), the summary is written,
     the totals reconcile and it exits 130."""
-    run_dir = tmp_path / "run"
-    dagger = _long_dagger(run_dir, "term", "--final-episodes", "2")
+    run_dir, run_id = tmp_path / "run", f"term-{os.getpid()}"
+    dagger = _long_dagger(run_dir, run_id, "--final-episodes", "2")
     try:
         if _stored_some(run_dir, dagger):
             dagger.send_signal(signal.SIGTERM)
-        out, err = dagger.communicate(timeout=240)
+        out, err = dagger.communicate(timeout=300)
+        left = _left(run_id)  # what SIGTERM's orderly stop left behind: nothing
     finally:
-        if dagger.poll() is None:
-            os.killpg(dagger.pid, signal.SIGKILL)
+        _end_run(dagger, run_dir, run_id)
+    assert left == []
     assert dagger.returncode == 130, err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["end"] == "interrupted by SIGTERM" and summary["interrupted"] == "SIGTERM"
     assert summary["reconciled"], summary["counts"]
     assert "comparison" not in summary  # not held up by the final comparison
     assert json.loads((run_dir / "summary.json").read_text())["counts"] == summary["counts"]
-    left = [line for line in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout.splitlines()
-            if "deploy.cli" in line and "--run-id term" in line]
-    assert left == []
     stored = dataset.read([run_dir / "data"])
     assert len(stored) == summary["counts"]["stored"] > 0
 

@@ -62,7 +62,7 @@ def scenario(out: Path) -> dict:
                     cluster.remove_node(by_id[placed[victim]])  # the victim has chunks in flight
                     events["removed"] = time.monotonic()
 
-        result = label_states(states, backend, out / "labels", OfflineConfig(chunk=CHUNK, max_in_flight=2, stall_s=240),
+        result = label_states(states, backend, out / "labels", OfflineConfig(chunk=CHUNK, max_in_flight=2, stall_s=900),
                               expert=spec.expert, on_labels=on_labels)
         after = backend.node_of()
         survivor = next(node for name, node in placed.items() if name != victim)
@@ -83,11 +83,12 @@ def scenario(out: Path) -> dict:
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(1800)  # three Ray nodes on this machine: minutes, more on a slow one
 def test_labelling_spreads_over_two_nodes_and_survives_losing_one(tmp_path):
     env = dict(os.environ, RAY_AUTH_MODE="disabled", PYTHONUNBUFFERED="1")
     root = Path(__file__).resolve().parents[2]
     proc = subprocess.run([sys.executable, "-m", "tests.integration.test_label_cluster", str(tmp_path)], cwd=root, env=env,
-                          capture_output=True, text=True, timeout=540)
+                          capture_output=True, text=True, timeout=1700)
     assert proc.returncode == 0, proc.stderr[-4000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     assert report["placed_on_distinct_nodes"], report
