@@ -90,7 +90,8 @@ class NmpcConfig:
     warm_bound_push: float = 1e-6
     """How far a warm start is pushed inside its bounds (bound_push and bound_frac)."""
     time_limit_s: float = 0.2
-    """A solve that takes longer than this counts as failed."""
+    """A solve whose thread spent more CPU time than this counts as failed (CPU, not wall time: a loaded
+    machine does not turn a label into another; ``max_iter`` bounds the work)."""
     print_level: int = 0
     """Solver output (0: silent)."""
     compiled: bool = False
@@ -128,7 +129,7 @@ class QpConfig:
     tilt_scale_rad: float = 0.1
     rate_scale: float = 1.5
     time_limit_s: float = 0.05
-    """A solve that takes longer than this counts as failed."""
+    """A solve whose thread spent more CPU time than this counts as failed (CPU, not wall time)."""
 
 
 def _tracker() -> QpConfig:
@@ -159,8 +160,8 @@ class ExpertConfig:
 
 
 OFFLINE_TIME_LIMIT_S = 10.0
-"""Time limit of the offline expert's solves: labelling offline has no deadline, and a wall-clock limit
-would make the labels depend on the machine's load (a solve descheduled past 200 ms fell back to the LMPC)."""
+"""CPU time limit of the offline expert's solves: labelling offline has no deadline (the iteration limit
+bounds the work)."""
 
 
 def offline() -> ExpertConfig:

@@ -12,7 +12,7 @@ context names the next state(s) of the same episode, and starts cold
 otherwise. The previous plan is shifted by the steps elapsed, or reused as it
 is with ``ExpertConfig.warm_shift`` off (neighbouring states that are not
 time successors, as in the offline tube). When the nonlinear MPC fails (not converged, infeasible, non-finite,
-over its time limit) a warm start is retried cold once, then the linear MPC
+over its iteration or CPU time limit) a warm start is retried cold once, then the linear MPC
 answers. When both fail the label says so and carries no commands: the caller
 skips the state rather than learn a made-up command.
 """

@@ -85,13 +85,13 @@ class NonlinearMpc:
             solver, args = self._warm, {"x0": w0, "lam_x0": lam_x0, "lam_g0": lam_g0}
         else:
             solver, args = self._cold, {"x0": pb.cold_guess(state, scene)}
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = solver(p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg, **args)
-        solve_ms = (time.perf_counter() - t0) * 1e3
+        solve_ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
         stats = solver.stats()
         w = np.asarray(out["x"]).reshape(-1)
         states, commands, _ = pb.unpack(w)
-        success, status = judge(stats, w, solve_ms, c.time_limit_s)
+        success, status = judge(stats, w, cpu_ms, c.time_limit_s)
         return Plan(
             success=success,
             status=status,

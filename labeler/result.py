@@ -16,7 +16,7 @@ class SolveResult:
     """One solve of an MPC block."""
 
     success: bool
-    """Converged, finite and within the block's time limit."""
+    """Converged, finite and within the block's CPU time limit."""
     status: str
     """The solver's return status, or why the solve was rejected."""
     iterations: int
@@ -25,14 +25,21 @@ class SolveResult:
     """Wall time of the solve call (ms)."""
 
 
-def judge(stats: dict, values: np.ndarray, solve_ms: float, time_limit_s: float) -> tuple[bool, str]:
-    """(success, status) of a solve from the solver's ``stats()``: converged, finite, in time."""
+def judge(stats: dict, values: np.ndarray, cpu_ms: float, time_limit_s: float) -> tuple[bool, str]:
+    """(success, status) of a solve from the solver's ``stats()``: converged, finite, within its CPU time.
+
+    ``cpu_ms`` is the CPU time the solving thread spent (``time.thread_time``),
+    not its wall time: the same state and warm start then get the same verdict,
+    and so the same label, on an idle machine and on a loaded one (where wall
+    time also counts the other processes that took the core). The iteration
+    limit bounds the work; the CPU limit only guards against a runaway solve.
+    """
     status = str(stats.get("return_status", "unknown"))
     success = bool(stats.get("success", False))
     if success and not np.all(np.isfinite(values)):
         return False, "non-finite solution"
-    if success and solve_ms > time_limit_s * 1e3:
-        return False, f"over the time limit of {time_limit_s * 1e3:g} ms"
+    if success and cpu_ms > time_limit_s * 1e3:
+        return False, f"over the CPU time limit of {time_limit_s * 1e3:g} ms"
     return success, status
 
 

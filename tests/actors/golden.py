@@ -69,11 +69,16 @@ class FakeClock:
     so that the realistic MPC timing (measured solve times) becomes reproducible."""
 
     def __init__(self, tick: float = 0.004):
-        self.now, self.tick = 0.0, tick
+        self.now, self.cpu, self.tick = 0.0, 0.0, tick
 
     def perf_counter(self) -> float:
         self.now += self.tick
         return self.now
+
+    def thread_time(self) -> float:
+        """CPU time, on a clock of its own (reading it leaves ``perf_counter``'s readings as they were)."""
+        self.cpu += self.tick
+        return self.cpu
 
 
 def install_fake_clocks():

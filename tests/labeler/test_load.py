@@ -1,0 +1,90 @@
+"""The expert's label does not depend on how busy the machine is.
+
+The same visited states, labelled in the same order with the same warm
+starts, once alone on a core and once beside a busy loop pinned to that
+core, must give identical commands and identical provenance (solver, status,
+iterations, warm start). The solve's limit is set just above the slowest
+solve on the idle core, so that a limit on wall time (which the busy loop
+about doubles) would fail solves under load and hand them to the retry and
+the fallback; a limit on CPU time does not move.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from actors import presets
+from actors.baseline import BaselineController
+from actors.rig import SimRig
+from common.roles import StepContext
+from labeler.config import ExpertConfig
+from labeler.expert import Expert
+
+BURN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+
+
+def _visited(board, n: int) -> np.ndarray:
+    """``n`` consecutive state estimates of a baseline episode on the realistic rig (time successors)."""
+    rig = SimRig(board, presets.REAL)
+    controller = BaselineController(board, presets.REAL.model)
+    obs = rig.reset(3)
+    controller.reset(3)
+    states = []
+    while obs.running[0] and len(states) < n:
+        states.append(obs.estimate[0].copy())
+        obs = rig.step(controller.act(obs.estimate[0], StepContext(obs.step, int(obs.waypoint[0]), 3)))
+    return np.asarray(states)
+
+
+def _label_all(expert: Expert, states: np.ndarray) -> list:
+    expert.forget()
+    out = []
+    for step, state in enumerate(states):
+        label = expert.label(state, StepContext(step, 0, 7))
+        out.append((None if label.commands is None else tuple(label.commands), label.solver, label.status,
+                    label.iterations, label.warm, label.nmpc_ms))
+    return out
+
+
+@pytest.fixture
+def one_core():
+    """This process pinned to one core (given back after the test)."""
+    before = os.sched_getaffinity(0)
+    core = min(before)
+    os.sched_setaffinity(0, {core})
+    try:
+        yield core
+    finally:
+        os.sched_setaffinity(0, before)
+
+
+def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core):
+    states = _visited(test_board, 40)
+    base = ExpertConfig()
+    probe = _label_all(Expert(test_board, presets.REAL.model, base, dt=presets.REAL.dt), states)
+    slowest_ms = max(row[5] for row in probe)
+    # just above the idle core's slowest solve: a wall-clock limit would now fail solves on a shared core
+    limit_s = 1.3 * slowest_ms * 1e-3
+    config = dataclasses.replace(base, nmpc=dataclasses.replace(base.nmpc, time_limit_s=limit_s))
+    expert = Expert(test_board, presets.REAL.model, config, dt=presets.REAL.dt)
+    idle = _label_all(expert, states)
+
+    burner = subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)])
+    try:
+        os.sched_setaffinity(burner.pid, {one_core})
+        time.sleep(0.5)  # let the scheduler give the busy loop its share
+        loaded = _label_all(expert, states)
+    finally:
+        burner.kill()
+        burner.wait()
+
+    assert all(row[1] == "nmpc" for row in idle), [row[2] for row in idle if row[1] != "nmpc"]
+    assert [row[:5] for row in loaded] == [row[:5] for row in idle]  # commands and provenance, bit for bit
+    # the load was real: the same solves took longer in wall time (about twice, sharing the core)
+    assert np.median([row[5] for row in loaded]) > 1.4 * np.median([row[5] for row in idle])
