@@ -29,14 +29,21 @@ REAL_RIG = {
 }
 """The method's table 3.1: 15 runs each on the real BRIO rig (reference, not measured here)."""
 
+
+def _over(r: dict) -> str:
+    """How many emulated plans took longer to solve here than their drawn latency (counted, not waited for)."""
+    over = r.get("solve_over_latency")
+    return f" ({over['share']:.1%} of solves here took longer)" if over else ""
+
+
 ROWS = (
     ("control input time", lambda r: f"{r['control_ms']['mean']:.3g} ms ± {r['control_ms']['std']:.2g}"),
     ("average distance along the path", lambda r: f"{r['avg_distance']:.1%}"),
     ("success rate", lambda r: f"{r['success_rate']:.1%}"),
     ("time per waypoint", lambda r: "n/a" if r["time_per_waypoint_s"] is None else f"{r['time_per_waypoint_s']:.2f} s"),
     ("time of a successful run", lambda r: "n/a" if r["success_time_s"] is None else f"{r['success_time_s']:.1f} s"),
-    ("MPC plan latency (solve + emulated)",
-     lambda r: f"{r['plan_latency_ms']['mean']:.3g} ms ± {r['plan_latency_ms']['std']:.2g}" if r.get("plan_latency_ms") else "n/a"),
+    ("MPC plan latency (its solve, or the emulated latency)",
+     lambda r: f"{r['plan_latency_ms']['mean']:.3g} ms ± {r['plan_latency_ms']['std']:.2g}" + _over(r) if r.get("plan_latency_ms") else "n/a"),
 )
 """The table's rows. The real rig's NMPC column gives its solve time as control time; here the MPC's
 control time is the wall time of a control step (plans are solved once per plan, the tracker every step),
@@ -97,4 +104,4 @@ class Table:
     def to_json(self) -> dict:
         keep = ("control_ms", "avg_distance", "success_rate", "time_per_waypoint_s", "success_time_s", "last_waypoints",
                 "statuses", "seeds", "runs")
-        return {name: {k: r[k] for k in (*keep, "plan_latency_ms") if k in r} for name, r in self.reports.items()}
+        return {name: {k: r[k] for k in (*keep, "plan_latency_ms", "solve_over_latency") if k in r} for name, r in self.reports.items()}

@@ -15,11 +15,14 @@ Two timing modes:
 * ``ideal``: computation takes no time: a fresh plan every step, commands
   applied at once. An upper bound on what the expert can do.
 
-``latency_ms=(mean, std)`` emulates a slower expert in the realistic mode (the
-real rig's took 46 +- 32 ms per plan): each plan is delayed by its measured
-solve time plus an extra latency drawn per plan from a gamma distribution of
-that mean and standard deviation (positive and skewed, as solve times are;
-constant when ``std`` is 0), from a generator seeded by the episode.
+``latency_ms=(mean, std)`` emulates another machine's expert in the realistic
+mode (the real rig's took 46 +- 32 ms per plan, its solve included): each plan
+takes effect after a latency drawn per plan from a gamma distribution of that
+mean and standard deviation (positive and skewed, as solve times are; constant
+when ``std`` is 0), from a generator seeded by the episode. This machine's own
+solve time is not added, so the emulated expert is the same on a fast host
+and on a slow or busy one; a plan whose solve here took longer than its drawn
+latency is counted (``describe()['solve_over_latency']``), not delayed more.
 
 ``clock`` says how the realistic mode measures a solve: ``wall`` (the
 default) is the solver's wall time, what a dedicated machine would see, but on
@@ -80,8 +83,10 @@ class MpcPolicy(Controller):
         self.counts = {NMPC: 0, LMPC: 0, "failed": 0, "tracker_failed": 0}
         self.plan_ms: list[float] = []
         self.latency_ms_log: list[float] = []
-        """Per plan that succeeded: its solve time plus the emulated latency (ms), what it waited to take effect."""
+        """Per plan that succeeded: what it waited to take effect (ms): its solve time, or the emulated latency."""
         self.extra_ms: list[float] = []
+        self.over_latency = 0
+        """Plans whose solve on this machine took longer than their emulated latency (counted, not waited for)."""
         self.reset(0)
 
     def reset(self, seed: int) -> None:
@@ -120,7 +125,11 @@ class MpcPolicy(Controller):
             log.debug("mpc: no label at step %d (%s)", context.step, label.status)
             return
         self.counts[label.solver] += 1
-        latency_ms = solve_ms + self._extra_latency_ms()
+        if self.latency_ms[0] > 0:
+            latency_ms = self._extra_latency_ms()  # the emulated machine's latency, its solve included
+            self.over_latency += solve_ms > latency_ms
+        else:
+            latency_ms = solve_ms
         self.latency_ms_log.append(latency_ms)
         delay = int(np.ceil(latency_ms * 1e-3 / self.dt - 1e-9)) if self.timing == "realistic" else 0
         plan = _Plan(label.plan_states, label.plan_commands, context.step, context.step + delay)
@@ -165,4 +174,7 @@ class MpcPolicy(Controller):
             extra = np.asarray(self.extra_ms) if self.extra_ms else np.zeros(1)
             out["emulated_latency_ms"] = {"mean": self.latency_ms[0], "std": self.latency_ms[1],
                                           "drawn_mean": round(float(extra.mean()), 3), "drawn_std": round(float(extra.std()), 3)}
+            plans = len(self.latency_ms_log)
+            out["solve_over_latency"] = {"plans": self.over_latency,
+                                         "share": round(self.over_latency / plans, 4) if plans else 0.0}
         return out

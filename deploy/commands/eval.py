@@ -133,9 +133,10 @@ def main(options: EvalOptions) -> int:
             bar.update(1)
             bar.set_postfix(controller=spec.label, status=results[-1].status)
         reports[spec.label] = report(results)
-        latency = controllers.describe(controller).get("plan_latency_ms")
-        if latency:
-            reports[spec.label]["plan_latency_ms"] = latency
+        described = controllers.describe(controller)
+        for key in ("plan_latency_ms", "solve_over_latency"):
+            if described.get(key):
+                reports[spec.label][key] = described[key]
         trajectories[spec.label] = [{"trajectory": r.trajectory.tolist(), "status": r.status} for r in results]
     bar.close()
     table = Table(board.name, tuple(seeds), reports)

@@ -45,7 +45,9 @@ def test_the_markdown_table_has_a_column_per_controller_and_the_real_rig_beside_
 
 def test_the_mpc_plan_latency_row_shows_only_where_a_controller_has_plans():
     runs = _runs()
-    mpc = {**report(runs), "plan_latency_ms": {"mean": 57.25, "std": 31.0}}
+    mpc = {**report(runs), "plan_latency_ms": {"mean": 57.25, "std": 31.0}, "solve_over_latency": {"plans": 3, "share": 0.025}}
     table = Table("test", tuple(r.seed for r in runs), {"nn": report(runs), "mpc": mpc})
-    assert "| MPC plan latency (solve + emulated) | n/a | 57.2 ms ± 31 | n/a | 46 ms ± 32 |" in table.markdown()
+    assert ("| MPC plan latency (its solve, or the emulated latency) | n/a | 57.2 ms ± 31 (2.5% of solves here took longer) "
+            "| n/a | 46 ms ± 32 |") in table.markdown()
     assert "plan_latency_ms" not in table.to_json()["nn"] and table.to_json()["mpc"]["plan_latency_ms"]["mean"] == 57.25
+    assert table.to_json()["mpc"]["solve_over_latency"]["plans"] == 3

@@ -37,12 +37,44 @@ def test_a_constant_latency_delays_the_first_plan_by_that_much(test_expert, fake
     native = _first_plan_step(MpcPolicy(test_expert), test_expert)
     slow = MpcPolicy(test_expert, latency_ms=(100.0, 0.0))
     late = _first_plan_step(slow, test_expert)
-    # The expert's fake clock reads 4 ms per plan (within one period at 55 Hz); 100 ms more make it
-    # 104 ms, 5.7 periods: the plan is used from the 6th step on.
+    # The expert's fake clock reads 4 ms per plan (within one period at 55 Hz); the emulated 100 ms are
+    # 5.5 periods, its solve included: the plan is used from the 6th step on.
     assert (native, late) == (1, 6)
     assert slow.extra_ms[0] == 100.0
     assert slow.describe()["emulated_latency_ms"]["mean"] == 100.0
-    assert slow.describe()["plan_latency_ms"]["mean"] == pytest.approx(104.0)  # what the plan waited: solve + emulated
+    assert slow.describe()["plan_latency_ms"]["mean"] == 100.0  # what the plan waited: the emulated latency alone
+    assert slow.describe()["solve_over_latency"] == {"plans": 0, "share": 0.0}
+
+
+def _emulated_run(expert, tick_s: float) -> MpcPolicy:
+    """300 steps of the emulated 46 +- 32 ms expert whose solves read ``tick_s`` each on a fake clock."""
+    import labeler.expert
+    import labeler.nmpc
+    from tests.actors.golden import FakeClock
+
+    saved = labeler.expert.time, labeler.nmpc.time
+    labeler.expert.time, labeler.nmpc.time = FakeClock(tick_s), FakeClock(tick_s)
+    try:
+        p = MpcPolicy(expert, latency_ms=(46.0, 32.0))
+        state = _start(p, expert, seed=5)
+        for step in range(300):
+            p.act(state, StepContext(step, 0, 5))
+    finally:
+        labeler.expert.time, labeler.nmpc.time = saved
+    return p
+
+
+def test_the_emulated_latency_does_not_move_with_this_machines_solve_time(test_expert):
+    """Solves that read 10x slower here wait the same drawn latencies; only the count of slow solves moves."""
+    fast, slow = _emulated_run(test_expert, 0.004), _emulated_run(test_expert, 0.04)
+    for p in (fast, slow):
+        assert p.latency_ms_log == p.extra_ms  # each plan waited its drawn latency, not solve + latency
+        assert len(p.plan_ms) == len(p.extra_ms)  # every plan succeeded
+        over = p.describe()["solve_over_latency"]["plans"]
+        assert over == sum(1 for solve, drawn in zip(p.plan_ms, p.extra_ms) if solve > drawn)
+    n = min(len(fast.extra_ms), len(slow.extra_ms))
+    assert n > 50 and fast.extra_ms[:n] == slow.extra_ms[:n]  # the same draws from the episode's seed
+    assert slow.describe()["solve_over_latency"]["plans"] > fast.describe()["solve_over_latency"]["plans"]
 
 
 def test_drawn_latencies_are_reproducible_by_seed_with_the_given_mean_and_spread(test_expert):
