@@ -25,6 +25,7 @@ from common import layout as layouts
 from deploy.net import free_port
 from labeler import compiled
 from tests.offline_data import small_states
+from tests.processes import running, stop_group
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,8 +48,7 @@ def fresh(tmp_path):
 
 
 def _left(tmp: Path) -> list[str]:
-    done = subprocess.run(["pgrep", "-af", "--", str(tmp)], capture_output=True, text=True)
-    return [line for line in done.stdout.splitlines() if "pgrep" not in line]
+    return running(str(tmp))
 
 
 def _end_everything_under(tmp: Path) -> None:
@@ -140,9 +140,4 @@ def test_label_beside_a_running_ray_starts_its_own_and_leaves_the_other_alone(fr
         assert probe.returncode == 0, probe.stderr[-2000:]
         assert probe.stdout.strip().splitlines()[-1] == "1"  # still the one node of one CPU it was
     finally:
-        if other.poll() is None:
-            os.killpg(other.pid, signal.SIGTERM)
-            try:
-                other.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(other.pid, signal.SIGKILL)
+        stop_group(other, 30.0)

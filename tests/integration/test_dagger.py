@@ -23,6 +23,7 @@ from common.messages import LabelledBatch, Metrics, StateBatch
 from common.transport import Bus, TransportConfig
 from deploy.launch import recorded_pids
 from deploy.net import free_port
+from tests.processes import running, stop_group
 
 RUN = f"itest-{os.getpid()}"
 
@@ -33,8 +34,7 @@ def _cli(*args: str) -> list[str]:
 
 def _left(run_id: str) -> list[str]:
     """Processes whose command line names this run (its dagger and roles), as `pgrep -af` lists them."""
-    done = subprocess.run(["pgrep", "-af", "--", f"--run-id {run_id}( |$)"], capture_output=True, text=True)
-    return [line for line in done.stdout.splitlines() if "pgrep" not in line]
+    return running(f"--run-id {run_id}( |$)")
 
 
 def _end_run(dagger: subprocess.Popen | None, run_dir, run_id: str) -> None:
@@ -143,12 +143,7 @@ def dagger_run(tmp_path_factory):
         yield summary, tmp / "run", injected, killed
     finally:
         _end_run(dagger, tmp / "run", RUN)
-        if router.poll() is None:
-            os.killpg(router.pid, signal.SIGTERM)
-            try:
-                router.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(router.pid, signal.SIGKILL)
+        stop_group(router, 15.0)
     assert _left(RUN) == []
 
 

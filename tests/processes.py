@@ -1,0 +1,24 @@
+"""Finding and ending the processes a test started: by what their command lines name, or by process group."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+
+
+def running(pattern: str) -> list[str]:
+    """``pgrep -af`` lines of the processes whose command line matches ``pattern`` (an extended regex)."""
+    done = subprocess.run(["pgrep", "-af", "--", pattern], capture_output=True, text=True)
+    return [line for line in done.stdout.splitlines() if "pgrep" not in line]
+
+
+def stop_group(proc: subprocess.Popen, grace_s: float) -> None:
+    """Ask ``proc``'s process group to end (SIGTERM), and kill it after ``grace_s`` if it has not."""
+    if proc.poll() is not None:
+        return
+    os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
