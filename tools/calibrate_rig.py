@@ -28,7 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-HARD = ROOT.parent / "shared" / "reference" / "layouts" / "cyberrunner_hard.json"
+HARD = "cyberrunner_hard"
 
 
 def _run(layout: str, setting: dict, seeds: range, extra: list[str]) -> list[dict]:
@@ -62,7 +62,7 @@ def measure(layout: str, setting: dict, seeds: range, workers: int, extra: list[
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layout", default=str(HARD), help="board (default: the reference cyberrunner_hard)")
+    p.add_argument("--layout", default=str(HARD), help="board (default: the built-in cyberrunner_hard)")
     p.add_argument("--seeds", default="1000:1030", help="tuning seeds START:STOP (default: 1000:1030)")
     p.add_argument("--setting", action="append", default=[], help="JSON object of RigConfig fields over the real preset")
     p.add_argument("--latency", default="46,32", help="emulated expert latency MEAN,STD in ms (default: 46,32)")

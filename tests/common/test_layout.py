@@ -6,7 +6,6 @@ import pytest
 
 from common import layout, segments
 from common.layout import LayoutError
-from tests.conftest import reference_layout
 
 
 def _raw(name="test"):
@@ -73,17 +72,18 @@ def test_brio_meets_the_full_board_figures(brio_board):
 
 
 def test_builtin_boards_are_listed():
-    assert {"brio", "test"} <= set(layout.builtin_boards())
+    assert set(layout.builtin_boards()) == {"brio", "test", "cyberrunner_easy", "cyberrunner_medium", "cyberrunner_hard"}
 
 
 @pytest.mark.parametrize("name, holes, waypoints", [("cyberrunner_easy", 8, 37), ("cyberrunner_medium", 16, 30), ("cyberrunner_hard", 40, 71)])
-def test_reference_boards_load(name, holes, waypoints):
-    board = layout.load(reference_layout(name))
+def test_the_measured_boards_are_built_in_and_credit_cyberrunner(name, holes, waypoints):
+    board = layout.load(name)
     assert len(board.holes) == holes
     assert len(board.waypoints) == waypoints
+    assert "CyberRunner (Bi and D'Andrea, ETH Zurich)" in board.source
 
 
 def test_hard_reference_board_figures():
-    board = layout.load(reference_layout("cyberrunner_hard"))
+    board = layout.load("cyberrunner_hard")
     assert (len(board.walls_h), len(board.walls_v)) == (18, 35)
     assert board.path_length == pytest.approx(1.95, abs=0.01)

@@ -4,7 +4,6 @@ import json
 import pytest
 
 from deploy.cli import main
-from tests.conftest import reference_layout
 
 
 def run(capsys, *argv):
@@ -25,6 +24,18 @@ def test_layout_json(capsys):
     assert info["path_length_m"] >= 1.8
 
 
+def test_layout_list_names_every_built_in_board_and_its_source(capsys):
+    code, out, _ = run(capsys, "layout", "--list")
+    assert code == 0
+    lines = {line.split()[0]: line for line in out.splitlines()}
+    assert set(lines) == {"brio", "test", "cyberrunner_easy", "cyberrunner_medium", "cyberrunner_hard"}
+    assert "CyberRunner (Bi and D'Andrea, ETH Zurich)" in lines["cyberrunner_hard"] and "71 waypoints" in lines["cyberrunner_hard"]
+    code, out, _ = run(capsys, "layout", "--list", "--json")
+    assert json.loads(out)["cyberrunner_easy"]["waypoints"] == 37
+    code, _, err = run(capsys, "layout")
+    assert code == 2 and "pass --list" in err
+
+
 def test_sim_json_has_episodes_and_summary(capsys):
     code, out, _ = run(capsys, "sim", "--layout", "test", "--episodes", "2", "--seed", "3", "--json", "--preset", "nominal")
     data = json.loads(out)
@@ -38,8 +49,8 @@ def test_sim_json_has_episodes_and_summary(capsys):
 
 
 @pytest.mark.parametrize("board", ["cyberrunner_easy", "cyberrunner_medium", "cyberrunner_hard"])
-def test_sim_runs_the_reference_boards(capsys, board):
-    code, out, _ = run(capsys, "sim", "--layout", str(reference_layout(board)), "--episodes", "1", "--timeout", "3", "--json")
+def test_sim_runs_the_measured_boards(capsys, board):
+    code, out, _ = run(capsys, "sim", "--layout", board, "--episodes", "1", "--timeout", "3", "--json")
     assert code == 0
     assert json.loads(out)["summary"]["episodes"] == 1
 
