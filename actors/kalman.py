@@ -26,11 +26,13 @@ after the first 20 steps; tests/actors/test_kalman.py and test_kalman_real.py):
 * ``nominal`` rig (surface 0.15 degrees RMS): position RMS error 0.58 / 0.56 mm
   (x / y; bound 0.8, the camera's noise is 1 mm), velocity 4.6 / 4.9 mm/s
   (bound 10), tilt 0.18 / 0.17 degrees (bound 0.22; the sensor's noise is 0.25);
-* ``real`` rig (the filter knows only the nominal rig): position 0.65 / 0.59 mm
-  (bound 0.8), velocity 7.3 / 5.7 mm/s (bound 10), tilt 0.18 / 0.18 degrees
-  (bound 0.21); mean velocity error 1.0 / 1.6 mm/s (bound 2.5). The board's
-  unknown slopes (surface, dents, tilt offset) move or hold the ball against
-  what the tilt predicts, which the filter has no state for.
+* ``real`` rig (the filter knows only the nominal rig; surface 0.39 degrees,
+  dents 0.585, as calibrated on 2026-12-17): position 0.84 / 0.61 mm (bound 1.0),
+  velocity 10.9 / 6.1 mm/s (bound 13), tilt 0.18 / 0.18 degrees (bound 0.21);
+  mean position error 0.27 / 0.10 mm (bound 0.35), mean velocity error 4.6 / 1.5
+  mm/s (bound 6). The board's unknown slopes (surface, dents, tilt offset) move
+  or hold the ball against what the tilt predicts, which the filter has no
+  state for (with the surface at 0.33 degrees: 0.65 / 0.59 mm and 7.3 / 5.7 mm/s).
 """
 from __future__ import annotations
 

@@ -18,9 +18,10 @@ NOMINAL = RigConfig()
 """Every realism knob at zero: the rig, surface and sensing of commit b32da96, bit for bit."""
 
 _CALIBRATION = (
-    "calibrated: tools/calibrate_rig.py --seeds 1000:1092 --setting '{\"surface_deg\": 0.33, \"surface_dent_deg\": 0.5}' "
-    "(cyberrunner_hard, MPC with 46,32 ms emulated latency, --mpc-clock cpu): 27 % success, 55 % distance over the "
-    "92 tuning seeds (README, 'Calibration of the real preset')"
+    "calibrated: tools/calibrate_rig.py --seeds 1000:1092 --setting '{\"surface_deg\": 0.39, \"surface_dent_deg\": 0.585}' "
+    "(cyberrunner_hard, MPC with the real rig's 46,32 ms latency emulated): 33.7 % success, 59.1 % distance over the "
+    "92 tuning seeds (docs/rig.md, 2026-12-17; 0.33 deg gave 39.1 % and 60.1 % once the emulated latency stopped "
+    "adding this machine's solve time)"
 )
 
 REAL_VALUES: dict[str, object] = {
@@ -32,9 +33,9 @@ REAL_VALUES: dict[str, object] = {
     "backlash_deg": 0.1,
     "wall_friction": 0.3,
     "surface_from_board": True,
-    "surface_deg": 0.33,
+    "surface_deg": 0.39,
     "surface_dents": 12,
-    "surface_dent_deg": 0.5,
+    "surface_dent_deg": 0.585,
     "surface_dent_radius_m": 0.012,
     "tilt_latency_s": 0.004,
     "camera_jitter_s": 0.002,

@@ -30,15 +30,15 @@ def errors(test_board):
 
 def test_kalman_error_under_real_within_documented_bounds(errors):
     rms = np.sqrt((errors**2).mean(axis=0))
-    assert np.all(rms[0:2] < 0.8e-3)
-    assert np.all(rms[2:4] < 10e-3)
+    assert np.all(rms[0:2] < 1.0e-3)
+    assert np.all(rms[2:4] < 13e-3)
     assert np.all(np.degrees(rms[4:6]) < 0.21)
 
 
 def test_kalman_under_real_is_nearly_unbiased(errors):
     mean = np.abs(errors.mean(axis=0))
-    assert np.all(mean[0:2] < 0.2e-3)
-    assert np.all(mean[2:4] < 2.5e-3)
+    assert np.all(mean[0:2] < 0.35e-3)
+    assert np.all(mean[2:4] < 6e-3)
 
 
 def test_kalman_under_real_still_beats_the_raw_measurements(errors):
