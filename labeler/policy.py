@@ -20,9 +20,12 @@ mode (the real rig's took 46 +- 32 ms per plan, its solve included): each plan
 takes effect after a latency drawn per plan from a gamma distribution of that
 mean and standard deviation (positive and skewed, as solve times are; constant
 when ``std`` is 0), from a generator seeded by the episode. This machine's own
-solve time is not added, so the emulated expert is the same on a fast host
-and on a slow or busy one; a plan whose solve here took longer than its drawn
-latency is counted (``describe()['solve_over_latency']``), not delayed more.
+solve time is not added, so the plans take effect at the same steps on a fast
+host and on a slow or busy one; a plan whose solve here took longer than its
+drawn latency is counted (``describe()['solve_over_latency']``), not delayed
+more. (The tracker's command still waits the tracker's own measured solve
+time within its control period, a fraction of a period that a busy core
+lengthens.)
 
 ``clock`` says how the realistic mode measures a solve: ``wall`` (the
 default) is the solver's wall time, what a dedicated machine would see, but on

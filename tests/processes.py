@@ -13,12 +13,19 @@ def running(pattern: str) -> list[str]:
 
 
 def stop_group(proc: subprocess.Popen, grace_s: float) -> None:
-    """Ask ``proc``'s process group to end (SIGTERM), and kill it after ``grace_s`` if it has not."""
-    if proc.poll() is not None:
-        return
-    os.killpg(proc.pid, signal.SIGTERM)
+    """Ask ``proc``'s process group to end (SIGTERM), and kill the group after ``grace_s`` (its other members
+    too, should the leader have gone first)."""
+    _killpg(proc.pid, signal.SIGTERM)
     try:
         proc.wait(timeout=grace_s)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        pass
+    _killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+
+
+def _killpg(pgid: int, sig: int) -> None:
+    try:
+        os.killpg(pgid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass

@@ -164,7 +164,8 @@ def _backend(args: argparse.Namespace, spec):
     import ray
 
     n = args.labelers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-    log.info("label: %d workers on Ray at %s (%s)", n, address, "joined" if args.ray_address else "started locally")
+    joined = args.ray_address or os.environ.get("RAY_ADDRESS")
+    log.info("label: %d workers on Ray at %s (%s)", n, address, "joined" if joined else "started locally")
     return RayBackend(spec, n, prefix="offline-w"), n
 
 

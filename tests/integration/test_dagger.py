@@ -38,8 +38,8 @@ def _left(run_id: str) -> list[str]:
 
 
 def _end_run(dagger: subprocess.Popen | None, run_dir, run_id: str) -> None:
-    """End the dagger and every role it recorded in ``pids.json`` (each leads its own process group, with Ray's
-    helpers), asking first; then what still names the run. A failing test leaves nothing running."""
+    """End the dagger and every role it recorded in ``pids.json``, asking first: each role leads its own process
+    group, and the labeller's Ray processes are in its group. Then whatever still names the run."""
     groups = ([dagger.pid] if dagger is not None else []) + list(recorded_pids(run_dir).values())
     for sig, grace in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 10.0)):
         for pgid in groups:

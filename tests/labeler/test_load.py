@@ -86,5 +86,7 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core):
 
     assert all(row[1] == "nmpc" for row in idle), [row[2] for row in idle if row[1] != "nmpc"]
     assert [row[:5] for row in loaded] == [row[:5] for row in idle]  # commands and provenance, bit for bit
-    # the load was real: the same solves took longer in wall time (about twice, sharing the core)
+    # the load was real: the same solves took longer in wall time (about twice, sharing the core), and some went
+    # past the limit in wall time, so a wall-clock limit would have changed their labels
     assert np.median([row[5] for row in loaded]) > 1.4 * np.median([row[5] for row in idle])
+    assert any(row[5] > limit_s * 1e3 for row in loaded)
