@@ -4,12 +4,36 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 
 
 def running(pattern: str) -> list[str]:
     """``pgrep -af`` lines of the processes whose command line matches ``pattern`` (an extended regex)."""
     done = subprocess.run(["pgrep", "-af", "--", pattern], capture_output=True, text=True)
     return [line for line in done.stdout.splitlines() if "pgrep" not in line]
+
+
+def wait_gone(pattern: str, timeout_s: float) -> list[str]:
+    """Wait up to ``timeout_s`` for no process to match ``pattern``; what still matches then."""
+    deadline = time.monotonic() + timeout_s
+    while running(pattern) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return running(pattern)
+
+
+def end_processes(pattern: str, *, groups: tuple[int, ...] = (), grace_s: tuple[float, float] = (15.0, 10.0)) -> None:
+    """End the process ``groups`` and every process matching ``pattern``: SIGTERM, then SIGKILL to what is left
+    after the first grace period, waiting the second for them to go."""
+    for sig, grace in zip((signal.SIGTERM, signal.SIGKILL), grace_s):
+        for pgid in groups:
+            _killpg(pgid, sig)
+        for line in running(pattern):
+            try:
+                os.kill(int(line.split()[0]), sig)
+            except ProcessLookupError:
+                pass
+        if not wait_gone(pattern, grace):
+            return
 
 
 def stop_group(proc: subprocess.Popen, grace_s: float) -> None:

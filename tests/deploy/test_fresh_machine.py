@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -25,7 +24,7 @@ from common import layout as layouts
 from deploy.net import free_port
 from labeler import compiled
 from tests.offline_data import small_states
-from tests.processes import running, stop_group
+from tests.processes import end_processes, stop_group, wait_gone
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -43,24 +42,10 @@ def fresh(tmp_path):
     try:
         yield env, tmp
     finally:
-        _end_everything_under(tmp)
+        end_processes(str(tmp), grace_s=(10.0, 10.0))
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _left(tmp: Path) -> list[str]:
-    return running(str(tmp))
-
-
-def _end_everything_under(tmp: Path) -> None:
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        for line in _left(tmp):
-            try:
-                os.kill(int(line.split()[0]), sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + 10
-        while _left(tmp) and time.monotonic() < deadline:
-            time.sleep(0.2)
 
 
 def _labyrinth(env: dict, *args: str, timeout: float = 600) -> dict:
@@ -72,10 +57,7 @@ def _labyrinth(env: dict, *args: str, timeout: float = 600) -> dict:
 
 def _no_ray_left(tmp: Path) -> list[str]:
     """Ray's processes end with the command that started them (give them a few seconds)."""
-    deadline = time.monotonic() + 20
-    while _left(tmp) and time.monotonic() < deadline:
-        time.sleep(0.5)
-    return _left(tmp)
+    return wait_gone(str(tmp), 20.0)
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ from common.messages import LabelledBatch, Metrics, StateBatch
 from common.transport import Bus, TransportConfig
 from deploy.launch import recorded_pids
 from deploy.net import free_port
-from tests.processes import running, stop_group
+from tests.processes import end_processes, running, stop_group
 
 RUN = f"itest-{os.getpid()}"
 
@@ -41,27 +41,12 @@ def _end_run(dagger: subprocess.Popen | None, run_dir, run_id: str) -> None:
     """End the dagger and every role it recorded in ``pids.json``, asking first: each role leads its own process
     group, and the labeller's Ray processes are in its group. Then whatever still names the run."""
     groups = ([dagger.pid] if dagger is not None else []) + list(recorded_pids(run_dir).values())
-    for sig, grace in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 10.0)):
-        for pgid in groups:
-            try:
-                os.killpg(pgid, sig)
-            except (ProcessLookupError, PermissionError):
-                pass
-        for line in _left(run_id):
-            try:
-                os.kill(int(line.split()[0]), sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + grace
-        while _left(run_id) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        if dagger is not None and dagger.poll() is None:
-            try:
-                dagger.wait(timeout=1)
-            except subprocess.TimeoutExpired:
-                pass
-        if not _left(run_id):
-            return
+    end_processes(f"--run-id {run_id}( |$)", groups=tuple(groups), grace_s=(15.0, 10.0))
+    if dagger is not None:
+        try:
+            dagger.wait(timeout=5)  # reap it
+        except subprocess.TimeoutExpired:
+            pass
 
 
 def _bad_payloads(kind: str) -> list[bytes]:
