@@ -34,7 +34,7 @@ class MixtureController(Controller):
         self.mixture = mixture
         self.geometry = BoardGeometry(layout)
         self.hysteresis_m = hysteresis_m
-        self.experts = [NetworkController(e, inference=inference) for e in mixture.experts]
+        self.experts = [NetworkController(e, layout=layout, inference=inference) for e in mixture.experts]
         self.borders = np.array([self.geometry.cumulative[min(r.first, len(self.geometry.cumulative) - 1)]
                                  for r in mixture.map.regions] + [np.inf])
         self.shortcut = self._regions_without_projection()

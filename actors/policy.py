@@ -24,6 +24,8 @@ import numpy as np
 
 from common.roles import Controller, StepContext
 from actors.threads import limit_blas_threads
+from common.features import Features
+from common.layout import Layout
 from common.modelfile import PolicyWeights
 
 log = logging.getLogger(__name__)
@@ -226,8 +228,10 @@ class NetworkController(Controller):
 
     name = "nn"
 
-    def __init__(self, policy: PolicyWeights, *, inference: str = "auto", probe_states: np.ndarray | None = None):
+    def __init__(self, policy: PolicyWeights, *, layout: Layout | None = None, inference: str = "auto",
+                 probe_states: np.ndarray | None = None):
         self.policy = policy
+        self.features = Features(layout, policy.architecture.features)
         limit_blas_threads(1)
         if inference == "auto":
             probe = probe_states if probe_states is not None else _probe_states(policy, 300)
@@ -243,13 +247,14 @@ class NetworkController(Controller):
             reset()
 
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
-        return self.evaluator(state).astype(np.float64)
+        return self.evaluator(self.features.one(state, context.waypoint)).astype(np.float64)
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
-        return forward_batch(self.policy, states).astype(np.float64)
+        return forward_batch(self.policy, self.features.batch(states, waypoints)).astype(np.float64)
 
     def describe(self) -> dict:
-        return {"inference": self.evaluator.name, "policy_version": self.policy.meta.policy_version}
+        return {"inference": self.evaluator.name, "policy_version": self.policy.meta.policy_version,
+                "features": self.features.name}
 
 
 def _probe_states(policy: PolicyWeights, n: int) -> np.ndarray:

@@ -45,6 +45,7 @@ from actors.rig import SimRig
 from common import metrics as m
 from common import modelfile, wire
 from common.dataset import episode_id
+from common.layout import Layout
 from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from common.modelfile import ModelFileError, PolicyWeights
 from common.roles import Controller, StepContext
@@ -111,10 +112,13 @@ class PolicySlot:
     one network, built with the inference path the first one measured fastest.
     """
 
-    def __init__(self, policy: PolicyWeights | Controller, *, board: str, inference: str = "auto", version: int = 0):
+    def __init__(self, policy: PolicyWeights | Controller, *, board: str, inference: str = "auto", version: int = 0,
+                 layout: Layout | None = None):
         self.board = board
+        self.layout = layout
+        """The board's layout, for networks that see the path and the holes (``features: path``)."""
         if isinstance(policy, PolicyWeights):
-            self.current = NetworkController(policy, inference=inference)
+            self.current = NetworkController(policy, layout=layout, inference=inference)
             self.inference = self.current.evaluator.name
             self.version = policy.meta.policy_version
         else:
@@ -134,7 +138,7 @@ class PolicySlot:
         if hashlib.sha256(message.model).hexdigest() != message.sha256:
             raise ModelFileError(f"weights v{message.version}: the model bytes do not match their SHA-256")
         policy = modelfile.loads(message.model, source=f"weights v{message.version}", board=self.board)
-        controller = NetworkController(policy, inference=self.inference)
+        controller = NetworkController(policy, layout=self.layout, inference=self.inference)
         with self._lock:
             if message.version > self.latest_seen:
                 self.latest_seen = message.version

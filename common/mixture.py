@@ -121,9 +121,7 @@ def loads(data: bytes, *, source: str = "<bytes>", board: str | None = None) -> 
     experts = []
     try:
         for i, spec in enumerate(header["experts"]):
-            a = spec["architecture"]
-            arch = Architecture(inputs=int(a["inputs"]), hidden=tuple(int(h) for h in a["hidden"]),
-                                outputs=int(a["outputs"]), activation=str(a["activation"]))
+            arch = Architecture.from_dict(spec["architecture"])
             n = len(arch.layer_shapes)
             t = lambda name: tensors[f"expert{i}.{name}"]  # noqa: E731
             experts.append(PolicyWeights(

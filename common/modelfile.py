@@ -26,6 +26,8 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
+from common import features
+
 FORMAT = "labyrinth-policy"
 FORMAT_VERSION = 1
 _KEY = "labyrinth"
@@ -47,6 +49,21 @@ class Architecture:
     """Commands out (u_alpha, u_beta)."""
     activation: str = "relu"
     """Nonlinearity after every hidden layer."""
+    features: str = "estimate"
+    """Which inputs (common/features.py): ``estimate``, the 6-d estimate; ``path``, with the path ahead
+    and the nearest holes relative to the ball (a file without the field is ``estimate``)."""
+
+    def __post_init__(self) -> None:
+        want = features.dim(self.features)
+        if self.inputs != want:
+            raise ValueError(f"architecture: the {self.features!r} input set has {want} inputs, not {self.inputs}")
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> "Architecture":
+        """The architecture as a file's header stores it (raises KeyError, TypeError or ValueError if malformed)."""
+        return cls(inputs=int(raw["inputs"]), hidden=tuple(int(h) for h in raw["hidden"]),
+                   outputs=int(raw["outputs"]), activation=str(raw["activation"]),
+                   features=str(raw.get("features", features.ESTIMATE)))
 
     @property
     def layer_shapes(self) -> list[tuple[int, int]]:
@@ -146,11 +163,7 @@ def loads(data: bytes, *, source: str = "<bytes>", board: str | None = None,
     if digest(tensors) != header.get("sha256"):
         raise ModelFileError(f"model {path}: tensor bytes do not match the stored checksum; the file is corrupt")
     try:
-        raw_arch = header["architecture"]
-        arch = Architecture(
-            inputs=int(raw_arch["inputs"]), hidden=tuple(int(h) for h in raw_arch["hidden"]),
-            outputs=int(raw_arch["outputs"]), activation=str(raw_arch["activation"]),
-        )
+        arch = Architecture.from_dict(header["architecture"])
         meta = ModelMeta(**header["meta"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelFileError(f"model {path}: malformed architecture or metadata ({exc})") from None

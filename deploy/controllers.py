@@ -63,7 +63,7 @@ def _network(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Cont
     policy = mixture.load_policy(options.model, board=layout.name)
     if isinstance(policy, mixture.MixtureWeights):
         return MixtureController(policy, layout, inference=options.inference)
-    return NetworkController(policy, inference=options.inference)
+    return NetworkController(policy, layout=layout, inference=options.inference)
 
 
 def _expert(layout: Layout, rig: RigConfig):

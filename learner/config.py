@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from common import features
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -28,6 +30,11 @@ class TrainConfig:
     """Share of the data held out to report a validation loss (whole episodes where there are several)."""
     std_floor: float = 1e-6
     """Smallest state standard deviation used for normalisation (guards constant inputs)."""
+    features: str = "path"
+    """The network's inputs (common/features.py): ``path``, the 6-d estimate with the path ahead and the
+    nearest holes relative to the ball (issue 18: on brio under ``real``, behaviour cloning on one expert
+    episode drove 57 % of the path where the estimate alone drove 1 %; docs/learning.md), or ``estimate``,
+    the method's 6-d estimate alone."""
     seed: int = 0
     """Seed of the weight initialisation, the validation split and the shuffles."""
     device: str = "auto"
@@ -43,6 +50,8 @@ class TrainConfig:
             raise ValueError(f"train: weight_decay must be >= 0, got {self.weight_decay}")
         if not self.std_floor > 0:
             raise ValueError(f"train: std_floor must be positive, got {self.std_floor}")
+        if self.features not in features.NAMES:
+            raise ValueError(f"train: features {self.features!r} must be one of {list(features.NAMES)}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"train: lr_schedule {self.lr_schedule!r} must be constant or cosine")
         if not 0.0 < self.lr_final_fraction <= 1.0:

@@ -21,6 +21,7 @@ import time
 from dataclasses import replace
 
 from common.dataset import Samples, concat
+from common.layout import Layout
 from common.modelfile import PolicyWeights
 from common.roles import Learner
 from learner.config import DaggerConfig
@@ -32,9 +33,12 @@ log = logging.getLogger(__name__)
 class DaggerLearner(Learner):
     """Aggregates labelled pairs; retrains every ``increment_samples`` new ones."""
 
-    def __init__(self, config: DaggerConfig, *, board: str, init: PolicyWeights | None = None):
+    def __init__(self, config: DaggerConfig, *, board: str, init: PolicyWeights | None = None,
+                 layout: Layout | None = None):
         self.config = config
         self.board = board
+        self.layout = layout
+        """The board's layout, for networks that see the path and the holes (``train.features: path``)."""
         self._latest = init
         self.version = init.meta.policy_version if init is not None else 0
         self._parts: list[Samples] = []
@@ -76,7 +80,7 @@ class DaggerLearner(Learner):
         cfg = replace(c.train, epochs=epochs, seed=c.train.seed + self.version)
         t0 = time.perf_counter()
         result = fit(data, cfg, board=self.board, init=self._latest, policy_version=self.version + 1,
-                     progress=False, renormalise=c.renormalise, stop=stop)
+                     progress=False, renormalise=c.renormalise, stop=stop, layout=self.layout)
         self.last_train_s = time.perf_counter() - t0
         policy = result.policy
         training = dict(policy.meta.training, train_s=self.last_train_s)

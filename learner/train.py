@@ -26,6 +26,9 @@ from torch import nn
 from tqdm import tqdm
 
 from common.dataset import Samples
+from common import layout as layouts
+from common.features import ESTIMATE, Features
+from common.layout import Layout
 from common.modelfile import Architecture, ModelMeta, PolicyWeights
 from learner.config import TrainConfig
 from learner.network import PolicyNet, renormalised, state_statistics
@@ -151,6 +154,7 @@ def fit(
     progress: bool = True,
     renormalise: bool = False,
     stop: Callable[[], bool] | None = None,
+    layout: Layout | None = None,
 ) -> TrainResult:
     """Train from scratch (statistics from the training split) or fine-tune ``init``.
 
@@ -158,7 +162,9 @@ def fit(
     ``renormalise`` takes the training split's, its first layer refolded so
     that it computes the same function before training goes on
     (:func:`learner.network.renormalised`). ``stop`` is asked after every
-    epoch; training ends early when it says so.
+    epoch; training ends early when it says so. The ``path`` input set
+    (``config.features``) needs the board's ``layout`` (default: the
+    built-in board called ``board``).
     """
     usable = samples.trainable
     if not usable.all():
@@ -172,8 +178,14 @@ def fit(
     rng = np.random.default_rng(config.seed)
     generator = torch.Generator(device=device).manual_seed(config.seed)
     train_idx, val_idx = split(samples, config.validation_fraction, rng)
-    states, commands = samples.states, samples.commands
-    architecture = Architecture(hidden=config.hidden)
+    try:
+        if layout is None and config.features != ESTIMATE:
+            layout = layouts.load(board)  # a built-in board by its name
+        inputs = Features(layout, config.features)
+    except ValueError as exc:
+        raise TrainingError(f"train: {exc}") from None
+    states, commands = inputs.batch(samples.states, samples.waypoint), samples.commands
+    architecture = Architecture(inputs=inputs.dim, hidden=config.hidden, features=config.features)
     if init is None:
         mean, std = state_statistics(states[train_idx], config.std_floor)
         net = PolicyNet(architecture, mean, std).initialize(torch.Generator().manual_seed(config.seed))

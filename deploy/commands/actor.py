@@ -74,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
         policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=args.seed)
     role = EVAL_ROLE if args.evaluate else ROLE
     name = net.process_name(role, args.name if not args.evaluate else f"eval-{args.name}")
-    slot = PolicySlot(policy, board=board.name, inference=args.inference)
+    slot = PolicySlot(policy, board=board.name, inference=args.inference, layout=board)
     rig = SimRig(board, rig_cfg)
     with Bus.open(net.transport_config(args), keys, role=role, process=name) as bus:
         with m.Reporter(bus) as report:

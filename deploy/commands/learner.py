@@ -71,7 +71,7 @@ def main(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir)
     with Bus.open(net.transport_config(args), keys, role=ROLE, process=name) as bus:
         with m.Reporter(bus) as report:
-            service = LearnerService(bus, DaggerLearner(cfg, board=board.name, init=init), run_dir, report,
+            service = LearnerService(bus, DaggerLearner(cfg, board=board.name, init=init, layout=board), run_dir, report,
                                      meta={"run": keys.run, "source": "online"})
             net.stop_on_signals(service.stopping)
             service.start()

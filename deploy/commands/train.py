@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from common import dataset, modelfile
+from common import dataset, features, layout as layouts, modelfile
 from deploy.errors import UsageError
 from deploy.options import ConfigFlags, apply, positive_int
 from learner.config import TrainConfig
@@ -39,12 +39,14 @@ class TrainOptions:
     """Train only on states whose waypoint lies in [first, last) (a region of a mixture of experts)."""
     threads: int | None = None
     """Torch CPU threads (None: torch's choice, one per core)."""
+    layout: str | None = None
+    """Board name or layout file for the path input set (None: the built-in board of the data's name)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "TrainOptions":
         return cls(data=tuple(args.data), out=Path(args.out), config=apply(TrainConfig, args.config, TRAIN_FLAGS.overrides(args)),
                    init=args.init, log=Path(args.log) if args.log else None, board=args.board, region=args.region,
-                   threads=args.threads)
+                   threads=args.threads, layout=args.layout)
 
 
 def region(text: str) -> tuple[int, int]:
@@ -69,6 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", metavar="MODEL", help="start from this model's weights and normalisation (fine-tuning)")
     p.add_argument("--log", metavar="CSV", help="per-epoch loss log (default: MODEL with .csv)")
     p.add_argument("--board", help="board name to record (default: the one in the shards' metadata)")
+    p.add_argument("--layout", metavar="BOARD|FILE",
+                   help="the board's layout, for the path input set (--features path; default: the built-in board "
+                   "named by --board or the shards)")
     p.add_argument("--threads", type=positive_int, metavar="N",
                    help="torch CPU threads (default: torch's, one per core; on a machine busy with other jobs, such as "
                    "labellers, 1 is several times faster: measured 1.5k against 11k samples/s beside two labellers)")
@@ -92,8 +97,9 @@ def main(options: TrainOptions) -> int:
         samples = in_region(samples, *options.region)
     init = modelfile.load(options.init, board=board) if options.init else None
     log_path = options.log or options.out.with_suffix(".csv")
+    layout = _layout(options.layout or board) if cfg.features != features.ESTIMATE else None
     try:
-        result = fit(samples, cfg, board=board, init=init, log_path=log_path)
+        result = fit(samples, cfg, board=board, init=init, log_path=log_path, layout=layout)
     except TrainingError as exc:  # what the data or settings make impossible; anything else is a bug
         raise UsageError(str(exc)) from None
     modelfile.save(options.out, result.policy)
@@ -101,6 +107,13 @@ def main(options: TrainOptions) -> int:
                       "epochs": cfg.epochs, "device": result.device, "policy_version": result.policy.meta.policy_version,
                       "learner/loss": result.train_loss, "learner/val_loss": result.val_loss}))
     return 0
+
+
+def _layout(name: str) -> layouts.Layout:
+    try:
+        return layouts.load(name)
+    except layouts.LayoutError as exc:
+        raise UsageError(f"{exc}; the path input set needs the board's layout: pass --layout BOARD|FILE") from None
 
 
 def in_region(samples: dataset.Samples, first: int, last: int) -> dataset.Samples:

@@ -10,7 +10,7 @@ from learner.config import TrainConfig
 from learner.network import PolicyNet
 from learner.train import TrainingError, fit, split
 
-SMALL = dict(hidden_units=32, epochs=20, batch_size=64, lr=3e-3)
+SMALL = dict(hidden_units=32, epochs=20, batch_size=64, lr=3e-3, features="estimate")
 
 
 def _linear_task(n: int = 900, episodes: int = 6) -> Samples:

@@ -1,0 +1,164 @@
+"""What the policy network sees: the state estimate, and optionally the board around the ball.
+
+The expert's command depends on more than the 6-d estimate: on where the path
+goes from the ball and on the holes it steers around (labeler/scene.py). A
+hole a few millimetres off the path is a sharp feature in board coordinates,
+which an MLP on normalised positions learns slowly; relative to the ball it
+is a plain input. Two input sets (``Architecture.features``):
+
+* ``estimate``: the 6-d Kalman estimate (x, y, vx, vy, alpha, beta), the
+  method's own network;
+* ``path``: the estimate, then the ball-relative offsets of the path points
+  ``PATH_AHEAD_M`` further along the path than the ball's projection (on the
+  segments around the last waypoint reached, as the expert projects it),
+  then the offsets of the ``NEAREST_HOLES`` nearest holes, nearest first.
+
+Both the learner (on a whole dataset) and the actor (one state per control
+step, in a few microseconds on plain floats) compute them from the estimate
+and the last waypoint reached, with the same arithmetic::
+
+    features = Features(layout, "path")
+    x = features.batch(states, waypoints)       # (n, features.dim) float32
+    x0 = features.one(state, waypoint)          # (features.dim,) float32, the same row
+"""
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+
+import numpy as np
+
+from common.geometry import BoardGeometry
+from common.layout import Layout
+
+ESTIMATE = "estimate"
+PATH = "path"
+NAMES = (ESTIMATE, PATH)
+
+PATH_AHEAD_M = (0.02, 0.05)
+"""Arc lengths ahead of the ball's projection whose path points are inputs (m)."""
+NEAREST_HOLES = 2
+"""Holes whose offsets are inputs, nearest first."""
+NO_HOLE_M = 1.0
+"""Where a board with fewer holes than ``NEAREST_HOLES`` has the missing ones (m, far off any board)."""
+BEHIND, AHEAD = 2, 3
+"""Path segments before and after the last waypoint reached on which the ball is projected (as the expert)."""
+
+STATE_DIM = 6
+CHUNK = 65536
+"""Rows per vectorised pass of :meth:`Features.batch` (bounds its memory on a million states)."""
+
+
+def dim(name: str) -> int:
+    """Inputs of the network for the input set ``name``."""
+    check(name)
+    return STATE_DIM if name == ESTIMATE else STATE_DIM + 2 * len(PATH_AHEAD_M) + 2 * NEAREST_HOLES
+
+
+def check(name: str) -> str:
+    if name not in NAMES:
+        raise ValueError(f"features: unknown input set {name!r}; choose one of {list(NAMES)}")
+    return name
+
+
+class Features:
+    """The network's inputs for states of one board."""
+
+    def __init__(self, layout: Layout | None, name: str = ESTIMATE):
+        self.name = check(name)
+        self.dim = dim(name)
+        if name == ESTIMATE:
+            return
+        if layout is None:
+            raise ValueError(f"features: the {name!r} input set needs the board's layout")
+        self.geometry = BoardGeometry(layout)
+        g = self.geometry
+        self._rows = g._segment_rows
+        far = [(NO_HOLE_M, NO_HOLE_M)] * max(0, NEAREST_HOLES - len(layout.holes))
+        self._holes = [tuple(map(float, h)) for h in layout.holes] + far
+        self._cumulative = [float(c) for c in g.cumulative]
+        self._n_segments = len(g.path)
+
+    # -- a whole dataset ---------------------------------------------------
+    def batch(self, states: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
+        """(n, dim) float32 inputs for (n, 6) states and their (n,) last waypoints (-1: unknown, whole path)."""
+        states = np.asarray(states, np.float32).reshape(-1, STATE_DIM)
+        if self.name == ESTIMATE:
+            return states.copy()
+        waypoints = np.broadcast_to(np.asarray(waypoints, np.int64), (len(states),))
+        if len(states) > CHUNK:
+            return np.concatenate([self.batch(states[i : i + CHUNK], waypoints[i : i + CHUNK])
+                                   for i in range(0, len(states), CHUNK)])
+        n, g = len(states), self.geometry
+        pos = states[:, :2].astype(np.float64)
+        s0 = np.empty(n)
+        known = waypoints >= 0
+        last = self._n_segments
+        if known.any():
+            first = np.clip(waypoints[known] - BEHIND, 0, last - 1)
+            end = np.minimum(waypoints[known] + AHEAD, last)
+            cand = np.minimum(first[:, None] + np.arange(BEHIND + AHEAD), last - 1)
+            s0[known] = self._nearest_arc(pos[known], cand, cand < end[:, None])
+        if (~known).any():
+            cand = np.broadcast_to(np.arange(last), ((~known).sum(), last))
+            s0[~known] = self._nearest_arc(pos[~known], cand, np.ones(cand.shape, bool))
+        out = [states.astype(np.float64)]
+        cumulative = g.cumulative
+        for ahead in PATH_AHEAD_M:
+            arc = np.clip(s0 + ahead, 0.0, cumulative[-1])
+            i = np.clip(np.searchsorted(cumulative, arc, side="right") - 1, 0, last - 1)
+            length = g.segment_length[i]
+            t = np.where(length > 0, np.minimum((arc - cumulative[i]) / np.where(length > 0, length, 1.0), 1.0), 0.0)
+            out.append(g.path[i, :2] + t[:, None] * g.direction[i] - pos)
+        holes = np.asarray(self._holes)
+        rel = holes[None] - pos[:, None]
+        nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_HOLES]
+        out.append(np.take_along_axis(rel, nearest[..., None], axis=1).reshape(n, -1))
+        return np.concatenate(out, axis=1).astype(np.float32)
+
+    def _nearest_arc(self, pos: np.ndarray, cand: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Arc length of each point's nearest projection on its valid candidate segments (first of equals)."""
+        s, d, _ = self.geometry.project_on(pos, cand)
+        d = np.where(valid, d, np.inf)
+        return s[np.arange(len(pos)), np.argmin(d, axis=1)]
+
+    # -- one control step --------------------------------------------------
+    def one(self, state: np.ndarray, waypoint: int) -> np.ndarray:
+        """(dim,) float32 inputs for one state, on plain floats (a control step's budget is microseconds)."""
+        state = np.asarray(state, np.float32)
+        if self.name == ESTIMATE:
+            return state
+        x, y = float(state[0]), float(state[1])
+        if waypoint < 0:
+            first, end = 0, self._n_segments
+        else:
+            first = min(max(waypoint - BEHIND, 0), self._n_segments - 1)
+            end = min(waypoint + AHEAD, self._n_segments)
+        s0 = self._arc(x, y, first, end)
+        out = [*state.tolist()]
+        for ahead in PATH_AHEAD_M:
+            px, py = self._point_at(s0 + ahead)
+            out += (px - x, py - y)
+        best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._holes)[:NEAREST_HOLES]
+        for _, dx, dy in best:
+            out += (dx, dy)
+        return np.asarray(out, np.float32)
+
+    def _arc(self, x: float, y: float, first: int, end: int) -> float:
+        best_d2, best_s = math.inf, 0.0
+        for ax, ay, dx, dy, length_sq, start, length in self._rows[first:end]:
+            t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
+            ox, oy = x - ax - t * dx, y - ay - t * dy
+            d2 = ox * ox + oy * oy
+            if d2 < best_d2:
+                best_d2, best_s = d2, start + t * length
+        return best_s
+
+    def _point_at(self, arc: float) -> tuple[float, float]:
+        cumulative, rows = self._cumulative, self._rows
+        arc = min(max(arc, 0.0), cumulative[-1])
+        i = min(max(bisect_right(cumulative, arc) - 1, 0), self._n_segments - 1)
+        ax, ay, dx, dy, _, start, length = rows[i]
+        t = min((arc - start) / length, 1.0) if length > 0 else 0.0
+        return ax + t * dx, ay + t * dy
+

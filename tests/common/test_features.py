@@ -1,0 +1,78 @@
+"""The network's input sets: the same numbers in the learner (batch) and the actor (one state)."""
+import json
+
+import numpy as np
+import pytest
+
+from common import features, layout as layouts, modelfile
+from common.features import Features
+from common.modelfile import Architecture, ModelMeta
+
+
+@pytest.fixture(scope="module")
+def brio():
+    return layouts.load("brio")
+
+
+def _states(lay, n, seed=0):
+    rng = np.random.default_rng(seed)
+    at = rng.integers(0, len(lay.waypoints), n)
+    pos = lay.waypoints[at] + rng.normal(0, 0.01, (n, 2))
+    rest = rng.normal(0, [0.05, 0.05, 0.02, 0.02], (n, 4))
+    return np.concatenate([pos, rest], axis=1).astype(np.float32), at
+
+
+def test_batch_and_one_state_give_the_same_inputs(brio):
+    f = Features(brio, features.PATH)
+    states, waypoints = _states(brio, 500)
+    waypoints = waypoints.copy()
+    waypoints[::5] = -1  # unknown: the whole path
+    waypoints[1::7] = len(brio.waypoints) - 1  # the last one: fewer segments ahead
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (500, features.dim(features.PATH)) == (500, 14)
+    np.testing.assert_array_equal(got, one)
+    np.testing.assert_array_equal(got[:, :6], states)
+
+
+def test_path_inputs_are_the_path_ahead_and_the_nearest_holes_relative_to_the_ball(brio):
+    f = Features(brio, features.PATH)
+    a, b = brio.waypoints[10], brio.waypoints[11]
+    ball = a + 0.25 * (b - a)
+    x = f.one(np.array([*ball, 0, 0, 0, 0], np.float32), 10)
+    ahead = f.geometry.point_at(np.array([f.geometry.cumulative[10] + 0.25 * np.linalg.norm(b - a) + 0.02]))[0]
+    np.testing.assert_allclose(x[6:8], ahead - ball, atol=1e-6)
+    d = np.linalg.norm(brio.holes - ball, axis=1)
+    np.testing.assert_allclose(x[10:12], brio.holes[np.argmin(d)] - ball, atol=1e-6)
+    assert np.linalg.norm(x[12:14]) >= np.linalg.norm(x[10:12])
+    # A ball moved by 1 cm sees the hole move the other way: the inputs are relative.
+    moved = f.one(np.array([ball[0] + 0.01, ball[1], 0, 0, 0, 0], np.float32), 10)
+    np.testing.assert_allclose(moved[10] - x[10], -0.01, atol=1e-6)
+
+
+def test_a_board_with_too_few_holes_gets_far_ones_and_estimate_is_the_state(brio):
+    test = layouts.load("test")
+    raw = json.loads(json.dumps(layouts.to_dict(test)))
+    raw["holes"] = []
+    bare = layouts.from_dict(raw)
+    x = Features(bare, features.PATH).one(np.zeros(6, np.float32), 0)
+    np.testing.assert_allclose(x[10:], features.NO_HOLE_M, atol=1e-6)
+    s = np.arange(6, dtype=np.float32)
+    np.testing.assert_array_equal(Features(None, features.ESTIMATE).one(s, 3), s)
+    with pytest.raises(ValueError, match="needs the board's layout"):
+        Features(None, features.PATH)
+    with pytest.raises(ValueError, match="unknown input set"):
+        Features(brio, "pixels")
+
+
+def test_model_files_keep_their_input_set_and_old_files_read_as_the_estimate(tmp_path):
+    arch = Architecture(inputs=14, hidden=(8,), features=features.PATH)
+    rng = np.random.default_rng(0)
+    policy = modelfile.random_policy(arch, np.zeros(14, np.float32), np.ones(14, np.float32),
+                                     ModelMeta(board="brio", dataset_size=0), rng)
+    back = modelfile.load(modelfile.save(tmp_path / "m.safetensors", policy))
+    assert back.architecture == arch
+    raw = dict(inputs=6, hidden=[8], outputs=2, activation="relu")  # written before input sets existed
+    assert Architecture.from_dict(raw).features == features.ESTIMATE
+    with pytest.raises(ValueError, match="has 14 inputs, not 6"):
+        Architecture(inputs=6, features=features.PATH)
