@@ -231,7 +231,7 @@ class NetworkController(Controller):
     def __init__(self, policy: PolicyWeights, *, layout: Layout | None = None, inference: str = "auto",
                  probe_states: np.ndarray | None = None):
         self.policy = policy
-        self.features = Features(layout, policy.architecture.features)
+        self.features = Features(layout, policy.architecture.features, board=policy.meta.board)
         limit_blas_threads(1)
         if inference == "auto":
             probe = probe_states if probe_states is not None else _probe_states(policy, 300)

@@ -28,6 +28,7 @@ from bisect import bisect_right
 
 import numpy as np
 
+from common import layout as layouts
 from common.geometry import BoardGeometry
 from common.layout import Layout
 
@@ -64,11 +65,18 @@ def check(name: str) -> str:
 class Features:
     """The network's inputs for states of one board."""
 
-    def __init__(self, layout: Layout | None, name: str = ESTIMATE):
+    def __init__(self, layout: Layout | None, name: str = ESTIMATE, *, board: str | None = None):
+        """``layout`` defaults to the built-in board called ``board``."""
         self.name = check(name)
         self.dim = dim(name)
         if name == ESTIMATE:
             return
+        if layout is None and board is not None:
+            try:
+                layout = layouts.load(board)
+            except layouts.LayoutError:
+                raise ValueError(f"features: the {name!r} input set needs the layout of board {board!r}, which is "
+                                 "not built in; pass its layout file (--layout FILE)") from None
         if layout is None:
             raise ValueError(f"features: the {name!r} input set needs the board's layout")
         self.geometry = BoardGeometry(layout)

@@ -26,8 +26,7 @@ from torch import nn
 from tqdm import tqdm
 
 from common.dataset import Samples
-from common import layout as layouts
-from common.features import ESTIMATE, Features
+from common.features import Features
 from common.layout import Layout
 from common.modelfile import Architecture, ModelMeta, PolicyWeights
 from learner.config import TrainConfig
@@ -179,9 +178,7 @@ def fit(
     generator = torch.Generator(device=device).manual_seed(config.seed)
     train_idx, val_idx = split(samples, config.validation_fraction, rng)
     try:
-        if layout is None and config.features != ESTIMATE:
-            layout = layouts.load(board)  # a built-in board by its name
-        inputs = Features(layout, config.features)
+        inputs = Features(layout, config.features, board=board)
     except ValueError as exc:
         raise TrainingError(f"train: {exc}") from None
     states, commands = inputs.batch(samples.states, samples.waypoint), samples.commands
