@@ -153,6 +153,14 @@ class ExpertConfig:
     estimate of a ball pressed against the border can read a little outside."""
     warm_max_gap: int = 5
     """Warm-start only from a solution at most this many steps old (same episode)."""
+    plan_delay_steps: int = 2
+    """The label is the tracker's command at the visited state along the plan made this many control
+    steps earlier in the same episode, as the expert runs in closed loop (its plans arrive one to three
+    periods late on the rig; the tracker steers from the newest estimate). 0 labels with the first
+    command of a plan from the state itself. On brio under ``real`` (seeds 26000-26004) plans applied at
+    once reached the goal 1 time in 5, plans 2 steps late with the tracker 5 in 5 (docs/learning.md).
+    A state with no plan that old (an episode's first steps, the offline tube) gets its own plan's
+    first command."""
     warm_shift: bool = True
     """Shift a warm start by the steps elapsed since the previous solution (time successors: an episode).
     False reuses the previous solution as it is: for neighbouring states that are not time successors,

@@ -19,6 +19,8 @@ skips the state rather than learn a made-up command.
 from __future__ import annotations
 
 import time
+from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -29,6 +31,10 @@ from common.roles import LMPC, NMPC, NONE, Label, StateRefused, StepContext
 from labeler.config import ExpertConfig
 from labeler.lmpc import LinearMpc
 from labeler.nmpc import NonlinearMpc, Plan
+from labeler.tracker import Tracker
+
+PLAN_MEMORY = 16
+"""Plans of the latest labelled states kept for the tracked labels (in any order of arrival)."""
 
 
 class StateError(StateRefused):
@@ -48,13 +54,50 @@ class Expert:
         self.nmpc = NonlinearMpc(layout, self.model, self.config.nmpc, dt=dt, geometry=self.geometry)
         self.lmpc = LinearMpc(self.nmpc.scenes, self.model, self.config.lmpc, dt=dt)
         self._last: tuple[int, int, Plan] | None = None
+        self.tracker = Tracker(self.model, self.config.tracker, dt=dt)
+        self._plans: deque[tuple[int, int, np.ndarray, np.ndarray]] = deque(maxlen=PLAN_MEMORY)
+        if self.config.plan_delay_steps < 0:
+            raise ValueError(f"expert: plan_delay_steps must be >= 0, got {self.config.plan_delay_steps}")
 
     def forget(self) -> None:
-        """Drop the warm-start memory (the next label starts cold)."""
+        """Drop the warm-start and plan memory (the next label starts cold, from its own plan)."""
         self._last = None
+        self._plans.clear()
 
     def label(self, state: np.ndarray, context: StepContext) -> Label:
-        """Commands for ``state``; see the module docstring for the fallback order."""
+        """Commands for ``state``: the tracker along an earlier plan of the episode (``plan_delay_steps``),
+        else the first command of the plan from ``state``; see the module docstring."""
+        planned = self.plan(state, context)
+        delay = self.config.plan_delay_steps
+        if delay == 0 or not planned.ok:
+            return planned
+        self._plans.append((context.episode, context.step, planned.plan_states, planned.plan_commands))
+        older = self._older_plan(context, delay)
+        if older is None:
+            return planned
+        step, states, commands = older
+        stage = context.step - step
+        t0 = time.perf_counter()
+        tracked = self.tracker.track(np.asarray(state, dtype=float), states, commands, stage)
+        track_ms = (time.perf_counter() - t0) * 1e3
+        if tracked.success:
+            command, status = tracked.commands[0].copy(), f"tracked {stage}"
+        else:
+            command, status = commands[min(stage, len(commands) - 1)].copy(), f"plan {stage}; tracker: {tracked.status}"
+        return replace(planned, commands=command, status=status, solve_ms=planned.solve_ms + track_ms)
+
+    def _older_plan(self, context: StepContext, delay: int) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The newest plan of this episode made at least ``delay`` and at most ``delay + warm_max_gap`` steps ago."""
+        best = None
+        for episode, step, states, commands in self._plans:
+            age = context.step - step
+            if episode == context.episode and delay <= age <= delay + self.config.warm_max_gap:
+                if best is None or step > best[0]:
+                    best = (step, states, commands)
+        return best
+
+    def plan(self, state: np.ndarray, context: StepContext) -> Label:
+        """The plan from ``state`` and its first command; see the module docstring for the fallback order."""
         state = self.check(state, context.waypoint)
         previous, shift = self._warm_start(context)
         t0 = time.perf_counter()

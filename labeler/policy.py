@@ -120,7 +120,7 @@ class MpcPolicy(Controller):
 
     def _start_plan(self, state: np.ndarray, context: StepContext) -> None:
         t0 = time.process_time()
-        label: Label = self.expert.label(state, context)
+        label: Label = self.expert.plan(state, context)
         solve_ms = label.solve_ms if self.clock == "wall" else (time.process_time() - t0) * 1e3
         self.plan_ms.append(solve_ms)
         if not label.ok:

@@ -104,6 +104,8 @@ def main() -> int:
     p.add_argument("--epochs", type=int, default=10, help="passes over all data per round, from the last weights")
     p.add_argument("--steps", type=int, default=0, help="optimiser steps per round instead of --epochs (0: off)")
     p.add_argument("--features", default="estimate", choices=("estimate", "path"), help="the network's inputs")
+    p.add_argument("--plan-delay", type=int, default=2,
+                   help="the label: the tracker along the plan of this many steps before (0: the plan's first command)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--seed", type=int, default=20000, help="first collection seed")
@@ -116,13 +118,14 @@ def main() -> int:
 
     torch.set_num_threads(1)
     limit_blas_threads(1)
+    from labeler.config import ExpertConfig
     from labeler.expert import Expert
 
     layout = layouts.load(args.layout)
     rig_cfg = presets.preset(args.preset)
     rig = SimRig(layout, replace(rig_cfg, timeout_s=args.timeout_s))
     eval_rig = SimRig(layout, rig_cfg)
-    expert = Expert(layout, rig_cfg.model, dt=rig_cfg.dt)
+    expert = Expert(layout, rig_cfg.model, ExpertConfig(plan_delay_steps=args.plan_delay), dt=rig_cfg.dt)
     rng = np.random.default_rng(args.seed)
     seeds = iter(range(args.seed, 1 << 31))
     stall_steps = int(round(args.stall_s * rig_cfg.control_hz)) if args.stall_s > 0 else 0

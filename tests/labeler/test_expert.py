@@ -97,3 +97,37 @@ def test_without_the_time_shift_a_neighbours_plan_is_reused_as_it_is(test_board)
     later = shifted.label(s, _at(3, episode=1, step=1))
     assert again.warm and later.warm
     assert again.iterations <= 2 < later.iterations
+
+
+def test_a_label_tracks_the_plan_made_plan_delay_steps_before_in_the_same_episode(test_expert, test_board):
+    """The label is the closed-loop expert's command: the tracker from the visited state along the plan of
+    two steps before; with no plan that old (episode start, another episode) the state's own plan's first."""
+    assert test_expert.config.plan_delay_steps == 2
+    rng = np.random.default_rng(0)
+    states = [_state(test_board, 2) + np.r_[rng.normal(0, 0.002, 2), rng.normal(0, 0.02, 2), 0, 0] for _ in range(4)]
+    test_expert.forget()
+    first = [test_expert.label(s, _at(2, episode=3, step=k)) for k, s in enumerate(states[:2])]
+    assert [l.status for l in first] == ["ok", "ok"]
+    np.testing.assert_array_equal(first[0].commands, first[0].plan_commands[0])
+    third = test_expert.label(states[2], _at(2, episode=3, step=2))
+    assert third.ok and third.solver == NMPC and third.status == "tracked 2"
+    expect = test_expert.tracker.track(states[2], first[0].plan_states, first[0].plan_commands, 2)
+    np.testing.assert_array_equal(third.commands, expect.commands[0])
+    assert not np.allclose(third.commands, third.plan_commands[0])  # not the fresh plan's first command
+    other = test_expert.label(states[3], _at(2, episode=4, step=3))  # another episode: its own plan
+    assert other.status == "ok"
+    np.testing.assert_array_equal(other.commands, other.plan_commands[0])
+    # The label from the plan, unchanged, is still there for the closed-loop policy.
+    test_expert.forget()
+    plan = test_expert.plan(states[2], _at(2, episode=3, step=2))
+    np.testing.assert_array_equal(plan.commands, plan.plan_commands[0])
+
+
+def test_plan_delay_zero_labels_with_the_plans_first_command(test_board):
+    expert = Expert(test_board, dt=DT, config=replace(ExpertConfig(), plan_delay_steps=0))
+    labels = [expert.label(_state(test_board, 2), _at(2, episode=1, step=k)) for k in range(4)]
+    assert all(l.status == "ok" for l in labels)
+    for l in labels:
+        np.testing.assert_array_equal(l.commands, l.plan_commands[0])
+    with pytest.raises(ValueError, match="plan_delay_steps"):
+        Expert(test_board, dt=DT, config=replace(ExpertConfig(), plan_delay_steps=-1))

@@ -24,7 +24,7 @@ class _Expert:
     def forget(self):
         pass
 
-    def label(self, state, context):
+    def plan(self, state, context):
         i = len(self.planned_at)
         self.planned_at.append(context.step)
         commands = np.repeat((100.0 * i + np.arange(100))[:, None], 2, axis=1)
