@@ -74,7 +74,10 @@ class ActorConfig:
     beta_rounds: int = 0
     """If positive, beta falls linearly to 0 over this many versions instead: beta(v) = beta * (1 - v / beta_rounds)."""
     deadline_ms: float | None = None
-    """How long the actor waits for the expert's command on its turns (default: one control period)."""
+    """How long the actor waits for the expert's command on its turns (default: one control period with
+    ``realtime``; on the simulated rig ``label_timeout_s``, so that an expert's turn is the expert's command:
+    beta = 1 with a one-period deadline let the untrained network drive at every step the expert was late,
+    all 702 of 702 on this machine). The expert's command holds until the next streamed step."""
     label_every: int = 1
     """Stream every k-th visited state for labelling (1: all of them); the expert's turns fall on these steps."""
     seed: int = 0
@@ -179,7 +182,10 @@ class RigActor:
         self._states = bus.publisher(bus.keys.states(name), priority=NORMAL)
         self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH)
         self.period = rig.config.dt
-        self.deadline_s = (config.deadline_ms / 1e3) if config.deadline_ms is not None else self.period
+        if config.deadline_ms is not None:
+            self.deadline_s = config.deadline_ms / 1e3
+        else:  # a real rig cannot wait past its period; the simulated one waits for the expert (sim time stands still)
+            self.deadline_s = self.period if config.realtime else config.label_timeout_s
         reporter.rate(m.STATES_PER_S, m.STATES_VISITED)
         reporter.extra = lambda: {m.POLICY_LAG_VERSIONS: self.slot.latest_seen - self.slot.version,
                                   m.POLICY_VERSION: self.slot.version}
@@ -257,6 +263,7 @@ class RigActor:
         obs = rig.reset(seed)
         self.slot.current.reset(seed)
         next_tick = time.monotonic()
+        expert_command = None
         while obs.running[0] and not self.stopping.is_set():
             self._swap()
             state = obs.estimate[0]
@@ -265,14 +272,17 @@ class RigActor:
             command = self.slot.current.act(state, context)
             report.sample(m.CONTROL_MS, (time.perf_counter() - t0) * 1e3)
             if obs.step % self.config.label_every == 0:
+                expert_command = None
                 report.count(m.STATES_VISITED)
                 row = (next(self._state_ids), obs.step, int(obs.waypoint[0]), state.astype(np.float32))
                 if self.rng.uniform() < self.config.beta_at(self.slot.version):
-                    command = self._expert_turn(episode, row, command)
+                    command = expert_command = self._expert_turn(episode, row, command)
                 else:
                     self._outbox.append(row)
                     if len(self._outbox) >= self.config.batch:
                         self._send_outbox(episode)
+            elif expert_command is not None:
+                command = expert_command  # the expert's turn lasts until the next streamed step
             if self.config.realtime:
                 next_tick += self.period
                 delay = next_tick - time.monotonic()

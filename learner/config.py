@@ -71,16 +71,17 @@ class DaggerConfig:
 
     increment_samples: int = 1000
     """Retrain each time this many new labelled pairs have arrived since the last training began."""
-    first_epochs: int = 150
+    first_epochs: int = 30
     """Epochs of the first training (from scratch) on the first increment."""
-    epochs: int = 80
-    """Epochs of each later training, fine-tuning the previous version on everything gathered so far
-    (on brio 80 reached a training loss of 0.011 at 11k samples where 30 stayed at 0.05)."""
+    epochs: int = 10
+    """Epochs of each later training, fine-tuning the previous version on everything gathered so far (a
+    textbook DAgger's 10; with the path inputs and the tracked labels, 10 epochs after one expert episode
+    drove brio to the goal 4 times in 5, docs/learning.md; 80 made the learner the run's bottleneck)."""
     min_steps: int = 300
     """At least this many optimiser steps per training (small datasets get more epochs)."""
     renormalise: bool = True
     """Refit the input statistics to all the data at each increment (the network's function is refolded, not lost)."""
-    train: TrainConfig = TrainConfig(batch_size=256, validation_fraction=0.05, lr_schedule="cosine", lr_final_fraction=0.05)
+    train: TrainConfig = TrainConfig(batch_size=128, validation_fraction=0.05, lr_schedule="cosine", lr_final_fraction=0.05)
     """Optimiser, batch size, device and seed of every training (its ``epochs`` is set per training)."""
 
     def __post_init__(self) -> None:

@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--beta-decay", type=float, default=0.5, help="factor on beta per policy version (default: 0.5)")
     p.add_argument("--beta-rounds", type=options.non_negative_int, default=0, metavar="R",
                    help="beta falls linearly to 0 over R versions instead of by --beta-decay (default: 0, off)")
-    p.add_argument("--deadline-ms", type=float, help="wait this long for the expert's command (default: one control period)")
+    p.add_argument("--deadline-ms", type=float, help="wait this long for the expert's command (default: one control period with --realtime, else the label timeout)")
     p.add_argument("--inference", default="auto", help="network inference path (default: auto, the fastest measured)")
     p.add_argument("--evaluate", type=options.positive_int, metavar="N",
                    help="be the evaluator: N held-out episodes per new version, no streaming")

@@ -61,7 +61,7 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
     g.add_argument("--realtime", action="store_true", help="hold the rig's control rate, dropping states beyond the bound")
     g.add_argument("--label-timeout-s", type=options.positive_float, metavar="S",
                    help="write off sent states unlabelled after S seconds as lost in transit (default: 30)")
-    g.add_argument("--deadline-ms", type=float, help="wait for the expert's command this long (default: one period)")
+    g.add_argument("--deadline-ms", type=float, help="wait for the expert's command this long (default: one period with --realtime, else the label timeout)")
     g = p.add_argument_group("learner")
     g.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
     g.add_argument("--learner-config", metavar="FILE", help="JSON file overriding DaggerConfig fields")
