@@ -210,6 +210,26 @@ def test_the_expert_drives_on_its_turns_and_late_answers_are_counted(endpoint, t
     assert totals[m.EXPERT_LATE] == totals[m.EXPERT_STEPS] > 5
 
 
+def test_on_the_simulated_rig_an_expert_slower_than_a_period_still_drives_and_holds_between_streamed_steps(
+        endpoint, test_board):
+    """No deadline given and not realtime: the actor waits for the expert, whose turn lasts to the next
+    streamed step (with label_every 2, both steps get its command)."""
+    keys = Keys("beta-slow-sim")
+    slow = ScriptedLabeller(endpoint, keys, delay_s=0.04, command=(1.0, -1.0))  # two periods late
+    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(beta=1.0, label_every=2), timeout_s=0.4)
+    applied = []
+    step = actor.rig.step
+    actor.rig.step = lambda u: (applied.append(np.array(u)), step(u))[1]
+    try:
+        totals = actor.run(max_episodes=1)
+    finally:
+        bus.close()
+        slow.close()
+    assert actor.deadline_s == actor.config.label_timeout_s
+    assert totals.get(m.EXPERT_LATE, 0) == 0 and totals[m.EXPERT_STEPS] >= len(applied) // 2 > 5
+    np.testing.assert_allclose(applied, np.tile([1.0, -1.0], (len(applied), 1)))
+
+
 def _weights(policy, version, *, sha=None):
     policy = modelfile.PolicyWeights(**{**policy.__dict__, "meta": modelfile.ModelMeta(
         board=policy.meta.board, dataset_size=version, policy_version=version)})
