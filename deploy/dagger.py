@@ -54,6 +54,8 @@ class DaggerOptions:
     init: str | None = None
     verbose: int = 0
     progress: bool = True
+    recipe: dict = field(default_factory=dict)
+    """The learning recipe's settings as the roles run them (inputs, labels, beta, training), for the summary."""
 
 
 @dataclass
@@ -329,6 +331,7 @@ class DaggerRun:
             "expert_late": int(a.get(m.EXPERT_LATE, 0)),
             "episodes": {"total": int(a.get(m.EPISODES, 0)), "goals": int(a.get(m.GOALS, 0)),
                          "falls": int(a.get(m.FALLS, 0)), "timeouts": int(a.get(m.TIMEOUTS, 0))},
+            "recipe": dict(self.o.recipe),
         }
 
 

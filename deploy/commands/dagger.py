@@ -97,11 +97,10 @@ def dagger_options(args: argparse.Namespace):
     # configs, the model to start from.
     options.rig_config(args)
     board = options.load_layout(args)
-    if args.learner_config:
-        from common import config
-        from learner.config import DaggerConfig
+    from common import config
+    from learner.config import DaggerConfig
 
-        config.load(DaggerConfig, args.learner_config)
+    learner = config.load(DaggerConfig, args.learner_config) if args.learner_config else DaggerConfig()
     if args.init:
         from common import mixture
 
@@ -124,7 +123,24 @@ def dagger_options(args: argparse.Namespace):
         labeler_args=_flags(args, {"max_in_flight": "--max-in-flight"}),
         rig_args=tuple(options.RigOptions.from_args(args).argv()),
         init=args.init, verbose=args.verbose, progress=not args.quiet,
+        recipe=recipe(args, learner),
     )
+
+
+def recipe(args: argparse.Namespace, learner) -> dict:
+    """What the network learns from and how (issue 18's study names each of these)."""
+    from labeler.config import ExpertConfig
+
+    return {
+        "features": learner.train.features,
+        "label": f"tracker along the plan of {ExpertConfig().plan_delay_steps} steps before"
+        if ExpertConfig().plan_delay_steps else "the plan's first command",
+        "beta": args.beta, "beta_rounds": args.beta_rounds, "beta_decay": args.beta_decay,
+        "label_every": args.label_every,
+        "increment": args.increment or learner.increment_samples,
+        "first_epochs": learner.first_epochs, "epochs": learner.epochs, "min_steps": learner.min_steps,
+        "batch_size": learner.train.batch_size, "lr": learner.train.lr, "lr_schedule": learner.train.lr_schedule,
+    }
 
 
 def main(args: argparse.Namespace) -> int:

@@ -142,6 +142,10 @@ def test_the_run_reaches_its_increments_and_the_actor_swaps_them_in(dagger_run):
     assert all(r["samples"] >= 300 * (i + 1) for i, r in enumerate(increments))
     versions = summary["actor_versions"]
     assert versions[0] == 0 and versions == sorted(set(versions)) and len(versions) >= 2
+    recipe = summary["recipe"]  # the settings the roles ran with, the learner config file's included
+    assert recipe["features"] == "path" and recipe["increment"] == 300 and recipe["label_every"] == 2
+    assert recipe["epochs"] == 4 and recipe["first_epochs"] == 10 and recipe["batch_size"] == 128
+    assert recipe["label"] == "tracker along the plan of 2 steps before" and recipe["beta"] == 1.0
 
 
 @pytest.mark.integration
