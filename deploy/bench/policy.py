@@ -12,6 +12,11 @@ network drive, so fewer first-layer units flip per control than in their runs.
 * ``numpy_us``, ``torch_us``: ``{median, p99, max}`` microseconds of the
   fastest float32 numpy path and of the torch path;
 * ``best_us``: the median of the faster of the two, the one the actor uses;
+* ``control_step_us``: ``{median, p99, max}`` of the actor's whole control
+  step with that path: the network's inputs (``features``: with ``path``, the
+  path ahead and the nearest holes from the estimate and the last waypoint
+  reached, tracked along the states where they do not record it), then the
+  inference;
 * ``paths``: every path measured, with its largest deviation from the trained
   torch model (``max_abs_err``) over the states;
 * ``incremental_rebuild``: what a rebuild of the incremental path's affine map
@@ -34,7 +39,10 @@ from actors.policy import EVALUATORS, IncrementalEvaluator, time_evaluator
 from actors.rig import SimRig
 from actors.threads import limit_blas_threads
 from common import dataset, layout as layouts, modelfile, recording
+from common.features import Features
 from common.modelfile import Architecture, ModelMeta
+from labeler.augment import path_waypoints
+from learner.config import TrainConfig
 from deploy.errors import UsageError
 from deploy.options import non_negative_int, positive_int
 
@@ -92,12 +100,18 @@ def main(args: PolicyBenchOptions) -> int:
     limit_blas_threads(1)
     policy = modelfile.load(args.model) if args.model else None
     board = args.layout or (policy.meta.board if policy else "test")
-    states, source = _states(args.states, board, args.controls)
+    lay = layouts.load(board)
+    states, waypoints, source = _states(args.states, lay, args.controls)
     states = np.ascontiguousarray(states[: args.controls], np.float32)
+    waypoints = waypoints[: args.controls]
+    input_set = policy.architecture.features if policy else TrainConfig().features
+    inputs = Features(lay, input_set)
+    x = inputs.batch(states, waypoints)
     if policy is None:
-        mean, std = state_statistics(states, 1e-6)
-        net = PolicyNet(Architecture(), mean, std).initialize(torch.Generator().manual_seed(0))
+        mean, std = state_statistics(x, 1e-6)
+        net = PolicyNet(Architecture(inputs=inputs.dim, features=input_set), mean, std).initialize(torch.Generator().manual_seed(0))
         policy = net.to_weights(ModelMeta(board=board, dataset_size=0))
+    states_6d, states = states, x  # the evaluators see the network's inputs
     reference = _reference(policy, states)
     paths = {}
     for name in (*NUMPY_PATHS, *TORCH_PATHS):
@@ -108,9 +122,12 @@ def main(args: PolicyBenchOptions) -> int:
     best_torch = min(TORCH_PATHS, key=lambda n: paths[n]["median"])
     best = min((best_numpy, best_torch), key=lambda n: paths[n]["median"])
     pick = lambda n: {k: paths[n][k] for k in ("median", "p99", "max")}  # noqa: E731
+    step = _ControlStep(inputs, EVALUATORS[best](policy), states_6d, waypoints)
+    control_us = _summary(time_evaluator(step, np.arange(len(states_6d)), repeats=args.repeats))
     print(json.dumps({
         "numpy_us": pick(best_numpy), "torch_us": pick(best_torch), "best_us": paths[best]["median"],
         "best": best, "numpy_path": best_numpy, "paths": paths,
+        "features": input_set, "control_step_us": control_us,
         "incremental_rebuild": _rebuild_cost(policy, states, args.repeats),
         "core": core, "states": len(states), "states_from": source, "repeats": args.repeats, "board": board,
         "model": args.model or "untrained",
@@ -139,23 +156,40 @@ def _rebuild_cost(policy, states: np.ndarray, repeats: int) -> dict:
     return dict(_summary(time_evaluator(Rebuilding(), states, repeats=repeats)), fraction=round(fraction, 4))
 
 
-def _states(paths: tuple[str, ...], board: str, controls: int) -> tuple[np.ndarray, str]:
+class _ControlStep:
+    """The actor's control step on the i-th state: the network's inputs from the estimate, then inference."""
+
+    def __init__(self, features: Features, evaluator, states: np.ndarray, waypoints: np.ndarray):
+        self.features, self.evaluator = features, evaluator
+        self.states, self.waypoints = states, [int(w) for w in waypoints]
+
+    def __call__(self, i):
+        return self.evaluator(self.features.one(self.states[i], self.waypoints[i]))
+
+
+def _states(paths: tuple[str, ...], lay: layouts.Layout, controls: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """States in order, the last waypoint reached at each (tracked along them where not recorded), and their source."""
     if paths:
+        waypoints = None
         if len(paths) == 1 and Path(paths[0]).is_file() and not paths[0].endswith(dataset.SUFFIX):
             states = recording.load(paths[0]).estimates()
         else:
-            states = dataset.read(paths).states
+            samples = dataset.read(paths)
+            states = samples.states
+            waypoints = samples.waypoint if np.all(samples.waypoint >= 0) else None
         if len(states) == 0:
             raise UsageError(f"--states {' '.join(paths)}: no states in it (a recording made before version 2 holds "
                              "no estimates: record again with `labyrinth sim --record FILE`)")
-        return states, " ".join(paths)
-    lay = layouts.load(board)
+        if waypoints is None:
+            waypoints = path_waypoints(lay, np.asarray(states)[:, :2])
+        return states, waypoints, " ".join(paths)
     rig = SimRig(lay)
     baseline = BaselineController(lay, rig.config.model)
     sink = _Sink()
     collect(rig, driver=baseline, labeller=ControllerLabeller(baseline), seeds=range(max(1, controls // 600 + 1)),
             writer=sink, run="bench-policy")
-    return dataset.concat(sink.parts).states, f"baseline run on {board}"
+    samples = dataset.concat(sink.parts)
+    return samples.states, samples.waypoint, f"baseline run on {lay.name}"
 
 
 class _Sink:

@@ -91,3 +91,30 @@ def test_auto_keeps_the_path_measured_fastest(policy, monkeypatch, fast):
             monkeypatch.setitem(module.EVALUATORS, name, _slowed(module.EVALUATORS[name]))
     auto = NetworkController(policy, probe_states=_trajectory(policy, 100))
     assert auto.describe()["inference"] == fast
+
+
+def test_a_path_network_acts_on_its_inputs_from_the_estimate_and_the_waypoint():
+    """The controller computes the path inputs itself, step by step and in batches, like the learner."""
+    from common import layout as layouts
+    from common.features import Features
+
+    brio = layouts.load("brio")
+    features = Features(brio, "path")
+    rng = np.random.default_rng(0)
+    at = rng.integers(0, 80, 50)
+    states = np.concatenate([brio.waypoints[at] + rng.normal(0, 0.005, (50, 2)), rng.normal(0, 0.03, (50, 4))],
+                            axis=1).astype(np.float32)
+    x = features.batch(states, at)
+    net = PolicyNet(Architecture(inputs=14, features="path"), x.mean(0), x.std(0)).initialize(torch.Generator().manual_seed(1))
+    policy = net.to_weights(ModelMeta(board="brio", dataset_size=0))
+    ctrl = NetworkController(policy, layout=brio, inference="numpy")
+    out = np.array([ctrl.act(s, StepContext(0, int(w))) for s, w in zip(states, at)])
+    np.testing.assert_allclose(out, _reference(policy, x), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(ctrl.act_batch(states, at, 0), _reference(policy, x), atol=1e-5, rtol=0)
+    assert ctrl.describe()["features"] == "path"
+    # The waypoint matters: the same state with another last waypoint sees another stretch of path.
+    assert not np.allclose(ctrl.act(states[0], StepContext(0, int(at[0]))), ctrl.act(states[0], StepContext(0, int(at[0]) + 20)))
+    # A board it does not know by name needs its layout.
+    stranger = net.to_weights(ModelMeta(board="my-own-board", dataset_size=0))
+    with pytest.raises(ValueError, match="not built in; pass its layout file"):
+        NetworkController(stranger, inference="numpy")

@@ -73,7 +73,13 @@ def test_bench_policy_times_every_path_with_max_and_rebuild_cost():
     for key in ("numpy_us", "torch_us"):
         assert set(result[key]) == {"median", "p99", "max"}
         assert 0 < result[key]["median"] <= result[key]["p99"] <= result[key]["max"]
-    assert all(p["max_abs_err"] < 1e-5 for p in result["paths"].values())
+    # The untrained default network sees the path inputs of a board with two holes, whose small spreads make its
+    # folded first layer large: the paths agree to float32 rounding at that scale (the 1e-5 contract on trained
+    # and well-scaled networks is tests/actors/test_policy.py's).
+    assert all(p["max_abs_err"] < 1e-4 for p in result["paths"].values())
+    assert result["features"] == "path"
+    step = result["control_step_us"]
+    assert 0 < step["median"] <= step["p99"] <= step["max"]
     rebuild = result["incremental_rebuild"]
     assert 0 < rebuild["fraction"] <= 0.1  # the first call builds the map; on smooth states few others do (here 3 of 60)
     # What a rebuild costs against the incremental call is the bench's figure to print, not this test's to require:
