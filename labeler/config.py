@@ -176,6 +176,7 @@ def offline() -> ExpertConfig:
     """The expert as ``labyrinth label`` runs it on the offline tube: consecutive states of a chunk
     are neighbours, not time successors, so a warm start reuses the neighbour's plan unshifted; the
     problem's functions run compiled (the same plans, faster); no solve is rejected for its wall time
-    (iteration limits bound the work)."""
+    (iteration limits bound the work). The tube's states have no past, so each label is its own plan's
+    first command (``plan_delay_steps`` 0), never a neighbour's plan tracked."""
     return ExpertConfig(nmpc=NmpcConfig(compiled=True, time_limit_s=OFFLINE_TIME_LIMIT_S),
-                        lmpc=QpConfig(time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False)
+                        lmpc=QpConfig(time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False, plan_delay_steps=0)

@@ -131,3 +131,15 @@ def test_plan_delay_zero_labels_with_the_plans_first_command(test_board):
         np.testing.assert_array_equal(l.commands, l.plan_commands[0])
     with pytest.raises(ValueError, match="plan_delay_steps"):
         Expert(test_board, dt=DT, config=replace(ExpertConfig(), plan_delay_steps=-1))
+
+
+def test_the_offline_expert_labels_each_tube_state_with_its_own_plan(test_board):
+    """Consecutive tube states are neighbours, not time successors: no neighbour's plan is ever tracked."""
+    from labeler.config import offline
+
+    base = offline()
+    expert = Expert(test_board, dt=DT, config=replace(base, nmpc=replace(base.nmpc, compiled=False)))
+    labels = [expert.label(_state(test_board, 2) + [0.001 * k, 0, 0, 0, 0, 0], _at(2, episode=5, step=k)) for k in range(4)]
+    assert [l.status for l in labels] == ["ok"] * 4
+    for l in labels:
+        np.testing.assert_array_equal(l.commands, l.plan_commands[0])
