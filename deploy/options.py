@@ -97,7 +97,7 @@ class ConfigFlags(Generic[T]):
                 continue  # defined by hand for this command
             kind = self.hints[f.name]
             dest = f"{self.cls.__name__}.{f.name}"
-            doc = docs.get(f.name, f.name).replace("``", "").rstrip(".")
+            doc = docs.get(f.name, f.name).replace("``", "").rstrip(".").replace("%", "%%")  # argparse formats help with %
             default = getattr(defaults, f.name)
             kwargs: dict[str, Any] = {"dest": dest, "default": None, "help": f"{doc} (default: {default}{where})"}
             if kind is bool:
