@@ -23,7 +23,6 @@ and the last waypoint reached, with the same arithmetic::
 """
 from __future__ import annotations
 
-import math
 from bisect import bisect_right
 
 import numpy as np
@@ -81,7 +80,7 @@ class Features:
             raise ValueError(f"features: the {name!r} input set needs the board's layout")
         self.geometry = BoardGeometry(layout)
         g = self.geometry
-        self._rows = g._segment_rows
+        self._rows = g._segment_rows  # per segment: start, direction, squared length, arc at start, length
         far = [(NO_HOLE_M, NO_HOLE_M)] * max(0, NEAREST_HOLES - len(layout.holes))
         self._holes = [tuple(map(float, h)) for h in layout.holes] + far
         self._cumulative = [float(c) for c in g.cumulative]
@@ -142,7 +141,7 @@ class Features:
         else:
             first = min(max(waypoint - BEHIND, 0), self._n_segments - 1)
             end = min(waypoint + AHEAD, self._n_segments)
-        s0 = self._arc(x, y, first, end)
+        s0 = self.geometry.nearest_arc_length((x, y), first, end)
         out = [*state.tolist()]
         for ahead in PATH_AHEAD_M:
             px, py = self._point_at(s0 + ahead)
@@ -151,16 +150,6 @@ class Features:
         for _, dx, dy in best:
             out += (dx, dy)
         return np.asarray(out, np.float32)
-
-    def _arc(self, x: float, y: float, first: int, end: int) -> float:
-        best_d2, best_s = math.inf, 0.0
-        for ax, ay, dx, dy, length_sq, start, length in self._rows[first:end]:
-            t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
-            ox, oy = x - ax - t * dx, y - ay - t * dy
-            d2 = ox * ox + oy * oy
-            if d2 < best_d2:
-                best_d2, best_s = d2, start + t * length
-        return best_s
 
     def _point_at(self, arc: float) -> tuple[float, float]:
         cumulative, rows = self._cumulative, self._rows

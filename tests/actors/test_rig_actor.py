@@ -181,19 +181,24 @@ def test_in_realtime_the_actor_holds_the_rate_and_drops_the_oldest_states(endpoi
     assert ids[0] == 0 and np.all(np.diff(ids) > 0)  # the dropped ones are gaps, never reordered
 
 
+def _one_episode_executing(actor, bus, labeller):
+    """One episode of ``actor``; its totals and every command the rig executed. Closes bus and labeller."""
+    applied = []
+    step = actor.rig.step
+    actor.rig.step = lambda u: (applied.append(np.array(u)), step(u))[1]
+    try:
+        return actor.run(max_episodes=1), applied
+    finally:
+        bus.close()
+        labeller.close()
+
+
 def test_the_expert_drives_on_its_turns_and_late_answers_are_counted(endpoint, test_board):
     keys = Keys("beta")
     labeller = ScriptedLabeller(endpoint, keys, delay_s=0.0, command=(1.0, -1.0))
     actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, beta=1.0, deadline_ms=500),
                                 timeout_s=0.5)
-    applied = []
-    step = actor.rig.step
-    actor.rig.step = lambda u: (applied.append(np.array(u)), step(u))[1]
-    try:
-        totals = actor.run(max_episodes=1)
-    finally:
-        bus.close()
-        labeller.close()
+    totals, applied = _one_episode_executing(actor, bus, labeller)
     assert totals[m.EXPERT_STEPS] == len(applied) > 20
     assert totals.get(m.EXPERT_LATE, 0) == 0
     np.testing.assert_allclose(applied, np.tile([1.0, -1.0], (len(applied), 1)))  # the expert's commands, executed
@@ -217,14 +222,7 @@ def test_on_the_simulated_rig_an_expert_slower_than_a_period_still_drives_and_ho
     keys = Keys("beta-slow-sim")
     slow = ScriptedLabeller(endpoint, keys, delay_s=0.04, command=(1.0, -1.0))  # two periods late
     actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(beta=1.0, label_every=2), timeout_s=0.4)
-    applied = []
-    step = actor.rig.step
-    actor.rig.step = lambda u: (applied.append(np.array(u)), step(u))[1]
-    try:
-        totals = actor.run(max_episodes=1)
-    finally:
-        bus.close()
-        slow.close()
+    totals, applied = _one_episode_executing(actor, bus, slow)
     assert actor.deadline_s == actor.config.label_timeout_s
     assert totals.get(m.EXPERT_LATE, 0) == 0 and totals[m.EXPERT_STEPS] >= len(applied) // 2 > 5
     np.testing.assert_allclose(applied, np.tile([1.0, -1.0], (len(applied), 1)))
