@@ -39,6 +39,8 @@ PATH_AHEAD_M = (0.02, 0.05)
 """Arc lengths ahead of the ball's projection whose path points are inputs (m)."""
 NEAREST_HOLES = 2
 """Holes whose offsets are inputs, nearest first."""
+GRID_M = 0.01
+"""Cell size of the grid that keeps, per cell, the holes that can be the nearest (m)."""
 NO_HOLE_M = 1.0
 """Where a board with fewer holes than ``NEAREST_HOLES`` has the missing ones (m, far off any board)."""
 BEHIND, AHEAD = 2, 3
@@ -83,6 +85,8 @@ class Features:
         self._rows = g._segment_rows  # per segment: start, direction, squared length, arc at start, length
         far = [(NO_HOLE_M, NO_HOLE_M)] * max(0, NEAREST_HOLES - len(layout.holes))
         self._holes = [tuple(map(float, h)) for h in layout.holes] + far
+        self._grid_origin = -np.asarray(layout.half_extent, float) - GRID_M
+        self._grid = self._hole_grid()
         self._cumulative = [float(c) for c in g.cumulative]
         self._n_segments = len(g.path)
 
@@ -146,10 +150,39 @@ class Features:
         for ahead in PATH_AHEAD_M:
             px, py = self._point_at(s0 + ahead)
             out += (px - x, py - y)
-        best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._holes)[:NEAREST_HOLES]
+        best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._candidates(x, y))[:NEAREST_HOLES]
         for _, dx, dy in best:
             out += (dx, dy)
         return np.asarray(out, np.float32)
+
+    def _hole_grid(self) -> list[list[list[tuple[float, float]]]]:
+        """Per cell of ``GRID_M``: the holes that can be among the nearest for some point of the cell.
+
+        For a point within ``r`` (half the cell's diagonal) of the cell's centre every hole's distance is
+        its distance from the centre within ``r``, so a hole more than ``2 r`` farther from the centre than
+        the ``NEAREST_HOLES``-th nearest is never among the point's nearest.
+        """
+        holes = np.asarray(self._holes)
+        cells = np.ceil((-2 * self._grid_origin) / GRID_M).astype(int) + 1
+        r = GRID_M * np.sqrt(0.5)
+        grid = []
+        for i in range(cells[0]):
+            column = []
+            for j in range(cells[1]):
+                centre = self._grid_origin + (np.array([i, j]) + 0.5) * GRID_M
+                d = np.linalg.norm(holes - centre, axis=1)
+                bound = np.sort(d)[NEAREST_HOLES - 1] + 2 * r
+                column.append([self._holes[k] for k in np.flatnonzero(d <= bound + 1e-12)])
+            grid.append(column)
+        return grid
+
+    def _candidates(self, x: float, y: float) -> list[tuple[float, float]]:
+        """The holes that can be the nearest to (x, y): its grid cell's, or all of them off the grid."""
+        i = int((x - self._grid_origin[0]) // GRID_M)
+        j = int((y - self._grid_origin[1]) // GRID_M)
+        if 0 <= i < len(self._grid) and 0 <= j < len(self._grid[0]):
+            return self._grid[i][j]
+        return self._holes
 
     def _point_at(self, arc: float) -> tuple[float, float]:
         cumulative, rows = self._cumulative, self._rows
