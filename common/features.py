@@ -23,8 +23,6 @@ and the last waypoint reached, with the same arithmetic::
 """
 from __future__ import annotations
 
-from bisect import bisect_right
-
 import numpy as np
 
 from common import layout as layouts
@@ -82,12 +80,10 @@ class Features:
             raise ValueError(f"features: the {name!r} input set needs the board's layout")
         self.geometry = BoardGeometry(layout)
         g = self.geometry
-        self._rows = g._segment_rows  # per segment: start, direction, squared length, arc at start, length
         far = [(NO_HOLE_M, NO_HOLE_M)] * max(0, NEAREST_HOLES - len(layout.holes))
         self._holes = [tuple(map(float, h)) for h in layout.holes] + far
         self._grid_origin = -np.asarray(layout.half_extent, float) - GRID_M
         self._grid = self._hole_grid()
-        self._cumulative = [float(c) for c in g.cumulative]
         self._n_segments = len(g.path)
 
     # -- a whole dataset ---------------------------------------------------
@@ -114,13 +110,8 @@ class Features:
             cand = np.broadcast_to(np.arange(last), ((~known).sum(), last))
             s0[~known] = self._nearest_arc(pos[~known], cand, np.ones(cand.shape, bool))
         out = [states.astype(np.float64)]
-        cumulative = g.cumulative
         for ahead in PATH_AHEAD_M:
-            arc = np.clip(s0 + ahead, 0.0, cumulative[-1])
-            i = np.clip(np.searchsorted(cumulative, arc, side="right") - 1, 0, last - 1)
-            length = g.segment_length[i]
-            t = np.where(length > 0, np.minimum((arc - cumulative[i]) / np.where(length > 0, length, 1.0), 1.0), 0.0)
-            out.append(g.path[i, :2] + t[:, None] * g.direction[i] - pos)
+            out.append(g.point_at(s0 + ahead) - pos)
         holes = np.asarray(self._holes)
         rel = holes[None] - pos[:, None]
         nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_HOLES]
@@ -148,7 +139,7 @@ class Features:
         s0 = self.geometry.nearest_arc_length((x, y), first, end)
         out = [*state.tolist()]
         for ahead in PATH_AHEAD_M:
-            px, py = self._point_at(s0 + ahead)
+            px, py = self.geometry.point_at_arc_length(s0 + ahead)
             out += (px - x, py - y)
         best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._candidates(x, y))[:NEAREST_HOLES]
         for _, dx, dy in best:
@@ -183,12 +174,3 @@ class Features:
         if 0 <= i < len(self._grid) and 0 <= j < len(self._grid[0]):
             return self._grid[i][j]
         return self._holes
-
-    def _point_at(self, arc: float) -> tuple[float, float]:
-        cumulative, rows = self._cumulative, self._rows
-        arc = min(max(arc, 0.0), cumulative[-1])
-        i = min(max(bisect_right(cumulative, arc) - 1, 0), self._n_segments - 1)
-        ax, ay, dx, dy, _, start, length = rows[i]
-        t = min((arc - start) / length, 1.0) if length > 0 else 0.0
-        return ax + t * dx, ay + t * dy
-

@@ -7,6 +7,8 @@
 """
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -110,6 +112,19 @@ class BoardGeometry:
             if d2 < best_d2:
                 best_d2, best_s = d2, start + t * length
         return best_s
+
+    def point_at_arc_length(self, arc: float) -> tuple[float, float]:
+        """The path's point at arc length ``arc`` (clipped to the path), on plain floats: :meth:`point_at`
+        for one arc length in a control loop."""
+        arc = min(max(float(arc), 0.0), self._arc_list[-1])
+        i = min(max(bisect_right(self._arc_list, arc) - 1, 0), len(self._segment_rows) - 1)
+        ax, ay, dx, dy, length_sq, start, _ = self._segment_rows[i]
+        t = min((arc - start) / math.sqrt(length_sq), 1.0)
+        return ax + t * dx, ay + t * dy
+
+    @cached_property
+    def _arc_list(self) -> list[float]:
+        return [float(c) for c in self.cumulative]
 
     @cached_property
     def _segment_rows(self) -> list[tuple[float, ...]]:

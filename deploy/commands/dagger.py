@@ -131,10 +131,10 @@ def recipe(args: argparse.Namespace, learner) -> dict:
     """What the network learns from and how (issue 18's study names each of these)."""
     from labeler.config import ExpertConfig
 
+    delay = ExpertConfig().plan_delay_steps
     return {
         "features": learner.train.features,
-        "label": f"tracker along the plan of {ExpertConfig().plan_delay_steps} steps before"
-        if ExpertConfig().plan_delay_steps else "the plan's first command",
+        "label": f"tracker along the plan of {delay} steps before" if delay else "the plan's first command",
         "beta": args.beta, "beta_rounds": args.beta_rounds, "beta_decay": args.beta_decay,
         "label_every": args.label_every,
         "increment": args.increment or learner.increment_samples,
