@@ -31,7 +31,8 @@ def test_batch_and_one_state_give_the_same_inputs(brio):
     got = f.batch(states, waypoints)
     one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
     assert got.shape == (500, features.dim(features.PATH)) == (500, 14)
-    np.testing.assert_array_equal(got, one)
+    # Two implementations of one arithmetic: equal here, within float32 rounding on any CPU (a wrong input moves by mm).
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
     np.testing.assert_array_equal(got[:, :6], states)
 
 
