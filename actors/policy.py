@@ -9,8 +9,9 @@ function (within 1e-5 of the trained torch model):
 * ``torch``: the same with ``torch.addmv`` under ``inference_mode``;
 * ``numpy-incremental``: uses that a ReLU network is piecewise linear: while
   the first layer's active units stay the same, the second layer is an affine
-  map of the 6-d state, updated from the few units that flip between
-  consecutive controls (see :class:`IncrementalEvaluator`).
+  map of the input, updated from the few units that flip between
+  consecutive controls, at a bounded cost per call (see
+  :class:`IncrementalEvaluator`).
 
 :func:`fastest` times them on the states at hand and keeps the quickest.
 """
@@ -120,67 +121,83 @@ class TorchEvaluator:
 
 
 class IncrementalEvaluator:
-    """float32 weights, evaluated through the network's piecewise-linear structure.
+    """float32 weights, evaluated through the network's piecewise-linear structure, at a bounded cost per call.
 
     While the set ``P`` of active first-layer units stays the same, the second
-    layer's pre-activation is an affine function of the 6-d input::
+    layer's pre-activation is an affine function of the input::
 
         z = W1 relu(A x + c) + b1 = (W1 D_P [A | c]) [x; 1] + b1 = M_P [x; 1] + b1
 
-    ``M_P`` is (hidden, 7), so a control reads 57 KB instead of the 4 MB of
-    ``W1``. Between consecutive controls only the units whose sign flipped
-    change ``M_P``: it is updated by their columns of ``W1`` alone (accumulated
-    in float64), and rebuilt from scratch after a large jump (an episode
-    reset) or every ``refresh_every`` controls, so rounding cannot drift. It computes the same
-    function as the dense path; its cost grows with the number of flips, so
-    it is fastest on the smooth state sequence of a control loop and about
-    as slow as the dense path on unrelated states.
+    ``M_P`` is (hidden, inputs + 1), so a control reads tens of KB instead of
+    the 4 MB of ``W1``. Between consecutive controls only the units whose sign
+    flipped change ``M_P``: each costs one outer product of its column of
+    ``A | c`` and its row of ``W1`` (accumulated in float64, so rounding does
+    not drift). When more than ``max_flips`` units flip (an episode reset, the
+    nearest hole of the path inputs switching), the call is answered by the
+    dense product instead and the map moves ``max_flips`` units towards the
+    new set; it is back on the map within a few calls. No call ever rebuilds
+    the whole map (15 dense calls' worth of work with the 14 path inputs),
+    so the worst call costs about one dense call plus ``max_flips`` updates.
+    Every ``refresh_every`` calls the map restarts from the empty set the
+    same way, spread over the next calls.
     """
 
     name = "numpy-incremental"
 
-    def __init__(self, policy: PolicyWeights, *, rebuild_flips: int = 320, refresh_every: int = 1024):
+    def __init__(self, policy: PolicyWeights, *, max_flips: int | None = None, refresh_every: int = 1 << 16):
         layers = folded_layers(policy)
         if len(layers) < 3:
             raise ValueError("numpy-incremental needs at least two hidden layers; use the numpy path")
         a, c = layers[0]
-        self.first = np.ascontiguousarray(np.concatenate([a, c[:, None]], axis=1), np.float32)  # (h, 7): [A | c]
-        self.first_t = np.ascontiguousarray(self.first.T)  # (7, h) for the sign test
+        self.first = np.ascontiguousarray(np.concatenate([a, c[:, None]], axis=1), np.float32)  # (h, in + 1): [A | c]
+        self.first_t = np.ascontiguousarray(self.first.T)  # (in + 1, h) for the sign test
         self.w1t = np.ascontiguousarray(layers[1][0].T)  # (in, out): a unit's outgoing weights are a row
-        self.b1 = layers[1][1].astype(np.float64)
+        self.b1_32 = layers[1][1]
+        self.b1 = self.b1_32.astype(np.float64)
         self.rest = [(np.ascontiguousarray(w.T), b) for w, b in layers[2:]]
-        self.rebuild_flips, self.refresh_every = rebuild_flips, refresh_every
-        self.x = np.ones(policy.architecture.inputs + 1, np.float32)  # [x; 1]
-        self.active = np.zeros(len(c), bool)
-        self.m_t = np.zeros((self.first.shape[1], self.w1t.shape[1]))  # M_P^T, (7, out), float64
-        self.m_t32 = np.zeros(self.m_t.shape, np.float32)
-        self.since_rebuild = refresh_every  # build on the first call
-        self.rebuilds = 0
-        """Calls that rebuilt ``M_P`` from scratch (a jump, a refresh or a reset)."""
+        width = self.first.shape[1]
+        # One unit's update costs width x out multiply-adds, a dense call hidden x out: half a dense call's worth.
+        self.max_flips = max_flips if max_flips is not None else max(8, len(c) // (2 * width))
+        self.refresh_every = refresh_every
+        self.x = np.ones(width, np.float32)  # [x; 1]
+        self.mapped = np.zeros(len(c), bool)  # the set P that M_P holds (empty: M_P = 0)
+        self.m_t = np.zeros((width, self.w1t.shape[1]))  # M_P^T, (in + 1, out), float64
+        self.calls = 0
+        self.dense_calls = 0
+        """Calls answered by the dense product while the map caught up (a jump, a refresh, the start)."""
 
     def reset(self) -> None:
-        """Rebuild ``M_P`` at the next call (e.g. at an episode start)."""
-        self.since_rebuild = self.refresh_every
+        """Nothing to do at an episode start: the jump's flips are caught up over the next calls."""
+
+    def _move(self, units: np.ndarray, active: np.ndarray) -> None:
+        signed = self.first[units].astype(np.float64)
+        signed[~active[units]] *= -1.0
+        self.m_t += signed.T @ self.w1t[units]
+        self.mapped[units] = active[units]
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        if self.calls % self.refresh_every == 0:
+            self.m_t[:] = 0.0
+            self.mapped[:] = False
         self.x[:-1] = state
-        active = (self.x @ self.first_t) > 0.0
-        flipped = np.flatnonzero(active != self.active)
-        if len(flipped) > self.rebuild_flips or self.since_rebuild >= self.refresh_every:
-            np.matmul(self.first_t * active, self.w1t, out=self.m_t32)
-            self.m_t[:] = self.m_t32
-            self.since_rebuild = 0
-            self.rebuilds += 1
-        elif len(flipped):
-            signed = self.first[flipped]
-            signed[~active[flipped]] *= -1.0
-            self.m_t += signed.T @ self.w1t[flipped]
-        self.active = active
-        self.since_rebuild += 1
-        h = self.x.astype(np.float64) @ self.m_t
-        h += self.b1
-        np.maximum(h, 0.0, out=h)
-        h = h.astype(np.float32)
+        pre = self.x @ self.first_t
+        active = pre > 0.0
+        flipped = np.flatnonzero(active != self.mapped)
+        if len(flipped) <= self.max_flips:
+            if len(flipped):
+                self._move(flipped, active)
+            h = self.x.astype(np.float64) @ self.m_t
+            h += self.b1
+            np.maximum(h, 0.0, out=h)
+            h = h.astype(np.float32)
+        else:
+            self.dense_calls += 1
+            np.maximum(pre, 0.0, out=pre)
+            h = pre @ self.w1t
+            h += self.b1_32
+            np.maximum(h, 0.0, out=h)
+            self._move(flipped[: self.max_flips], active)
         for i, (w, b) in enumerate(self.rest):
             h = h @ w + b
             if i < len(self.rest) - 1:

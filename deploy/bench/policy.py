@@ -19,9 +19,10 @@ network drive, so fewer first-layer units flip per control than in their runs.
   inference;
 * ``paths``: every path measured, with its largest deviation from the trained
   torch model (``max_abs_err``) over the states;
-* ``incremental_rebuild``: what a rebuild of the incremental path's affine map
-  costs (``{median, p99, max}`` microseconds of a call that rebuilds) and how
-  often it happened on these states (``fraction`` of the calls).
+* ``incremental_catch_up``: how often the incremental path answered a call
+  densely while its map caught up with many flipped units (``fraction`` of
+  the calls, ``max_flips`` the most it updates in one call) and what such a
+  call costs (``{median, p99, max}`` microseconds).
 """
 from __future__ import annotations
 
@@ -128,7 +129,7 @@ def main(args: PolicyBenchOptions) -> int:
         "numpy_us": pick(best_numpy), "torch_us": pick(best_torch), "best_us": paths[best]["median"],
         "best": best, "numpy_path": best_numpy, "paths": paths,
         "features": input_set, "control_step_us": control_us,
-        "incremental_rebuild": _rebuild_cost(policy, states, args.repeats),
+        "incremental_catch_up": _catch_up(policy, states, args.repeats),
         "core": core, "states": len(states), "states_from": source, "repeats": args.repeats, "board": board,
         "model": args.model or "untrained",
     }))
@@ -139,21 +140,24 @@ def _summary(us: np.ndarray) -> dict:
     return {"median": _r(np.median(us)), "p99": _r(np.percentile(us, 99)), "max": _r(np.max(us))}
 
 
-def _rebuild_cost(policy, states: np.ndarray, repeats: int) -> dict:
-    """Time of a call that rebuilds the incremental path's map, and how often one does on ``states``."""
+def _catch_up(policy, states: np.ndarray, repeats: int) -> dict:
+    """How often the incremental path answers densely while its map catches up on ``states``, and what such a
+    call costs (its map pushed off at every call)."""
     evaluator = IncrementalEvaluator(policy)
     for state in states:
         evaluator(state)
-    fraction = evaluator.rebuilds / len(states)
+    fraction = evaluator.dense_calls / len(states)
 
-    class Rebuilding:
-        """The incremental path made to rebuild at every call."""
+    class CatchingUp:
+        """The incremental path with its map emptied before every call (a jump at every control)."""
 
         def __call__(self, state):
-            evaluator.reset()
+            evaluator.mapped[:] = False
+            evaluator.m_t[:] = 0.0
             return evaluator(state)
 
-    return dict(_summary(time_evaluator(Rebuilding(), states, repeats=repeats)), fraction=round(fraction, 4))
+    return dict(_summary(time_evaluator(CatchingUp(), states, repeats=repeats)), fraction=round(fraction, 4),
+                max_flips=evaluator.max_flips)
 
 
 class _ControlStep:

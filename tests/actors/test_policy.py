@@ -18,10 +18,10 @@ def policy():
     return net.to_weights(ModelMeta(board="test", dataset_size=0))
 
 
-def _trajectory(policy, n=400, seed=0):
+def _trajectory(policy, n=400, seed=0, step=0.05):
     """A smooth state sequence, like a control loop's, with one jump (an episode reset)."""
     rng = np.random.default_rng(seed)
-    walk = np.cumsum(rng.normal(0, 0.05, (n, 6)), axis=0)
+    walk = np.cumsum(rng.normal(0, step, (n, 6)), axis=0)
     walk[n // 2:] -= walk[n // 2]
     return (policy.mean + policy.std * walk).astype(np.float32)
 
@@ -46,6 +46,23 @@ def test_incremental_path_does_not_drift_over_a_long_run(policy):
     evaluator = IncrementalEvaluator(policy, refresh_every=10**9)  # never refreshed: updates alone
     out = np.array([evaluator(s) for s in states])
     np.testing.assert_allclose(out, _reference(policy, states), atol=1e-5, rtol=0)
+
+
+def test_incremental_path_never_updates_more_than_max_flips_units_in_one_call(policy, monkeypatch):
+    """The worst call is bounded: after a jump it answers densely and moves its map a few units a call."""
+    evaluator = IncrementalEvaluator(policy, max_flips=16)
+    moved = []
+    move = evaluator._move
+    monkeypatch.setattr(evaluator, "_move", lambda units, active: (moved.append(len(units)), move(units, active)))
+    states = _trajectory(policy, 400, step=0.005)  # a slow loop: a few flips a step, with a jump half-way
+    out = np.array([evaluator(s) for s in states])
+    np.testing.assert_allclose(out, _reference(policy, states), atol=1e-5, rtol=0)
+    assert max(moved) <= 16
+    assert 0 < evaluator.dense_calls < len(states) // 2  # the start and the jump caught up, then back on the map
+    back_on_map = evaluator.dense_calls
+    for s in states[-50:]:  # states it has seen: no dense call
+        evaluator(s)
+    assert evaluator.dense_calls == back_on_map
 
 
 def test_controller_acts_and_batches(policy):

@@ -67,7 +67,7 @@ def _bench(*args: str) -> dict:
     return json.loads(out)
 
 
-def test_bench_policy_times_every_path_with_max_and_rebuild_cost():
+def test_bench_policy_times_every_path_with_max_and_catch_up_cost():
     result = _bench("policy", "--controls", "60", "--repeats", "1")
     assert result["states"] == 60 and result["states_from"] == "baseline run on test"
     for key in ("numpy_us", "torch_us"):
@@ -80,11 +80,14 @@ def test_bench_policy_times_every_path_with_max_and_rebuild_cost():
     assert result["features"] == "path"
     step = result["control_step_us"]
     assert 0 < step["median"] <= step["p99"] <= step["max"]
-    rebuild = result["incremental_rebuild"]
-    assert 0 < rebuild["fraction"] <= 0.1  # the first call builds the map; on smooth states few others do (here 3 of 60)
-    # What a rebuild costs against the incremental call is the bench's figure to print, not this test's to require:
-    # on a shared core a median of three rebuilds is as noisy as the load (it failed pinned beside other jobs).
-    assert rebuild["median"] > 0 and result["paths"]["numpy-incremental"]["median"] > 0
+    catch_up = result["incremental_catch_up"]
+    # The map starts empty, so the first calls answer densely; how many more depends on the network (this untrained
+    # one flips many units a step).
+    assert 0 < catch_up["fraction"] <= 1
+    assert catch_up["max_flips"] >= 8
+    # What a catching-up call costs against the incremental call is the bench's figure to print, not this test's to
+    # require: on a shared core a median of a few calls is as noisy as the load.
+    assert catch_up["median"] > 0 and result["paths"]["numpy-incremental"]["median"] > 0
 
 
 def test_bench_policy_takes_the_states_of_a_recorded_run(tmp_path, capsys):
