@@ -123,12 +123,30 @@ def builtin_boards() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".json"))
 
 
+def builtin_layout_names() -> dict[str, str]:
+    """The ``name`` inside each built-in board's JSON (what model files, reports and recordings carry, e.g.
+    ``cyberrunner-hard``) -> its built-in name (``cyberrunner_hard``)."""
+    root = resources.files(BOARDS_PACKAGE)
+    out = {}
+    for board in builtin_boards():
+        try:
+            name = json.loads(root.joinpath(f"{board}.json").read_text("utf-8")).get("name")
+        except (OSError, ValueError):
+            continue  # a damaged built-in is reported when it is loaded by its own name
+        if isinstance(name, str):
+            out[name] = board
+    return out
+
+
 def resolve(name_or_path: str | Path) -> Path:
-    """A built-in board name (``brio``, ``test``) or a path to a JSON file."""
+    """A built-in board name (``brio``, ``test``), the name inside a built-in board (``cyberrunner-hard``,
+    as model files and reports carry it), or a path to a JSON file."""
     text = str(name_or_path)
     if text in builtin_boards():
         return Path(str(resources.files(BOARDS_PACKAGE).joinpath(f"{text}.json")))
     path = Path(text)
+    if not path.exists() and text in builtin_layout_names():
+        return resolve(builtin_layout_names()[text])
     if not path.exists():
         raise LayoutError(
             f"layout {text}: no such file and no built-in board of that name; "

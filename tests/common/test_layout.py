@@ -83,6 +83,15 @@ def test_the_measured_boards_are_built_in_and_credit_cyberrunner(name, holes, wa
     assert "CyberRunner (Bi and D'Andrea, ETH Zurich)" in board.source
 
 
+def test_a_built_in_board_loads_by_the_name_it_carries_inside():
+    """Model files, eval reports and recordings carry the layout's own name (``cyberrunner-hard``): loading by it
+    finds the built-in board (``labyrinth moe --from-eval`` on a cyberrunner report failed without this)."""
+    for board in layout.builtin_boards():
+        lay = layout.load(board)
+        assert layout.load(lay.name).name == lay.name
+    assert layout.load("cyberrunner-hard").waypoints.shape == layout.load("cyberrunner_hard").waypoints.shape
+
+
 def test_hard_reference_board_figures():
     board = layout.load("cyberrunner_hard")
     assert (len(board.walls_h), len(board.walls_v)) == (18, 35)
