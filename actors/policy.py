@@ -26,6 +26,7 @@ import numpy as np
 from common.roles import Controller, StepContext
 from actors.threads import limit_blas_threads
 from common.features import Features
+from common.geometry import BoardGeometry
 from common.layout import Layout
 from common.modelfile import PolicyWeights
 
@@ -229,12 +230,15 @@ def time_evaluator(evaluator: Evaluator, states: np.ndarray, repeats: int = 1, w
 
 
 def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ...] = EXACT) -> Evaluator:
-    """The candidate with the lowest median time per control on ``states``."""
+    """The candidate with the lowest mean time per control on ``states`` (the slowest 1 % of calls left out,
+    a preempted call is the machine's, not the path's). The mean, not the median: the incremental path's
+    catching-up calls are its cost on a control loop whose units flip often."""
     best, best_us = None, np.inf
     for name in candidates:
         evaluator = EVALUATORS[name](policy)
-        us = float(np.median(time_evaluator(evaluator, states)))
-        log.info("actor/control_us %s: median %.1f", name, us)
+        times = np.sort(time_evaluator(evaluator, states))
+        us = float(times[: max(1, int(len(times) * 0.99))].mean())
+        log.info("actor/control_us %s: mean %.1f", name, us)
         if us < best_us:
             best, best_us = evaluator, us
     return best
@@ -251,7 +255,13 @@ class NetworkController(Controller):
         self.features = Features(layout, policy.architecture.features, board=policy.meta.board)
         limit_blas_threads(1)
         if inference == "auto":
-            probe = probe_states if probe_states is not None else _probe_states(policy, 300)
+            if probe_states is not None:
+                probe = probe_states
+            elif layout is not None or self.features.name != "estimate":
+                board = layout if layout is not None else self.features.geometry.layout
+                probe = control_loop_inputs(self.features, board, 400)
+            else:
+                probe = _probe_states(policy, 300)
             self.evaluator = fastest(policy, probe)
         elif inference in EVALUATORS:
             self.evaluator = EVALUATORS[inference](policy)
@@ -272,6 +282,23 @@ class NetworkController(Controller):
     def describe(self) -> dict:
         return {"inference": self.evaluator.name, "policy_version": self.policy.meta.policy_version,
                 "features": self.features.name}
+
+
+def control_loop_inputs(features: Features, layout: Layout, n: int, *, speed: float = 0.15,
+                        dt: float = 1.0 / 55.0) -> np.ndarray:
+    """(n, dim) the network's inputs along a control loop on ``layout``: a ball rolling along the path at
+    ``speed`` (m/s) from its start, weaving 3 mm across it, its tilts swinging within 2 degrees, one
+    estimate every ``dt``. Its inputs change as a real run's do, the path inputs' nearest holes switching
+    included, so the inference paths are timed on what they will see."""
+    geometry = BoardGeometry(layout)
+    t = np.arange(n) * dt
+    arc = np.minimum(t * speed, geometry.length)
+    pos = geometry.point_at(arc) + 0.003 * np.sin(2 * np.pi * 0.7 * t)[:, None]
+    vel = np.gradient(pos, dt, axis=0)
+    tilt = np.radians(2.0) * np.stack([np.sin(2 * np.pi * 0.9 * t), np.cos(2 * np.pi * 1.1 * t)], axis=1)
+    states = np.concatenate([pos, vel, tilt], axis=1).astype(np.float32)
+    waypoints = np.clip(np.searchsorted(layout.cumulative_length, arc, side="right") - 1, 0, len(layout.waypoints) - 1)
+    return np.ascontiguousarray(features.batch(states, waypoints))
 
 
 def _probe_states(policy: PolicyWeights, n: int) -> np.ndarray:

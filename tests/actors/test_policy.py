@@ -135,3 +135,21 @@ def test_a_path_network_acts_on_its_inputs_from_the_estimate_and_the_waypoint():
     stranger = net.to_weights(ModelMeta(board="my-own-board", dataset_size=0))
     with pytest.raises(ValueError, match="not built in; pass its layout file"):
         NetworkController(stranger, inference="numpy")
+
+
+def test_auto_times_a_path_network_on_a_control_loop_of_its_own_board():
+    """``auto`` times the paths on the inputs of a ball rolling along the board's path: smooth, at the rig's
+    rate, with the nearest holes switching as in a run (a random walk in input space hid the incremental path's
+    catching up, and the actor kept a path twice as slow as the dense one on a real run's states)."""
+    from common import layout as layouts
+    from common.features import Features
+    from actors.policy import control_loop_inputs
+
+    brio = layouts.load("brio")
+    features = Features(brio, "path")
+    x = control_loop_inputs(features, brio, 400)
+    assert x.shape == (400, features.dim) and np.all(np.isfinite(x))
+    step = np.linalg.norm(np.diff(x[:, :2], axis=0), axis=1)
+    assert np.all(step < 0.15 / 55 + 0.001)  # a ball's path at 0.15 m/s and 55 Hz, weaving 3 mm
+    nearest_hole = x[:, 10:12] + x[:, :2]  # the nearest hole, back on the board
+    assert len(np.unique(np.round(nearest_hole, 4), axis=0)) >= 3  # it switches along the way
