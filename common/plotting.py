@@ -27,8 +27,9 @@ def draw_board(layout: Layout, episodes: list[RecordedEpisode], out: Path, surfa
     """
     w, h = layout.width, layout.height
     fig, ax = plt.subplots(figsize=(9, 9 * h / w) if surface is None else (10.5, 9 * h / w))
+    # The board's face lies beneath everything; walls, holes, path and runs above it (a face on top hid them).
     ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor="#f3e3c3" if surface is None else "none",
-                           edgecolor="black", linewidth=3, zorder=2))
+                           edgecolor="black", linewidth=3, zorder=0.5))
     if surface is not None:
         limit = float(np.abs(surface).max()) or 1.0
         image = ax.imshow(surface.T, origin="lower", extent=(-w / 2, w / 2, -h / 2, h / 2), cmap="RdBu_r",
