@@ -163,7 +163,7 @@ def load(name_or_path: str | Path) -> Layout:
     except UnicodeDecodeError as exc:
         raise LayoutError(
             f"layout {path}: not a text file (byte {exc.start} is not UTF-8); "
-            "pass a layout JSON file (see the layout format in the README)"
+            "pass a layout JSON file (see the layout format in docs/architecture.md#boards)"
         ) from None
     except json.JSONDecodeError as exc:
         raise LayoutError(
@@ -226,7 +226,7 @@ class _Parser:
     def field(self, raw: dict, key: str, kind: type, label: str | None = None):
         label = label or key
         if key not in raw:
-            self.fail(label, f"is missing; add the key \"{key}\" (see the layout format in the README)")
+            self.fail(label, f"is missing; add the key \"{key}\" (see the layout format in docs/architecture.md#boards)")
         value = raw[key]
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):

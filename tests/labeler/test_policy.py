@@ -121,7 +121,7 @@ def test_unknown_timing_mode_is_refused(test_expert):
 @pytest.mark.slow
 @pytest.mark.parametrize("timing", ["realistic", "ideal"])
 def test_mpc_drives_the_ball_to_the_goal_on_test(test_expert, test_board, timing):
-    """The closed-loop success the README quotes, on the small board, default rig, seeded runs."""
+    """The expert in closed loop reaches the goal on the small board, default rig, seeded runs."""
     from actors.episode import run_episode
 
     rig = SimRig(test_board)
