@@ -28,10 +28,18 @@ def test_crosses_wall_agrees_with_sampling_the_move(brio):
     a = rng.uniform(-0.13, 0.13, (3000, 2))
     b = a + rng.normal(0, 0.02, a.shape)
     a[:50, 0] = b[:50, 0]  # axis-aligned moves
+    # The oracle: 400 points along each move, each tested against the walls. Only the walls whose box overlaps the
+    # move's bounding box can hold one of its points, so only those pairs are sampled (the same check, 1/30 the work).
+    boxes = brio.layout.wall_boxes
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    move, wall = np.nonzero((lo[:, None, 0] <= boxes[None, :, 2]) & (hi[:, None, 0] >= boxes[None, :, 0])
+                            & (lo[:, None, 1] <= boxes[None, :, 3]) & (hi[:, None, 1] >= boxes[None, :, 1]))
     t = np.linspace(0, 1, 400)[:, None, None]
-    samples = (a + t * (b - a)).reshape(-1, 2)
-    inside = (segments.point_box_distance(samples, brio.layout.wall_boxes) == 0).any(axis=1).reshape(len(t), len(a))
-    sampled = inside.any(axis=0)
+    samples = a[move] + t * (b[move] - a[move])  # (400, pairs, 2)
+    # A point is in a wall where segments.point_box_distance is 0: within the box's closed bounds.
+    inside = np.all((samples >= boxes[wall][None, :, :2]) & (samples <= boxes[wall][None, :, 2:]), axis=2).any(axis=0)
+    sampled = np.zeros(len(a), bool)
+    np.logical_or.at(sampled, move, inside)
     got = brio.crosses_wall(a, b)
     assert not np.any(sampled & ~got)  # never misses a crossing
     assert (got & ~sampled).mean() < 0.005  # only grazing moves between samples
