@@ -22,7 +22,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from common.roles import LABEL_SOLVERS
+from common.solvers import LABEL_SOLVERS, NONE
 from common.schema import Blob, Numbers, TextList, array, flag, integer, real, spec, text
 
 NAME = r"[A-Za-z0-9_.-]{1,64}"
@@ -79,7 +79,7 @@ class LabelledBatch:
 
     def validate(self) -> None:
         """Commands are NaN exactly where no solver answered."""
-        none = np.array([s == "none" for s in self.solvers])
+        none = np.array([s == NONE for s in self.solvers])
         finite = np.isfinite(self.commands).all(axis=1)
         if np.any(finite == none):
             raise ValueError("commands must be finite where a solver answered and NaN where solver is none")
@@ -89,7 +89,7 @@ class LabelledBatch:
     @property
     def failed(self) -> int:
         """Rows no solver could label."""
-        return sum(s == "none" for s in self.solvers)
+        return sum(s == NONE for s in self.solvers)
 
 
 @dataclass(frozen=True)

@@ -33,16 +33,15 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from common.dataset import Samples
-from common.modelfile import PolicyWeights
+from common.samples import Samples
+from common.solvers import LABEL_SOLVERS, LMPC, NMPC, NONE  # noqa: F401  (the names the roles answer with)
 
-NMPC, LMPC, NONE = "nmpc", "lmpc", "none"
-"""Which solver answered a label: the nonlinear MPC, its linear fallback, or neither."""
-LABEL_SOLVERS = (NMPC, LMPC, NONE)
+if TYPE_CHECKING:  # a Learner's weights; the model file module (I/O) is not imported by the roles
+    from common.modelfile import PolicyWeights
 
 
 @dataclass(frozen=True)

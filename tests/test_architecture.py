@@ -49,3 +49,19 @@ def test_the_scan_sees_imports_inside_functions(tmp_path):
     module.write_text("import numpy\nfrom common import layout\n\ndef f():\n    from labeler.expert import Expert\n"
                       "    import actors.rig, deploy\n")
     assert imported_packages(module) == {("common", 2), ("labeler", 5), ("actors", 6), ("deploy", 6)}
+
+
+IO_MODULES = ("common.dataset", "common.modelfile", "common.statefile", "common.recording", "common.mixture",
+              "common.transport", "common.plotting")
+"""The ground floor's modules that read or write files or the network."""
+
+
+@pytest.mark.parametrize("module", ["common.roles", "common.messages", "common.samples", "common.solvers"])
+def test_the_ground_floors_value_modules_load_no_io_module(module):
+    """Importing a value module alone, in a fresh interpreter, imports none of the I/O modules."""
+    import subprocess
+    import sys
+
+    code = f"import sys, {module}; print(sorted(m for m in {IO_MODULES!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", f"{module} imports {out.strip()}"

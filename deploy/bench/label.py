@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from common import config, statefile
+from common.solvers import LMPC, NONE
 from deploy import options
 from deploy.errors import UsageError
 
@@ -176,5 +177,5 @@ def _measure(states: statefile.StateFile, expert, rig, workers: int, out: Path, 
         raise UsageError(f"bench label: the check failed ({result.check})")
     n = len(samples)
     return {"states": n, "rate": n / wall, "per_core": n / wall / workers, "per_cpu_s": n / cpu if cpu else float("nan"),
-            "fallback": int((solvers == "lmpc").sum()), "failed": int((solvers == "none").sum()),
+            "fallback": int((solvers == LMPC).sum()), "failed": int((solvers == NONE).sum()),
             "warm": samples.warm, "compiled": compiled}

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from common import config, statefile
+from common.solvers import LMPC, NMPC, NONE
 from deploy import net, options
 from deploy.errors import UsageError
 
@@ -106,9 +107,9 @@ def main(args: argparse.Namespace) -> int:
     solvers = chk.solvers
     summary = {
         "states": states.count,
-        "labelled": solvers.get("nmpc", 0) + solvers.get("lmpc", 0),
-        "fallback": solvers.get("lmpc", 0),
-        "failed": solvers.get("none", 0),
+        "labelled": solvers.get(NMPC, 0) + solvers.get(LMPC, 0),
+        "fallback": solvers.get(LMPC, 0),
+        "failed": solvers.get(NONE, 0),
         "seconds": round(p.elapsed_s, 2),
         "labels_per_s": round(p.labels_per_s, 1),
         "resumed": p.resumed,
