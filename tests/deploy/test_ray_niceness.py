@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 PROBE = """
@@ -19,6 +21,7 @@ ray.shutdown()
 """
 
 
+@pytest.mark.slow
 def test_local_ray_workers_are_not_niced():
     # a separate interpreter: the tests' shared Ray session was started by plain ray.init
     env = {k: v for k, v in os.environ.items() if k not in ("RAY_worker_niceness", "RAY_ADDRESS")}

@@ -64,6 +64,7 @@ def one_core():
         os.sched_setaffinity(0, before)
 
 
+@pytest.mark.slow
 def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core):
     states = _visited(test_board, 40)
     base = ExpertConfig()
