@@ -161,6 +161,13 @@ class ExpertConfig:
     once reached the goal 1 time in 5, plans 2 steps late with the tracker 5 in 5 (docs/learning.md).
     A state with no plan that old (an episode's first steps, the offline tube) gets its own plan's
     first command."""
+    plan_ahead_steps: int = 0
+    """With ``plan_delay_steps`` 0 (a state with no past, the offline tube): plan from the state the
+    expert's model predicts this many control periods ahead, the tilts held, and label with that plan's
+    first command. A command acts on the rig only after the servos' lags (18 and 38 ms) and the
+    estimate's latency. Applied every step on brio under ``real`` (tuning seeds 27000-27014), the plan
+    from the state itself reached the goal in 9 of 15 runs (past waypoint 10 in 11), the plan 2 periods
+    ahead in 14 (15), like the tracked closed-loop expert (14, 15) (docs/learning.md)."""
     warm_shift: bool = True
     """Shift a warm start by the steps elapsed since the previous solution (time successors: an episode).
     False reuses the previous solution as it is: for neighbouring states that are not time successors,
@@ -172,11 +179,17 @@ OFFLINE_TIME_LIMIT_S = 10.0
 bounds the work)."""
 
 
+OFFLINE_PLAN_AHEAD_STEPS = 2
+"""How far ahead the offline expert plans from (see ``ExpertConfig.plan_ahead_steps``)."""
+
+
 def offline() -> ExpertConfig:
     """The expert as ``labyrinth label`` runs it on the offline tube: consecutive states of a chunk
     are neighbours, not time successors, so a warm start reuses the neighbour's plan unshifted; the
     problem's functions run compiled (the same plans, faster); no solve is rejected for its wall time
     (iteration limits bound the work). The tube's states have no past, so each label is its own plan's
-    first command (``plan_delay_steps`` 0), never a neighbour's plan tracked."""
+    first command (``plan_delay_steps`` 0), never a neighbour's plan tracked; the plan starts from the
+    state the model predicts ``OFFLINE_PLAN_AHEAD_STEPS`` periods ahead (``plan_ahead_steps``)."""
     return ExpertConfig(nmpc=NmpcConfig(compiled=True, time_limit_s=OFFLINE_TIME_LIMIT_S),
-                        lmpc=QpConfig(time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False, plan_delay_steps=0)
+                        lmpc=QpConfig(time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False, plan_delay_steps=0,
+                        plan_ahead_steps=OFFLINE_PLAN_AHEAD_STEPS)

@@ -24,6 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from common import dynamics
 from common.dynamics import NX, PlateModel
 from common.geometry import BoardGeometry
 from common.layout import Layout
@@ -67,8 +68,10 @@ class Expert:
     def label(self, state: np.ndarray, context: StepContext) -> Label:
         """Commands for ``state``: the tracker along an earlier plan of the episode (``plan_delay_steps``),
         else the first command of the plan from ``state``; see the module docstring."""
-        planned = self.plan(state, context)
         delay = self.config.plan_delay_steps
+        if delay == 0 and self.config.plan_ahead_steps:
+            return self._plan_ahead(state, context, self.config.plan_ahead_steps)
+        planned = self.plan(state, context)
         if delay == 0 or not planned.ok:
             return planned
         self._plans.append((context.episode, context.step, planned.plan_states, planned.plan_commands))
@@ -85,6 +88,22 @@ class Expert:
         else:
             command, status = commands[min(stage, len(commands) - 1)].copy(), f"plan {stage}; tracker: {tracked.status}"
         return replace(planned, commands=command, status=status, solve_ms=planned.solve_ms + track_ms)
+
+    def predicted(self, state: np.ndarray, steps: int) -> np.ndarray:
+        """The state ``steps`` control periods after ``state`` by the expert's model, the tilts held, kept on
+        the board."""
+        f = lambda s, u: dynamics.derivative(s, u, self.model)  # noqa: E731
+        ahead, hold = np.asarray(state, dtype=float), np.zeros(2)
+        for _ in range(steps):
+            ahead = dynamics.rk4(f, ahead, hold, self.dt)
+        half = self.layout.half_extent
+        ahead[:2] = np.clip(ahead[:2], -half, half)
+        return ahead
+
+    def _plan_ahead(self, state: np.ndarray, context: StepContext, steps: int) -> Label:
+        """The first command of the plan from the state ``steps`` periods ahead (``plan_ahead_steps``)."""
+        planned = self.plan(self.predicted(self.check(state, context.waypoint), steps), context)
+        return replace(planned, status=f"{planned.status}; ahead {steps}") if planned.ok else planned
 
     def _older_plan(self, context: StepContext, delay: int) -> tuple[int, np.ndarray, np.ndarray] | None:
         """The newest plan of this episode made at least ``delay`` and at most ``delay + warm_max_gap`` steps ago."""

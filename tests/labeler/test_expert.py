@@ -140,6 +140,27 @@ def test_the_offline_expert_labels_each_tube_state_with_its_own_plan(test_board)
     base = offline()
     expert = Expert(test_board, dt=DT, config=replace(base, nmpc=replace(base.nmpc, compiled=False)))
     labels = [expert.label(_state(test_board, 2) + [0.001 * k, 0, 0, 0, 0, 0], _at(2, episode=5, step=k)) for k in range(4)]
-    assert [l.status for l in labels] == ["ok"] * 4
+    ahead = base.plan_ahead_steps
+    assert ahead > 0 and base.plan_delay_steps == 0
+    assert [l.status for l in labels] == [f"ok; ahead {ahead}"] * 4
     for l in labels:
         np.testing.assert_array_equal(l.commands, l.plan_commands[0])
+
+
+def test_plan_ahead_labels_with_the_plan_from_the_state_the_model_predicts(test_board):
+    """With no past (plan delay 0), ``plan_ahead_steps`` plans from where the model puts the ball that many periods
+    later, the tilts held: a command acts on the rig only after the servos' lag."""
+    from common import dynamics
+
+    expert = Expert(test_board, dt=DT, config=replace(ExpertConfig(), plan_delay_steps=0, plan_ahead_steps=2))
+    state = _state(test_board, 2) + np.r_[0.002, -0.001, 0.08, -0.05, 0.02, -0.01]
+    ahead = state
+    for _ in range(2):
+        ahead = dynamics.rk4(lambda s, u: dynamics.derivative(s, u, expert.model), ahead, np.zeros(2), DT)
+    np.testing.assert_allclose(expert.predicted(state, 2), ahead, atol=1e-12)
+    assert np.linalg.norm(ahead[:2] - state[:2]) > 2e-3  # the ball moved on
+    label = expert.label(state, _at(2, episode=9, step=0))
+    assert label.ok and label.status == "ok; ahead 2"
+    fresh = Expert(test_board, dt=DT, config=replace(ExpertConfig(), plan_delay_steps=0))
+    np.testing.assert_allclose(label.commands, fresh.plan(ahead, _at(2, episode=9, step=0)).commands, atol=1e-9)
+    np.testing.assert_allclose(label.plan_states[0], ahead, atol=1e-9)  # the plan starts where the model says
