@@ -24,16 +24,17 @@ from __future__ import annotations
 
 import logging
 import os
-import struct
 import time
-import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 
 from common import codec
+from common.frames import HEADER as _FRAME
+from common.frames import frame as _frame
+from common.frames import intact
 from common.solvers import LABEL_SOLVERS
 from common.samples import (  # noqa: F401  (re-exported: the shards' row type and its constants)
     COLUMNS, NO_POLICY, NO_STATE_ID, SCHEMA_VERSION, SOURCES, UNLABELLED, V2_COLUMNS, DatasetError, Samples,
@@ -47,7 +48,6 @@ READABLE_VERSIONS = (1, 2)
 """Version 1 shards (no per-row provenance) still read, with unknown status and solve time."""
 MAGIC = b"LABYDS\x00\x01"
 SUFFIX = ".lds"
-_FRAME = struct.Struct("<II")
 _MAX_FRAME = 1 << 30
 
 class ShardWriter:
@@ -215,8 +215,6 @@ def read(paths: Iterable[str | Path]) -> Samples:
     return concat(parts)
 
 
-def _frame(payload: bytes) -> bytes:
-    return _FRAME.pack(len(payload), zlib.crc32(payload)) + payload
 
 
 @dataclass(frozen=True)
@@ -254,7 +252,7 @@ def _scan(data: bytes, offset: int) -> tuple[list[tuple[int, bytes]], list[_Dama
                                   "torn tail (an interrupted write, or a frame length damaged on disk)",
                                   _FRAME.size + length if length <= _MAX_FRAME else None))
             break
-        if zlib.crc32(data[start:end]) != crc:
+        if not intact(data[start:end], crc):
             what = ("corrupt frame (checksum mismatch with frames after it: damaged after it was written, "
                     "not torn by a crash)" if end < len(data) else "torn tail (an interrupted write)")
             damage.append(_Damage(offset, end - offset, what, end - offset))

@@ -13,7 +13,6 @@ takes a mixture too.
 from __future__ import annotations
 
 import json
-import os
 import struct
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
-from common import modelfile, regions
+from common import frames, modelfile, regions
 from common.modelfile import Architecture, ModelFileError, ModelMeta, PolicyWeights
 from common.regions import RegionMap
 
@@ -84,13 +83,7 @@ def dumps(mixture: MixtureWeights) -> bytes:
 
 
 def save(path: str | Path, mixture: MixtureWeights) -> Path:
-    path = Path(path)
-    data = dumps(mixture)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return path
+    return frames.atomic_write(path, dumps(mixture))
 
 
 def header_format(data: bytes) -> str | None:

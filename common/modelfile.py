@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import struct
 import time
 from dataclasses import asdict, dataclass, field
@@ -26,7 +25,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
-from common import features
+from common import features, frames
 
 FORMAT = "labyrinth-policy"
 FORMAT_VERSION = 1
@@ -129,16 +128,7 @@ def dumps(policy: PolicyWeights) -> bytes:
 
 def save(path: str | Path, policy: PolicyWeights) -> Path:
     """Write ``policy`` to ``path`` atomically (a reader never sees half a file)."""
-    path = Path(path)
-    data = dumps(policy)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return frames.atomic_write(path, dumps(policy))
 
 
 def load(path: str | Path, *, board: str | None = None, architecture: Architecture | None = None) -> PolicyWeights:

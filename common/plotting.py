@@ -10,8 +10,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
-import numpy as np  # noqa: E402
-
 from common.layout import Layout  # noqa: E402
 from common.recording import RecordedEpisode  # noqa: E402
 

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import struct
 import time
 import zlib
 from dataclasses import dataclass
@@ -28,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import codec
+from common import codec, frames
 from common import layout as layouts
 from common.layout import Layout
 
@@ -37,7 +35,7 @@ VERSION = 1
 MAGIC = b"LABYST\x00\x01"
 ALIGN = 64
 RECORD = np.dtype([("state", "<f4", (6,)), ("waypoint", "<i4"), ("path", "<i4")])
-_FRAME = struct.Struct("<II")
+_FRAME = frames.HEADER
 _MAX_HEADER = 1 << 24
 
 
@@ -65,17 +63,9 @@ def write(path: str | Path, layout: Layout, states: np.ndarray, waypoints: np.nd
               "layout": layouts.to_dict(layout), "layout_sha256": layout_digest(layout),
               "records_crc32": zlib.crc32(body), "meta": dict(meta or {})}
     payload = codec.encode(header)
-    head = MAGIC + _FRAME.pack(len(payload), zlib.crc32(payload)) + payload
+    head = MAGIC + frames.frame(payload)
     head += b"\x00" * (-len(head) % ALIGN)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(head)
-        f.write(body)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return frames.atomic_write(path, head, body)
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,7 +127,7 @@ def open_states(path: str | Path, *, verify: bool = True) -> StateFile:
         raise StateFileError(f"states {path}: no such file; make it with `labyrinth augment --run RUN --out {path}`") from None
     except IsADirectoryError:
         raise StateFileError(f"states {path}: is a directory, not a states file") from None
-    if len(payload) != length or zlib.crc32(payload) != crc:
+    if len(payload) != length or not frames.intact(payload, crc):
         raise StateFileError(f"states {path}: header damaged or truncated; {hint}")
     try:
         header = codec.decode(payload)
