@@ -36,7 +36,9 @@ EXACT = ("numpy", "torch", "numpy-incremental")
 """Evaluators that agree with the trained float32 model within 1e-5."""
 
 
-class Evaluator(Protocol):
+class InferencePath(Protocol):
+    """One way of computing the network at batch size 1 (the actor's inference path; not the held-out evaluator)."""
+
     name: str
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
@@ -206,14 +208,14 @@ class IncrementalEvaluator:
         return h
 
 
-EVALUATORS: dict[str, Callable[[PolicyWeights], Evaluator]] = {
+EVALUATORS: dict[str, Callable[[PolicyWeights], InferencePath]] = {
     "numpy": NumpyEvaluator,
     "torch": TorchEvaluator,
     "numpy-incremental": IncrementalEvaluator,
 }
 
 
-def time_evaluator(evaluator: Evaluator, states: np.ndarray, repeats: int = 1, warmup: int = 50) -> np.ndarray:
+def time_evaluator(evaluator: InferencePath, states: np.ndarray, repeats: int = 1, warmup: int = 50) -> np.ndarray:
     """Microseconds per call over ``states`` in order (a control loop's sequence), ``repeats`` times."""
     for state in states[:warmup]:
         evaluator(state)
@@ -229,7 +231,7 @@ def time_evaluator(evaluator: Evaluator, states: np.ndarray, repeats: int = 1, w
     return times * 1e6
 
 
-def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ...] = EXACT) -> Evaluator:
+def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ...] = EXACT) -> InferencePath:
     """The candidate with the lowest mean time per control on ``states`` (the slowest 1 % of calls left out,
     a preempted call is the machine's, not the path's). The mean, not the median: the incremental path's
     catching-up calls are its cost on a control loop whose units flip often."""

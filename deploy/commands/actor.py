@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from actors.evaluator import ROLE as EVAL_ROLE, Evaluator, eval_seeds
+    from actors.held_out import ROLE as EVAL_ROLE, HeldOutEvaluator, eval_seeds
     from actors.rig import SimRig
     from actors.rig_actor import ROLE, ActorConfig, PolicySlot, RigActor, initial_policy
 
@@ -79,7 +79,7 @@ def main(args: argparse.Namespace) -> int:
     with Bus.open(net.transport_config(args), keys, role=role, process=name) as bus:
         with m.Reporter(bus) as report:
             if args.evaluate:
-                worker = Evaluator(bus, rig, slot, seeds=eval_seeds(args.evaluate), reporter=report)
+                worker = HeldOutEvaluator(bus, rig, slot, seeds=eval_seeds(args.evaluate), reporter=report)
             else:
                 try:
                     cfg = ActorConfig(batch=args.batch, max_outstanding=args.max_outstanding, realtime=args.realtime,

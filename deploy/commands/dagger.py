@@ -157,7 +157,7 @@ def main(args: argparse.Namespace) -> int:
     if weights:
         shutil.copyfile(weights[-1], final_path)
     summary["final_model"] = str(final_path) if weights else None
-    from actors.evaluator import eval_seeds
+    from actors.held_out import eval_seeds
 
     # an interrupted run is not held up by the final comparison (minutes): `labyrinth eval` can do it later
     seeds = (eval_seeds(o.final_episodes) if o.final_episodes and not summary.get("failure") and not summary.get("interrupted")

@@ -110,7 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def main(options: EvalOptions) -> int:
     from actors.episode import run_episode
-    from actors.evaluation import Table, report
+    from actors.eval_table import Table, report
     from actors.rig import SimRig
     from actors.threads import limit_blas_threads
     from common import layout as layouts, plotting

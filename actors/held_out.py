@@ -1,11 +1,11 @@
-"""The evaluator: each new policy version driven for a few episodes, without learning.
+"""The held-out evaluator (the role ``evaluator``): each new policy version driven for a few episodes, without learning.
 
 It runs on held-out seeds (``EVAL_SEED_BASE`` on, which training episodes
 never use), on its own rig, and publishes one :class:`EvalResult` per version
 it evaluates. When versions arrive faster than it can evaluate them it skips
 to the newest, so the figure it reports is always that of a recent policy::
 
-    evaluator = Evaluator(bus, rig, slot, seeds=range(EVAL_SEED_BASE, EVAL_SEED_BASE + 3), reporter=r)
+    evaluator = HeldOutEvaluator(bus, rig, slot, seeds=range(EVAL_SEED_BASE, EVAL_SEED_BASE + 3), reporter=r)
     evaluator.start(); evaluator.run()
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ def eval_seeds(n: int) -> list[int]:
     return list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + n))
 
 
-class Evaluator:
+class HeldOutEvaluator:
     """Evaluates each new network version on fixed held-out seeds."""
 
     def __init__(self, bus: Bus, rig: SimRig, slot: PolicySlot, *, seeds: Sequence[int], reporter: m.Reporter,

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from actors.episode import EpisodeResult
-from actors.evaluation import REAL_RIG, Table, report
+from actors.eval_table import REAL_RIG, Table, report
 
 
 def _runs():
