@@ -169,9 +169,6 @@ class IncrementalEvaluator:
         self.dense_calls = 0
         """Calls answered by the dense product while the map caught up (a jump, a refresh, the start)."""
 
-    def reset(self) -> None:
-        """Nothing to do at an episode start: the jump's flips are caught up over the next calls."""
-
     def _move(self, units: np.ndarray, active: np.ndarray) -> None:
         signed = self.first[units].astype(np.float64)
         signed[~active[units]] *= -1.0
@@ -231,15 +228,20 @@ def time_evaluator(evaluator: InferencePath, states: np.ndarray, repeats: int = 
     return times * 1e6
 
 
+def control_cost_us(times: np.ndarray) -> float:
+    """What a path costs a control loop: the mean of its times per call, the slowest 1 % left out (a preempted
+    call is the machine's, not the path's). The mean, not the median: the incremental path's catching-up
+    calls are its cost on a loop whose units flip often."""
+    times = np.sort(np.asarray(times, float))
+    return float(times[: max(1, int(len(times) * 0.99))].mean())
+
+
 def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ...] = EXACT) -> InferencePath:
-    """The candidate with the lowest mean time per control on ``states`` (the slowest 1 % of calls left out,
-    a preempted call is the machine's, not the path's). The mean, not the median: the incremental path's
-    catching-up calls are its cost on a control loop whose units flip often."""
+    """The candidate with the lowest :func:`control_cost_us` on ``states``."""
     best, best_us = None, np.inf
     for name in candidates:
         evaluator = EVALUATORS[name](policy)
-        times = np.sort(time_evaluator(evaluator, states))
-        us = float(times[: max(1, int(len(times) * 0.99))].mean())
+        us = control_cost_us(time_evaluator(evaluator, states))
         log.info("actor/control_us %s: mean %.1f", name, us)
         if us < best_us:
             best, best_us = evaluator, us

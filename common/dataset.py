@@ -215,8 +215,6 @@ def read(paths: Iterable[str | Path]) -> Samples:
     return concat(parts)
 
 
-
-
 @dataclass(frozen=True)
 class _Damage:
     """Bytes of a shard that could not be read."""

@@ -145,9 +145,10 @@ def resolve(name_or_path: str | Path) -> Path:
     if text in builtin_boards():
         return Path(str(resources.files(BOARDS_PACKAGE).joinpath(f"{text}.json")))
     path = Path(text)
-    if not path.exists() and text in builtin_layout_names():
-        return resolve(builtin_layout_names()[text])
     if not path.exists():
+        inside = builtin_layout_names()
+        if text in inside:
+            return resolve(inside[text])
         raise LayoutError(
             f"layout {text}: no such file and no built-in board of that name; "
             f"pass a path to a layout JSON file or one of {builtin_boards()}"

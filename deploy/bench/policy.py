@@ -11,14 +11,16 @@ network drive, so fewer first-layer units flip per control than in their runs.
 
 * ``numpy_us``, ``torch_us``: ``{median, p99, max}`` microseconds of the
   fastest float32 numpy path and of the torch path;
-* ``best_us``: the median of the faster of the two, the one the actor uses;
+* ``best_us``: the median of the faster of the two by the actor's own
+  criterion (``cost``, :func:`actors.policy.control_cost_us`: the mean time
+  per call, the slowest 1 % left out), the one the actor would keep;
 * ``control_step_us``: ``{median, p99, max}`` of the actor's whole control
   step with that path: the network's inputs (``features``: with ``path``, the
   path ahead and the nearest holes from the estimate and the last waypoint
   reached, tracked along the states where they do not record it), then the
   inference;
-* ``paths``: every path measured, with its largest deviation from the trained
-  torch model (``max_abs_err``) over the states;
+* ``paths``: every path measured, with its ``cost`` and its largest deviation
+  from the trained torch model (``max_abs_err``) over the states;
 * ``incremental_catch_up``: how often the incremental path answered a call
   densely while its map caught up with many flipped units (``fraction`` of
   the calls, ``max_flips`` the most it updates in one call) and what such a
@@ -36,7 +38,7 @@ import numpy as np
 
 from actors.baseline import BaselineController
 from actors.collect import ControllerLabeller, collect
-from actors.policy import EVALUATORS, IncrementalEvaluator, time_evaluator
+from actors.policy import EVALUATORS, IncrementalEvaluator, control_cost_us, time_evaluator
 from actors.rig import SimRig
 from actors.threads import limit_blas_threads
 from common import dataset, layout as layouts, modelfile, recording
@@ -118,10 +120,11 @@ def main(args: PolicyBenchOptions) -> int:
     for name in (*NUMPY_PATHS, *TORCH_PATHS):
         evaluator = EVALUATORS[name](policy)
         err = max(float(np.abs(evaluator(s) - r).max()) for s, r in zip(states, reference))
-        paths[name] = dict(_summary(time_evaluator(evaluator, states, repeats=args.repeats)), max_abs_err=float(f"{err:.3g}"))
-    best_numpy = min(NUMPY_PATHS, key=lambda n: paths[n]["median"])
-    best_torch = min(TORCH_PATHS, key=lambda n: paths[n]["median"])
-    best = min((best_numpy, best_torch), key=lambda n: paths[n]["median"])
+        times = time_evaluator(evaluator, states, repeats=args.repeats)
+        paths[name] = dict(_summary(times), cost=_r(control_cost_us(times)), max_abs_err=float(f"{err:.3g}"))
+    by_cost = lambda n: paths[n]["cost"]  # noqa: E731  (the actor's own criterion, actors.policy.fastest)
+    best_numpy, best_torch = min(NUMPY_PATHS, key=by_cost), min(TORCH_PATHS, key=by_cost)
+    best = min((best_numpy, best_torch), key=by_cost)
     pick = lambda n: {k: paths[n][k] for k in ("median", "p99", "max")}  # noqa: E731
     step = _ControlStep(inputs, EVALUATORS[best](policy), states_6d, waypoints)
     control_us = _summary(time_evaluator(step, np.arange(len(states_6d)), repeats=args.repeats))

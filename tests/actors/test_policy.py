@@ -153,3 +153,11 @@ def test_auto_times_a_path_network_on_a_control_loop_of_its_own_board():
     assert np.all(step < 0.15 / 55 + 0.001)  # a ball's path at 0.15 m/s and 55 Hz, weaving 3 mm
     nearest_hole = x[:, 10:12] + x[:, :2]  # the nearest hole, back on the board
     assert len(np.unique(np.round(nearest_hole, 4), axis=0)) >= 3  # it switches along the way
+
+
+def test_a_paths_cost_is_its_mean_time_without_the_slowest_percent():
+    """The catching-up calls count (the mean, not the median), a preempted call does not."""
+    from actors.policy import control_cost_us
+
+    assert control_cost_us(np.r_[np.ones(60), np.full(40, 10.0)]) == pytest.approx((60 + 39 * 10) / 99)
+    assert control_cost_us(np.r_[np.ones(99), 1000.0]) == pytest.approx(1.0)

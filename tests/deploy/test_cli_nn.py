@@ -78,6 +78,7 @@ def test_bench_policy_times_every_path_with_max_and_catch_up_cost():
     # and well-scaled networks is tests/actors/test_policy.py's).
     assert all(p["max_abs_err"] < 1e-4 for p in result["paths"].values())
     assert result["features"] == "path"
+    assert result["best"] == min(result["paths"], key=lambda n: result["paths"][n]["cost"])  # the actor's criterion
     step = result["control_step_us"]
     assert 0 < step["median"] <= step["p99"] <= step["max"]
     catch_up = result["incremental_catch_up"]
