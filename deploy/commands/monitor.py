@@ -25,7 +25,11 @@ COLUMNS = {
     "actor": [(m.STATES_PER_S, "states/s", "{:.0f}"), (m.CONTROL_MS + "_median", "control ms", "{:.3f}"),
               (m.CONTROL_MS + "_p99", "p99", "{:.3f}"), (m.EPISODES, "episodes", "{:.0f}"), (m.GOALS, "goals", "{:.0f}"),
               (m.FALLS, "falls", "{:.0f}"), (m.POLICY_VERSION, "version", "{:.0f}"),
-              (m.POLICY_LAG_S, "lag s", "{:.2f}"), (m.OUTSTANDING, "outstanding", "{:.0f}")],
+              (m.POLICY_LAG_S, "lag s", "{:.2f}"), (m.OUTSTANDING, "outstanding", "{:.0f}"),
+              # the real rig's loop (shown when the actor drives one: --rig ros)
+              (m.STATE_AGE_MS + "_median", "state age ms", "{:.1f}"), (m.STATE_AGE_MS + "_p99", "p99", "{:.1f}"),
+              (m.SEND_MS + "_p99", "send p99 ms", "{:.3f}"), (m.FRAMES_MISSED, "frames missed", "{:.0f}"),
+              (m.STATES_REFUSED, "refused", "{:.0f}"), (m.WATCHDOG_STOPS, "watchdog stops", "{:.0f}")],
     "evaluator": [(m.EVAL_VERSION, "version", "{:.0f}"), (m.EVAL_DISTANCE, "distance", "{:.3f}"),
                   (m.EVAL_SUCCESS, "success", "{:.0%}")],
     "labeler": [(m.LABELS_PER_S, "labels/s", "{:.0f}"), (m.SOLVE_MS + "_median", "solve ms", "{:.1f}"),

@@ -1,0 +1,381 @@
+"""The physical rig over ROS 2 through Zenoh: the simulated rig's interface, for a real board.
+
+::
+
+    with RosRig(session, layout, rig_config, RosRigConfig(keys="bridge"), reporter=report) as rig:
+        obs = rig.reset(seed)                  # reset (service, key press or none), wait for the ball at rest
+        while obs.running[0]:
+            obs = rig.step(controller.act(obs.estimate[0], context))
+
+Each step sends the command (clamped to the tilt-rate limit, mapped to the
+servos' speeds by :class:`~actors.ros_config.RosRigConfig`) and returns with
+the next valid state the estimator publishes: the rig sets the pace
+(``paced``), so the actor does not sleep as well. Safety comes first:
+
+- a state that is malformed, stale, non-finite or off the board is refused
+  and counted (``refused`` by reason, ``actor/states_refused``);
+- a NaN position is the estimator's "ball not seen"; ``lost_frames`` of them
+  in a row (or no state at all for as long) end the episode as a fall;
+- a watchdog thread sends zero velocity when no valid state, or no command,
+  has come for ``watchdog_frames`` periods (a stalled estimator, a hung
+  actor); a non-finite command is replaced by zero and counted;
+- at every episode's end, and on :meth:`close` (which the ``with`` block
+  calls on Ctrl-C, SIGTERM or an error), zero velocity is sent, reliably.
+
+The real rig has no hidden truth: ``true_state`` and ``true_progress`` are
+the estimate's, which is what the method's own table scored on the rig.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import zenoh
+
+from actors.rig import STATUS_NAMES, RigStep
+from actors.rig_config import RigConfig
+from actors.ros_config import RosRigConfig
+from common import metrics as m
+from common.geometry import BoardGeometry, PathTracker, Progress
+from common.layout import Layout
+from common.ros_keys import AttachmentSource, Attachment
+from common.ros_messages import RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_state, encode, encode_command
+
+log = logging.getLogger(__name__)
+
+_RUN, _GOAL, _FELL, _TIMEOUT = range(4)
+ZERO = np.zeros(2)
+
+
+class RigError(RuntimeError):
+    """The physical rig cannot go on (no reset answer, no ball seen); the message says what to check."""
+
+
+@dataclass(frozen=True)
+class _Arrival:
+    seq: int
+    """Arrivals counted since the rig was opened."""
+    state: np.ndarray
+    """(6,) as the rig sent it (its frame)."""
+    received: float
+    """time.monotonic() on arrival."""
+    transit_s: float
+    """Age on arrival from the sample's source timestamp (0 when it has none)."""
+
+
+class RosRig:
+    """One ball on a physical board, driven through its ROS 2 topics over Zenoh."""
+
+    n = 1
+    paced = True
+    """Each step returns with the next state: the rig's camera sets the control rate."""
+
+    def __init__(self, session: zenoh.Session, layout: Layout, config: RigConfig, ros: RosRigConfig, *,
+                 reporter: m.Reporter | None = None, prompt: Callable[[str], object] = input):
+        self.layout, self.config, self.ros = layout, config, ros
+        self.session, self.report, self.prompt = session, reporter, prompt
+        self.geometry = BoardGeometry(layout)
+        self.names = ros.names
+        self.refused: Counter = Counter()
+        """States refused, by reason: malformed, stale, non-finite, off-board."""
+        self.bad_commands = 0
+        self.watchdog_stops = 0
+        self.frames_missed = 0
+        self.unseen = 0
+        """States with the ball not seen (NaN position), over all episodes."""
+        self.steps = 0
+        self.codes = np.array([_FELL])
+        self._estimate = np.zeros((1, 6))
+        self.tracker = PathTracker(self.geometry, 1, check_jumps=np.array([True]))
+        self._cond = threading.Condition()
+        self._latest: _Arrival | None = None
+        self._arrivals = 0
+        self._used: _Arrival | None = None
+        self._engaged = False
+        self._stalled = False
+        self._last_command = self._last_valid = time.monotonic()
+        self._attach = AttachmentSource() if self.names.attached else None
+        self._closed = threading.Event()
+        self._commands = session.declare_publisher(self.names.command_key, congestion_control=zenoh.CongestionControl.DROP,
+                                                   priority=zenoh.Priority.REAL_TIME, express=True)
+        self._states = session.declare_subscriber(self.names.state_key, self._on_state)
+        self._watchdog = threading.Thread(target=self._watch, name="rig-watchdog", daemon=True)
+        self._watchdog.start()
+        log.info("ros rig: states on %s, commands on %s, reset %s (%s)", self.names.state_key, self.names.command_key,
+                 ros.reset, self.names.reset_key if ros.reset == "service" else "no service")
+
+    # -- arrivals (Zenoh's thread) -----------------------------------------------
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        received = time.monotonic()
+        try:
+            raw = decode_state(sample.payload.to_bytes())
+        except RosPayloadError as exc:
+            self._refuse("malformed", str(exc))
+            return
+        transit = self._transit_s(sample)
+        with self._cond:
+            self._arrivals += 1
+            self._latest = _Arrival(self._arrivals, raw, received, transit)
+            self._cond.notify_all()
+
+    @staticmethod
+    def _transit_s(sample: zenoh.Sample) -> float:
+        """Seconds from the sample's source timestamp (rmw_zenoh's attachment, else Zenoh's own) to now."""
+        attachment = Attachment.parse(sample.attachment)
+        if attachment is not None:
+            return max(0.0, time.time() - attachment.timestamp_ns * 1e-9)
+        if sample.timestamp is not None:
+            try:
+                return max(0.0, time.time() - sample.timestamp.get_time().timestamp())
+            except Exception:  # noqa: BLE001 - a timestamp this zenoh cannot read: no age from it
+                return 0.0
+        return 0.0
+
+    def _refuse(self, reason: str, why: str) -> None:
+        self.refused[reason] += 1
+        if self.refused[reason] == 1:
+            log.warning("ros rig: refused a state (%s): %s; further ones are counted in actor/states_refused", reason, why)
+        if self.report is not None:
+            self.report.count(m.STATES_REFUSED)
+
+    def _next(self, after: int, timeout_s: float) -> _Arrival | None:
+        """The newest arrival past ``after``, waiting up to ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._arrivals <= after:
+                left = deadline - time.monotonic()
+                if left <= 0 or self._closed.is_set():
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
+    def _verdict(self, arrival: _Arrival) -> tuple[str, np.ndarray]:
+        """``ok``, ``unseen`` (NaN position) or a refusal reason, and the state in the project's frame."""
+        state = self.ros.to_project(arrival.state)
+        if np.isnan(arrival.state[:2]).any():
+            return "unseen", state
+        if not np.isfinite(state).all():
+            return "non-finite", state
+        if np.any(np.abs(state[:2]) > self.layout.half_extent + self.ros.board_margin_m):
+            return "off-board", state
+        age_ms = (arrival.transit_s + time.monotonic() - arrival.received) * 1e3
+        if age_ms > self.ros.stale_ms:
+            return "stale", state
+        return "ok", state
+
+    def _take(self, timeout_s: float, after: int | None = None) -> tuple[str, np.ndarray | None]:
+        """The next usable state past arrival ``after`` (default: the last one used): ``ok`` with it, or
+        ``lost`` (not seen, or nothing valid, for ``timeout_s``)."""
+        deadline = time.monotonic() + timeout_s
+        if after is None:
+            after = self._used.seq if self._used is not None else self._arrivals_now()
+        unseen = 0
+        while True:
+            arrival = self._next(after, deadline - time.monotonic())
+            if arrival is None:
+                return "lost", None
+            after = arrival.seq
+            verdict, state = self._verdict(arrival)
+            if verdict == "ok":
+                self._count_missed(arrival)
+                self._used = arrival
+                self._last_valid = time.monotonic()
+                if self.report is not None:
+                    self.report.sample(m.STATE_AGE_MS, (arrival.transit_s + time.monotonic() - arrival.received) * 1e3)
+                return "ok", state
+            if verdict == "unseen":
+                self.unseen += 1
+                unseen += 1
+                if unseen >= self.ros.lost_frames:
+                    return "lost", None
+            else:
+                self._refuse(verdict, f"state {np.round(state, 4).tolist()} in the project's frame")
+
+    def _arrivals_now(self) -> int:
+        with self._cond:
+            return self._arrivals
+
+    def _count_missed(self, arrival: _Arrival) -> None:
+        if self._used is None or not self._engaged:
+            return
+        missed = max(0, round((arrival.received - self._used.received) / self.config.dt) - 1)
+        if missed:
+            self.frames_missed += missed
+            if self.report is not None:
+                self.report.count(m.FRAMES_MISSED, missed)
+
+    # -- commands -------------------------------------------------------------------
+    def _put(self, velocities: np.ndarray, *, reliable: bool = False) -> None:
+        payload = encode_command(*velocities)
+        attachment = self._attach.next() if self._attach is not None else None
+        if reliable:  # a stop must arrive, even over a congested link
+            self.session.put(self.names.command_key, payload, attachment=attachment,
+                             congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
+        else:
+            self._commands.put(payload, attachment=attachment)
+
+    def _send(self, command: np.ndarray) -> None:
+        command = np.asarray(command, dtype=float).reshape(-1)
+        if command.shape != (2,) or not np.isfinite(command).all():
+            self.bad_commands += 1
+            log.warning("ros rig: command %s is not two finite numbers; zero velocity sent (%d so far)",
+                        command.tolist(), self.bad_commands)
+            command = ZERO
+        rate = self.config.model.rate_max
+        t0 = time.perf_counter()
+        self._put(self.ros.velocities(np.clip(command, -rate, rate)))
+        if self.report is not None:
+            self.report.sample(m.SEND_MS, (time.perf_counter() - t0) * 1e3)
+        self._last_command = time.monotonic()
+        self._stalled = False
+
+    def stop_motors(self) -> None:
+        """Send zero velocity, reliably."""
+        self._put(ZERO, reliable=True)
+
+    def _watch(self) -> None:
+        limit = self.ros.watchdog_frames * self.config.dt
+        while not self._closed.wait(self.config.dt):
+            if not self._engaged:
+                continue
+            now = time.monotonic()
+            if now - self._last_valid > limit or now - self._last_command > limit:
+                if not self._stalled:
+                    self._stalled = True
+                    self.watchdog_stops += 1
+                    if self.report is not None:
+                        self.report.count(m.WATCHDOG_STOPS)
+                    log.warning("ros rig: watchdog: no %s for %d frames; zero velocity sent",
+                                "valid state" if now - self._last_valid > limit else "command", self.ros.watchdog_frames)
+                try:
+                    self.stop_motors()
+                except Exception:  # noqa: BLE001 - the session is closing; close() sends the last zero
+                    return
+
+    # -- episodes -------------------------------------------------------------------
+    def reset(self, seed: int = 0) -> RigStep:
+        """Stop the motors, reset the board (service, key press or none), wait for the ball at rest.
+
+        ``seed`` is the simulator's; a physical board has its own chance (it is logged, for the record).
+        """
+        self._engaged = False
+        self.stop_motors()
+        self._used = None
+        mark = self._arrivals_now()  # the first state after the reset may come before its reply
+        if self.ros.reset == "service":
+            self._call_reset()
+        elif self.ros.reset == "key":
+            self.prompt(f"rig: put the ball at the start of {self.layout.name} and press Enter ")
+        settled, deadline, state = 0, time.monotonic() + self.ros.reset_timeout_s, None
+        while settled < self.ros.settle_frames:
+            verdict, state = self._take(max(0.0, deadline - time.monotonic()), after=mark if self._used is None else None)
+            if verdict != "ok":
+                settled = 0
+                if time.monotonic() >= deadline:
+                    raise RigError(
+                        f"rig: no ball seen on {self.names.state_key} for {self.ros.reset_timeout_s:.0f} s after the reset; "
+                        "is the estimator publishing (and the bridge or rmw_zenoh running)? `labyrinth record` shows "
+                        "what arrives; --ros-keys and --ros-namespace must match the rig")
+                continue
+            settled += 1
+        if np.linalg.norm(state[:2] - self.layout.start) > 0.03:
+            log.warning("rig: the ball is %.0f mm from the start of %s; is the frame right (--ros-origin-*, --ros-sign-*)?",
+                        1e3 * np.linalg.norm(state[:2] - self.layout.start), self.layout.name)
+        self.tracker.reset(state[None, :2])
+        self.steps = 0
+        self.codes = np.array([_RUN])
+        self._estimate = state[None].copy()
+        self._last_command = self._last_valid = time.monotonic()
+        self._engaged = True
+        log.info("rig: episode (seed %d) starts at %s", seed, np.round(state[:2], 4).tolist())
+        return RigStep(self._estimate.copy(), self.waypoint, self.codes.copy(), 0)
+
+    def _call_reset(self) -> None:
+        payload = encode(RESET_REQUEST, (self.ros.reset_max_temp,))
+        attachment = self._attach.next() if self._attach is not None else None
+        for reply in self.session.get(self.names.reset_key, payload=payload, attachment=attachment,
+                                      timeout=self.ros.reset_timeout_s):
+            if reply.ok is None:
+                raise RigError(f"rig: the reset service on {self.names.reset_key} answered an error: "
+                               f"{reply.err.payload.to_bytes()!r}")
+            try:
+                (success,) = decode(RESET_RESPONSE, reply.ok.payload.to_bytes())
+            except RosPayloadError as exc:
+                raise RigError(f"rig: the reset service's reply is not a DynamixelReset response: {exc}") from None
+            if success != 1:
+                raise RigError(f"rig: the reset service answered success={success}; check the servo driver's log")
+            return
+        raise RigError(f"rig: no reply from the reset service on {self.names.reset_key} within "
+                       f"{self.ros.reset_timeout_s:.0f} s; is cyberrunner_dynamixel running and bridged? "
+                       "Without a reload mechanism use --ros-reset key")
+
+    def step(self, command: np.ndarray) -> RigStep:
+        """Send one command; return with the next valid state (or the episode's end)."""
+        if self.codes[0] != _RUN:
+            raise RigError("rig: the episode has ended; reset the rig first")
+        self._send(command)
+        verdict, state = self._take(self.ros.lost_frames * self.config.dt)
+        self.steps += 1
+        if verdict != "ok":
+            self.codes = np.array([_FELL])
+            log.info("rig: the ball is lost (not seen for %d frames): the fall", self.ros.lost_frames)
+        else:
+            self._estimate = state[None].copy()
+            self.tracker.update(self._estimate[:, :2])
+            if np.linalg.norm(state[:2] - self.layout.goal) < self.config.goal_tolerance_m:
+                self.codes = np.array([_GOAL])
+            elif self.steps >= self.config.max_steps:
+                self.codes = np.array([_TIMEOUT])
+        if self.codes[0] != _RUN:
+            self._engaged = False
+            self.stop_motors()
+        return RigStep(self._estimate.copy(), self.waypoint, self.codes.copy(), self.steps)
+
+    @property
+    def status(self) -> np.ndarray:
+        return STATUS_NAMES[self.codes]
+
+    @property
+    def waypoint(self) -> np.ndarray:
+        return self.tracker.last_waypoint
+
+    @property
+    def true_state(self) -> np.ndarray:
+        """(1, 6) the estimate (a physical rig has nothing truer)."""
+        return self._estimate
+
+    def true_progress(self, i: int = 0) -> Progress:
+        return self.tracker.progress(i)
+
+    def stats(self) -> dict:
+        """What the safety checks counted, for a run's summary."""
+        return {"refused": dict(self.refused), "unseen": self.unseen, "bad_commands": self.bad_commands,
+                "watchdog_stops": self.watchdog_stops, "frames_missed": self.frames_missed}
+
+    # -- closing ----------------------------------------------------------------------
+    def close(self) -> None:
+        """Zero velocity (the last command sent), then the watchdog and the subscriptions go."""
+        if self._closed.is_set():
+            return
+        self._engaged = False
+        self._closed.set()
+        self._watchdog.join(timeout=1.0)
+        try:
+            self.stop_motors()
+        finally:
+            for entity in (self._states, self._commands):
+                try:
+                    entity.undeclare()
+                except Exception:  # noqa: BLE001 - closing anyway
+                    pass
+
+    def __enter__(self) -> "RosRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,133 @@
+"""Where ROS 2 topics and services live in Zenoh: the bridge's keys and rmw_zenoh's.
+
+Two ways bring a ROS 2 graph onto Zenoh, and they name things differently:
+
+- ``bridge``: Eclipse Zenoh's ``zenoh-bridge-ros2dds`` on the rig's computer
+  maps a topic ``/a/b`` to the key ``a/b`` (a bridge namespace, when set,
+  comes first). Payloads are the DDS samples' CDR, header included. A
+  service is a queryable on the same kind of key: the query's payload is the
+  request's CDR, the reply's the response's.
+- ``rmw_zenoh``: ROS 2 itself on Zenoh (``ros2/rmw_zenoh``, ``docs/design.md``).
+  A topic's key is ``<domain>/<name>/<DDS type name>/<type hash>``, and every
+  sample and query carries an attachment: the sequence number, the source
+  timestamp (ns since the epoch) and the 16-byte GID of the publisher,
+  serialised with Zenoh's own serializer.
+
+Subscribers and service calls here match any type hash (``*``), so that a rig
+built with another version of ``cyberrunner_interfaces`` is still heard (its
+payloads are checked field by field all the same); commands are published on
+the exact hash, as rmw_zenoh's subscriptions declare it.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from dataclasses import dataclass
+
+from zenoh.ext import Int64, z_deserialize, z_serialize
+
+from common.ros_messages import COMMAND, RESET_SERVICE, STATE
+
+BRIDGE, RMW_ZENOH = "bridge", "rmw_zenoh"
+KEY_FORMATS = (BRIDGE, RMW_ZENOH)
+GID_BYTES = 16
+
+
+@dataclass(frozen=True)
+class RosNames:
+    """The rig's ROS names and how they reach Zenoh."""
+
+    keys: str = BRIDGE
+    """``bridge`` (zenoh-bridge-ros2dds) or ``rmw_zenoh``."""
+    domain: int = 0
+    """The ROS domain id (rmw_zenoh's first key chunk)."""
+    namespace: str = ""
+    """A namespace before every name (``/rig1``), or none."""
+    state_topic: str = "cyberrunner_state_estimation/estimate"
+    command_topic: str = "cyberrunner_dynamixel/cmd"
+    reset_service: str = "cyberrunner_dynamixel/reset"
+
+    def __post_init__(self) -> None:
+        if self.keys not in KEY_FORMATS:
+            raise ValueError(f"ros: keys {self.keys!r} must be one of {KEY_FORMATS}")
+        if self.domain < 0:
+            raise ValueError(f"ros: domain {self.domain} must be >= 0")
+        for name in (self.state_topic, self.command_topic, self.reset_service):
+            if not name.strip("/") or any(c in name for c in "*$?#"):
+                raise ValueError(f"ros: {name!r} is not a ROS name; use names such as cyberrunner_dynamixel/cmd")
+
+    def topic(self, name: str) -> str:
+        """The ROS name, fully qualified (``/ns/a/b``)."""
+        return "/" + "/".join(p for p in (self.namespace.strip("/"), name.strip("/")) if p)
+
+    def _key(self, name: str, dds_type: str, type_hash: str) -> str:
+        path = self.topic(name).lstrip("/")
+        return path if self.keys == BRIDGE else f"{self.domain}/{path}/{dds_type}/{type_hash}"
+
+    @property
+    def state_key(self) -> str:
+        """Where the estimator's states arrive (any type hash)."""
+        return self._key(self.state_topic, STATE.dds_name, "*")
+
+    @property
+    def state_publish_key(self) -> str:
+        """Where a rig (the fake one) publishes its states: the exact key."""
+        return self._key(self.state_topic, STATE.dds_name, STATE.type_hash)
+
+    @property
+    def command_key(self) -> str:
+        return self._key(self.command_topic, COMMAND.dds_name, COMMAND.type_hash)
+
+    @property
+    def command_subscribe_key(self) -> str:
+        """Where a rig (the fake one, or a recorder) hears commands (any type hash)."""
+        return self._key(self.command_topic, COMMAND.dds_name, "*")
+
+    @property
+    def reset_key(self) -> str:
+        """The reset service's queryable (any type hash, for calls)."""
+        return self._key(self.reset_service, RESET_SERVICE, "*")
+
+    def reset_serve_key(self) -> str:
+        """The key a rig (the fake one) serves the reset on."""
+        return self._key(self.reset_service, RESET_SERVICE, "RIHS01_" + "0" * 64)
+
+    @property
+    def attached(self) -> bool:
+        """Whether samples and queries carry rmw_zenoh's attachment."""
+        return self.keys == RMW_ZENOH
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """rmw_zenoh's per-sample metadata."""
+
+    sequence: int
+    timestamp_ns: int
+    gid: bytes
+
+    def to_bytes(self) -> bytes:
+        return z_serialize((Int64(self.sequence), Int64(self.timestamp_ns), self.gid)).to_bytes()
+
+    @classmethod
+    def parse(cls, raw) -> "Attachment | None":
+        """The attachment of a sample, or None if it has none or it is not rmw_zenoh's."""
+        if raw is None:
+            return None
+        try:
+            sequence, stamp, gid = z_deserialize(tuple[Int64, Int64, bytes], raw)
+        except Exception:  # noqa: BLE001 - zenoh raises ZError on bytes of another shape
+            return None
+        return cls(int(sequence), int(stamp), bytes(gid)) if len(gid) == GID_BYTES else None
+
+
+class AttachmentSource:
+    """Attachments for one publisher or client: a fresh GID, sequence numbers from 1, the wall clock."""
+
+    def __init__(self) -> None:
+        self.gid = os.urandom(GID_BYTES)
+        self._sequence = itertools.count(1)
+
+    def next(self) -> bytes:
+        return Attachment(next(self._sequence), time.time_ns(), self.gid).to_bytes()
