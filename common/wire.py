@@ -5,8 +5,12 @@ A payload is msgpack ``{"kind": KIND, "v": VERSION, "body": {...}}`` through
 executed). :class:`Decoder` turns a payload back into a message or rejects it:
 malformed msgpack, an unknown kind, a kind this subscriber does not take, a
 schema version it does not know, a missing or mistyped field, a wrong shape or
-dtype, a non-finite number. Each rejection is counted by reason, logged once
-per reason, and the subscriber carries on with the next payload.
+dtype, a non-finite number, or a payload over its bounds: larger than
+:data:`MAX_PAYLOAD_BYTES` of the kinds it takes, or with a string, list, map,
+array or nesting beyond :data:`LIMITS` (both checked before msgpack allocates
+what the payload declares). Each rejection is counted by reason, logged once
+per reason, and the subscriber carries on with the next payload; nothing it is
+sent makes ``decode`` raise.
 """
 from __future__ import annotations
 
@@ -17,12 +21,34 @@ from collections import Counter
 from typing import Any
 
 from common import codec
-from common.messages import MESSAGES
+from common.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
 from common.schema import SchemaError, check_body
 
 log = logging.getLogger(__name__)
 
 _BY_KIND = {m.KIND: m for m in MESSAGES}
+_MODEL_BYTES = Weights.__dataclass_fields__["model"].metadata["spec"].max_bytes
+
+MAX_PAYLOAD_BYTES: dict[str, int] = {
+    StateBatch.KIND: 1 << 20,
+    LabelledBatch.KIND: 1 << 24,
+    Weights.KIND: _MODEL_BYTES + (1 << 20),
+    Metrics.KIND: 1 << 20,
+    EvalResult.KIND: 1 << 20,
+    Control.KIND: 1 << 16,
+}
+"""The largest payload of each kind (bytes). A decoder refuses a payload over the largest bound of the kinds it
+takes before unpacking it, and one over its own kind's bound once unpacked. Each is several times the largest
+legitimate message: 4096 rows of states are 0.17 MB, of labels 0.27 MB (2.4 MB with 512-character statuses), a
+2 x 1024 network's weights 4.3 MB; weights are bounded by their model field's own bound (Weights.model) plus 1 MiB."""
+
+LIMITS = codec.Limits(max_bytes=max(MAX_PAYLOAD_BYTES.values()), max_str=1 << 16, max_items=1 << 13,
+                      max_objects=1 << 14, max_depth=4, max_elements=1 << 20)
+"""The bounds on the parts of a payload (``max_bytes`` is each decoder's own), each at least twice what a message
+holds: three levels of nesting (envelope, body, a list or map field), 4096 (common.messages.MAX_ROWS) items per
+list and 512 per map, about 8,300 objects in all (4096 rows of labels), strings of 4096 characters, arrays of
+4096 x 6 elements."""
+_DETAIL_CHARS = 400
 
 
 def encode(message: Any) -> bytes:
@@ -40,11 +66,15 @@ def encode(message: Any) -> bytes:
 class Decoder:
     """Decodes and validates the payloads of one subscriber (of the given message types)."""
 
-    def __init__(self, *accepts: type, where: str = "subscriber"):
+    def __init__(self, *accepts: type, where: str = "subscriber", max_bytes: int | None = None):
         self.accepts = {m.KIND: m for m in (accepts or MESSAGES)}
         self.where = where
+        self.max_bytes = {kind: max_bytes or MAX_PAYLOAD_BYTES[kind] for kind in self.accepts}
+        """The largest payload of each kind it takes (``max_bytes`` for all of them, or MAX_PAYLOAD_BYTES)."""
+        self.limits = dataclasses.replace(LIMITS, max_bytes=max(self.max_bytes.values()))
         self.rejected: Counter = Counter()
-        """Rejections by reason: malformed, unknown-kind, unexpected-kind, version, schema, non-finite."""
+        """Rejections by reason: malformed, too-large, too-deep, unknown-kind, unexpected-kind, version, schema,
+        non-finite."""
         self._lock = threading.Lock()
 
     @property
@@ -62,10 +92,11 @@ class Decoder:
         return None
 
     def _decode(self, payload: bytes) -> Any:
+        payload = bytes(payload)
         try:
-            raw = codec.decode(bytes(payload))
+            raw = codec.decode(payload, self.limits)
         except codec.CodecError as exc:
-            raise _Reject("malformed", f"not a labyrinth message ({exc})") from None
+            raise _Reject(exc.reason, f"not a labyrinth message ({exc})") from None
         if not isinstance(raw, dict) or set(raw) != {"kind", "v", "body"}:
             raise _Reject("malformed", "not a labyrinth message (expected a map with kind, v and body)")
         kind = raw["kind"]
@@ -74,12 +105,16 @@ class Decoder:
             raise _Reject("unknown-kind", f"unknown message kind {kind!r}; known kinds are {sorted(_BY_KIND)}")
         if kind not in self.accepts:
             raise _Reject("unexpected-kind", f"a {kind!r} message where {sorted(self.accepts)} are expected")
-        if raw["v"] != cls.VERSION:
+        version = raw["v"]
+        if type(version) is not int or version != cls.VERSION:
             raise _Reject(
                 "version",
-                f"{kind} schema version {raw['v']!r}, this build speaks version {cls.VERSION}; "
+                f"{kind} schema version {version!r}, this build speaks version {cls.VERSION}; "
                 "run the same labyrinth-dagger version on every machine",
             )
+        if len(payload) > self.max_bytes[kind]:
+            raise _Reject("too-large", f"a {kind} payload of {len(payload)} bytes, over its bound of "
+                                       f"{self.max_bytes[kind]} (common.wire.MAX_PAYLOAD_BYTES)")
         sizes = {"n:range": cls.ROWS} if hasattr(cls, "ROWS") else {}
         message = cls(**check_body(cls, raw["body"], sizes))
         validate = getattr(message, "validate", None)
@@ -95,6 +130,8 @@ class Decoder:
             self.rejected[reason] += 1
             first = self.rejected[reason] == 1
         if first:
+            if len(detail) > _DETAIL_CHARS:
+                detail = detail[:_DETAIL_CHARS] + "..."
             log.warning("%s: rejected a payload on %s (%s): %s; further rejections of this kind are counted, not logged",
                         self.where, key or "?", reason, detail)
 
