@@ -213,6 +213,8 @@ class RigActor:
         try:
             if self.slot.offer(message):
                 log.info("actor %s: weights v%d ready to swap in", self.name, message.version)
+            else:
+                self.report.count(m.WEIGHTS_STALE)
         except ModelFileError as exc:
             self.report.count(m.REJECTED)
             log.error("actor %s: refused weights v%d: %s", self.name, message.version, exc)
