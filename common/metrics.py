@@ -27,7 +27,7 @@ REJECTED = "rejected"
 DROPPED = "dropped"
 """States it dropped (the actor in --realtime mode, oldest first)."""
 GAPS = "gaps"
-"""Batch sequence numbers it never received."""
+"""Batch sequence numbers below the highest received that have not (yet) come."""
 
 # Actor.
 STATES_PER_S = "actor/states_per_s"

@@ -47,6 +47,9 @@ class LabelService:
         self.poll_s = poll_s
         self.stopping = threading.Event()
         self._expected: dict[str, int] = {}
+        """Per rig, the batch number after the highest one received."""
+        self._missing: dict[str, set[int]] = {}
+        """Per rig, batch numbers below that not received (yet: urgent batches overtake the others)."""
         self._publishers: dict[str, object] = {}
         self._labels_decoder = wire.Decoder(LabelledBatch, where="labeler results")
         self._lock = threading.Lock()
@@ -83,13 +86,17 @@ class LabelService:
     def _on_states(self, batch: StateBatch) -> None:
         with self._lock:
             expected = self._expected.get(batch.rig, 0)
+            missing = self._missing.setdefault(batch.rig, set())
             if batch.seq < expected:
-                log.warning("labeler: batch %s/%d arrived again or out of order; ignored (labelled once)", batch.rig, batch.seq)
-                self.report.count("labeler/duplicates")
-                return
-            if batch.seq > expected:
-                self.report.count(m.GAPS, batch.seq - expected)
-            self._expected[batch.rig] = batch.seq + 1
+                if batch.seq not in missing:
+                    log.warning("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
+                    self.report.count("labeler/duplicates")
+                    return
+                missing.discard(batch.seq)  # overtaken on the way (an urgent batch jumps the queue): labelled now
+            else:
+                missing.update(range(expected, batch.seq))
+                self._expected[batch.rig] = batch.seq + 1
+            self.report.gauge(m.GAPS, sum(len(s) for s in self._missing.values()))
         self.report.count(m.STATES_RECEIVED, len(batch.states))
         if self._first_state is None:
             self._first_state = time.monotonic()

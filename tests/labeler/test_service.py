@@ -70,3 +70,31 @@ def test_a_stopped_labeller_without_a_learner_drops_and_counts_its_labels_after_
     assert waited < 10
     assert service.report.counters[m.UNDELIVERED] == 2 * N
     assert service.report.counters.get(m.LABELLED, 0) == 0  # nothing counted as delivered
+
+
+def test_a_batch_overtaken_on_the_way_is_labelled_and_a_repeat_is_not():
+    """An urgent batch (an expert's turn, sent at a higher priority) can overtake the batches before it; those
+    still arrive and must be labelled, not thrown away as repeats (they were, and the actor wrote them off)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(router_config(endpoint))
+    keys = Keys("svc-order")
+    try:
+        with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="labeler", process="lab-o") as bus:
+            report = m.Reporter(bus, interval_s=3600)
+            service = LabelService(bus, Dispatcher(LocalBackend({"w0": Echo()})), report)
+            service.start()
+            with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="actor", process="act-o") as peer:
+                pub = peer.publisher(keys.states("rig-0"))
+                peer.wait_for_subscribers(pub)
+                for seq in (0, 2, 1, 1):  # 2 overtakes 1; then 1 comes twice
+                    peer.put(pub, _states(seq))
+                deadline = time.monotonic() + 10
+                while report.counters.get(m.STATES_RECEIVED, 0) < 3 * N or "labeler/duplicates" not in report.counters:
+                    assert time.monotonic() < deadline, f"only {report.counters} after 10 s"
+                    time.sleep(0.02)
+            service.stopping.set()
+    finally:
+        router.close()
+    assert report.counters[m.STATES_RECEIVED] == 3 * N
+    assert report.counters["labeler/duplicates"] == 1
+    assert report.gauges[m.GAPS] == 0
