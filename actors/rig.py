@@ -63,6 +63,9 @@ class RigStep:
 class SimRig:
     """``n`` simulated balls on one board, measured and filtered like the real rig."""
 
+    paced = False
+    """Steps return at once (simulated time): a real-time loop holds the rate itself."""
+
     def __init__(self, layout: Layout, config: RigConfig | None = None, n: int = 1):
         self.layout = layout
         self.config = config or RigConfig()

@@ -41,14 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from actors.policy import NetworkController
-from actors.rig import SimRig
 from common import metrics as m
 from common import modelfile, wire
 from common.dataset import episode_id
 from common.layout import Layout
 from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from common.modelfile import ModelFileError, PolicyWeights
-from common.roles import Controller, StepContext
+from common.roles import Controller, Rig, StepContext
 from common.transport import HIGH, NORMAL, Bus
 
 log = logging.getLogger(__name__)
@@ -162,10 +161,10 @@ class PolicySlot:
 class RigActor:
     """Drives a single-ball rig with the slot's network and streams the visited states."""
 
-    def __init__(self, bus: Bus, rig: SimRig, slot: PolicySlot, config: ActorConfig, reporter: m.Reporter, *,
+    def __init__(self, bus: Bus, rig: Rig, slot: PolicySlot, config: ActorConfig, reporter: m.Reporter, *,
                  run: str, name: str):
         if rig.n != 1:
-            raise ValueError("actor: drives a single-ball rig; build SimRig(..., n=1)")
+            raise ValueError("actor: drives a single-ball rig; build SimRig(..., n=1) or a RosRig")
         self.bus, self.rig, self.slot, self.config, self.report = bus, rig, slot, config, reporter
         self.run_id, self.name = run, name
         self.stopping = threading.Event()
@@ -285,7 +284,7 @@ class RigActor:
                         self._send_outbox(episode)
             elif expert_command is not None:
                 command = expert_command  # the expert's turn lasts until the next streamed step
-            if self.config.realtime:
+            if self.config.realtime and not self.rig.paced:  # a physical rig's step waits for its camera
                 next_tick += self.period
                 delay = next_tick - time.monotonic()
                 if delay > 0:

@@ -23,6 +23,11 @@ import numpy as np
 from common.ros_keys import BRIDGE, RosNames
 
 RESET_MODES = ("service", "key", "none")
+
+
+class RigError(RuntimeError):
+    """The physical rig cannot go on (no reset answer, no ball seen); the message says what to check."""
+
 DYNAMIXEL_RAD_S_PER_UNIT = 0.229 * 2 * np.pi / 60
 """One unit of a Dynamixel X-series moving speed: 0.229 rev/min, in rad/s."""
 

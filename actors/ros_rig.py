@@ -39,7 +39,7 @@ import zenoh
 
 from actors.rig import STATUS_NAMES, RigStep
 from actors.rig_config import RigConfig
-from actors.ros_config import RosRigConfig
+from actors.ros_config import RigError, RosRigConfig
 from common import metrics as m
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
@@ -50,10 +50,6 @@ log = logging.getLogger(__name__)
 
 _RUN, _GOAL, _FELL, _TIMEOUT = range(4)
 ZERO = np.zeros(2)
-
-
-class RigError(RuntimeError):
-    """The physical rig cannot go on (no reset answer, no ball seen); the message says what to check."""
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,10 @@ only through these interfaces (and, across processes, through the messages of
       if learner.due():
           publish(learner.train())
 
-None of them knows whether it runs in one process or spread over a cluster.
+The rig they drive is a :class:`Rig`: the simulated one (``actors.rig.SimRig``)
+or a physical board over ROS 2 (``actors.ros_rig.RosRig``); the loop above is
+the same for both. None of them knows whether it runs in one process or spread
+over a cluster.
 """
 from __future__ import annotations
 
@@ -41,6 +44,7 @@ from common.samples import Samples
 from common.solvers import LABEL_SOLVERS, LMPC, NMPC, NONE  # noqa: F401  (the names the roles answer with)
 
 if TYPE_CHECKING:  # a Learner's weights; the model file module (I/O) is not imported by the roles
+    from common.geometry import Progress
     from common.modelfile import PolicyWeights
 
 
@@ -139,3 +143,28 @@ class Learner(ABC):
     @abstractmethod
     def latest(self) -> PolicyWeights | None:
         """The newest trained policy (None before the first training)."""
+
+
+class Rig(Protocol):
+    """A labyrinth with ``n`` balls that a controller drives, one control period a step.
+
+    ``reset`` and ``step`` return the rig's report (``actors.rig.RigStep``):
+    the (n, 6) estimates, the waypoints reached, the status codes, the step.
+    """
+
+    n: int
+    paced: bool
+    """Whether ``step`` returns at the rig's own rate (a physical rig's camera) so that a real-time loop need not sleep."""
+
+    def reset(self, seed: int):
+        """Start an episode (the simulator's seed; a physical rig resets its board) and report the first state."""
+
+    def step(self, commands: np.ndarray):
+        """Apply the tilt-rate commands for one control period and report the next state."""
+
+    @property
+    def true_state(self) -> np.ndarray:
+        """(n, 6) what the evaluation scores on (the physical rig's estimate; the simulator's truth)."""
+
+    def true_progress(self, i: int = 0) -> Progress:
+        """Progress of ball ``i`` along the path, on that state."""

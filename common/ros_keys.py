@@ -25,6 +25,7 @@ import os
 import time
 from dataclasses import dataclass
 
+from zenoh import ZBytes
 from zenoh.ext import Int64, z_deserialize, z_serialize
 
 from common.ros_messages import COMMAND, RESET_SERVICE, STATE
@@ -115,6 +116,8 @@ class Attachment:
         """The attachment of a sample, or None if it has none or it is not rmw_zenoh's."""
         if raw is None:
             return None
+        if isinstance(raw, (bytes, bytearray)):
+            raw = ZBytes(bytes(raw))
         try:
             sequence, stamp, gid = z_deserialize(tuple[Int64, Int64, bytes], raw)
         except Exception:  # noqa: BLE001 - zenoh raises ZError on bytes of another shape

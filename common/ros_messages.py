@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 PACKAGE = "cyberrunner_interfaces"
 
@@ -76,6 +75,8 @@ class RosPayloadError(ValueError):
 
 @cache
 def _store():
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # on first use: most commands never need it
+
     store = get_typestore(Stores.EMPTY)
     for t in TYPES:
         store.register(get_types_from_msg(t.definition, t.name))
@@ -85,6 +86,8 @@ def _store():
 @cache
 def _stored_name(kind: RosType) -> str:
     """The name rosbags keeps ``kind`` under (it files a service's parts as ``package/srv/msg/Type``)."""
+    from rosbags.typesys import get_types_from_msg
+
     (name,) = get_types_from_msg(kind.definition, kind.name)
     return name
 

@@ -51,6 +51,11 @@ class DaggerOptions:
     learner_args: tuple[str, ...] = ()
     labeler_args: tuple[str, ...] = ()
     rig_args: tuple[str, ...] = ()
+    ros_args: tuple[str, ...] = ()
+    """``--rig ros`` and its settings, for the rig actor only: the evaluator keeps to the simulator (one board
+    cannot serve both), and the labellers plan on the rig's model either way."""
+    fake_rig: bool = False
+    """Start ``labyrinth fake-rig`` too (a board's ROS 2 interface served by the simulator)."""
     init: str | None = None
     verbose: int = 0
     progress: bool = True
@@ -218,7 +223,10 @@ class DaggerRun:
         init = ["--init", o.init] if o.init else []
         self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, *o.learner_args)
         self.launcher.start("labeler", *common, "--labelers", str(o.labelers), *o.rig_args, *o.labeler_args)
-        self.launcher.start("actor", *common, "--seed", str(o.seed), *init, *o.rig_args, *o.actor_args)
+        if o.fake_rig:
+            self.launcher.start("fake-rig", "--layout", o.layout, *common[4:], "--seed", str(o.seed), *o.rig_args,
+                                *o.ros_args)
+        self.launcher.start("actor", *common, "--seed", str(o.seed), *init, *o.rig_args, *o.ros_args, *o.actor_args)
         self.launcher.start("actor", *common, "--evaluate", str(o.eval_episodes), *init, *o.rig_args,
                             name="evaluator")
 

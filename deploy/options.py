@@ -18,6 +18,7 @@ from typing import Any, Generic, TypeVar
 
 from actors import presets
 from actors.rig_config import RigConfig
+from actors.ros_config import RosRigConfig
 from common import config, layout
 from common.layout import Layout
 
@@ -70,8 +71,10 @@ class ConfigFlags(Generic[T]):
     """
 
     def __init__(self, cls: type[T], *, aliases: dict[str, str] | None = None, defaults: T | None = None,
-                 defaults_name: str = ""):
+                 defaults_name: str = "", prefix: str = ""):
         self.cls = cls
+        self.prefix = prefix
+        """Put before every flag's name (``ros-``: ``--ros-keys``), for configs whose field names would collide."""
         self.aliases = dict(aliases or {})
         self.defaults = defaults
         """The values the help shows as defaults (those of ``cls()`` unless given)."""
@@ -92,7 +95,7 @@ class ConfigFlags(Generic[T]):
         where = f" in the {self.defaults_name}" if self.defaults_name else ""
         taken = getattr(group, "_option_string_actions", {})
         for f in self.fields:
-            names = [f"--{f.name.replace('_', '-')}"] + ([self.aliases[f.name]] if f.name in self.aliases else [])
+            names = [f"--{self.prefix}{f.name.replace('_', '-')}"] + ([self.aliases[f.name]] if f.name in self.aliases else [])
             if any(name in taken for name in names):
                 continue  # defined by hand for this command
             kind = self.hints[f.name]
@@ -219,6 +222,47 @@ class RigOptions:
 def add_rig(parser: argparse.ArgumentParser) -> None:
     """The rig's flags, :meth:`RigOptions.add` (for commands that read their namespace directly)."""
     RigOptions.add(parser)
+
+
+RIGS = ("sim", "ros")
+ROS_FLAGS = ConfigFlags(RosRigConfig, prefix="ros-")
+"""A flag per RosRigConfig field: ``--ros-keys``, ``--ros-domain``, ``--ros-reset``, ``--ros-command-scale`` ..."""
+
+
+@dataclass(frozen=True)
+class RosOptions:
+    """Which rig the actor drives, and the physical one's ROS 2 settings as the command line gives them."""
+
+    rig: str = "sim"
+    """``sim`` (the simulated rig) or ``ros`` (a CyberRunner board over ROS 2 through Zenoh)."""
+    file: str | None = None
+    """JSON file overriding RosRigConfig fields."""
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @staticmethod
+    def add(parser: argparse.ArgumentParser) -> None:
+        group = parser.add_argument_group("physical rig over ROS 2 (actors/ros_config.py; with --rig ros)")
+        group.add_argument("--rig", choices=RIGS, default="sim",
+                           help="the rig to drive: sim (the simulated rig) or ros (a CyberRunner board's ROS 2 "
+                                "topics through Zenoh: zenoh-bridge-ros2dds or rmw_zenoh) (default: sim)")
+        group.add_argument("--ros-config", metavar="FILE", help="JSON file overriding RosRigConfig fields")
+        ROS_FLAGS.add(group)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "RosOptions":
+        return cls(rig=getattr(args, "rig", "sim") or "sim", file=getattr(args, "ros_config", None),
+                   overrides=tuple(ROS_FLAGS.overrides(args).items()))
+
+    def config(self) -> RosRigConfig:
+        """The defaults, then the file, then the flags."""
+        return apply(RosRigConfig, self.file, dict(self.overrides))
+
+    def argv(self) -> list[str]:
+        """The same settings as flags, for a child process."""
+        out = ["--rig", self.rig] + (["--ros-config", self.file] if self.file else [])
+        for name, value in self.overrides:
+            out += [f"--ros-{name.replace('_', '-')}", str(value)]
+        return out
 
 
 def rig_config(args: argparse.Namespace) -> RigConfig:

@@ -5,10 +5,16 @@ It starts from a randomly initialised network (the method's start) or
 streams every visited state to the labellers, and swaps in each new version
 between two control steps. With ``--evaluate N`` it is the evaluator instead:
 it drives each new version for N held-out episodes without streaming.
+
+``--rig ros`` drives a physical CyberRunner board over its ROS 2 topics
+(``actors/ros_rig.py``) instead of the simulator, in real time: the board's
+camera sets the rate, and whatever ends the actor (the run's stop, Ctrl-C,
+SIGTERM, an error) sends the motors zero velocity last.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
@@ -50,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="be the evaluator: N held-out episodes per new version, no streaming")
     net.add_transport(p)
     options.add_rig(p)
+    options.RosOptions.add(p)
     p.set_defaults(handler=main)
 
 
@@ -75,28 +82,40 @@ def main(args: argparse.Namespace) -> int:
     role = EVAL_ROLE if args.evaluate else ROLE
     name = net.process_name(role, args.name if not args.evaluate else f"eval-{args.name}")
     slot = PolicySlot(policy, board=board.name, inference=args.inference, layout=board)
-    rig = SimRig(board, rig_cfg)
-    with Bus.open(net.transport_config(args), keys, role=role, process=name) as bus:
-        with m.Reporter(bus) as report:
-            if args.evaluate:
-                worker = HeldOutEvaluator(bus, rig, slot, seeds=eval_seeds(args.evaluate), reporter=report)
-            else:
-                try:
-                    cfg = ActorConfig(batch=args.batch, max_outstanding=args.max_outstanding, realtime=args.realtime,
-                                      beta=args.beta, beta_decay=args.beta_decay, deadline_ms=args.deadline_ms, seed=args.seed,
-                                      label_every=args.label_every, beta_rounds=args.beta_rounds,
-                                      label_timeout_s=args.label_timeout_s)
-                except ValueError as exc:
-                    from deploy.errors import UsageError
+    physical = options.RosOptions.from_args(args)
+    ros_cfg = physical.config() if physical.rig == "ros" else None
+    with Bus.open(net.transport_config(args), keys, role=role, process=name) as bus, \
+            m.Reporter(bus) as report, contextlib.ExitStack() as rigs:
+        if ros_cfg is not None:
+            from actors.ros_rig import RosRig
 
-                    raise UsageError(str(exc)) from None
-                worker = RigActor(bus, rig, slot, cfg, report, run=keys.run, name=name)
-            net.stop_on_signals(worker.stopping)
-            worker.start()
-            log.info("%s %s: run %s, board %s, inference %s", role, name, keys.run, board.name, slot.inference)
-            worker.run()
-            totals = report.close()
+            rig = rigs.enter_context(RosRig(bus.session, board, rig_cfg, ros_cfg, reporter=report))
+        else:
+            rig = SimRig(board, rig_cfg)
+        if args.evaluate:
+            worker = HeldOutEvaluator(bus, rig, slot, seeds=eval_seeds(args.evaluate), reporter=report)
+        else:
+            try:
+                cfg = ActorConfig(batch=args.batch, max_outstanding=args.max_outstanding,
+                                  realtime=args.realtime or ros_cfg is not None,  # a board cannot wait
+                                  beta=args.beta, beta_decay=args.beta_decay, deadline_ms=args.deadline_ms, seed=args.seed,
+                                  label_every=args.label_every, beta_rounds=args.beta_rounds,
+                                  label_timeout_s=args.label_timeout_s)
+            except ValueError as exc:
+                from deploy.errors import UsageError
+
+                raise UsageError(str(exc)) from None
+            worker = RigActor(bus, rig, slot, cfg, report, run=keys.run, name=name)
+        net.stop_on_signals(worker.stopping)
+        worker.start()
+        log.info("%s %s: run %s, board %s, inference %s", role, name, keys.run, board.name, slot.inference)
+        worker.run()
+        if ros_cfg is not None:
+            rig.close()  # zero velocity, before the last report
+        totals = report.close()
     out = {"process": name, "totals": totals}
+    if ros_cfg is not None:
+        out["rig"] = rig.stats()
     if not args.evaluate:
         out["versions"] = worker.versions
     print(json.dumps(out))

@@ -73,6 +73,10 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
     g.add_argument("--connect", action="append", metavar="ENDPOINT", help="use this router instead of an embedded one")
     g.add_argument("--listen", metavar="ENDPOINT", help="the embedded router's endpoint (default: a free port on 127.0.0.1)")
     options.add_rig(p)
+    options.RosOptions.add(p)
+    p.add_argument("--fake-rig", action="store_true",
+                   help="with --rig ros: also start `labyrinth fake-rig` (the simulator behind the real rig's ROS 2 "
+                        "interface) to try the physical pipeline without a board")
 
 
 def _flags(args: argparse.Namespace, names: dict[str, str]) -> tuple[str, ...]:
@@ -96,6 +100,10 @@ def dagger_options(args: argparse.Namespace):
     # Refuse what would stop a role at its start before anything starts: the board, the rig and learner
     # configs, the model to start from.
     options.rig_config(args)
+    physical = options.RosOptions.from_args(args)
+    physical.config()
+    if args.fake_rig and physical.rig != "ros":
+        raise UsageError("--fake-rig stands in for a physical board: use it with --rig ros")
     board = options.load_layout(args)
     from common import config
     from learner.config import DaggerConfig
@@ -122,6 +130,8 @@ def dagger_options(args: argparse.Namespace):
         + ("--threads", str(threads)),
         labeler_args=_flags(args, {"max_in_flight": "--max-in-flight"}),
         rig_args=tuple(options.RigOptions.from_args(args).argv()),
+        ros_args=tuple(physical.argv()) if physical.rig == "ros" else (),
+        fake_rig=args.fake_rig,
         init=args.init, verbose=args.verbose, progress=not args.quiet,
         recipe=recipe(args, learner),
     )
