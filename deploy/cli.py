@@ -13,11 +13,11 @@ from common.recording import RecordingError
 from common.statefile import StateFileError
 from common.transport import TransportError
 from deploy.commands import (actor, augment, bench, collect, dagger, data, eval, label, labeler, layout, learner, moe,
-                             monitor, router, run, show, sim, train)
+                             monitor, record, replay, router, run, show, sim, train)
 from deploy.errors import UsageError
 
 SUBCOMMANDS = (run, dagger, router, actor, labeler, learner, monitor, sim, eval, layout, show, collect, augment, label, data,
-               train, moe, bench)
+               train, moe, bench, record, replay)
 
 
 def build_parser() -> argparse.ArgumentParser:

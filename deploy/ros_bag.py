@@ -1,0 +1,156 @@
+"""Record the rig's topics off Zenoh into MCAP, and replay them onto Zenoh (``labyrinth record`` / ``replay``).
+
+::
+
+    with Recorder(session, names, "run.mcap") as rec:     # every sample on the state and command keys
+        stop.wait()                                       # ... until told; rec.counts per topic
+    counts = replay(session, "run.mcap", names, topics="state", rate=1.0, stop=stop)
+
+- The recorder listens on :attr:`RosNames.state_key` and
+  :attr:`RosNames.command_subscribe_key` (any type hash) and writes each
+  sample's payload untouched, with its arrival time (:mod:`common.ros_mcap`).
+- The replayer publishes each message's bytes on the exact key a rig
+  publishes on (:attr:`RosNames.state_publish_key`,
+  :attr:`RosNames.command_key`), ``log_time`` deltas divided by ``rate``
+  apart, in file order, reliably (``CongestionControl.BLOCK``) and at one
+  priority, so the two topics keep their order. With rmw_zenoh keys each
+  sample carries a fresh attachment (a GID per topic, sequence numbers from
+  1, the source timestamp now), so an actor listening does not refuse the
+  states as stale. ``topics="state"`` replays the sensing only: an actor
+  listening then computes its own commands, to be compared with the
+  recorded ones.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from functools import partial
+from pathlib import Path
+
+import zenoh
+
+from common import ros_mcap
+from common.ros_keys import Attachment, AttachmentSource, RosNames
+
+log = logging.getLogger(__name__)
+
+REPLAY_TOPICS = ("state", "all")
+
+
+class Recorder:
+    """The rig's state and command topics, from Zenoh into an MCAP file, as they arrive."""
+
+    def __init__(self, session: zenoh.Session, names: RosNames, path: str | Path):
+        self.names = names
+        topics = ros_mcap.rig_topics(names)
+        self.state_topic, self.command_topic = topics
+        self.writer = ros_mcap.McapWriter(path, topics)
+        self._arrived = threading.Condition()
+        self._subscribers = []
+        try:
+            for key, topic in ((names.state_key, self.state_topic), (names.command_subscribe_key, self.command_topic)):
+                self._subscribers.append(session.declare_subscriber(key, partial(self._on_sample, topic)))
+        except Exception:
+            self.close()
+            raise
+        log.info("record: %s from %s and %s from %s into %s", self.state_topic, names.state_key, self.command_topic,
+                 names.command_subscribe_key, path)
+
+    def _on_sample(self, topic: str, sample: zenoh.Sample) -> None:
+        attachment = Attachment.parse(sample.attachment)
+        stamp = attachment.timestamp_ns if attachment is not None else None
+        sequence = attachment.sequence if attachment is not None else None
+        self.writer.write(topic, sample.payload.to_bytes(), publish_time_ns=stamp, sequence=sequence)
+        with self._arrived:
+            self._arrived.notify_all()
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written so far, per topic."""
+        return dict(self.writer.counts)
+
+    def wait_for(self, least: dict[str, int], timeout_s: float) -> bool:
+        """Whether, within ``timeout_s``, every topic of ``least`` has at least that many messages."""
+        deadline = time.monotonic() + timeout_s
+        with self._arrived:
+            while any(self.writer.counts[t] < n for t, n in least.items()):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._arrived.wait(left)
+            return True
+
+    def close(self) -> None:
+        """Stop listening, then write the file's summary."""
+        for subscriber in self._subscribers:
+            try:
+                subscriber.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self._subscribers.clear()
+        self.writer.close()
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def wait_for_match(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, stop: threading.Event | None = None) -> bool:
+    """Whether a subscriber (a queryable, for a querier) matches ``entity`` within ``timeout_s``; False as soon
+    as ``stop`` is set."""
+    matched = threading.Event()
+    listener = entity.declare_matching_listener(lambda status: matched.set() if status.matching else None)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not (matched.is_set() or entity.matching_status.matching):
+            left = deadline - time.monotonic()
+            if left <= 0 or (stop is not None and stop.is_set()):
+                return False
+            matched.wait(min(left, 0.1))  # also wakes for ``stop``
+        return True
+    finally:
+        listener.undeclare()
+
+
+def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics: str = "state", rate: float = 1.0,
+           stop: threading.Event | None = None, wait_s: float = 0.0) -> dict[str, int]:
+    """Publish the recording's messages of ``topics`` (``state`` or ``all``) with their timing over ``rate``;
+    the count published per topic. ``wait_s`` > 0 first waits that long for a subscriber to the states
+    (Zenoh keeps nothing for one that is not there yet) and raises RosMcapError if none comes."""
+    if topics not in REPLAY_TOPICS:
+        raise ValueError(f"replay: topics {topics!r} must be one of {REPLAY_TOPICS}")
+    if not rate > 0:
+        raise ValueError(f"replay: rate {rate} must be > 0 (2: twice as fast)")
+    every = ros_mcap.rig_topics(names)
+    state_topic, command_topic = every
+    wanted = {t: k for t, k in every.items() if topics == "all" or t == state_topic}
+    messages = ros_mcap.read(path, wanted)  # checks the file before anything is declared
+    keys = {state_topic: names.state_publish_key, command_topic: names.command_key}
+    publishers = {t: session.declare_publisher(keys[t], congestion_control=zenoh.CongestionControl.BLOCK) for t in wanted}
+    attach = {t: AttachmentSource() for t in wanted} if names.attached else {}
+    counts = {t: 0 for t in wanted}
+    stop = stop or threading.Event()
+    try:
+        if wait_s > 0 and not wait_for_match(publishers[state_topic], wait_s, stop):
+            if stop.is_set():
+                return counts
+            raise ros_mcap.RosMcapError(f"replay {path}: nobody subscribes to {names.state_publish_key} after "
+                                        f"{wait_s:g} s; start the actor first (its --ros-* names must match), "
+                                        "or pass --wait 0 to replay regardless")
+        first_ns = start = None
+        for message in messages:
+            if first_ns is None:
+                first_ns, start = message.log_time_ns, time.monotonic()
+            due = start + (message.log_time_ns - first_ns) * 1e-9 / rate
+            if stop.wait(max(0.0, due - time.monotonic())):
+                break
+            attachment = attach[message.topic].next() if attach else None
+            publishers[message.topic].put(message.payload, attachment=attachment)
+            counts[message.topic] += 1
+    finally:
+        for publisher in publishers.values():
+            publisher.undeclare()
+    return counts
