@@ -1,22 +1,29 @@
 """``labyrinth augment``: the offline dataset method, a tube of noisy states around one expert run.
 
 Reads the state estimates of a successful run recorded by ``labyrinth sim
---controller mpc --record RUN`` and writes the states to label, numbered
-and ordered along the path, to a states file that ``labyrinth label`` reads
-in chunks (the steps: labeler/augment.py). Defaults come from AugmentConfig,
+--controller mpc --record RUN``, or the rig's StateEstimates in an MCAP of
+one (``--run FILE.mcap``, from ``labyrinth record``: found by the
+``--ros-*`` names, turned into the project's frame by the ``--ros-*`` origin
+and signs or ``--ros-config``, frames with the ball not seen left out, on
+the board ``--layout`` names), and writes the states to label, numbered and
+ordered along the path, to a states file that ``labyrinth label`` reads in
+chunks (the steps: labeler/augment.py). Defaults come from AugmentConfig,
 then ``--config FILE``, then the flags.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 
 import numpy as np
 
 from common import config, layout as layouts, recording, statefile
 from common.geometry import BoardGeometry
-from deploy import options
+from deploy import options, ros_flags
 from deploy.errors import UsageError
+
+log = logging.getLogger(__name__)
 
 _FLAGS = {"window": "window", "spacing_mm": "spacing_mm", "tube_radii": "tube_radii",
           "velocity_weight": "velocity_weight", "tilt_weight": "tilt_weight_deg", "across": "across",
@@ -27,7 +34,8 @@ _FLAGS = {"window": "window", "spacing_mm": "spacing_mm", "tube_radii": "tube_ra
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("augment", help="make the offline states to label: a noisy tube around an expert run",
                        description=__doc__)
-    p.add_argument("--run", required=True, metavar="RUN", help="recording of a successful expert run (`sim --record`)")
+    p.add_argument("--run", required=True, metavar="RUN",
+                   help="recording of a successful expert run (`sim --record`), or FILE.mcap of one (`labyrinth record`)")
     p.add_argument("--out", required=True, metavar="STATES", help="states file to write")
     p.add_argument("--episode", type=options.non_negative_int, metavar="I",
                    help="which recorded episode (default: the first that reached the goal)")
@@ -51,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--drop-in-holes", action="store_true", default=None,
                    help="leave out tube states whose ball is inside a hole (lost on the rig); not part of the method")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    ros_flags.add(p)
     p.set_defaults(handler=main)
 
 
@@ -82,20 +91,45 @@ def pick_episode(run: recording.Recording, index: int | None, where: str) -> rec
     return episode
 
 
+def mcap_run(args: argparse.Namespace, board: layouts.Layout) -> np.ndarray:
+    """(T, 6) the states of ``--run FILE.mcap`` in the project's frame, those with the ball not seen left out."""
+    from common.ros_mcap import RosMcapError, rig_states
+
+    ros = ros_flags.ros_config(args)
+    try:
+        rig = rig_states(args.run, ros.names)
+    except RosMcapError as exc:
+        raise UsageError(str(exc)) from None
+    states = np.array([ros.to_project(s) for s in rig]).reshape(-1, 6)
+    states = states[np.isfinite(states).all(axis=1)]
+    if len(states) and np.linalg.norm(states[0, :2] - board.start) > 0.03:
+        log.warning("augment: %s starts %.0f mm from the start of %s; is the rig's frame right (--ros-origin-x-m, "
+                    "--ros-sign-x, ... or --ros-config)?", args.run, 1e3 * np.linalg.norm(states[0, :2] - board.start),
+                    board.name)
+    return states
+
+
 def main(args: argparse.Namespace) -> int:
     from labeler.augment import AugmentError, augment, in_holes
 
     cfg = augment_config(args)
-    run = recording.load(args.run)
-    board = layouts.load(args.layout or run.layout)
-    if board.name != run.layout:
-        raise UsageError(f"{args.run} was recorded on board {run.layout!r}, not {board.name!r}; pass the right --layout")
-    episode = pick_episode(run, args.episode, args.run)
+    if str(args.run).endswith(".mcap"):
+        if args.layout is None or args.episode is not None:
+            raise UsageError(f"{args.run}: an MCAP is one run and does not name its board; pass --layout (and no --episode)")
+        board = layouts.load(args.layout)
+        run_states, seed = mcap_run(args, board), None
+    else:
+        run = recording.load(args.run)
+        board = layouts.load(args.layout or run.layout)
+        if board.name != run.layout:
+            raise UsageError(f"{args.run} was recorded on board {run.layout!r}, not {board.name!r}; pass the right --layout")
+        episode = pick_episode(run, args.episode, args.run)
+        run_states, seed = episode.estimates, episode.seed
     try:
-        tube = augment(episode.estimates, board, cfg)
+        tube = augment(run_states, board, cfg)
     except AugmentError as exc:
         raise UsageError(f"{args.run}: {exc}") from None
-    meta = {"run": str(args.run), "episode_seed": episode.seed, "method": config.to_dict(cfg),
+    meta = {"run": str(args.run), "episode_seed": seed, "method": config.to_dict(cfg),
             "path_points": tube.path_points, "delta": tube.delta.tolist(),
             "nominal": np.round(tube.nominal, 6).tolist(), "bounds": np.round(tube.bounds, 6).tolist()}
     statefile.write(args.out, board, tube.states, tube.waypoints, tube.path, meta)
@@ -103,7 +137,7 @@ def main(args: argparse.Namespace) -> int:
     clearance = BoardGeometry(board).wall_clearance(positions)
     in_hole = in_holes(board, positions)
     result = {"states": len(tube.states), "path_points": tube.path_points, "out": str(args.out),
-              "board": board.name, "run": str(args.run), "episode_seed": episode.seed,
+              "board": board.name, "run": str(args.run), "episode_seed": seed,
               "delta": {"vx": round(float(tube.delta[0]), 4), "vy": round(float(tube.delta[1]), 4),
                         "alpha_deg": round(float(np.degrees(tube.delta[2])), 3),
                         "beta_deg": round(float(np.degrees(tube.delta[3])), 3)},
