@@ -107,8 +107,7 @@ class FakeCyberRunner:
             self._held = command
         if self.clock == "lockstep" and self._started:
             with self._lock:
-                if self.sim.codes[0] == 0:
-                    self._estimate = self.sim.step(command).estimate[0].copy()
+                self._estimate = self.sim.step(command).estimate[0].copy()
             self._publish()
 
     def _tick(self) -> None:
@@ -122,9 +121,8 @@ class FakeCyberRunner:
                 next_tick = time.monotonic()
             if not self._started:
                 continue
-            with self._lock:
-                if self.sim.codes[0] == 0:
-                    self._estimate = self.sim.step(self._held).estimate[0].copy()
+            with self._lock:  # past the goal too: the estimator goes on seeing the ball at rest
+                self._estimate = self.sim.step(self._held).estimate[0].copy()
             self._publish()
 
     def _publish(self) -> None:

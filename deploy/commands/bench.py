@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import argparse
 
-from deploy.bench import label, mpc, pipeline, policy, sim, train
+from deploy.bench import label, mpc, pipeline, policy, rig, sim, train
 
-BENCHES = [sim, mpc, policy, train, pipeline, label]
+BENCHES = [sim, mpc, policy, train, pipeline, label, rig]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -8,10 +8,16 @@ so that control time (wall time per control step) is measured the same way
 for all. ``--out DIR`` gets ``report.md`` (the table, the real rig's columns
 beside it, every run below), ``report.json`` (keyed by controller),
 ``last_waypoints_<controller>.png`` (figure 3.2) and ``trajectories.png``.
+
+``--rig ros`` runs the same table on a physical CyberRunner board over ROS 2
+(``actors/ros_rig.py``; connect with ``--connect`` to the router the rig's
+bridge or rmw_zenoh reaches): the runs follow one another with a reset
+between them, and each is scored on the estimate, as the method's table was.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -21,10 +27,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from common.transport import DEFAULT_ENDPOINT
 from deploy import controllers
 from deploy.controllers import ControllerOptions
 from deploy.errors import UsageError
-from deploy.options import RigOptions, add_layout, non_negative_int, positive_int
+from deploy.options import RigOptions, RosOptions, add_layout, non_negative_int, positive_int
 
 _SPEC = re.compile(r"^(baseline|mpc(@(?P<mean>[0-9.]+)(,(?P<std>[0-9.]+))?)?|(?P<kind>nn|moe):(?P<model>.+))$")
 
@@ -80,6 +87,10 @@ class EvalOptions:
     rig: RigOptions
     json: bool = False
     core: int | None = None
+    physical: RosOptions = RosOptions()
+    """``--rig ros``: a board over ROS 2 instead of the simulator."""
+    connect: tuple[str, ...] = ()
+    """The router to reach the board through (with ``--rig ros``)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "EvalOptions":
@@ -90,7 +101,8 @@ class EvalOptions:
         if len(set(labels)) != len(labels):
             raise UsageError(f"--controllers: {labels} names a controller twice")
         return cls(specs=specs, layout=args.layout, runs=args.runs, seed=args.seed, out=Path(args.out),
-                   rig=RigOptions.from_args(args), json=args.json, core=args.core)
+                   rig=RigOptions.from_args(args), json=args.json, core=args.core,
+                   physical=RosOptions.from_args(args), connect=tuple(args.connect or ()))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -105,15 +117,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print report.json's content")
     controllers.add_mpc_clock(p)
     RigOptions.add(p)
+    RosOptions.add(p)
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="with --rig ros: the Zenoh router to reach the board through (default: tcp/127.0.0.1:7447)")
     p.set_defaults(handler=lambda args: main(EvalOptions.from_args(args)))
 
 
 def main(options: EvalOptions) -> int:
-    from actors.episode import run_episode
-    from actors.eval_table import Table, report
     from actors.rig import SimRig
     from actors.threads import limit_blas_threads
-    from common import layout as layouts, plotting
+    from common import layout as layouts
 
     core = options.core if options.core is not None else min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {core})
@@ -122,7 +135,24 @@ def main(options: EvalOptions) -> int:
     rig_cfg = options.rig.config()
     seeds = list(range(options.seed, options.seed + options.runs))
     built = [(s, controllers.make(s.controller, board, rig_cfg)) for s in options.specs]  # every model checked first
-    rig = SimRig(board, rig_cfg)
+    with contextlib.ExitStack() as stack:
+        if options.physical.rig == "ros":
+            from actors.ros_rig import RosRig
+            from common.transport import TransportConfig, open_session
+
+            session = open_session(TransportConfig(connect=options.connect or (DEFAULT_ENDPOINT,)))
+            stack.callback(session.close)
+            rig = stack.enter_context(RosRig(session, board, rig_cfg, options.physical.config()))
+        else:
+            rig = SimRig(board, rig_cfg)
+        return _run(options, board, rig, rig_cfg, seeds, built, core)
+
+
+def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
+    from actors.episode import run_episode
+    from actors.eval_table import Table, report
+    from common import plotting
+
     reports, trajectories = {}, {}
     bar = tqdm(total=len(built) * len(seeds), desc=f"eval {board.name}", unit="run", file=sys.stderr,
                disable=not sys.stderr.isatty())
