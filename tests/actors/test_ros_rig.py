@@ -3,6 +3,7 @@ over CDR in both key formats and equals the simulator's episode; the watchdog, t
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 
 import numpy as np
@@ -169,8 +170,6 @@ def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessio
         publisher = sessions[2].declare_publisher(names.state_publish_key)
         try:
             wait_for(lambda: publisher.matching_status.matching, what="the rig's subscription")
-            import threading
-
             def publish():
                 time.sleep(0.05)
                 for payload, stamp in sent:
@@ -178,8 +177,10 @@ def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessio
                     publisher.put(payload, attachment=attachment)
                     time.sleep(0.02)
 
-            threading.Thread(target=publish, daemon=True).start()
+            thread = threading.Thread(target=publish, daemon=True)
+            thread.start()
             obs = rig.reset(0)
+            thread.join(timeout=5)  # its last put may still hold the publisher when the sample has arrived
         finally:
             publisher.undeclare()
         np.testing.assert_allclose(obs.estimate[0, :2], board.start)
