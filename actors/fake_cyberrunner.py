@@ -107,6 +107,8 @@ class FakeCyberRunner:
             self._held = command
         if self.clock == "lockstep" and self._started:
             with self._lock:
+                if self.sim.codes[0] != 0:
+                    return  # the episode is over: a stop (its last command) steps nothing
                 self._estimate = self.sim.step(command).estimate[0].copy()
             self._publish()
 

@@ -178,6 +178,7 @@ class RigActor:
         self._seq = itertools.count()
         self._state_ids = itertools.count()
         self._outbox: deque = deque()
+        self._warned_alone = False
         self._states = bus.publisher(bus.keys.states(name), priority=NORMAL)
         self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH)
         self.period = rig.config.dt
@@ -328,6 +329,9 @@ class RigActor:
             return network_command
         seq = self._send([row], episode, urgent=True)
         self.report.count(m.EXPERT_STEPS)
+        if seq < 0:  # no labeller to ask
+            self.report.count(m.EXPERT_LATE)
+            return network_command
         deadline = time.monotonic() + self.deadline_s
         with self._answered:
             while seq not in self._urgent and not self.stopping.is_set():
@@ -381,6 +385,14 @@ class RigActor:
             states=np.stack(states).astype(np.float32), policy_version=self.slot.version, time=time.time(), urgent=urgent,
         )
         publisher = self._urgent_states if urgent else self._states
+        if self.config.realtime and not publisher.matching_status.matching:
+            # A rig cannot wait for the labellers to come: its states go uncollected (counted), the loop on.
+            self.report.count(m.DROPPED, len(rows))
+            if not self._warned_alone:
+                self._warned_alone = True
+                log.warning("actor %s: no labeller service listens; states are dropped (counted in %s) until one does",
+                            self.name, m.DROPPED)
+            return -1
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
             self._pending[seq] = (len(rows), time.monotonic())

@@ -259,8 +259,9 @@ class RosRig:
 
         ``seed`` is the simulator's; a physical board has its own chance (it is logged, for the record).
         """
-        self._engaged = False
-        self.stop_motors()
+        if self._engaged:  # an episode cut short; one that ended has had its stop
+            self._engaged = False
+            self.stop_motors()
         self._used = None
         mark = self._arrivals_now()  # the first state after the reset may come before its reply
         if self.ros.reset == "service":

@@ -11,13 +11,14 @@ from common.layout import LayoutError
 from common.modelfile import ModelFileError
 from common.recording import RecordingError
 from common.statefile import StateFileError
+from actors.ros_config import RigError
 from common.transport import TransportError
-from deploy.commands import (actor, augment, bench, collect, dagger, data, eval, label, labeler, layout, learner, moe,
+from deploy.commands import (actor, augment, bench, collect, dagger, data, eval, fake_rig, label, labeler, layout, learner, moe,
                              monitor, record, replay, router, run, show, sim, train)
 from deploy.errors import UsageError
 
 SUBCOMMANDS = (run, dagger, router, actor, labeler, learner, monitor, sim, eval, layout, show, collect, augment, label, data,
-               train, moe, bench, record, replay)
+               train, moe, bench, fake_rig, record, replay)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.handler(args) or 0)
     except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError,
-            TransportError) as exc:
+            TransportError, RigError) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -97,10 +97,9 @@ def test_a_replayed_run_makes_the_actor_send_the_recorded_commands_in_order(net,
     recording's states, replayed into an actor without a rig, make it send the same commands again.
 
     The network (random weights, inputs the estimate alone) is a pure function of the state, as the replay
-    needs. The rig's commands are its zero velocity before the reset, one per step, and its zero velocity at
-    the episode's end and at close. Its steps acted on consecutive recorded states from the reset's on, or
-    from the one after it: the fake rig may hear the zero velocity sent before the reset after the reset, and
-    step once more, and the rig takes the newest state."""
+    needs. The rig's commands are one per step, and its zero velocity at the episode's end and at close (a
+    rig that never drove sends no stop before its first reset). Its steps acted on consecutive recorded
+    states from the reset's on."""
     rig_config = dataclasses.replace(presets.preset("real"), timeout_s=1.0)
     ros = RosRigConfig(settle_frames=1, watchdog_frames=10_000, stale_ms=60_000.0)
     names = ros.names
@@ -122,11 +121,11 @@ def test_a_replayed_run_makes_the_actor_send_the_recorded_commands_in_order(net,
             result = run_episode(rig, controller, seed=4, record=True)
         steps = result.steps
         assert steps >= 20 and result.status in ("timeout", "fell", "goal")
-        assert recorder.wait_for({state_topic: steps + 1, command_topic: steps + 3}, TIMEOUT_S), recorder.counts
+        assert recorder.wait_for({state_topic: steps + 1, command_topic: steps + 2}, TIMEOUT_S), recorder.counts
         fake.close()
     recorded = commands(first, ros)
-    assert len(recorded) == steps + 3 and not recorded[[0, -2, -1]].any()  # the rig's stops around the steps
-    assert np.abs(recorded[1:steps + 1]).max() > 1.0  # the network drives: not all zero
+    assert len(recorded) == steps + 2 and not recorded[[-2, -1]].any()  # the rig's stops after the steps
+    assert np.abs(recorded[:steps]).max() > 1.0  # the network drives: not all zero
 
     states = [decode_state(m.payload) for m in ros_mcap.read(first, {state_topic: STATE})]
     seen = np.array([ros.to_project(s) for s in states if np.isfinite(s[:2]).all()])
@@ -142,7 +141,7 @@ def test_a_replayed_run_makes_the_actor_send_the_recorded_commands_in_order(net,
         assert recorder.wait_for({state_topic: len(states), command_topic: len(seen)}, TIMEOUT_S), recorder.counts
     again = commands(second, ros)
     assert len(again) == len(seen)
-    np.testing.assert_allclose(again[k:k + steps], recorded[1:steps + 1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(again[k:k + steps], recorded[:steps], rtol=1e-12, atol=1e-12)
     replayed_states = [m.payload for m in ros_mcap.read(second, {state_topic: STATE})]
     assert replayed_states == [m.payload for m in ros_mcap.read(first, {state_topic: STATE})]
 
