@@ -377,13 +377,6 @@ class RigActor:
                 self._expire()
 
     def _send(self, rows: list, episode: int, *, urgent: bool) -> int:
-        seq = next(self._seq)
-        ids, steps, waypoints, states = zip(*rows)
-        batch = StateBatch(
-            rig=self.name, seq=seq, state_ids=np.asarray(ids, np.int64), episode=episode,
-            steps=np.asarray(steps, np.int32), waypoints=np.asarray(waypoints, np.int32),
-            states=np.stack(states).astype(np.float32), policy_version=self.slot.version, time=time.time(), urgent=urgent,
-        )
         publisher = self._urgent_states if urgent else self._states
         if self.config.realtime and not publisher.matching_status.matching:
             # A rig cannot wait for the labellers to come: its states go uncollected (counted), the loop on.
@@ -393,6 +386,13 @@ class RigActor:
                 log.warning("actor %s: no labeller service listens; states are dropped (counted in %s) until one does",
                             self.name, m.DROPPED)
             return -1
+        seq = next(self._seq)  # numbered only when sent: the labeller counts a missing number as lost
+        ids, steps, waypoints, states = zip(*rows)
+        batch = StateBatch(
+            rig=self.name, seq=seq, state_ids=np.asarray(ids, np.int64), episode=episode,
+            steps=np.asarray(steps, np.int32), waypoints=np.asarray(waypoints, np.int32),
+            states=np.stack(states).astype(np.float32), policy_version=self.slot.version, time=time.time(), urgent=urgent,
+        )
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
             self._pending[seq] = (len(rows), time.monotonic())
