@@ -53,6 +53,11 @@ from common.transport import HIGH, NORMAL, Bus
 log = logging.getLogger(__name__)
 
 ROLE = "actor"
+PACED_DEADLINE_PERIODS = 0.25
+"""On a physical rig the expert's turn waits this share of a period: its command, if it comes, still goes out
+before the next frame. Waiting a whole period sent every late turn's command a frame late (567 frames missed in
+1,876 turns through the fake rig). The expert's plan takes longer than a period there anyway (46 ms on the real
+rig): on a board the network drives, as in the method's own DAgger (``--beta 0``)."""
 
 
 @dataclass(frozen=True)
@@ -73,8 +78,8 @@ class ActorConfig:
     beta_rounds: int = 0
     """If positive, beta falls linearly to 0 over this many versions instead: beta(v) = beta * (1 - v / beta_rounds)."""
     deadline_ms: float | None = None
-    """How long the actor waits for the expert's command on its turns (default: one control period with
-    ``realtime``; on the simulated rig ``label_timeout_s``, so that an expert's turn is the expert's command:
+    """How long the actor waits for the expert's command on its turns (default: a quarter period on a physical
+    rig, whose next frame does not wait; one control period with ``realtime``; on the simulated rig ``label_timeout_s``, so that an expert's turn is the expert's command:
     beta = 1 with a one-period deadline let the untrained network drive at every step the expert was late,
     all 702 of 702 on this machine). The expert's command holds until the next streamed step."""
     label_every: int = 1
@@ -184,7 +189,9 @@ class RigActor:
         self.period = rig.config.dt
         if config.deadline_ms is not None:
             self.deadline_s = config.deadline_ms / 1e3
-        else:  # a real rig cannot wait past its period; the simulated one waits for the expert (sim time stands still)
+        elif rig.paced:  # a board's camera does not wait: a quarter period, so that the command still beats the next frame
+            self.deadline_s = PACED_DEADLINE_PERIODS * self.period
+        else:  # the simulated rig in real time waits a period; otherwise for the expert (sim time stands still)
             self.deadline_s = self.period if config.realtime else config.label_timeout_s
         reporter.rate(m.STATES_PER_S, m.STATES_VISITED)
         reporter.extra = lambda: {m.POLICY_LAG_VERSIONS: self.slot.latest_seen - self.slot.version,

@@ -16,11 +16,12 @@ run, and the motors are sent zero.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from common.ros_keys import BRIDGE, RosNames
+from common.ros_keys import RosNames
 
 RESET_MODES = ("service", "key", "none")
 
@@ -33,21 +34,9 @@ DYNAMIXEL_RAD_S_PER_UNIT = 0.229 * 2 * np.pi / 60
 
 
 @dataclass(frozen=True)
-class RosRigConfig:
-    """The rig's ROS 2 interface, frames, command mapping and safety limits."""
+class RosRigConfig(RosNames):
+    """The rig's ROS 2 names (those of :class:`~common.ros_keys.RosNames`), frames, command mapping and safety limits."""
 
-    keys: str = BRIDGE
-    """How ROS 2 reaches Zenoh: ``bridge`` (zenoh-bridge-ros2dds) or ``rmw_zenoh``."""
-    domain: int = 0
-    """ROS domain id (in rmw_zenoh's keys)."""
-    namespace: str = ""
-    """ROS namespace before every name (``/rig1``), or none."""
-    state_topic: str = "cyberrunner_state_estimation/estimate"
-    """The estimator's topic (cyberrunner_interfaces/msg/StateEstimate)."""
-    command_topic: str = "cyberrunner_dynamixel/cmd"
-    """The servo driver's topic (cyberrunner_interfaces/msg/DynamixelVel)."""
-    reset_service: str = "cyberrunner_dynamixel/reset"
-    """The reset service (cyberrunner_interfaces/srv/DynamixelReset)."""
     reset: str = "service"
     """Between episodes: ``service`` (call the reset service: the reload mechanism), ``key`` (an operator
     puts the ball back and presses Enter) or ``none`` (wait for the ball to be seen)."""
@@ -87,7 +76,7 @@ class RosRigConfig:
     """A state further than this outside the board is refused."""
 
     def __post_init__(self) -> None:
-        self.names  # noqa: B018 - checks the names
+        super().__post_init__()
         if self.reset not in RESET_MODES:
             raise ValueError(f"ros rig: reset {self.reset!r} must be one of {RESET_MODES}")
         for name in ("sign_x", "sign_y", "sign_alpha", "sign_beta"):
@@ -107,8 +96,8 @@ class RosRigConfig:
 
     @property
     def names(self) -> RosNames:
-        return RosNames(keys=self.keys, domain=self.domain, namespace=self.namespace, state_topic=self.state_topic,
-                        command_topic=self.command_topic, reset_service=self.reset_service)
+        """The names alone (what a recorder or a replay needs)."""
+        return RosNames(**{f.name: getattr(self, f.name) for f in dataclasses.fields(RosNames)})
 
     @property
     def origin(self) -> np.ndarray:

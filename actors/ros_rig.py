@@ -293,23 +293,33 @@ class RosRig:
         return RigStep(self._estimate.copy(), self.waypoint, self.codes.copy(), 0)
 
     def _call_reset(self) -> None:
+        """Call the reset service, again until it answers or ``reset_timeout_s`` is up (a service that is not
+        there yet, or whose declaration is still on its way, answers nothing at once)."""
         payload = encode(RESET_REQUEST, (self.ros.reset_max_temp,))
-        attachment = self._attach.next() if self._attach is not None else None
-        for reply in self.session.get(self.names.reset_key, payload=payload, attachment=attachment,
-                                      timeout=self.ros.reset_timeout_s):
-            if reply.ok is None:
-                raise RigError(f"rig: the reset service on {self.names.reset_key} answered an error: "
-                               f"{reply.err.payload.to_bytes()!r}")
-            try:
-                (success,) = decode(RESET_RESPONSE, reply.ok.payload.to_bytes())
-            except RosPayloadError as exc:
-                raise RigError(f"rig: the reset service's reply is not a DynamixelReset response: {exc}") from None
-            if success != 1:
-                raise RigError(f"rig: the reset service answered success={success}; check the servo driver's log")
-            return
-        raise RigError(f"rig: no reply from the reset service on {self.names.reset_key} within "
-                       f"{self.ros.reset_timeout_s:.0f} s; is cyberrunner_dynamixel running and bridged? "
-                       "Without a reload mechanism use --ros-reset key")
+        deadline = time.monotonic() + self.ros.reset_timeout_s
+        while True:
+            attachment = self._attach.next() if self._attach is not None else None
+            left = deadline - time.monotonic()
+            for reply in self.session.get(self.names.reset_key, payload=payload, attachment=attachment,
+                                          timeout=max(0.1, min(left, 5.0))):
+                self._check_reset_reply(reply)
+                return
+            if time.monotonic() >= deadline:
+                raise RigError(f"rig: no reply from the reset service on {self.names.reset_key} within "
+                               f"{self.ros.reset_timeout_s:.0f} s; is cyberrunner_dynamixel running and bridged? "
+                               "Without a reload mechanism use --ros-reset key")
+            time.sleep(0.05)
+
+    def _check_reset_reply(self, reply) -> None:
+        if reply.ok is None:
+            raise RigError(f"rig: the reset service on {self.names.reset_key} answered an error: "
+                           f"{reply.err.payload.to_bytes()!r}")
+        try:
+            (success,) = decode(RESET_RESPONSE, reply.ok.payload.to_bytes())
+        except RosPayloadError as exc:
+            raise RigError(f"rig: the reset service's reply is not a DynamixelReset response: {exc}") from None
+        if success != 1:
+            raise RigError(f"rig: the reset service answered success={success}; check the servo driver's log")
 
     def step(self, command: np.ndarray) -> RigStep:
         """Send one command; return with the next valid state (or the episode's end)."""

@@ -40,14 +40,17 @@ class RosNames:
     """The rig's ROS names and how they reach Zenoh."""
 
     keys: str = BRIDGE
-    """``bridge`` (zenoh-bridge-ros2dds) or ``rmw_zenoh``."""
+    """How ROS 2 reaches Zenoh: ``bridge`` (zenoh-bridge-ros2dds) or ``rmw_zenoh``."""
     domain: int = 0
-    """The ROS domain id (rmw_zenoh's first key chunk)."""
+    """ROS domain id (rmw_zenoh's first key chunk)."""
     namespace: str = ""
-    """A namespace before every name (``/rig1``), or none."""
+    """ROS namespace before every name (``/rig1``), or none."""
     state_topic: str = "cyberrunner_state_estimation/estimate"
+    """The estimator's topic (cyberrunner_interfaces/msg/StateEstimate)."""
     command_topic: str = "cyberrunner_dynamixel/cmd"
+    """The servo driver's topic (cyberrunner_interfaces/msg/DynamixelVel)."""
     reset_service: str = "cyberrunner_dynamixel/reset"
+    """The reset service (cyberrunner_interfaces/srv/DynamixelReset)."""
 
     def __post_init__(self) -> None:
         if self.keys not in KEY_FORMATS:

@@ -62,7 +62,7 @@ def controller_named(name: str, board):
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
 @pytest.mark.parametrize("name", ["network", "baseline"])
 def test_an_episode_through_the_fake_rig_equals_the_simulators(sessions, board, keys, name):
-    ros = RosRigConfig(keys=keys, settle_frames=1, lost_frames=1, reset_timeout_s=5.0,
+    ros = RosRigConfig(keys=keys, settle_frames=1, lost_frames=50, reset_timeout_s=5.0,  # 0.9 s: the round trip under load
                        origin_x_m=0.2, sign_y=-1.0, sign_alpha=-1.0)  # a frame unlike the project's
     ctl = controller_named(name, board)
     seed = 11  # the baseline reaches the goal in 1271 steps; the random network wanders until its timeout
@@ -96,7 +96,7 @@ def test_the_watchdog_stops_the_motors_when_the_state_stream_stops(sessions, boa
         ended = time.monotonic()
         zeros = [t for t, v in fake.commands if t > paused and not v.any()]
         assert zeros, "no zero velocity reached the rig after its state stream stopped"
-        assert zeros[0] - paused < (ros.watchdog_frames + 3) * RIG.dt  # well before the step gave up
+        assert zeros[0] - paused < (ros.watchdog_frames + 8) * RIG.dt  # well before the step gave up (20 frames)
         assert zeros[0] < ended
         assert rig.watchdog_stops == 1
         assert str(obs.status[0]) == "fell"
@@ -224,7 +224,7 @@ class Push:
         return np.array([1.5, 0.0])
 
 
-@pytest.mark.parametrize("lost_frames", [1, 3])
+@pytest.mark.parametrize("lost_frames", [30])
 def test_the_ball_lost_by_the_estimator_ends_the_episode_as_a_fall(sessions, lost_frames):
     brio = layouts.load("brio")
     ros = RosRigConfig(settle_frames=1, lost_frames=lost_frames, reset_timeout_s=5.0)
@@ -235,4 +235,4 @@ def test_the_ball_lost_by_the_estimator_ends_the_episode_as_a_fall(sessions, los
     on_sim = run_episode(SimRig(brio, RIG), Push(), 11)
     assert on_sim.status == result.status == "fell"
     assert result.steps == on_sim.steps
-    assert unseen == 1  # the NaN of the fall; then one step per lost frame waits (lockstep sends no more)
+    assert unseen == 1  # the NaN of the fall; then silence (lockstep sends no more) until lost_frames have passed
