@@ -65,12 +65,6 @@ class RegionMap:
     waypoints: int
     """Waypoints of the board (the last region ends at this index)."""
 
-    def region_of_waypoint(self, waypoint: int) -> int:
-        for i, r in enumerate(self.regions):
-            if r.first <= waypoint < r.last:
-                return i
-        return len(self.regions) - 1
-
     def to_dict(self) -> dict:
         return {"board": self.board, "regions": [
             {"name": r.name, "waypoints": [r.first, r.last], "model": r.model,

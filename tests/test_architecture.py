@@ -52,7 +52,7 @@ def test_the_scan_sees_imports_inside_functions(tmp_path):
 
 
 IO_MODULES = ("common.dataset", "common.modelfile", "common.statefile", "common.recording", "common.mixture",
-              "common.transport", "common.plotting")
+              "common.transport", "common.ros_mcap", "common.ros_keys", "deploy.plotting")
 """The ground floor's modules that read or write files or the network."""
 
 

@@ -151,7 +151,7 @@ def main(options: EvalOptions) -> int:
 def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
     from actors.episode import run_episode
     from actors.eval_table import Table, report
-    from common import plotting
+    from deploy import plotting
 
     reports, trajectories = {}, {}
     bar = tqdm(total=len(built) * len(seeds), desc=f"eval {board.name}", unit="run", file=sys.stderr,

@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def main(layout: str, trajectories: str | None, out: Path, states: str | None = None,
          surface: RigOptions | None = None) -> int:
-    from common import plotting  # matplotlib loads only to draw
+    from deploy import plotting  # matplotlib loads only to draw
 
     if states:
         if trajectories:
@@ -54,7 +54,8 @@ def tube(layout: str, path: str, out: Path) -> int:
     """The tube of a states file over its board, as the method's figure shows it."""
     import numpy as np
 
-    from common import plotting, statefile
+    from common import statefile
+    from deploy import plotting
 
     states = statefile.open_states(path)
     states.check_board(layouts.load(layout))

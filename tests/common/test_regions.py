@@ -17,7 +17,6 @@ def _map(*spans, board="test"):
 def test_a_map_that_covers_the_path_once_loads_in_path_order():
     m = regions.from_dict(_map((5, 10), (0, 5)), board="test", waypoints=10)
     assert [(r.first, r.last) for r in m.regions] == [(0, 5), (5, 10)]
-    assert m.region_of_waypoint(0) == 0 and m.region_of_waypoint(5) == 1 and m.region_of_waypoint(9) == 1
 
 
 @pytest.mark.parametrize(

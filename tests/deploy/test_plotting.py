@@ -5,7 +5,7 @@ import matplotlib.image
 import numpy as np
 
 from common import layout as layouts
-from common.plotting import draw_board
+from deploy.plotting import draw_board
 
 
 def test_walls_and_holes_are_drawn_above_the_boards_face(tmp_path):
