@@ -68,6 +68,10 @@ class HeldOutEvaluator:
             self.report.count(m.REJECTED)
             log.error("evaluator: refused weights v%d: %s", message.version, exc)
 
+    def stop(self, *, hurry: bool = False) -> None:  # noqa: ARG002 - nothing to drain: it sends nothing
+        """End after the current episode."""
+        self.stopping.set()
+
     def _on_control(self, message: Control) -> None:
         if message.command == STOP and message.role in ("*", ROLE, "actor"):
             self.stopping.set()

@@ -53,6 +53,9 @@ from common.transport import HIGH, NORMAL, Bus
 log = logging.getLogger(__name__)
 
 ROLE = "actor"
+HURRY_DRAIN_S = 3.0
+"""The drain after a signal or a lost supervisor: labels still on their way get this long (SIGTERM used to leave
+an actor draining for up to its 60 s)."""
 PACED_DEADLINE_PERIODS = 0.25
 """On a physical rig the expert's turn waits this share of a period: its command, if it comes, still goes out
 before the next frame. Waiting a whole period sent every late turn's command a frame late (567 frames missed in
@@ -184,6 +187,7 @@ class RigActor:
         self._state_ids = itertools.count()
         self._outbox: deque = deque()
         self._warned_alone = False
+        self._drain_s = config.drain_timeout_s
         self._states = bus.publisher(bus.keys.states(name), priority=NORMAL)
         self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH)
         self.period = rig.config.dt
@@ -408,8 +412,17 @@ class RigActor:
         self.report.gauge(m.OUTSTANDING, self.outstanding)
         return seq
 
+    def stop(self, *, hurry: bool = False) -> None:
+        """End the run after the current step; the states sent get their labels for ``drain_timeout_s``, or with
+        ``hurry`` (a signal, a supervisor gone) for at most HURRY_DRAIN_S."""
+        if hurry:
+            self._drain_s = min(self._drain_s, HURRY_DRAIN_S)
+        self.stopping.set()
+        with self._answered:
+            self._answered.notify_all()
+
     def _drain(self) -> None:
-        deadline = time.monotonic() + self.config.drain_timeout_s
+        deadline = time.monotonic() + self._drain_s
         with self._answered:
             self._expire()
             while self.outstanding > 0 and time.monotonic() < deadline:

@@ -219,7 +219,8 @@ class DaggerRun:
 
     def _start_roles(self, connect: tuple[str, ...]) -> None:
         o, run = self.o, self.keys.run
-        common = ["--run-id", run, "--layout", o.layout, *(a for e in connect for a in ("--connect", e))]
+        supervised = ["--supervisor", self.keys.alive("dagger", "dagger")]  # each role stops when this process is gone
+        common = ["--run-id", run, "--layout", o.layout, *(a for e in connect for a in ("--connect", e)), *supervised]
         init = ["--init", o.init] if o.init else []
         self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, *o.learner_args)
         self.launcher.start("labeler", *common, "--labelers", str(o.labelers), *o.rig_args, *o.labeler_args)

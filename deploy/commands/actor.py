@@ -22,7 +22,7 @@ import sys
 from common import layout as layouts, metrics as m, mixture
 from common.keys import Keys
 from common.transport import Bus
-from deploy import net, options
+from deploy import net, options, supervision
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     net.add_transport(p)
     options.add_rig(p)
     options.RosOptions.add(p)
+    supervision.add_flag(p)
     p.set_defaults(handler=main)
 
 
@@ -106,10 +107,11 @@ def main(args: argparse.Namespace) -> int:
 
                 raise UsageError(str(exc)) from None
             worker = RigActor(bus, rig, slot, cfg, report, run=keys.run, name=name)
-        net.stop_on_signals(worker.stopping)
+        net.on_signals(lambda _: worker.stop(hurry=True))  # a signal: the labels of a few seconds, no more
         worker.start()
         log.info("%s %s: run %s, board %s, inference %s", role, name, keys.run, board.name, slot.inference)
-        worker.run()
+        with supervision.watch(bus.session, args.supervisor, worker.stopping, on_gone=lambda: worker.stop(hurry=True)):
+            worker.run()
         if ros_cfg is not None:
             rig.close()  # zero velocity, before the last report
         totals = report.close()

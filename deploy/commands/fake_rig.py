@@ -13,7 +13,7 @@ import json
 import threading
 
 from actors.fake_cyberrunner import CLOCKS
-from deploy import net, options
+from deploy import net, options, supervision
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     net.add_transport(p)
     options.add_rig(p)
     options.RosOptions.add(p)
+    supervision.add_flag(p)
     p.set_defaults(handler=main)
 
 
@@ -43,8 +44,9 @@ def main(args: argparse.Namespace) -> int:
         with FakeCyberRunner(session, board, options.rig_config(args), ros_cfg, seed=args.seed, clock=args.clock) as rig:
             print(json.dumps({"fake_rig": board.name, "keys": ros_cfg.keys, "states": ros_cfg.names.state_publish_key,
                               "commands": ros_cfg.names.command_key, "clock": args.clock}), flush=True)
-            while not stop.wait(0.5):
-                pass
+            with supervision.watch(session, args.supervisor, stop):
+                while not stop.wait(0.5):
+                    pass
             served = {"episodes": rig.episodes, "states_published": rig.published, "commands_received": len(rig.commands),
                       "rejected": rig.rejected}
     finally:

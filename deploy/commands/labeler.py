@@ -15,7 +15,7 @@ import os
 from common import metrics as m
 from common.keys import Keys
 from common.transport import Bus
-from deploy import net, options
+from deploy import net, options, supervision
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", help="process name (default: labeler-HOST-PID)")
     net.add_transport(p)
     options.add_rig(p)
+    supervision.add_flag(p)
     p.set_defaults(handler=main)
 
 
@@ -70,7 +71,8 @@ def main(args: argparse.Namespace) -> int:
                 net.stop_on_signals(service.stopping)
                 service.start()
                 log.info("labeler %s: %d workers on %s, run %s", name, args.labelers, args.layout, keys.run)
-                service.run()
+                with supervision.watch(bus.session, args.supervisor, service.stopping):
+                    service.run()
                 totals = report.close()
     finally:
         close = getattr(backend, "close", None)

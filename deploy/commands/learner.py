@@ -14,7 +14,7 @@ from pathlib import Path
 from common import config, layout as layouts, metrics as m, mixture
 from common.keys import Keys
 from common.transport import Bus
-from deploy import net, options
+from deploy import net, options, supervision
 from deploy.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -32,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=options.positive_int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--name", help="process name (default: learner-HOST-PID)")
     net.add_transport(p)
+    supervision.add_flag(p)
     p.set_defaults(handler=main)
 
 
@@ -76,7 +77,8 @@ def main(args: argparse.Namespace) -> int:
             net.stop_on_signals(service.stopping)
             service.start()
             log.info("learner %s: run %s, board %s, device %s", name, keys.run, board.name, cfg.train.device)
-            service.run()
+            with supervision.watch(bus.session, args.supervisor, service.stopping):
+                service.run()
             totals = report.close()
     (run_dir / "increments.json").write_text(json.dumps(service.increments, indent=1))
     print(json.dumps({"process": name, "totals": totals, "increments": len(service.increments)}))

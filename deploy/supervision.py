@@ -1,0 +1,70 @@
+"""A role stops when the process that started it is gone.
+
+``labyrinth dagger`` starts every role with ``--supervisor KEY``, its own
+liveliness token's key. Each role watches that token; when it goes (the
+supervisor exited, was killed, or its router with it) the role stops in order,
+as on SIGTERM, instead of running on with nobody to stop it. A supervisor
+that is not alive within ``grace_s`` of the role's start counts as gone.
+
+::
+
+    with supervision.watch(bus.session, args.supervisor, worker.stopping):
+        worker.run()
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import threading
+from typing import Callable, Iterator
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+GRACE_S = 10.0
+"""How long a role waits to see its supervisor alive before it counts it as gone."""
+
+
+def add_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--supervisor", metavar="KEY",
+                        help="liveliness key of the process that started this one (labyrinth dagger sets it): when "
+                             "that process is gone, this one stops")
+
+
+@contextlib.contextmanager
+def watch(session: zenoh.Session, key: str | None, stop: threading.Event, *, grace_s: float = GRACE_S,
+          on_gone: Callable[[], None] | None = None) -> Iterator[None]:
+    """While in the block, set ``stop`` (and call ``on_gone``) when the token on ``key`` goes; nothing if ``key`` is None."""
+    if key is None:
+        yield
+        return
+    seen = threading.Event()
+
+    def gone(why: str) -> None:
+        if stop.is_set():
+            return
+        log.error("supervisor %s %s: stopping", key, why)
+        if on_gone is not None:
+            on_gone()
+        stop.set()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.set()
+        else:
+            gone("is gone")
+
+    subscriber = session.liveliness().declare_subscriber(key, on_sample, history=True)
+    timer = threading.Timer(grace_s, lambda: None if seen.is_set() else gone(f"not alive after {grace_s:.0f} s"))
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        try:
+            subscriber.undeclare()  # a live callback subscriber at exit would hang the process
+        except Exception:  # noqa: BLE001 - the session is closing anyway
+            pass
