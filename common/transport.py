@@ -14,20 +14,28 @@ key. Data that must arrive (states, labels, weights) is published with
 undeclares its subscribers and closes its session when it leaves the ``with``
 block, whatever happened (a process that exits with a live callback
 subscriber hangs).
+
+On ``tls/`` (or ``quic/``) endpoints a session shows its identity's
+certificate from a folder made by ``labyrinth certs`` and checks the other
+side's against the cluster's CA (mutual TLS; :mod:`common.access` names the
+files and writes the router's access control). Plain ``tcp/`` endpoints,
+loopback's, take no certificates.
 """
 from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import zenoh
 
 from common import wire
+from common.access import IDENTITIES, CertFiles, roles_acl
 from common.keys import Keys
 from common.wire import Decoder
 
@@ -35,6 +43,9 @@ log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
+SECURE_PROTOCOLS = ("tls", "quic")
+"""Endpoints of these protocols authenticate both sides with the cluster's certificates."""
+CERTS_ENV, IDENTITY_ENV = "LABYRINTH_CERTS", "LABYRINTH_IDENTITY"
 HIGH, NORMAL, LOW = zenoh.Priority.DATA_HIGH, zenoh.Priority.DATA, zenoh.Priority.DATA_LOW
 """Publishing priorities: urgent states, data, weights."""
 
@@ -57,6 +68,14 @@ class TransportConfig:
     """A Zenoh JSON5 config file for any other setting; the fields above override it."""
     lease_ms: int = 3000
     """Link lease: a peer silent this long is considered gone (ms)."""
+    certs: str | None = field(default_factory=lambda: os.environ.get(CERTS_ENV) or None)
+    """Folder made by ``labyrinth certs`` (ca.pem, IDENTITY.pem, IDENTITY.key), used on tls/ endpoints
+    (default: $LABYRINTH_CERTS, which a launcher's children inherit)."""
+    identity: str | None = None
+    """Whose certificate the session shows (one of common.access.IDENTITIES); None: the Bus's role, else
+    $LABYRINTH_IDENTITY."""
+    access_control: str | None = None
+    """A router's Zenoh ``access_control`` section as JSON or JSON5 (common.access.roles_acl for the roles')."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -66,10 +85,51 @@ class TransportConfig:
         for endpoint in (*self.connect, *self.listen):
             if "/" not in endpoint:
                 raise ValueError(f"transport: endpoint {endpoint!r} needs a protocol, for example tcp/127.0.0.1:7447")
+        if self.identity is not None and self.identity not in IDENTITIES:
+            raise ValueError(f"transport: identity {self.identity!r} must be one of {', '.join(IDENTITIES)}")
+
+    @property
+    def secure(self) -> bool:
+        """Whether any endpoint authenticates with certificates (tls/, quic/)."""
+        return any(endpoint.split("/", 1)[0] in SECURE_PROTOCOLS for endpoint in (*self.connect, *self.listen))
+
+
+def cert_files(cfg: TransportConfig) -> CertFiles:
+    """The certificate files ``cfg``'s session shows, checked; a TransportError says how to get them."""
+    where = ", ".join(e for e in (*cfg.connect, *cfg.listen) if e.split("/", 1)[0] in SECURE_PROTOCOLS)
+    if not cfg.certs:
+        raise TransportError(
+            f"{where} needs the cluster's certificates: pass --certs DIR or set {CERTS_ENV}=DIR, with DIR made by "
+            "`labyrinth certs --out DIR --host ROUTER_HOST` (or use tcp/ on loopback)")
+    identity = cfg.identity or os.environ.get(IDENTITY_ENV) or None
+    if identity is None:
+        raise TransportError(f"{where}: which certificate should this session show? pass --identity NAME or set "
+                             f"{IDENTITY_ENV}, NAME one of {', '.join(IDENTITIES)}")
+    if identity not in IDENTITIES:
+        raise TransportError(f"{IDENTITY_ENV}={identity!r} must be one of {', '.join(IDENTITIES)}")
+    files = CertFiles(Path(cfg.certs), identity)
+    for path in (files.ca, files.cert, files.key):
+        if not path.is_file():
+            raise TransportError(
+                f"certificates {files.folder}: no {path.name}; make the folder with `labyrinth certs --out "
+                f"{files.folder}` on one machine and copy {files.ca.name}, {files.cert.name} and {files.key.name} "
+                f"to where the {identity} runs")
+    return files
+
+
+def _insert_tls(config: zenoh.Config, files: CertFiles, *, listens: bool) -> None:
+    """Mutual TLS: check the other side against the CA, show ``files``' certificate (when listening too)."""
+    tls = {"root_ca_certificate": str(files.ca), "enable_mtls": True,
+           "connect_certificate": str(files.cert), "connect_private_key": str(files.key)}
+    if listens:
+        tls.update(listen_certificate=str(files.cert), listen_private_key=str(files.key))
+    for name, value in tls.items():
+        config.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
 
 
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
-    """The Zenoh config for ``cfg``: the file (if any), then mode, endpoints, no multicast, the lease."""
+    """The Zenoh config for ``cfg``: the file (if any), then mode, endpoints, no multicast, the lease, mutual TLS
+    on tls/ endpoints and a router's access control."""
     if cfg.config_file:
         path = Path(cfg.config_file)
         if not path.is_file():
@@ -86,25 +146,45 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     config.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     if cfg.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    if cfg.secure:
+        _insert_tls(config, cert_files(cfg), listens=bool(cfg.listen))
+    if cfg.access_control:
+        try:
+            config.insert_json5("access_control", cfg.access_control)
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
+            raise TransportError(f"access control: {exc}; pass Zenoh's access_control section as JSON5") from None
     return config
 
 
 def open_session(cfg: TransportConfig) -> zenoh.Session:
+    """A Zenoh session as ``cfg`` says; a TransportError says what to change when it cannot be opened."""
     try:
         return zenoh.open(zenoh_config(cfg))
     except TransportError:
         raise
     except Exception as exc:  # noqa: BLE001
         where = ", ".join(cfg.listen if cfg.mode == "router" else cfg.connect)
+        hint = ""
+        if cfg.mode != "router":
+            hint = (" A router that requires TLS refuses a session without the cluster's certificates: connect to "
+                    "tls/HOST:PORT with --certs DIR (the folder `labyrinth certs` made for the router, or its ca.pem "
+                    "and this identity's files); one signed by another CA is refused too.")
         raise TransportError(
             f"cannot open a zenoh {cfg.mode} session on {where} ({exc}); is a router running there "
-            "(`labyrinth router`), and is the endpoint free and spelled protocol/host:port?"
+            f"(`labyrinth router`), and is the endpoint free and spelled protocol/host:port?{hint}"
         ) from None
 
 
-def router_config(listen: str) -> TransportConfig:
-    """A router listening on ``listen`` (a Python session in router mode is a real Zenoh router)."""
-    return TransportConfig(mode="router", connect=(), listen=(listen,))
+def router_config(listen: str, *, certs: str | None = None) -> TransportConfig:
+    """A router listening on ``listen`` (a Python session in router mode is a real Zenoh router).
+
+    With ``certs`` (and a tls/ endpoint) it is a cluster's router: mutual TLS as identity ``router``, and the
+    roles' access control (:func:`common.access.roles_acl`).
+    """
+    if certs is None:
+        return TransportConfig(mode="router", connect=(), listen=(listen,))
+    return TransportConfig(mode="router", connect=(), listen=(listen,), certs=certs, identity="router",
+                           access_control=json.dumps(roles_acl()))
 
 
 class Bus:
@@ -122,6 +202,9 @@ class Bus:
 
     @classmethod
     def open(cls, cfg: TransportConfig, keys: Keys, *, role: str, process: str) -> "Bus":
+        """A session for ``process`` of ``role``; over TLS it shows the role's certificate unless ``cfg`` names one."""
+        if cfg.identity is None and role in IDENTITIES:
+            cfg = replace(cfg, identity=role)
         session = open_session(cfg)
         try:
             return cls(session, keys, role=role, process=process)

@@ -11,25 +11,41 @@ import time
 import uuid
 from typing import Callable
 
+from common.access import IDENTITIES
 from common.keys import check_name
-from common.transport import DEFAULT_ENDPOINT, TransportConfig
+from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, TransportConfig
 from deploy.errors import UsageError
+
+COMMAND_IDENTITY = {"monitor": "monitor", "record": "monitor", "replay": "monitor", "fake-rig": "rig"}
+"""The certificate a command without a role shows by default (the roles show their role's)."""
 
 
 def add_transport(parser: argparse.ArgumentParser, *, default_connect: str | None = DEFAULT_ENDPOINT) -> None:
     group = parser.add_argument_group("zenoh transport")
     group.add_argument("--connect", action="append", metavar="ENDPOINT",
-                       help=f"router endpoint to connect to, repeatable (default: {default_connect})")
+                       help=f"router endpoint to connect to, repeatable (default: {default_connect}; "
+                            "tls/HOST:7447 for a cluster's router)")
     group.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
     group.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file for any other setting")
     group.add_argument("--lease-ms", type=int, default=3000, metavar="MS",
                        help="a peer silent this long counts as gone (default: 3000)")
+    add_certs(parser, group, identity=COMMAND_IDENTITY.get(parser.prog.split()[-1]))
+
+
+def add_certs(parser: argparse.ArgumentParser, group=None, *, identity: str | None = None) -> None:
+    """``--certs DIR`` and ``--identity NAME``: the certificates a session shows on tls/ endpoints."""
+    group = group or parser.add_argument_group("zenoh authentication")
+    group.add_argument("--certs", metavar="DIR",
+                       help=f"the cluster's certificates (`labyrinth certs`), for tls/ endpoints (default: ${CERTS_ENV})")
+    group.add_argument("--identity", choices=tuple(IDENTITIES), default=identity,
+                       help=f"whose certificate to show (default: {identity or 'the role'})")
 
 
 def transport_config(args: argparse.Namespace, *, mode: str = "client") -> TransportConfig:
+    certs = {"certs": args.certs} if args.certs else {}  # else $LABYRINTH_CERTS
     try:
         return TransportConfig(mode=mode, connect=tuple(args.connect or (DEFAULT_ENDPOINT,)), listen=tuple(args.listen or ()),
-                               config_file=args.zenoh_config, lease_ms=args.lease_ms)
+                               config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity, **certs)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
