@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # An on-premise Ray cluster for labyrinth-dagger, by hand (deploy/cluster.yaml does the same with `ray up`).
 #
-#   deploy/cluster.sh head   [--num-cpus N]           # on the head: Ray head (token auth on) + the Zenoh router
+#   deploy/cluster.sh head   [--num-cpus N]           # on the head: Ray head (token auth on) + the Zenoh router (TLS)
 #   deploy/cluster.sh worker HEAD_IP [--num-cpus N]   # on every other machine: join the head
 #   deploy/cluster.sh label  STATES DIR [FLAGS...]    # on the head: `labyrinth label` on the whole cluster
 #   deploy/cluster.sh dagger [FLAGS...]               # on the head: online DAgger, its labeller pool on the cluster
@@ -13,9 +13,15 @@
 # each worker before `worker` (scp HEAD:~/.ray/auth_token ~/.ray/), or export RAY_AUTH_TOKEN there.
 # The token is a shared secret, not encryption: keep the cluster on a trusted network.
 #
+# The Zenoh router admits only the roles: `head` makes the cluster's certificates once
+# (`labyrinth certs`, into $CERTS) and the router listens on tls/ with mutual TLS and the roles'
+# access control; `label` and `dagger` connect with them (LABYRINTH_CERTS). To watch from
+# another machine, copy ca.pem, monitor.pem and monitor.key from $CERTS there and run
+# `labyrinth monitor --connect tls/HEAD_IP:7447 --certs DIR`.
+#
 # Environment: LABYRINTH (the project checkout, default: this script's), RAY_PORT (6379),
 # ZENOH_PORT (7447), DASHBOARD_PORT (8265), RUN_ID (the metrics' run id for `labyrinth monitor`,
-# default: offline).
+# default: offline), CERTS (the certificates' folder, default: ~/.local/state/labyrinth-cluster/certs).
 set -euo pipefail
 
 HERE=$(cd "$(dirname "$0")/.." && pwd)
@@ -26,6 +32,7 @@ ZENOH_PORT=${ZENOH_PORT:-7447}
 DASHBOARD_PORT=${DASHBOARD_PORT:-8265}
 RUN_ID=${RUN_ID:-offline}
 STATE=${XDG_STATE_HOME:-$HOME/.local/state}/labyrinth-cluster
+CERTS=${CERTS:-$STATE/certs}
 export RAY_AUTH_MODE=token
 # The expert workers at normal priority (Ray nices workers to 15 by default; on a node that runs the
 # learner or the actor too, they would get only what those leave).
@@ -47,10 +54,12 @@ head)
     echo "$ip" > "$STATE/head_ip"
     "$VENV/ray" start --head --port="$RAY_PORT" --num-cpus="$n" \
         --dashboard-host=0.0.0.0 --dashboard-port="$DASHBOARD_PORT"
-    nohup "$VENV/labyrinth" router --listen "tcp/0.0.0.0:$ZENOH_PORT" > "$STATE/router.log" 2>&1 &
+    # The router's certificate names the address the roles connect to: made once, for this address.
+    [ -s "$CERTS/ca.pem" ] || "$VENV/labyrinth" certs --out "$CERTS" --host "$ip" --host "$(hostname)" > /dev/null
+    nohup "$VENV/labyrinth" router --listen "tls/0.0.0.0:$ZENOH_PORT" --certs "$CERTS" > "$STATE/router.log" 2>&1 &
     echo $! > "$STATE/router.pid"
     echo "head $ip: Ray on :$RAY_PORT with $n CPUs (token auth on), dashboard http://$ip:$DASHBOARD_PORT,"
-    echo "Zenoh router on tcp/$ip:$ZENOH_PORT (log $STATE/router.log)."
+    echo "Zenoh router on tls/$ip:$ZENOH_PORT, mutual TLS with $CERTS (log $STATE/router.log)."
     echo "On each worker: scp $ip:~/.ray/auth_token ~/.ray/ && deploy/cluster.sh worker $ip"
     ;;
 worker)
@@ -65,13 +74,15 @@ label)
     need_venv
     [ $# -ge 2 ] || die "label needs STATES DIR: deploy/cluster.sh label runs/brio.states data/offline [FLAGS...]"
     states=$1; out=$2; shift 2
-    exec "$VENV/labyrinth" label --states "$states" --out "$out" --ray-address "$(head_ip):$RAY_PORT" \
-        --run-id "$RUN_ID" --connect "tcp/$(head_ip):$ZENOH_PORT" "$@"
+    LABYRINTH_CERTS=$CERTS exec "$VENV/labyrinth" label --states "$states" --out "$out" \
+        --ray-address "$(head_ip):$RAY_PORT" --run-id "$RUN_ID" --connect "tls/$(head_ip):$ZENOH_PORT" "$@"
     ;;
 dagger)
     need_venv
-    # dagger's labeller service joins the cluster through RAY_ADDRESS (deploy/ray_pool.py: init_ray).
-    RAY_ADDRESS="$(head_ip):$RAY_PORT" exec "$VENV/labyrinth" dagger --connect "tcp/$(head_ip):$ZENOH_PORT" "$@"
+    # dagger's labeller service joins the cluster through RAY_ADDRESS (deploy/ray_pool.py: init_ray); its roles
+    # inherit LABYRINTH_CERTS and show their own role's certificate, dagger's own session the dagger's.
+    LABYRINTH_CERTS=$CERTS LABYRINTH_IDENTITY=dagger RAY_ADDRESS="$(head_ip):$RAY_PORT" \
+        exec "$VENV/labyrinth" dagger --connect "tls/$(head_ip):$ZENOH_PORT" "$@"
     ;;
 status)
     exec "$VENV/ray" status --address="$(head_ip):$RAY_PORT"
@@ -84,7 +95,7 @@ stop)
     "$VENV/ray" stop
     ;;
 *)
-    sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'
     [ -z "$cmd" ] || [ "$cmd" = "help" ] || exit 2
     ;;
 esac

@@ -3,7 +3,7 @@
 # Fill in the machines' addresses and the SSH user, make the Ray token once on the machine you run
 # `ray up` from (`RAY_AUTH_MODE=token ray get-auth-token --generate`: ~/.ray/auth_token), then:
 #
-#   ray up deploy/cluster.yaml                   # Ray on every machine (token auth on), router on the head
+#   ray up deploy/cluster.yaml                   # Ray on every machine (token auth on), TLS router on the head
 #   ray attach deploy/cluster.yaml               # a shell on the head; there:
 #   cd ~/labyrinth-dagger && deploy/cluster.sh label runs/brio.states data/offline
 #   ray down deploy/cluster.yaml
@@ -42,9 +42,13 @@ head_start_ray_commands:
   - >-
     RAY_AUTH_MODE=token RAY_worker_niceness=0 ~/labyrinth-dagger/.venv/bin/ray start --head --port=6379 --num-cpus=$(nproc)
     --dashboard-host=0.0.0.0 --autoscaling-config=~/ray_bootstrap_config.yaml
+  # The router admits only the roles (mutual TLS, the roles' access control): the certificates are made once
+  # on the head, for its address, where deploy/cluster.sh looks for them.
   - >-
     mkdir -p ~/.local/state/labyrinth-cluster && hostname -I | awk '{print $1}' > ~/.local/state/labyrinth-cluster/head_ip &&
-    (nohup ~/labyrinth-dagger/.venv/bin/labyrinth router --listen tcp/0.0.0.0:7447
+    (test -s ~/.local/state/labyrinth-cluster/certs/ca.pem || ~/labyrinth-dagger/.venv/bin/labyrinth certs
+    --out ~/.local/state/labyrinth-cluster/certs --host $(hostname -I | awk '{print $1}') --host $(hostname)) &&
+    (nohup ~/labyrinth-dagger/.venv/bin/labyrinth router --listen tls/0.0.0.0:7447 --certs ~/.local/state/labyrinth-cluster/certs
     > ~/.local/state/labyrinth-cluster/router.log 2>&1 & echo $! > ~/.local/state/labyrinth-cluster/router.pid)
 
 worker_start_ray_commands:

@@ -1,4 +1,4 @@
-"""deploy/cluster.sh and deploy/cluster.yaml: token auth on, explicit CPUs, the router on the head.
+"""deploy/cluster.sh and deploy/cluster.yaml: token auth on, explicit CPUs, the TLS router on the head.
 
 The script runs against stand-in ``ray`` and ``labyrinth`` executables that record how they were
 called, so nothing here starts a cluster.
@@ -26,7 +26,9 @@ def fake(tmp_path):
     log = tmp_path / "calls.log"
     for name in ("ray", "labyrinth"):
         exe = bin_dir / name
-        exe.write_text(f'#!/usr/bin/env bash\necho "{name} RAY_AUTH_MODE=$RAY_AUTH_MODE RAY_ADDRESS=${{RAY_ADDRESS:-}} $*" >> {log}\n')
+        certs = " LABYRINTH_CERTS=${LABYRINTH_CERTS:-} LABYRINTH_IDENTITY=${LABYRINTH_IDENTITY:-}" if name == "labyrinth" else ""
+        exe.write_text(f'#!/usr/bin/env bash\necho "{name} RAY_AUTH_MODE=$RAY_AUTH_MODE RAY_ADDRESS=${{RAY_ADDRESS:-}}{certs} $*"'
+                       f' >> {log}\n')
         exe.chmod(exe.stat().st_mode | stat.S_IEXEC)
     home = tmp_path / "home"
     home.mkdir()
@@ -49,15 +51,18 @@ def _calls(log: Path, wanted: int = 1) -> list[str]:
     return log.read_text().splitlines() if log.exists() else []
 
 
-def test_the_head_starts_ray_with_token_auth_and_explicit_cpus_and_the_router(fake):
+def test_the_head_starts_ray_with_token_auth_and_explicit_cpus_and_the_router(fake, tmp_path):
     env, log, _ = fake
     done = _run(env, "head", "--num-cpus", "12")
     assert done.returncode == 0, done.stderr
-    calls = _calls(log, 3)
+    calls = _calls(log, 4)
     assert "ray RAY_AUTH_MODE=token RAY_ADDRESS= get-auth-token --generate" in calls
     start = next(c for c in calls if " start --head" in c)
     assert "RAY_AUTH_MODE=token" in start and "--num-cpus=12" in start and "--port=6379" in start
-    assert any(c.startswith("labyrinth ") and "router --listen tcp/0.0.0.0:7447" in c for c in calls)
+    certs = tmp_path / "state" / "labyrinth-cluster" / "certs"
+    ip = (tmp_path / "state" / "labyrinth-cluster" / "head_ip").read_text().strip()
+    assert any(c.startswith("labyrinth ") and f"certs --out {certs} --host {ip} --host" in c for c in calls)
+    assert any(c.startswith("labyrinth ") and f"router --listen tls/0.0.0.0:7447 --certs {certs}" in c for c in calls)
     assert "scp" in done.stdout  # tells the user how the workers get the token
 
 
@@ -79,9 +84,12 @@ def test_label_and_dagger_run_against_the_cluster(fake, tmp_path):
     assert _run(env, "label", "s.states", "data/offline", "--chunk", "500").returncode == 0
     assert _run(env, "dagger", "--layout", "brio").returncode == 0
     label, dagger = _calls(log, 2)
+    certs = tmp_path / "state" / "labyrinth-cluster" / "certs"
     assert "label --states s.states --out data/offline --ray-address 10.0.0.1:6379" in label and "--chunk 500" in label
-    assert "--connect tcp/10.0.0.1:7447" in label and "RAY_AUTH_MODE=token" in label
-    assert "RAY_ADDRESS=10.0.0.1:6379 dagger --connect tcp/10.0.0.1:7447 --layout brio" in dagger
+    assert "--connect tls/10.0.0.1:7447" in label and "RAY_AUTH_MODE=token" in label
+    assert f"LABYRINTH_CERTS={certs} LABYRINTH_IDENTITY= label" in label  # the labeller shows its role's certificate
+    assert (f"RAY_ADDRESS=10.0.0.1:6379 LABYRINTH_CERTS={certs} LABYRINTH_IDENTITY=dagger dagger "
+            "--connect tls/10.0.0.1:7447 --layout brio") in dagger
 
 
 def test_label_without_its_arguments_says_what_it_needs(fake):
@@ -97,7 +105,9 @@ def test_the_launcher_config_is_a_valid_local_cluster_with_token_auth():
     for key in ("head_start_ray_commands", "worker_start_ray_commands"):
         start = next(c for c in config[key] if " start " in c)
         assert "RAY_AUTH_MODE=token" in start and "--num-cpus=" in start
-    assert any("labyrinth router --listen tcp/0.0.0.0:7447" in c for c in config["head_start_ray_commands"])
+    head = " ".join(config["head_start_ray_commands"])
+    assert "labyrinth certs --out ~/.local/state/labyrinth-cluster/certs --host" in head
+    assert "labyrinth router --listen tls/0.0.0.0:7447 --certs ~/.local/state/labyrinth-cluster/certs" in head
     assert "~/.ray/auth_token" in config["file_mounts"]
     from ray.autoscaler._private.util import prepare_config, validate_config
 
