@@ -2,8 +2,11 @@
 
 Off loopback the router admits only sessions that show a certificate signed
 by the cluster's CA (mutual TLS); the certificate's common name is the
-session's identity. ``labyrinth certs`` makes one certificate per identity
-into one folder, named as :class:`CertFiles` says.
+session's identity. Where TLS cannot be had, a user name (the identity) and
+its password do instead, checked against the router's ``passwords.txt``
+(Zenoh's challenge and response: the password never crosses the wire, but
+the traffic is not encrypted). ``labyrinth certs`` makes both, one identity
+each, into one folder, named as :class:`CertFiles` says.
 
 The router's access control (Zenoh's ``access_control`` section, built by
 :func:`roles_acl`) then decides per message, on what a session sends in:
@@ -41,6 +44,8 @@ IDENTITIES = {
 """Every identity a certificate is made for: name -> who shows it."""
 
 CA_FILE = "ca.pem"
+PASSWORDS_FILE = "passwords.txt"
+"""The router's user/password dictionary: one ``identity:password`` line per identity."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,16 @@ class CertFiles:
     def key(self) -> Path:
         """The identity's private key: it proves the certificate is yours; copy it only where that role runs."""
         return self.folder / f"{self.identity}.key"
+
+    @property
+    def password(self) -> Path:
+        """The identity's password, where user/password stands in for TLS; as secret as the key."""
+        return self.folder / f"{self.identity}.password"
+
+    @property
+    def passwords(self) -> Path:
+        """Every identity's password, for the router only."""
+        return self.folder / PASSWORDS_FILE
 
 
 def _every_run(key: str) -> str:
@@ -90,11 +105,13 @@ def roles_acl() -> dict:
     rules.append({"id": "relay", "messages": list(PUBLISH), "flows": ["ingress"], "permission": "allow",
                   "key_exprs": ["**"]})
     owners = [owner for owner, _key in DATA_KEYS.values()]
-    subjects = [{"id": "anyone"}] + [{"id": name, "cert_common_names": [name]} for name in (*owners, "router")]
+    subjects = [{"id": "anyone"}]
+    for name in (*owners, "router"):  # an identity shown by its certificate, or by its user name and password
+        subjects += [{"id": name, "cert_common_names": [name]}, {"id": f"{name}-user", "usernames": [name]}]
     policies = [{"id": "anyone", "rules": [f"no-{name}" for name in DATA_KEYS], "subjects": ["anyone"]}]
     for name, (owner, _key) in DATA_KEYS.items():
         policies.append({"id": owner, "rules": [f"no-{other}" for other in DATA_KEYS if other != name],
-                         "subjects": [owner]})
-    policies.append({"id": "router", "rules": ["relay"], "subjects": ["router"]})
+                         "subjects": [owner, f"{owner}-user"]})
+    policies.append({"id": "router", "rules": ["relay"], "subjects": ["router", "router-user"]})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
             "policies": policies}

@@ -19,7 +19,9 @@ On ``tls/`` (or ``quic/``) endpoints a session shows its identity's
 certificate from a folder made by ``labyrinth certs`` and checks the other
 side's against the cluster's CA (mutual TLS; :mod:`common.access` names the
 files and writes the router's access control). Plain ``tcp/`` endpoints,
-loopback's, take no certificates.
+loopback's, take no certificates. Where TLS cannot be had, ``passwords``
+proves the identity by user name and password instead, on every link (the
+router then asks it of every session, loopback's too).
 """
 from __future__ import annotations
 
@@ -45,7 +47,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
 SECURE_PROTOCOLS = ("tls", "quic")
 """Endpoints of these protocols authenticate both sides with the cluster's certificates."""
-CERTS_ENV, IDENTITY_ENV = "LABYRINTH_CERTS", "LABYRINTH_IDENTITY"
+CERTS_ENV, IDENTITY_ENV, PASSWORDS_ENV = "LABYRINTH_CERTS", "LABYRINTH_IDENTITY", "LABYRINTH_PASSWORDS"
 HIGH, NORMAL, LOW = zenoh.Priority.DATA_HIGH, zenoh.Priority.DATA, zenoh.Priority.DATA_LOW
 """Publishing priorities: urgent states, data, weights."""
 
@@ -74,6 +76,9 @@ class TransportConfig:
     identity: str | None = None
     """Whose certificate the session shows (one of common.access.IDENTITIES); None: the Bus's role, else
     $LABYRINTH_IDENTITY."""
+    passwords: bool = field(default_factory=lambda: os.environ.get(PASSWORDS_ENV) == "1")
+    """Prove the identity by user name and password (certs' IDENTITY.password; a router checks passwords.txt),
+    where TLS cannot be had: the router and all its sessions alike (default: $LABYRINTH_PASSWORDS=1)."""
     access_control: str | None = None
     """A router's Zenoh ``access_control`` section as JSON or JSON5 (common.access.roles_acl for the roles')."""
 
@@ -95,8 +100,9 @@ class TransportConfig:
 
 
 def cert_files(cfg: TransportConfig) -> CertFiles:
-    """The certificate files ``cfg``'s session shows, checked; a TransportError says how to get them."""
-    where = ", ".join(e for e in (*cfg.connect, *cfg.listen) if e.split("/", 1)[0] in SECURE_PROTOCOLS)
+    """The files that prove ``cfg``'s identity, checked; a TransportError says how to get them."""
+    where = ", ".join(e for e in (*cfg.connect, *cfg.listen)
+                      if cfg.passwords or e.split("/", 1)[0] in SECURE_PROTOCOLS)
     if not cfg.certs:
         raise TransportError(
             f"{where} needs the cluster's certificates: pass --certs DIR or set {CERTS_ENV}=DIR, with DIR made by "
@@ -108,12 +114,15 @@ def cert_files(cfg: TransportConfig) -> CertFiles:
     if identity not in IDENTITIES:
         raise TransportError(f"{IDENTITY_ENV}={identity!r} must be one of {', '.join(IDENTITIES)}")
     files = CertFiles(Path(cfg.certs), identity)
-    for path in (files.ca, files.cert, files.key):
+    needed = (files.ca, files.cert, files.key) if cfg.secure else ()
+    if cfg.passwords:
+        needed += (files.password, files.passwords) if cfg.mode == "router" else (files.password,)
+    for path in needed:
         if not path.is_file():
             raise TransportError(
                 f"certificates {files.folder}: no {path.name}; make the folder with `labyrinth certs --out "
-                f"{files.folder}` on one machine and copy {files.ca.name}, {files.cert.name} and {files.key.name} "
-                f"to where the {identity} runs")
+                f"{files.folder}` on one machine and copy {', '.join(p.name for p in needed)} to where the "
+                f"{identity} runs")
     return files
 
 
@@ -127,9 +136,17 @@ def _insert_tls(config: zenoh.Config, files: CertFiles, *, listens: bool) -> Non
         config.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
 
 
+def _insert_password(config: zenoh.Config, files: CertFiles, *, router: bool) -> None:
+    """User/password: the identity's own, and for a router the dictionary it checks every session against."""
+    config.insert_json5("transport/auth/usrpwd/user", json.dumps(files.identity))
+    config.insert_json5("transport/auth/usrpwd/password", json.dumps(files.password.read_text().strip()))
+    if router:
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(files.passwords)))
+
+
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     """The Zenoh config for ``cfg``: the file (if any), then mode, endpoints, no multicast, the lease, mutual TLS
-    on tls/ endpoints and a router's access control."""
+    on tls/ endpoints, user/password if asked, and a router's access control."""
     if cfg.config_file:
         path = Path(cfg.config_file)
         if not path.is_file():
@@ -148,6 +165,8 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
         config.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     if cfg.secure:
         _insert_tls(config, cert_files(cfg), listens=bool(cfg.listen))
+    if cfg.passwords:
+        _insert_password(config, cert_files(cfg), router=cfg.mode == "router")
     if cfg.access_control:
         try:
             config.insert_json5("access_control", cfg.access_control)
@@ -168,23 +187,25 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
         if cfg.mode != "router":
             hint = (" A router that requires TLS refuses a session without the cluster's certificates: connect to "
                     "tls/HOST:PORT with --certs DIR (the folder `labyrinth certs` made for the router, or its ca.pem "
-                    "and this identity's files); one signed by another CA is refused too.")
+                    "and this identity's files); one signed by another CA is refused too. A router that requires "
+                    "user/password refuses a session without --passwords and this identity's password from that "
+                    "folder, and one that does not refuses a session with them.")
         raise TransportError(
             f"cannot open a zenoh {cfg.mode} session on {where} ({exc}); is a router running there "
             f"(`labyrinth router`), and is the endpoint free and spelled protocol/host:port?{hint}"
         ) from None
 
 
-def router_config(listen: str, *, certs: str | None = None) -> TransportConfig:
+def router_config(listen: str, *, certs: str | None = None, passwords: bool = False) -> TransportConfig:
     """A router listening on ``listen`` (a Python session in router mode is a real Zenoh router).
 
-    With ``certs`` (and a tls/ endpoint) it is a cluster's router: mutual TLS as identity ``router``, and the
-    roles' access control (:func:`common.access.roles_acl`).
+    With ``certs`` it is a cluster's router: identity ``router``, mutual TLS on a tls/ endpoint (user/password with
+    ``passwords``), and the roles' access control (:func:`common.access.roles_acl`).
     """
     if certs is None:
-        return TransportConfig(mode="router", connect=(), listen=(listen,))
+        return TransportConfig(mode="router", connect=(), listen=(listen,), passwords=False)
     return TransportConfig(mode="router", connect=(), listen=(listen,), certs=certs, identity="router",
-                           access_control=json.dumps(roles_acl()))
+                           passwords=passwords, access_control=json.dumps(roles_acl()))
 
 
 class Bus:

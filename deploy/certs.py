@@ -12,12 +12,15 @@ the same on every machine). Keys are ECDSA P-256, which Zenoh's TLS
   router's ACL reads it). Every certificate serves as a TLS client; the
   router's also as a server, for the hosts given (its subject alternative
   names: localhost and 127.0.0.1 always, then each ``--host``).
+- ``IDENTITY.password`` for each identity, and ``passwords.txt``, the
+  router's dictionary of them all: user/password where TLS cannot be had.
 """
 from __future__ import annotations
 
 import datetime as dt
 import ipaddress
 import os
+import secrets
 from pathlib import Path
 
 from cryptography import x509
@@ -88,7 +91,7 @@ def make(out: Path, *, hosts: tuple[str, ...] = (), days: int = 365, force: bool
           .add_extension(_usage(ca=True), critical=True)
           .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
           .sign(ca_key, hashes.SHA256()))
-    written = [out / CA_FILE]
+    written, passwords = [out / CA_FILE], {}
     _write(written[0], ca.public_bytes(serialization.Encoding.PEM))
     for identity in IDENTITIES:
         key = ec.generate_private_key(ec.SECP256R1())
@@ -106,4 +109,9 @@ def make(out: Path, *, hosts: tuple[str, ...] = (), days: int = 365, force: bool
         _write(files.key, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                             serialization.NoEncryption()), private=True)
         written += [files.cert, files.key]
+        passwords[identity] = secrets.token_urlsafe(24)
+        _write(files.password, passwords[identity].encode(), private=True)
+        written.append(files.password)
+    written.append(CertFiles(out, "router").passwords)
+    _write(written[-1], "".join(f"{name}:{word}\n" for name, word in passwords.items()).encode(), private=True)
     return written

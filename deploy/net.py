@@ -13,7 +13,7 @@ from typing import Callable
 
 from common.access import IDENTITIES
 from common.keys import check_name
-from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, TransportConfig
+from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, PASSWORDS_ENV, TransportConfig
 from deploy.errors import UsageError
 
 COMMAND_IDENTITY = {"monitor": "monitor", "record": "monitor", "replay": "monitor", "fake-rig": "rig"}
@@ -33,19 +33,27 @@ def add_transport(parser: argparse.ArgumentParser, *, default_connect: str | Non
 
 
 def add_certs(parser: argparse.ArgumentParser, group=None, *, identity: str | None = None) -> None:
-    """``--certs DIR`` and ``--identity NAME``: the certificates a session shows on tls/ endpoints."""
+    """``--certs DIR``, ``--identity NAME`` and ``--passwords``: how a session proves who it is."""
     group = group or parser.add_argument_group("zenoh authentication")
     group.add_argument("--certs", metavar="DIR",
                        help=f"the cluster's certificates (`labyrinth certs`), for tls/ endpoints (default: ${CERTS_ENV})")
     group.add_argument("--identity", choices=tuple(IDENTITIES), default=identity,
                        help=f"whose certificate to show (default: {identity or 'the role'})")
+    group.add_argument("--passwords", action="store_true",
+                       help="where TLS cannot be had: prove the identity by its password from --certs DIR instead, "
+                            f"as the router does (default: ${PASSWORDS_ENV}=1)")
+
+
+def auth_fields(args: argparse.Namespace) -> dict:
+    """The flags given for ``--certs`` and ``--passwords``; left out, the environment's defaults hold."""
+    return {**({"certs": args.certs} if args.certs else {}), **({"passwords": True} if args.passwords else {})}
 
 
 def transport_config(args: argparse.Namespace, *, mode: str = "client") -> TransportConfig:
-    certs = {"certs": args.certs} if args.certs else {}  # else $LABYRINTH_CERTS
     try:
         return TransportConfig(mode=mode, connect=tuple(args.connect or (DEFAULT_ENDPOINT,)), listen=tuple(args.listen or ()),
-                               config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity, **certs)
+                               config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity,
+                               **auth_fields(args))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 

@@ -8,8 +8,10 @@ admits only its roles: it listens on ``tls/`` with the certificates of
 ``labyrinth certs`` (``--certs DIR``), refuses a session without a
 certificate of the cluster's CA, and lets only the learner publish weights,
 only the labeller service labels and only the actor states
-(:mod:`common.access`; ``--acl FILE`` for other rules). It will not listen
-off loopback without them unless told ``--insecure``.
+(:mod:`common.access`; ``--acl FILE`` for other rules). Where TLS cannot
+be had, ``--passwords`` admits by user name and password from the same
+folder instead, on ``tcp/`` (every session then needs ``--passwords``). It
+will not listen off loopback without either unless told ``--insecure``.
 """
 from __future__ import annotations
 
@@ -64,22 +66,23 @@ def access_control(args: argparse.Namespace, cfg: TransportConfig) -> str | None
         if not path.is_file():
             raise UsageError(f"router: --acl {path}: no such file; pass Zenoh's access_control section as JSON5")
         return path.read_text()
-    return json.dumps(roles_acl()) if cfg.secure else None
+    return json.dumps(roles_acl()) if cfg.secure or cfg.passwords else None
 
 
 def check_exposure(cfg: TransportConfig, *, insecure: bool) -> None:
-    """Refuse to listen off loopback without TLS and certificates, unless ``insecure``."""
+    """Refuse to listen off loopback without TLS (or passwords) and the certificates, unless ``insecure``."""
     if insecure:
         return
     for endpoint in cfg.listen:
         if is_loopback(endpoint):
             continue
         protocol, address = endpoint.split("/", 1)
-        if protocol not in SECURE_PROTOCOLS:
+        if protocol not in SECURE_PROTOCOLS and not cfg.passwords:
             raise UsageError(
                 f"router: {endpoint} listens off loopback without authentication: anyone who reaches it could join "
                 "and publish weights. Make the cluster's certificates (`labyrinth certs --out certs --host "
-                f"THIS_HOST`) and listen on tls/{address} --certs certs, or pass --insecure on a network you trust")
+                f"THIS_HOST`) and listen on tls/{address} --certs certs (or, where TLS cannot be had, {endpoint} "
+                "--certs certs --passwords), or pass --insecure on a network you trust")
         if not cfg.certs:
             raise UsageError(
                 f"router: {endpoint} needs the cluster's certificates: make them with `labyrinth certs --out certs "
@@ -87,10 +90,10 @@ def check_exposure(cfg: TransportConfig, *, insecure: bool) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    certs = {"certs": args.certs} if args.certs else {}  # else $LABYRINTH_CERTS
     try:
         cfg = TransportConfig(mode="router", connect=tuple(args.connect or ()), listen=tuple(args.listen or (DEFAULT_ENDPOINT,)),
-                              config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity, **certs)
+                              config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity,
+                              **net.auth_fields(args))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     check_exposure(cfg, insecure=args.insecure)
@@ -100,6 +103,7 @@ def main(args: argparse.Namespace) -> int:
     session = open_session(cfg)
     try:
         secured = f"mutual TLS with {cfg.certs}, " if cfg.secure else ""
+        secured += f"user/password from {cfg.certs} (not encrypted), " if cfg.passwords else ""
         rules = "access control: " + ((args.acl or "the roles'") if cfg.access_control else "none")
         print(f"labyrinth router: listening on {', '.join(cfg.listen)} ({secured}{rules}; zenoh id {session.zid()})",
               flush=True)

@@ -1,7 +1,8 @@
 """A cluster's router admits only its roles: three refusals on loopback TLS with generated certificates.
 
 The router is the one ``labyrinth router --listen tls/... --certs DIR`` runs (router_config with certs: mutual
-TLS as identity router and the roles' access control); the certificates come from ``deploy.certs.make``.
+TLS as identity router and the roles' access control); the certificates come from ``deploy.certs.make``. The
+access control and the digest are checked again where user/password stands in for TLS (``--passwords``).
 """
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import json
 import shutil
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -42,6 +45,30 @@ def endpoint(certs):
     router = open_session(router_config(ep, certs=str(certs)))
     try:
         yield ep
+    finally:
+        router.close()
+
+
+@dataclass(frozen=True)
+class Cluster:
+    endpoint: str
+    certs: Path
+    passwords: bool
+
+    def client(self, **fields) -> TransportConfig:
+        return TransportConfig(connect=(self.endpoint,), certs=str(self.certs), passwords=self.passwords, **fields)
+
+
+@pytest.fixture(scope="module", params=["tls", "passwords"])
+def cluster(request, certs, endpoint):
+    """The TLS router, or one on tcp/ that admits by user name and password (where TLS cannot be had)."""
+    if request.param == "tls":
+        yield Cluster(endpoint, certs, passwords=False)
+        return
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(router_config(ep, certs=str(certs), passwords=True))
+    try:
+        yield Cluster(ep, certs, passwords=True)
     finally:
         router.close()
 
@@ -107,6 +134,25 @@ def test_a_session_without_the_clusters_certificate_cannot_connect(endpoint, cer
     open_session(_client(endpoint, certs, identity="learner")).close()
 
 
+def test_where_tls_cannot_be_had_a_session_without_its_identitys_password_cannot_connect(certs, tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(router_config(endpoint, certs=str(certs), passwords=True))
+    stranger = tmp_path / "stranger"
+    cluster_certs.make(stranger)
+    try:
+        with pytest.raises(TransportError, match="refuses a session without --passwords and this identity's password"):
+            open_session(TransportConfig(connect=(endpoint,), passwords=False))
+        with pytest.raises(TransportError, match="cannot open a zenoh client session"):  # another folder's password
+            open_session(TransportConfig(connect=(endpoint,), certs=str(stranger), identity="learner", passwords=True))
+        with pytest.raises(TransportError, match=r"no learner.password; make the folder with `labyrinth certs"):
+            (tmp_path / "empty").mkdir()
+            open_session(TransportConfig(connect=(endpoint,), certs=str(tmp_path / "empty"), identity="learner",
+                                         passwords=True))
+        open_session(TransportConfig(connect=(endpoint,), certs=str(certs), identity="learner", passwords=True)).close()
+    finally:
+        router.close()
+
+
 PUBLISHERS = [  # data key, its owner, an identity that is not its owner
     (lambda keys: keys.weights, "learner", "labeler"),
     (lambda keys: keys.labels("rig-1"), "labeler", "actor"),
@@ -115,12 +161,12 @@ PUBLISHERS = [  # data key, its owner, an identity that is not its owner
 
 
 @pytest.mark.parametrize("key_of,owner,intruder", PUBLISHERS, ids=["weights", "labels", "states"])
-def test_only_the_owner_of_a_data_key_may_publish_on_it(endpoint, certs, key_of, owner, intruder):
+def test_only_the_owner_of_a_data_key_may_publish_on_it(cluster, key_of, owner, intruder):
     keys = Keys(f"acl-{owner}")
     key, allowed = key_of(keys), keys.metrics(intruder, "x")  # anyone may publish metrics
-    listener = Bus.open(_client(endpoint, certs), keys, role="monitor", process="listener")
-    mine = Bus.open(_client(endpoint, certs), keys, role=owner, process="owner")
-    theirs = Bus.open(_client(endpoint, certs), keys, role=intruder, process="intruder")
+    listener = Bus.open(cluster.client(), keys, role="monitor", process="listener")
+    mine = Bus.open(cluster.client(), keys, role=owner, process="owner")
+    theirs = Bus.open(cluster.client(), keys, role=intruder, process="intruder")
     inbox = Inbox(listener.session, key, allowed)
     try:
         # Both sessions reach the listener: the owner on its key, the intruder on a key anyone may use.
@@ -139,11 +185,11 @@ def test_only_the_owner_of_a_data_key_may_publish_on_it(endpoint, certs, key_of,
             bus.close()
 
 
-def test_only_the_learner_may_answer_for_the_latest_weights(endpoint, certs):
+def test_only_the_learner_may_answer_for_the_latest_weights(cluster):
     keys = Keys("acl-query")
-    asker = Bus.open(_client(endpoint, certs), keys, role="actor", process="asker")
-    labeler = Bus.open(_client(endpoint, certs), keys, role="labeler", process="impostor")
-    learner = Bus.open(_client(endpoint, certs), keys, role="learner", process="learner")
+    asker = Bus.open(cluster.client(), keys, role="actor", process="asker")
+    labeler = Bus.open(cluster.client(), keys, role="labeler", process="impostor")
+    learner = Bus.open(cluster.client(), keys, role="learner", process="learner")
 
     def answers(key: str) -> list[bytes]:
         return [r.ok.payload.to_bytes() for r in asker.session.get(key, timeout=1.0) if r.ok]
@@ -173,7 +219,7 @@ def _weights(policy, version: int, *, sha256: str | None = None) -> Weights:
                    board=policy.meta.board, samples=version, time=time.time())
 
 
-def test_tampered_weights_are_refused_by_their_digest_and_counted(endpoint, certs, test_board):
+def test_tampered_weights_are_refused_by_their_digest_and_counted(cluster, test_board):
     keys = Keys("acl-digest")
     rig = SimRig(test_board, RigConfig())
     policy = initial_policy(test_board.name, half_extent=test_board.half_extent, tilt_max=rig.config.model.tilt_max,
@@ -183,8 +229,8 @@ def test_tampered_weights_are_refused_by_their_digest_and_counted(endpoint, cert
     with pytest.raises(ModelFileError, match="weights v1: the model bytes do not match their SHA-256"):
         PolicySlot(policy, board=test_board.name, inference="numpy").offer(tampered)
 
-    bus = Bus.open(_client(endpoint, certs), keys, role="actor", process="rig-d")
-    learner = Bus.open(_client(endpoint, certs), keys, role="learner", process="learner")
+    bus = Bus.open(cluster.client(), keys, role="actor", process="rig-d")
+    learner = Bus.open(cluster.client(), keys, role="learner", process="learner")
     report = m.Reporter(bus, interval_s=3600)
     slot = PolicySlot(policy, board=test_board.name, inference="numpy")
     try:

@@ -1,4 +1,5 @@
-"""``labyrinth certs``: a CA and one certificate per identity, the identity as common name, the router's for its hosts."""
+"""``labyrinth certs``: a CA and one certificate per identity, the identity as common name, the router's for its hosts;
+one password per identity and the router's dictionary of them."""
 from __future__ import annotations
 
 import ipaddress
@@ -28,6 +29,10 @@ def test_certs_makes_one_certificate_per_identity_signed_by_the_ca(tmp_path, cap
         assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
         assert stat.S_IMODE(files.key.stat().st_mode) == 0o600, f"{files.key} is readable by others"
         assert (cert.not_valid_after_utc - cert.not_valid_before_utc).days == 30
+        assert stat.S_IMODE(files.password.stat().st_mode) == 0o600 and len(files.password.read_text()) >= 32
+    lines = (out / "passwords.txt").read_text().splitlines()  # the router's: identity:password
+    assert lines == [f"{i}:{CertFiles(out, i).password.read_text()}" for i in IDENTITIES]
+    assert stat.S_IMODE((out / "passwords.txt").stat().st_mode) == 0o600
     names = _load(out / "router.pem").extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert names.get_values_for_type(x509.DNSName) == ["localhost", "head.lan"]
     assert names.get_values_for_type(x509.IPAddress) == [ipaddress.ip_address("127.0.0.1"),

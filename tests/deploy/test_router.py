@@ -12,7 +12,7 @@ from common.keys import Keys
 from common.transport import Bus, TransportConfig, TransportError, open_session
 from deploy import certs as cluster_certs
 from deploy.cli import main
-from deploy.commands.router import is_loopback
+from deploy.commands.router import check_exposure, is_loopback
 from deploy.net import free_port
 from tests.processes import stop_group
 
@@ -37,6 +37,13 @@ def test_the_router_will_not_listen_off_loopback_without_certificates(argv, says
     port = free_port()
     assert main(["router", *(a.format(port=port) for a in argv)]) == 2
     assert says in capsys.readouterr().err
+
+
+def test_off_loopback_tcp_is_allowed_with_passwords_where_tls_cannot_be_had_or_when_insecure(tmp_path):
+    cfg = TransportConfig(mode="router", connect=(), listen=("tcp/0.0.0.0:7447",), certs=str(tmp_path), passwords=True)
+    check_exposure(cfg, insecure=False)
+    check_exposure(TransportConfig(mode="router", connect=(), listen=("tcp/0.0.0.0:7447",), passwords=False),
+                   insecure=True)
 
 
 def test_a_router_started_with_certificates_admits_only_sessions_that_show_them(tmp_path, capsys):
