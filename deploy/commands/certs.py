@@ -1,11 +1,13 @@
 """``labyrinth certs``: the certificates a cluster's router and roles authenticate each other with.
 
-Writes a CA and one certificate and key per identity into ``--out``
-(:mod:`deploy.certs` says what each holds). Give every address the roles
-connect to the router by as ``--host``. Then copy ``ca.pem`` and a role's
-``IDENTITY.pem`` and ``IDENTITY.key`` to each machine that runs it, and
-start the router and the roles with ``--certs DIR`` (or
-``LABYRINTH_CERTS=DIR``) on ``tls/`` endpoints.
+Writes a CA and one certificate and key per identity into ``--out``, and a
+password per identity with the router's ``passwords.txt`` for where TLS
+cannot be had (:mod:`deploy.certs` says what each holds). Give every
+address the roles connect to the router by as ``--host``. Then copy
+``ca.pem`` and a role's ``IDENTITY.pem`` and ``IDENTITY.key`` (or its
+``IDENTITY.password``) to each machine that runs it, and start the router
+and the roles with ``--certs DIR`` (or ``LABYRINTH_CERTS=DIR``) on ``tls/``
+endpoints (or with ``--passwords`` on ``tcp/``).
 """
 from __future__ import annotations
 

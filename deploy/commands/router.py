@@ -60,7 +60,7 @@ def is_loopback(endpoint: str) -> bool:
 
 
 def access_control(args: argparse.Namespace, cfg: TransportConfig) -> str | None:
-    """The ACL to enforce: ``--acl``'s file, else the roles' over TLS, else none."""
+    """The ACL to enforce: ``--acl``'s file, else the roles' where identities are proven (TLS, passwords), else none."""
     if args.acl:
         path = Path(args.acl)
         if not path.is_file():
