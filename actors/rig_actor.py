@@ -188,8 +188,9 @@ class RigActor:
         self._outbox: deque = deque()
         self._warned_alone = False
         self._drain_s = config.drain_timeout_s
-        self._states = bus.publisher(bus.keys.states(name), priority=NORMAL)
-        self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH)
+        # Recovering publishers: a labeller service that joins late, or misses a batch, fetches it from their cache.
+        self._states = bus.publisher(bus.keys.states(name), priority=NORMAL, recover=True)
+        self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH, recover=True)
         self.period = rig.config.dt
         if config.deadline_ms is not None:
             self.deadline_s = config.deadline_ms / 1e3
@@ -204,7 +205,8 @@ class RigActor:
     # -- subscriptions (Zenoh's thread) ----------------------------------------
     def start(self) -> None:
         keys = self.bus.keys
-        self.bus.subscribe(keys.labels(self.name), wire.Decoder(LabelledBatch, where="actor labels"), self._on_labels)
+        self.bus.subscribe(keys.labels(self.name), wire.Decoder(LabelledBatch, where="actor labels"), self._on_labels,
+                           recover=True)
         self.bus.subscribe(keys.weights, wire.Decoder(Weights, where="actor weights"), self._on_weights)
         self.bus.subscribe(keys.control, wire.Decoder(Control, where="actor control"), self._on_control)
         latest = self.bus.query(keys.weights_latest, wire.Decoder(Weights, where="actor weights query"), timeout_s=2.0)

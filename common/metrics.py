@@ -92,6 +92,8 @@ BUSY_S = "labeler/busy_s"
 # Learner.
 DATASET_SIZE = "learner/dataset_size"
 STORED = "learner/stored"
+DUPLICATES_IGNORED = "learner/duplicates_ignored"
+"""Labelled pairs that arrived again (a recovered batch the learner had) and were not stored twice."""
 INCREMENTS = "learner/increments"
 LOSS = "learner/loss"
 VAL_LOSS = "learner/val_loss"

@@ -239,9 +239,15 @@ class Bus:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def publisher(self, key: str, *, priority=NORMAL, block: bool = True) -> zenoh.Publisher:
+    def publisher(self, key: str, *, priority=NORMAL, block: bool = True, recover: bool = False):
+        """A publisher on ``key``. With ``recover`` it is Zenoh's advanced publisher: it keeps its last
+        RECOVER_SAMPLES samples for subscribers that join late or miss some (:meth:`subscribe` with ``recover``)."""
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        return self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
+        if not recover:
+            return self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
+        publisher = RecoveringPublisher(self.session, key, congestion=congestion, priority=priority)
+        self._subscribers.append(publisher)  # its cache answers queries: undeclared before the session closes
+        return publisher
 
     @staticmethod
     def wait_for_subscribers(publisher: zenoh.Publisher, stop: threading.Event | None = None, *,
@@ -268,8 +274,13 @@ class Bus:
         publisher.put(payload)
         return len(payload)
 
-    def subscribe(self, key: str, decoder: Decoder, on_message: Callable[[Any], None]) -> None:
-        """Call ``on_message`` with every valid message on ``key`` (invalid ones are counted by ``decoder``)."""
+    def subscribe(self, key: str, decoder: Decoder, on_message: Callable[[Any], None], *, recover: bool = False) -> None:
+        """Call ``on_message`` with every valid message on ``key`` (invalid ones are counted by ``decoder``).
+
+        With ``recover``, Zenoh's advanced subscriber: it fetches what recovering publishers sent before it
+        was there (late joiners both ways) and what it missed (their heartbeats show the gap), so a message
+        may come late or out of order; the receivers keep ids, so that one that comes twice counts once.
+        """
         self.decoders.append(decoder)
 
         def callback(sample: zenoh.Sample) -> None:
@@ -281,7 +292,16 @@ class Bus:
             except Exception:  # noqa: BLE001 - a handler bug must not kill Zenoh's thread silently
                 log.exception("%s: handler for %s failed", self.process, sample.key_expr)
 
-        self._subscribers.append(self.session.declare_subscriber(key, callback))
+        if recover:
+            from zenoh import ext
+
+            subscriber = ext.declare_advanced_subscriber(
+                self.session, key, callback,
+                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=RECOVER_SAMPLES),
+                recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None))
+        else:
+            subscriber = self.session.declare_subscriber(key, callback)
+        self._subscribers.append(subscriber)
 
     def serve(self, key: str, reply: Callable[[], bytes | None]) -> None:
         """Answer queries on ``key`` with ``reply()`` (no answer when it returns None)."""
@@ -320,3 +340,40 @@ class Bus:
                 pass
             if not self.session.is_closed():
                 self.session.close()
+
+
+RECOVER_SAMPLES = 256
+"""Samples a recovering publisher keeps, per key, for late or lossy subscribers (state and label batches of a
+few kB: at most the actor's bound on states outstanding, in batches, many times over)."""
+HEARTBEAT_S = 0.5
+"""How often a recovering publisher tells its subscribers its last sequence number (so a lost last sample shows)."""
+
+
+class RecoveringPublisher:
+    """Zenoh's advanced publisher (a cache, miss detection by heartbeat, publisher detection) with the
+    matching status of a plain one on the same key, which :meth:`Bus.wait_for_subscribers` reads."""
+
+    def __init__(self, session: zenoh.Session, key: str, *, congestion, priority):
+        from zenoh import ext
+
+        self._advanced = ext.declare_advanced_publisher(
+            session, key, congestion_control=congestion, priority=priority,
+            cache=ext.CacheConfig(max_samples=RECOVER_SAMPLES),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=HEARTBEAT_S, sporadic_heartbeat=None),
+            publisher_detection=True)
+        self._plain = session.declare_publisher(key, congestion_control=congestion, priority=priority)
+        self.key_expr = self._plain.key_expr
+
+    @property
+    def matching_status(self):
+        return self._plain.matching_status
+
+    def put(self, payload: bytes) -> None:
+        self._advanced.put(payload)
+
+    def undeclare(self) -> None:
+        for entity in (self._advanced, self._plain):
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass

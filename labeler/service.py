@@ -73,7 +73,8 @@ class LabelService:
         if pids is not None:  # the workers' process ids, once they are up (operators and tests use them)
             threading.Thread(target=self._report_pids, args=(pids,), name="labeler-pids", daemon=True).start()
         keys = self.bus.keys
-        self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states)
+        self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states,
+                           recover=True)
         self.bus.subscribe(keys.control, wire.Decoder(Control, where="labeler control"), self._on_control)
 
     def _report_pids(self, pids) -> None:
@@ -140,7 +141,8 @@ class LabelService:
             return
         publisher = self._publishers.get(labels.rig)
         if publisher is None:
-            publisher = self._publishers[labels.rig] = self.bus.publisher(self.bus.keys.labels(labels.rig), priority=HIGH)
+            publisher = self._publishers[labels.rig] = self.bus.publisher(self.bus.keys.labels(labels.rig), priority=HIGH,
+                                                                                  recover=True)
         n = len(labels.states)
         if not self.bus.wait_for_subscribers(publisher, what="the learner", give_up=self._give_up):
             self.report.count(m.UNDELIVERED, n)

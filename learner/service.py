@@ -61,6 +61,8 @@ class LearnerService:
         self._weights = bus.publisher(bus.keys.weights, priority=LOW)
         self._trainer = threading.Thread(target=self._train_loop, name="learner-train", daemon=True)
         self._stored = 0
+        self._seen: dict[str, set[int]] = {}
+        """Per rig, the batch numbers stored (a batch recovered twice is stored once)."""
         self._received_at = time.monotonic()
         self.increments: list[dict] = []
         if learner.latest() is not None:
@@ -68,7 +70,8 @@ class LearnerService:
 
     def start(self) -> None:
         keys = self.bus.keys
-        self.bus.subscribe(keys.all_labels, wire.Decoder(LabelledBatch, where="learner labels"), self._inbox.put)
+        self.bus.subscribe(keys.all_labels, wire.Decoder(LabelledBatch, where="learner labels"), self._inbox.put,
+                           recover=True)
         self.bus.subscribe(keys.control, wire.Decoder(Control, where="learner control"), self._on_control)
         self.bus.serve(keys.weights_latest, lambda: self._latest)
         self._trainer.start()
@@ -97,6 +100,11 @@ class LearnerService:
 
     def _store(self, labels: LabelledBatch) -> None:
         self._received_at = time.monotonic()
+        stored = self._seen.setdefault(labels.rig, set())
+        if labels.seq in stored:  # delivered again (recovered after a miss that was not one): stored once
+            self.report.count(m.DUPLICATES_IGNORED, len(labels.states))
+            return
+        stored.add(labels.seq)
         samples = to_samples(labels)
         self.writer.append(samples)
         self._stored += len(samples)

@@ -46,7 +46,8 @@ class RecordingBus(Bus):
         self.subscriptions: list[Subscription] = []
         self.changed = threading.Condition()
 
-    def subscribe(self, key: str, decoder: wire.Decoder, on_message: Callable[[Any], None]) -> None:
+    def subscribe(self, key: str, decoder: wire.Decoder, on_message: Callable[[Any], None], *,
+                  recover: bool = False) -> None:
         sub = Subscription(key, decoder)
         decode = decoder.decode
 
@@ -67,7 +68,7 @@ class RecordingBus(Bus):
 
         decoder.decode = decode_and_notify
         self.subscriptions.append(sub)
-        super().subscribe(key, decoder, handle_and_notify)
+        super().subscribe(key, decoder, handle_and_notify, recover=recover)
 
     def wait_for(self, condition: Callable[[], bool], what: str) -> None:
         with self.changed:

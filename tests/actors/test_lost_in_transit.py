@@ -1,0 +1,71 @@
+"""State batches sent before the labeller service has subscribed are recovered, not written off (issue 19).
+
+Another subscriber on the states (a recorder, a monitor) lets the actor's publisher match before the labeller
+service is up: until now, what the actor sent in that moment was lost in transit, and the actor wrote it off
+after ``label_timeout_s``, so those states were never learned from. The actor's publishers keep their last
+batches and the labeller's subscriber fetches them when it joins; every state sent is labelled once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+from actors.presets import preset
+from actors.rig import SimRig
+from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
+from common import layout as layouts, metrics as m, wire
+from common.keys import Keys
+from common.messages import StateBatch
+from common.transport import Bus, TransportConfig, open_session, router_config
+from deploy.net import free_port
+from labeler.dispatch import Dispatcher, LocalBackend
+from labeler.service import LabelService
+from tests.labeler.test_service import Echo
+
+
+def test_batches_sent_before_the_labeller_subscribed_are_labelled_not_written_off():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(router_config(endpoint))
+    keys = Keys("lost")
+    board = layouts.load("test")
+    rig_cfg = dataclasses.replace(preset("real"), timeout_s=2.0)  # 110 steps: 14 batches
+    connect = TransportConfig(connect=(endpoint,))
+    buses = []
+    try:
+        bystander = Bus.open(connect, keys, role="monitor", process="bystander")
+        buses.append(bystander)
+        bystander.subscribe(keys.all_states, wire.Decoder(StateBatch), lambda batch: None)
+        actor_bus = Bus.open(connect, keys, role="actor", process="rig-t")
+        buses.append(actor_bus)
+        policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=0)
+        report = m.Reporter(actor_bus, interval_s=3600)
+        actor = RigActor(actor_bus, SimRig(board, rig_cfg), PolicySlot(policy, board=board.name, layout=board),
+                         ActorConfig(batch=8, max_outstanding=32, label_timeout_s=3.0, drain_timeout_s=15.0),
+                         report, run=keys.run, name="rig-t")
+        actor.start()
+        done = threading.Thread(target=actor.run, kwargs={"max_episodes": 1}, daemon=True)
+        done.start()
+        deadline = time.monotonic() + 10
+        while report.counters.get(m.STATES_SENT, 0) < 16:  # two batches or more out, only the bystander there
+            assert time.monotonic() < deadline, "the actor sent nothing"
+            time.sleep(0.01)
+        labeller_bus = Bus.open(connect, keys, role="labeler", process="lab-t")
+        buses.append(labeller_bus)
+        service = LabelService(labeller_bus, Dispatcher(LocalBackend({"w0": Echo()})), m.Reporter(labeller_bus, interval_s=3600))
+        service.start()
+        pump = threading.Thread(target=service.run, daemon=True)
+        pump.start()
+        done.join(timeout=60)
+        assert not done.is_alive(), "the actor did not finish its episode"
+        service.stopping.set()
+        pump.join(timeout=20)
+    finally:
+        for bus in reversed(buses):
+            bus.close()
+        router.close()
+    sent = report.counters[m.STATES_SENT]
+    assert report.counters.get(m.EXPIRED, 0) == 0, f"{report.counters.get(m.EXPIRED)} of {sent} states written off"
+    assert report.counters[m.LABELS_RECEIVED] == sent
+    assert service.report.counters[m.STATES_RECEIVED] == sent
+    assert service.report.gauges.get(m.GAPS, 0) == 0
