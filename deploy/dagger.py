@@ -186,7 +186,7 @@ class DaggerRun:
             router = open_session(router_config(o.listen))
             session, connect = router, (o.listen,)
         else:
-            session, connect = open_session(TransportConfig(connect=o.connect)), o.connect
+            session, connect = open_session(TransportConfig(connect=o.connect, identity="dagger")), o.connect
         bus = Bus(session, self.keys, role="dagger", process="dagger")
         self._bus = bus
         handlers = self._catch_signals()

@@ -140,7 +140,7 @@ def main(options: EvalOptions) -> int:
             from actors.ros_rig import RosRig
             from common.transport import TransportConfig, open_session
 
-            session = open_session(TransportConfig(connect=options.connect or (DEFAULT_ENDPOINT,)))
+            session = open_session(TransportConfig(connect=options.connect or (DEFAULT_ENDPOINT,), identity="actor"))
             stack.callback(session.close)
             rig = stack.enter_context(RosRig(session, board, rig_cfg, options.physical.config()))
         else:

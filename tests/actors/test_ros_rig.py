@@ -62,7 +62,8 @@ def controller_named(name: str, board):
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
 @pytest.mark.parametrize("name", ["network", "baseline"])
 def test_an_episode_through_the_fake_rig_equals_the_simulators(sessions, board, keys, name):
-    ros = RosRigConfig(keys=keys, settle_frames=1, lost_frames=50, reset_timeout_s=5.0,  # 0.9 s: the round trip under load
+    # Lockstep answers once per command: a state refused as stale under load would end the episode; no staleness.
+    ros = RosRigConfig(keys=keys, settle_frames=1, lost_frames=50, reset_timeout_s=5.0, stale_ms=60_000.0,
                        origin_x_m=0.2, sign_y=-1.0, sign_alpha=-1.0)  # a frame unlike the project's
     ctl = controller_named(name, board)
     seed = 11  # the baseline reaches the goal in 1271 steps; the random network wanders until its timeout
@@ -227,7 +228,7 @@ class Push:
 @pytest.mark.parametrize("lost_frames", [30])
 def test_the_ball_lost_by_the_estimator_ends_the_episode_as_a_fall(sessions, lost_frames):
     brio = layouts.load("brio")
-    ros = RosRigConfig(settle_frames=1, lost_frames=lost_frames, reset_timeout_s=5.0)
+    ros = RosRigConfig(settle_frames=1, lost_frames=lost_frames, reset_timeout_s=5.0, stale_ms=60_000.0)
     with FakeCyberRunner(sessions[1], brio, RIG, ros, seed=11, clock="lockstep"), \
             RosRig(sessions[0], brio, RIG, ros) as rig:
         result = run_episode(rig, Push(), 11)
