@@ -63,6 +63,7 @@ def _distance(rig, policy, seeds):
     return np.mean([run_episode(rig, controller, seed).distance for seed in seeds])
 
 
+@pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
 def test_cloned_network_drives_clearly_better_than_untrained(cloned):
     rig, trained, untrained = cloned
     seeds = range(100, 102)  # episodes the training never saw

@@ -38,6 +38,7 @@ def _expert(board, rig):
     return Expert(board, rig.model, replace(base, nmpc=replace(base.nmpc, max_iter=4)), dt=rig.dt)
 
 
+@pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
 def test_the_mpc_labeller_stores_the_experts_label_of_exactly_each_visited_state(test_board, tmp_path):
     rig_cfg = RigConfig(timeout_s=2.0)
     spy = _Spy(_expert(test_board, rig_cfg))

@@ -31,6 +31,7 @@ def _mixture(test_board, spans_models):
     return mixture.build(regions.from_dict(raw, board=test_board.name, waypoints=len(test_board.waypoints)))
 
 
+@pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
 def test_a_one_region_mixture_drives_exactly_like_its_network(test_board, models):
     moe = _mixture(test_board, [((0, len(test_board.waypoints)), models[0])])
     rig = SimRig(test_board)

@@ -20,6 +20,7 @@ from common.transport import TransportConfig, open_session, router_config
 from deploy.net import free_port
 
 
+@pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_the_last_command_after_a_signal_is_zero_velocity(sig):
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -34,6 +34,7 @@ def test_augment_writes_the_tube_and_reports_its_size(capsys, tmp_path, recorded
     assert code == 0 and (tmp_path / "tube.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
 def test_the_pipeline_labels_a_tiny_set_and_data_info_counts_every_state_once(capsys, tmp_path, recorded):
     states = tmp_path / "s.states"
     assert run(capsys, "augment", "--run", str(recorded), "--out", str(states), "--window", "10", "--across", "2",
