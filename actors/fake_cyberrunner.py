@@ -25,7 +25,7 @@ import time
 import numpy as np
 import zenoh
 
-from actors.rig import SimRig
+from actors.rig import FELL_CODE, RUN_CODE, SimRig
 from actors.rig_config import RigConfig
 from actors.ros_config import RosRigConfig
 from common.layout import Layout
@@ -105,12 +105,10 @@ class FakeCyberRunner:
         command = self.ros.command_of(velocities) if np.isfinite(velocities).all() else np.zeros(2)
         with self._lock:
             self._held = command
-        if self.clock == "lockstep" and self._started:
-            with self._lock:
-                if self.sim.codes[0] != 0:
-                    return  # the episode is over: a stop (its last command) steps nothing
-                self._estimate = self.sim.step(command).estimate[0].copy()
-            self._publish()
+            if self.clock != "lockstep" or not self._started or self.sim.codes[0] != RUN_CODE:
+                return  # realtime steps on its clock; an episode over steps nothing (its stop is its last command)
+            self._estimate = self.sim.step(command).estimate[0].copy()
+        self._publish()
 
     def _tick(self) -> None:
         next_tick = time.monotonic()
@@ -131,7 +129,7 @@ class FakeCyberRunner:
         if not self._streaming.is_set() or self._stopped.is_set():
             return
         with self._lock:
-            if str(self.sim.status[0]) == "fell":
+            if self.sim.codes[0] == FELL_CODE:
                 state = np.full(6, np.nan)  # the estimator does not see the ball
             else:
                 state = self.ros.to_rig(self._estimate)

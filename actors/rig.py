@@ -35,7 +35,8 @@ SENSING_STREAM = 0x5E45
 
 RUNNING, GOAL, FELL, TIMEOUT = "running", "goal", "fell", "timeout"
 STATUS_NAMES = np.array([RUNNING, GOAL, FELL, TIMEOUT])
-_RUN, _GOAL, _FELL, _TIMEOUT = range(4)
+RUN_CODE, GOAL_CODE, FELL_CODE, TIMEOUT_CODE = range(4)
+"""Status codes: indices into STATUS_NAMES (every rig reports them, the simulated and the physical)."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class RigStep:
 
     @property
     def running(self) -> np.ndarray:
-        return self.codes == _RUN
+        return self.codes == RUN_CODE
 
 
 class SimRig:
@@ -101,7 +102,7 @@ class SimRig:
             )
         self.physics.place(slice(None), positions)
         self.steps = 0
-        self.codes = np.full(self.n, _RUN)
+        self.codes = np.full(self.n, RUN_CODE)
         # One tracker for both: rows [0, n) follow the true state (what the
         # evaluation scores; it never tunnels), rows [n, 2n) the estimate (what
         # a controller may use).
@@ -163,7 +164,7 @@ class SimRig:
             self.bad_commands += rows
             logger.warning("rig: %d non-finite command(s) replaced by 0 (hold tilt); %d so far", rows, self.bad_commands)
             commands = np.where(bad, 0.0, commands)
-        running = self.codes == _RUN
+        running = self.codes == RUN_CODE
         if not running.all():
             commands = np.where(running[:, None], commands, 0.0)
         self._prev_pos = self._last_pos
@@ -177,8 +178,8 @@ class SimRig:
         estimate = self._keep_out_of_walls(self.kalman.update(pos_meas, tilt_meas, commands, camera=camera))
         self.tracker.update(np.concatenate([self.physics.pos, estimate[:, :2]]))
         goal = np.linalg.norm(self.physics.pos - self.layout.goal, axis=1) < c.goal_tolerance_m
-        new = np.where(fell, _FELL, np.where(goal, _GOAL, _RUN if self.steps < c.max_steps else _TIMEOUT))
-        ended = running & (new != _RUN)
+        new = np.where(fell, FELL_CODE, np.where(goal, GOAL_CODE, RUN_CODE if self.steps < c.max_steps else TIMEOUT_CODE))
+        ended = running & (new != RUN_CODE)
         if ended.any():
             self.codes[ended] = new[ended]
             self.physics.alive[ended] = False

@@ -234,9 +234,7 @@ class RigActor:
 
     def _on_control(self, message: Control) -> None:
         if message.command == STOP and message.role in ("*", ROLE):
-            self.stopping.set()
-            with self._answered:
-                self._answered.notify_all()
+            self.stop()
 
     # -- the loop ---------------------------------------------------------------
     @property

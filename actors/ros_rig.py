@@ -37,7 +37,7 @@ from typing import Callable
 import numpy as np
 import zenoh
 
-from actors.rig import STATUS_NAMES, RigStep
+from actors.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
 from actors.rig_config import RigConfig
 from actors.ros_config import RigError, RosRigConfig
 from common import metrics as m
@@ -48,7 +48,6 @@ from common.ros_messages import RESET_REQUEST, RESET_RESPONSE, RosPayloadError, 
 
 log = logging.getLogger(__name__)
 
-_RUN, _GOAL, _FELL, _TIMEOUT = range(4)
 ZERO = np.zeros(2)
 
 
@@ -62,6 +61,10 @@ class _Arrival:
     """time.monotonic() on arrival."""
     transit_s: float
     """Age on arrival from the sample's source timestamp (0 when it has none)."""
+
+    def age_ms(self) -> float:
+        """Its age now: the transit, and the time since it arrived."""
+        return (self.transit_s + time.monotonic() - self.received) * 1e3
 
 
 class RosRig:
@@ -85,7 +88,7 @@ class RosRig:
         self.unseen = 0
         """States with the ball not seen (NaN position), over all episodes."""
         self.steps = 0
-        self.codes = np.array([_FELL])
+        self.codes = np.array([FELL_CODE])
         self._estimate = np.zeros((1, 6))
         self.tracker = PathTracker(self.geometry, 1, check_jumps=np.array([True]))
         self._cond = threading.Condition()
@@ -159,8 +162,7 @@ class RosRig:
             return "non-finite", state
         if np.any(np.abs(state[:2]) > self.layout.half_extent + self.ros.board_margin_m):
             return "off-board", state
-        age_ms = (arrival.transit_s + time.monotonic() - arrival.received) * 1e3
-        if age_ms > self.ros.stale_ms:
+        if arrival.age_ms() > self.ros.stale_ms:
             return "stale", state
         return "ok", state
 
@@ -182,7 +184,7 @@ class RosRig:
                 self._used = arrival
                 self._last_valid = time.monotonic()
                 if self.report is not None:
-                    self.report.sample(m.STATE_AGE_MS, (arrival.transit_s + time.monotonic() - arrival.received) * 1e3)
+                    self.report.sample(m.STATE_AGE_MS, arrival.age_ms())
                 return "ok", state
             if verdict == "unseen":
                 self.unseen += 1
@@ -285,7 +287,7 @@ class RosRig:
                         1e3 * np.linalg.norm(state[:2] - self.layout.start), self.layout.name)
         self.tracker.reset(state[None, :2])
         self.steps = 0
-        self.codes = np.array([_RUN])
+        self.codes = np.array([RUN_CODE])
         self._estimate = state[None].copy()
         self._last_command = self._last_valid = time.monotonic()
         self._engaged = True
@@ -323,22 +325,22 @@ class RosRig:
 
     def step(self, command: np.ndarray) -> RigStep:
         """Send one command; return with the next valid state (or the episode's end)."""
-        if self.codes[0] != _RUN:
+        if self.codes[0] != RUN_CODE:
             raise RigError("rig: the episode has ended; reset the rig first")
         self._send(command)
         verdict, state = self._take(self.ros.lost_frames * self.config.dt)
         self.steps += 1
         if verdict != "ok":
-            self.codes = np.array([_FELL])
+            self.codes = np.array([FELL_CODE])
             log.info("rig: the ball is lost (not seen for %d frames): the fall", self.ros.lost_frames)
         else:
             self._estimate = state[None].copy()
             self.tracker.update(self._estimate[:, :2])
             if np.linalg.norm(state[:2] - self.layout.goal) < self.config.goal_tolerance_m:
-                self.codes = np.array([_GOAL])
+                self.codes = np.array([GOAL_CODE])
             elif self.steps >= self.config.max_steps:
-                self.codes = np.array([_TIMEOUT])
-        if self.codes[0] != _RUN:
+                self.codes = np.array([TIMEOUT_CODE])
+        if self.codes[0] != RUN_CODE:
             self._engaged = False
             self.stop_motors()
         return RigStep(self._estimate.copy(), self.waypoint, self.codes.copy(), self.steps)
