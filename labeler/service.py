@@ -25,6 +25,7 @@ from common import metrics as m
 from common import wire
 from common.messages import STOP, Control, LabelledBatch, StateBatch
 from common.roles import LMPC, NONE
+from common.sequence import BatchNumbers
 from common.transport import HIGH, Bus
 from labeler.dispatch import Dispatcher
 
@@ -46,10 +47,8 @@ class LabelService:
         self.report = reporter
         self.poll_s = poll_s
         self.stopping = threading.Event()
-        self._expected: dict[str, int] = {}
-        """Per rig, the batch number after the highest one received."""
-        self._missing: dict[str, set[int]] = {}
-        """Per rig, batch numbers below that not received (yet: urgent batches overtake the others)."""
+        self._numbers = BatchNumbers()
+        """The state batches received, per rig (urgent batches overtake the others; recovered ones come late)."""
         self._publishers: dict[str, object] = {}
         self._labels_decoder = wire.Decoder(LabelledBatch, where="labeler results")
         self._lock = threading.Lock()
@@ -86,18 +85,11 @@ class LabelService:
 
     def _on_states(self, batch: StateBatch) -> None:
         with self._lock:
-            expected = self._expected.get(batch.rig, 0)
-            missing = self._missing.setdefault(batch.rig, set())
-            if batch.seq < expected:
-                if batch.seq not in missing:
-                    log.warning("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
-                    self.report.count("labeler/duplicates")
-                    return
-                missing.discard(batch.seq)  # overtaken on the way (an urgent batch jumps the queue): labelled now
-            else:
-                missing.update(range(expected, batch.seq))
-                self._expected[batch.rig] = batch.seq + 1
-            self.report.gauge(m.GAPS, sum(len(s) for s in self._missing.values()))
+            if not self._numbers.first(batch.rig, batch.seq):
+                log.warning("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
+                self.report.count("labeler/duplicates")
+                return
+            self.report.gauge(m.GAPS, self._numbers.missing)
         self.report.count(m.STATES_RECEIVED, len(batch.states))
         if self._first_state is None:
             self._first_state = time.monotonic()

@@ -30,6 +30,7 @@ from common import modelfile, wire
 from common.dataset import SOURCES, Samples, ShardWriter
 from common.messages import STOP, Control, LabelledBatch, Weights
 from common.modelfile import PolicyWeights
+from common.sequence import BatchNumbers
 from common.transport import LOW, Bus
 from learner.dagger import DaggerLearner
 
@@ -61,8 +62,8 @@ class LearnerService:
         self._weights = bus.publisher(bus.keys.weights, priority=LOW)
         self._trainer = threading.Thread(target=self._train_loop, name="learner-train", daemon=True)
         self._stored = 0
-        self._seen: dict[str, set[int]] = {}
-        """Per rig, the batch numbers stored (a batch recovered twice is stored once)."""
+        self._numbers = BatchNumbers()
+        """The labelled batches stored, per rig (a batch recovered twice is stored once)."""
         self._received_at = time.monotonic()
         self.increments: list[dict] = []
         if learner.latest() is not None:
@@ -100,11 +101,9 @@ class LearnerService:
 
     def _store(self, labels: LabelledBatch) -> None:
         self._received_at = time.monotonic()
-        stored = self._seen.setdefault(labels.rig, set())
-        if labels.seq in stored:  # delivered again (recovered after a miss that was not one): stored once
+        if not self._numbers.first(labels.rig, labels.seq):  # delivered again: stored once
             self.report.count(m.DUPLICATES_IGNORED, len(labels.states))
             return
-        stored.add(labels.seq)
         samples = to_samples(labels)
         self.writer.append(samples)
         self._stored += len(samples)

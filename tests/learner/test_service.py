@@ -71,3 +71,22 @@ def test_store_train_publish_and_serve(tmp_path):
     assert policy.meta.policy_version == latest.version and policy.meta.dataset_size >= 100
     assert sorted(p.name for p in (tmp_path / "weights").glob("*.safetensors"))[:2] == ["v0001.safetensors", "v0002.safetensors"]
     assert received[0].samples < received[1].samples  # trained on everything so far
+
+
+def test_a_batch_delivered_twice_is_stored_once(tmp_path):
+    """Recovering subscribers deliver at least once: a repeat is counted, not stored again."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(router_config(endpoint))
+    try:
+        with Bus.open(TransportConfig(connect=(endpoint,)), Keys("twice"), role="learner", process="learner-2") as bus:
+            report = m.Reporter(bus, interval_s=3600)
+            service = LearnerService(bus, DaggerLearner(DaggerConfig(increment_samples=10_000), board="test"), tmp_path,
+                                     report)
+            for seq in (0, 1, 0, 2, 1):
+                service._store(_labels(seq))
+            service.writer.close()
+    finally:
+        router.close()
+    assert report.counters[m.STORED] == 60
+    assert report.counters[m.DUPLICATES_IGNORED] == 40
+    np.testing.assert_array_equal(np.sort(dataset.read([tmp_path / "data"]).state_id), np.arange(60))
