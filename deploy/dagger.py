@@ -219,13 +219,14 @@ class DaggerRun:
 
     def _start_roles(self, connect: tuple[str, ...]) -> None:
         o, run = self.o, self.keys.run
-        supervised = ["--supervisor", self.keys.alive("dagger", "dagger")]  # each role stops when this process is gone
-        common = ["--run-id", run, "--layout", o.layout, *(a for e in connect for a in ("--connect", e)), *supervised]
+        # Where every child meets, and whose liveliness it watches: each role stops when this process is gone.
+        joined = [*(a for e in connect for a in ("--connect", e)), "--supervisor", self.keys.alive("dagger", "dagger")]
+        common = ["--run-id", run, "--layout", o.layout, *joined]
         init = ["--init", o.init] if o.init else []
         self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, *o.learner_args)
         self.launcher.start("labeler", *common, "--labelers", str(o.labelers), *o.rig_args, *o.labeler_args)
         if o.fake_rig:
-            self.launcher.start("fake-rig", "--layout", o.layout, *common[4:], "--seed", str(o.seed), *o.rig_args,
+            self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed), *o.rig_args,
                                 *o.ros_args)
         self.launcher.start("actor", *common, "--seed", str(o.seed), *init, *o.rig_args, *o.ros_args, *o.actor_args)
         self.launcher.start("actor", *common, "--evaluate", str(o.eval_episodes), *init, *o.rig_args,

@@ -44,14 +44,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 class Tally:
-    """What the rig's loop reports (the Reporter's count and sample), kept for the figures."""
+    """The Reporter's place for the rig's loop: its samples, kept for the figures (its counts are the rig's own,
+    :meth:`RosRig.stats`)."""
 
     def __init__(self) -> None:
         self.samples: dict[str, list[float]] = {}
-        self.counters: dict[str, float] = {}
 
     def count(self, name: str, by: float = 1) -> None:
-        self.counters[name] = self.counters.get(name, 0) + by
+        pass
 
     def sample(self, name: str, value: float) -> None:
         self.samples.setdefault(name, []).append(value)
@@ -115,9 +115,13 @@ def main(args: argparse.Namespace) -> int:
             session.close()
     finally:
         fake.terminate()
-        fake.wait(timeout=10)
+        try:
+            fake.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            fake.kill()
+            fake.wait()
         router.close()
-    missed = int(tally.counters.get(m.FRAMES_MISSED, 0))
+    missed = stats["frames_missed"]
     controller.reset(0)
     back_to_back = []
     for state, context in seen:
