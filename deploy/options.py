@@ -117,6 +117,17 @@ class ConfigFlags(Generic[T]):
         values = ((name, getattr(args, dest, None)) for name, dest in self.dests.items())
         return {name: value for name, value in values if value is not None}
 
+    def argv(self, overrides) -> list[str]:
+        """The flags that set ``overrides`` ((field, value) pairs) again, for a child process."""
+        out: list[str] = []
+        for name, value in overrides:
+            flag = f"{self.prefix}{name.replace('_', '-')}"
+            if isinstance(value, bool):
+                out.append(f"--{flag}" if value else f"--no-{flag}")
+            else:
+                out += [f"--{flag}", str(value)]
+        return out
+
 
 def apply(cls: type[T], path: str | None, overrides: dict[str, Any], base: T | None = None) -> T:
     """``base`` (default: the defaults of ``cls``), then the JSON file at ``path``, then ``overrides``;
@@ -210,13 +221,7 @@ class RigOptions:
         """The same settings as flags, for a child process of the same command line."""
         out = ["--preset", self.preset]
         out += ["--rig-config", self.file] if self.file else []
-        for name, value in self.overrides:
-            flag = f"--{name.replace('_', '-')}"
-            if isinstance(value, bool):
-                out.append(flag if value else f"--no-{name.replace('_', '-')}")
-            else:
-                out += [flag, str(value)]
-        return out
+        return out + RIG_FLAGS.argv(self.overrides)
 
 
 def add_rig(parser: argparse.ArgumentParser) -> None:
@@ -260,9 +265,7 @@ class RosOptions:
     def argv(self) -> list[str]:
         """The same settings as flags, for a child process."""
         out = ["--rig", self.rig] + (["--ros-config", self.file] if self.file else [])
-        for name, value in self.overrides:
-            out += [f"--ros-{name.replace('_', '-')}", str(value)]
-        return out
+        return out + ROS_FLAGS.argv(self.overrides)
 
 
 def rig_config(args: argparse.Namespace) -> RigConfig:
