@@ -245,12 +245,16 @@ class RosOptions:
     overrides: tuple[tuple[str, Any], ...] = ()
 
     @staticmethod
-    def add(parser: argparse.ArgumentParser) -> None:
-        group = parser.add_argument_group("physical rig over ROS 2 (actors/ros_config.py; with --rig ros)")
-        group.add_argument("--rig", choices=RIGS, default="sim",
-                           help="the rig to drive: sim (the simulated rig) or ros (a CyberRunner board's ROS 2 "
-                                "topics through Zenoh: zenoh-bridge-ros2dds or rmw_zenoh) (default: sim)")
-        group.add_argument("--ros-config", metavar="FILE", help="JSON file overriding RosRigConfig fields")
+    def add(parser: argparse.ArgumentParser, *, with_rig: bool = True) -> None:
+        """The ``--ros-*`` flags and ``--ros-config``; ``--rig`` too, unless the command drives no rig (``record``,
+        ``replay`` and ``augment --run FILE.mcap`` read or write the rig's topics)."""
+        group = parser.add_argument_group("physical rig over ROS 2 (actors/ros_config.py; with --rig ros)" if with_rig
+                                          else "the rig's ROS 2 names and frame (actors/ros_config.py)")
+        if with_rig:
+            group.add_argument("--rig", choices=RIGS, default="sim",
+                               help="the rig to drive: sim (the simulated rig) or ros (a CyberRunner board's ROS 2 "
+                                    "topics through Zenoh: zenoh-bridge-ros2dds or rmw_zenoh) (default: sim)")
+        group.add_argument("--ros-config", metavar="FILE", help="JSON file overriding RosRigConfig fields; flags win")
         ROS_FLAGS.add(group)
 
     @classmethod

@@ -20,7 +20,7 @@ import numpy as np
 
 from common import config, layout as layouts, recording, statefile
 from common.geometry import BoardGeometry
-from deploy import options, ros_flags
+from deploy import options
 from deploy.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -59,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--drop-in-holes", action="store_true", default=None,
                    help="leave out tube states whose ball is inside a hole (lost on the rig); not part of the method")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    ros_flags.add(p)
+    options.RosOptions.add(p, with_rig=False)
     p.set_defaults(handler=main)
 
 
@@ -95,7 +95,7 @@ def mcap_run(args: argparse.Namespace, board: layouts.Layout) -> np.ndarray:
     """(T, 6) the states of ``--run FILE.mcap`` in the project's frame, those with the ball not seen left out."""
     from common.ros_mcap import RosMcapError, rig_states
 
-    ros = ros_flags.ros_config(args)
+    ros = options.RosOptions.from_args(args).config()
     try:
         rig = rig_states(args.run, ros.names)
     except RosMcapError as exc:

@@ -15,7 +15,7 @@ import signal
 import threading
 import time
 
-from deploy import net, options, ros_flags
+from deploy import net, options
 from deploy.errors import UsageError
 
 
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=options.positive_float, metavar="S",
                    help="stop after this many seconds (default: at Ctrl-C or SIGTERM)")
     net.add_transport(p)
-    ros_flags.add(p)
+    options.RosOptions.add(p, with_rig=False)
     p.set_defaults(handler=main)
 
 
@@ -34,7 +34,7 @@ def main(args: argparse.Namespace) -> int:
     from common.transport import open_session
     from deploy.ros_bag import Recorder
 
-    names = ros_flags.ros_config(args).names
+    names = options.RosOptions.from_args(args).config().names
     end = None if args.duration is None else time.monotonic() + args.duration
     stop = threading.Event()
     previous = net.on_signals(lambda name: stop.set())

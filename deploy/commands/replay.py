@@ -16,7 +16,7 @@ import json
 import signal
 import threading
 
-from deploy import net, options, ros_flags
+from deploy import net, options
 from deploy.errors import UsageError
 
 
@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait", type=options.non_negative_float, default=30.0, metavar="S",
                    help="wait this long for a subscriber to the states before playing; 0 plays at once (default: 30)")
     net.add_transport(p)
-    ros_flags.add(p)
+    options.RosOptions.add(p, with_rig=False)
     p.set_defaults(handler=main)
 
 
@@ -40,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     from common.transport import open_session
     from deploy.ros_bag import replay
 
-    names = ros_flags.ros_config(args).names
+    names = options.RosOptions.from_args(args).config().names
     stop = threading.Event()
     previous = net.on_signals(lambda name: stop.set())
     try:
