@@ -32,6 +32,7 @@ import zenoh
 
 from common import ros_mcap
 from common.ros_keys import Attachment, AttachmentSource, RosNames
+from common.transport import Bus
 
 log = logging.getLogger(__name__)
 
@@ -98,23 +99,6 @@ class Recorder:
         self.close()
 
 
-def wait_for_match(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, stop: threading.Event | None = None) -> bool:
-    """Whether a subscriber (a queryable, for a querier) matches ``entity`` within ``timeout_s``; False as soon
-    as ``stop`` is set."""
-    matched = threading.Event()
-    listener = entity.declare_matching_listener(lambda status: matched.set() if status.matching else None)
-    try:
-        deadline = time.monotonic() + timeout_s
-        while not (matched.is_set() or entity.matching_status.matching):
-            left = deadline - time.monotonic()
-            if left <= 0 or (stop is not None and stop.is_set()):
-                return False
-            matched.wait(min(left, 0.1))  # also wakes for ``stop``
-        return True
-    finally:
-        listener.undeclare()
-
-
 def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics: str = "state", rate: float = 1.0,
            stop: threading.Event | None = None, wait_s: float = 0.0) -> dict[str, int]:
     """Publish the recording's messages of ``topics`` (``state`` or ``all``) with their timing over ``rate``;
@@ -134,7 +118,9 @@ def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics:
     counts = {t: 0 for t in wanted}
     stop = stop or threading.Event()
     try:
-        if wait_s > 0 and not wait_for_match(publishers[state_topic], wait_s, stop):
+        until = time.monotonic() + wait_s
+        if wait_s > 0 and not Bus.wait_for_subscribers(publishers[state_topic], stop, what="the actor's states",
+                                                       give_up=lambda: time.monotonic() >= until):
             if stop.is_set():
                 return counts
             raise ros_mcap.RosMcapError(f"replay {path}: nobody subscribes to {names.state_publish_key} after "

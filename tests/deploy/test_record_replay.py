@@ -23,10 +23,10 @@ from common import ros_mcap
 from common.roles import StepContext
 from common.ros_keys import Attachment
 from common.ros_messages import COMMAND, STATE, decode_command, decode_state, encode_command, encode_state
-from common.transport import TransportConfig, open_session, router_config
+from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy.cli import main
 from deploy.net import free_port
-from deploy.ros_bag import Recorder, replay, wait_for_match
+from deploy.ros_bag import Recorder, replay
 
 TIMEOUT_S = 10.0
 PATIENT = {"transport": {"link": {"tx": {"queue": {"congestion_control": {"drop": {"wait_before_drop": 1_000_000}}}}}}}
@@ -60,6 +60,12 @@ def client(stack: contextlib.ExitStack, net: Net) -> zenoh.Session:
     session = open_session(TransportConfig(connect=(net.endpoint,), config_file=net.config_file))
     stack.callback(session.close)
     return session
+
+
+def wait_for_match(entity, timeout_s: float) -> bool:
+    """Whether a subscriber (a queryable, for a querier) matches ``entity`` within ``timeout_s``."""
+    until = time.monotonic() + timeout_s
+    return Bus.wait_for_subscribers(entity, give_up=lambda: time.monotonic() >= until)
 
 
 def matched(entity, what: str) -> None:
