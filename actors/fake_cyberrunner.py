@@ -65,7 +65,7 @@ class FakeCyberRunner:
         self._entities = [
             self._states,
             session.declare_subscriber(names.command_subscribe_key, self._on_command),
-            session.declare_queryable(names.reset_serve_key(), self._on_reset),
+            session.declare_queryable(names.reset_serve_key, self._on_reset),
         ]
         self._ticker = threading.Thread(target=self._tick, name="fake-rig-camera", daemon=True)
         if clock == "realtime":

@@ -93,6 +93,7 @@ class RosNames:
         """The reset service's queryable (any type hash, for calls)."""
         return self._key(self.reset_service, RESET_SERVICE, "*")
 
+    @property
     def reset_serve_key(self) -> str:
         """The key a rig (the fake one) serves the reset on."""
         return self._key(self.reset_service, RESET_SERVICE, "RIHS01_" + "0" * 64)
