@@ -1,3 +1,4 @@
-"""The acting role: the simulated rig, its state estimator, the controllers that
-run in the loop (baseline, network policy), episodes, labelled-state collection,
-and the rig actor and evaluator of the online pipeline."""
+"""The acting role: the controllers that run in the loop (baseline, network
+policy, mixture), episodes, labelled-state collection, the rig actor and the
+held-out evaluator of the online pipeline, and the physical rig over ROS 2.
+The simulated rig itself is :mod:`actors.sim`."""

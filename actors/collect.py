@@ -24,7 +24,7 @@ from typing import Iterable
 
 import numpy as np
 
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from common.dataset import NO_POLICY, UNLABELLED, Samples, ShardWriter, episode_id
 from common.roles import Controller, Label, Labeller, StateRefused, StepContext
 

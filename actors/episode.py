@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actors.rig import GOAL, SimRig
+from actors.sim.rig import GOAL, SimRig
 from common.recording import RecordedEpisode
 from common.roles import Controller, StepContext
 

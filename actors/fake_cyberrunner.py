@@ -25,8 +25,8 @@ import time
 import numpy as np
 import zenoh
 
-from actors.rig import FELL_CODE, RUN_CODE, SimRig
-from actors.rig_config import RigConfig
+from actors.sim.rig import FELL_CODE, RUN_CODE, SimRig
+from actors.sim.config import RigConfig
 from actors.ros_config import RosRigConfig
 from common.layout import Layout
 from common.ros_keys import AttachmentSource

@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from actors.episode import run_episode
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.rig_actor import PolicySlot
 from common import metrics as m
 from common import wire

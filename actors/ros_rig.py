@@ -37,8 +37,8 @@ from typing import Callable
 import numpy as np
 import zenoh
 
-from actors.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
-from actors.rig_config import RigConfig
+from actors.sim.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
+from actors.sim.config import RigConfig
 from actors.ros_config import RigError, RosRigConfig
 from common import metrics as m
 from common.geometry import BoardGeometry, PathTracker, Progress

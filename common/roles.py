@@ -27,7 +27,7 @@ only through these interfaces (and, across processes, through the messages of
       if learner.due():
           publish(learner.train())
 
-The rig they drive is a :class:`Rig`: the simulated one (``actors.rig.SimRig``)
+The rig they drive is a :class:`Rig`: the simulated one (``actors.sim.rig.SimRig``)
 or a physical board over ROS 2 (``actors.ros_rig.RosRig``); the loop above is
 the same for both. None of them knows whether it runs in one process or spread
 over a cluster.
@@ -148,7 +148,7 @@ class Learner(ABC):
 class Rig(Protocol):
     """A labyrinth with ``n`` balls that a controller drives, one control period a step.
 
-    ``reset`` and ``step`` return the rig's report (``actors.rig.RigStep``):
+    ``reset`` and ``step`` return the rig's report (``actors.sim.rig.RigStep``):
     the (n, 6) estimates, the waypoints reached, the status codes, the step.
     """
 

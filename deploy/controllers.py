@@ -14,7 +14,7 @@ from actors.baseline import BaselineController
 from actors.mixture import MixtureController
 from actors.collect import ControllerLabeller
 from actors.policy import EVALUATORS, NetworkController
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from common import mixture
 from common.layout import Layout
 from common.roles import Controller, Labeller

@@ -16,8 +16,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from actors import presets
-from actors.rig_config import RigConfig
+from actors.sim import presets
+from actors.sim.config import RigConfig
 from actors.ros_config import RosRigConfig
 from common import config, layout
 from common.layout import Layout
@@ -186,7 +186,7 @@ def add_preset(parser: argparse._ActionsContainer) -> None:
     """``--preset``: the rig preset that the file and the flags override."""
     parser.add_argument("--preset", default=presets.DEFAULT, choices=sorted(presets.PRESETS),
                         help="rig preset that --rig-config and the flags override: real (model mismatch, a real "
-                        "surface, sensing latency and lost frames; actors/presets.py) or nominal (the ideal "
+                        "surface, sensing latency and lost frames; actors/sim/presets.py) or nominal (the ideal "
                         f"rig of before) (default: {presets.DEFAULT})")
 
 
@@ -199,11 +199,11 @@ class RigOptions:
     overrides: tuple[tuple[str, Any], ...] = ()
     """(field, value) pairs set by flags, applied after the file."""
     preset: str = presets.DEFAULT
-    """The preset (actors/presets.py) that the file and the flags override."""
+    """The preset (actors/sim/presets.py) that the file and the flags override."""
 
     @staticmethod
     def add(parser: argparse.ArgumentParser) -> None:
-        group = parser.add_argument_group("simulated rig (actors/rig_config.py; nested fields such as model: --rig-config)")
+        group = parser.add_argument_group("simulated rig (actors/sim/config.py; nested fields such as model: --rig-config)")
         add_preset(group)
         group.add_argument("--rig-config", metavar="FILE", help="JSON file overriding RigConfig fields over the preset")
         RIG_FLAGS.add(group)

@@ -21,8 +21,8 @@ def _episode(task: tuple) -> dict:
     is built here by the same factory as ``labyrinth sim``'s)."""
     kind, model, layout_name, rig_json, seed = task
     from actors.episode import run_episode
-    from actors.rig import SimRig
-    from actors.rig_config import RigConfig
+    from actors.sim.rig import SimRig
+    from actors.sim.config import RigConfig
     from common import config, layout as layouts
     from deploy import controllers
 

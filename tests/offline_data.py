@@ -8,7 +8,7 @@ import numpy as np
 from common import recording, statefile
 from common.geometry import BoardGeometry
 from common.layout import Layout
-from labeler.augment import AugmentConfig, augment
+from labeler.offline.augment import AugmentConfig, augment
 
 DT = 1 / 55
 

@@ -47,7 +47,7 @@ def test_a_package_imports_only_what_the_layout_allows(package):
 def test_the_scan_sees_imports_inside_functions(tmp_path):
     module = tmp_path / "m.py"
     module.write_text("import numpy\nfrom common import layout\n\ndef f():\n    from labeler.expert import Expert\n"
-                      "    import actors.rig, deploy\n")
+                      "    import actors.sim.rig, deploy\n")
     assert imported_packages(module) == {("common", 2), ("labeler", 5), ("actors", 6), ("deploy", 6)}
 
 

@@ -13,7 +13,7 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor
 from common import metrics as m
 from common import modelfile, wire

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from actors import presets  # noqa: E402
+from actors.sim import presets  # noqa: E402
 from common import dataset, layout as layouts  # noqa: E402
 from common.roles import StepContext  # noqa: E402
 from common.solvers import LMPC, NMPC, NONE  # noqa: E402

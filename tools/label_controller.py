@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from actors import presets  # noqa: E402
-from actors.rig import SimRig  # noqa: E402
+from actors.sim import presets  # noqa: E402
+from actors.sim.rig import SimRig  # noqa: E402
 from common import layout as layouts  # noqa: E402
 from common.roles import StepContext  # noqa: E402
 from labeler.config import ExpertConfig  # noqa: E402

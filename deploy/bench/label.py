@@ -2,7 +2,7 @@
 
 Takes whole chunks (``--chunks`` of ``--chunk`` states) spread along the path of an
 augmented set, so that warm starts behave as in the real job, and labels them
-with ``labyrinth label``'s own loop (labeler/offline.py) on a local Ray pool of
+with ``labyrinth label``'s own loop (labeler/offline/labeling.py) on a local Ray pool of
 each worker count of ``--labelers``. The set is ``--states FILE``, or the tube
 of ``--run RUN``, or (default) the tube of an expert run recorded now.
 
@@ -109,7 +109,7 @@ def _source(args: argparse.Namespace, tmp: Path) -> statefile.StateFile:
         return statefile.open_states(args.states)
     from common import layout as layouts, recording
     from deploy.commands.augment import pick_episode
-    from labeler.augment import AugmentConfig, augment
+    from labeler.offline.augment import AugmentConfig, augment
 
     if args.run:
         run = recording.load(args.run)
@@ -128,7 +128,7 @@ def _source(args: argparse.Namespace, tmp: Path) -> statefile.StateFile:
 
 def _record_expert_run(board, rig_cfg):
     from actors.episode import run_episode
-    from actors.rig import SimRig
+    from actors.sim.rig import SimRig
     from common import recording
     from labeler.expert import Expert
     from labeler.policy import MpcPolicy
@@ -156,7 +156,7 @@ def _measure(states: statefile.StateFile, expert, rig, workers: int, out: Path, 
     """Label ``states`` with ``workers`` fresh Ray workers; figures of the labelling alone (workers built first)."""
     from common import dataset
     from deploy.ray_pool import RayBackend
-    from labeler.offline import OfflineConfig, label_states
+    from labeler.offline.labeling import OfflineConfig, label_states
     from labeler.worker import WorkerSpec
 
     spec = WorkerSpec(layout=states.header["layout"], dt=rig.dt, model=config.to_dict(rig.model),

@@ -1,7 +1,7 @@
 """``labyrinth bench mpc``: speed and reliability of the MPC expert.
 
 Labels ``--states`` states sampled on and around the reference path the way
-online DAgger visits them (``labeler.sampling.PerturbedStates``): short
+online DAgger visits them (``labeler.offline.sampling.PerturbedStates``): short
 rollouts (``--rollout`` states each) from a perturbed state near the path,
 moved on under the expert's command plus the error of an imperfect learner,
 each state seen through estimation noise. The first state of a rollout is
@@ -23,7 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from common import layout as layouts
 from common.roles import LMPC, NMPC, NONE, StepContext
 from deploy.options import add_layout, non_negative_int, positive_int
@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(layout_name: str, states: int, rollout: int, solver: str, seed: int) -> int:
     from labeler.config import ExpertConfig
     from labeler.expert import Expert
-    from labeler.sampling import Perturbation, PerturbedStates
+    from labeler.offline.sampling import Perturbation, PerturbedStates
 
     layout = layouts.load(layout_name)
     rig = RigConfig()

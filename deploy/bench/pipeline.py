@@ -105,7 +105,7 @@ def main(args: argparse.Namespace) -> int:
 def _episodes(board, rig_cfg, states: int) -> list[list]:
     """Consecutive baseline states with their steps and waypoints, episode by episode."""
     from actors.baseline import BaselineController
-    from actors.rig import SimRig
+    from actors.sim.rig import SimRig
 
     rig = SimRig(board, rig_cfg)
     ctrl = BaselineController(board, rig_cfg.model)

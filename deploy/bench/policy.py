@@ -39,12 +39,12 @@ import numpy as np
 from actors.baseline import BaselineController
 from actors.collect import ControllerLabeller, collect
 from actors.policy import EVALUATORS, IncrementalEvaluator, control_cost_us, time_evaluator
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.threads import limit_blas_threads
 from common import dataset, layout as layouts, modelfile, recording
 from common.features import Features
 from common.modelfile import Architecture, ModelMeta
-from labeler.augment import path_waypoints
+from labeler.offline.augment import path_waypoints
 from learner.config import TrainConfig
 from deploy.errors import UsageError
 from deploy.options import non_negative_int, positive_int

@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from actors.perturb import PerturbedBaseline, points_on_path
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from common import layout as layouts
 from deploy.options import RigOptions, add_layout, non_negative_int, positive_float
 

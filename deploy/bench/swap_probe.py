@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.rig_actor import PolicySlot, initial_policy
 from common import layout as layouts
 from common import wire

@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from actors.held_out import ROLE as EVAL_ROLE, HeldOutEvaluator, eval_seeds
-    from actors.rig import SimRig
+    from actors.sim.rig import SimRig
     from actors.rig_actor import ROLE, ActorConfig, PolicySlot, RigActor, initial_policy
 
     # New weights are decoded on Zenoh's thread; a short GIL switch interval keeps

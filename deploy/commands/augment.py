@@ -7,7 +7,7 @@ one (``--run FILE.mcap``, from ``labyrinth record``: found by the
 and signs or ``--ros-config``, frames with the ball not seen left out, on
 the board ``--layout`` names), and writes the states to label, numbered and
 ordered along the path, to a states file that ``labyrinth label`` reads in
-chunks (the steps: labeler/augment.py). Defaults come from AugmentConfig,
+chunks (the steps: labeler/offline/augment.py). Defaults come from AugmentConfig,
 then ``--config FILE``, then the flags.
 """
 from __future__ import annotations
@@ -64,7 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def augment_config(args: argparse.Namespace):
-    from labeler.augment import AugmentConfig
+    from labeler.offline.augment import AugmentConfig
 
     base = config.load(AugmentConfig, args.config)
     overrides = {field: getattr(args, flag) for flag, field in _FLAGS.items() if getattr(args, flag) is not None}
@@ -110,7 +110,7 @@ def mcap_run(args: argparse.Namespace, board: layouts.Layout) -> np.ndarray:
 
 
 def main(args: argparse.Namespace) -> int:
-    from labeler.augment import AugmentError, augment, in_holes
+    from labeler.offline.augment import AugmentError, augment, in_holes
 
     cfg = augment_config(args)
     if str(args.run).endswith(".mcap"):

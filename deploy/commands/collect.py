@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from actors.collect import ControllerLabeller, collect
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from common import config, layout as layouts
 from common.dataset import NO_POLICY, SOURCES, ShardWriter
 from deploy import controllers

@@ -124,7 +124,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(options: EvalOptions) -> int:
-    from actors.rig import SimRig
+    from actors.sim.rig import SimRig
     from actors.threads import limit_blas_threads
     from common import layout as layouts
 

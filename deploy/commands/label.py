@@ -1,7 +1,7 @@
 """``labyrinth label``: label a states file of ``labyrinth augment`` with the MPC expert, on Ray.
 
 The same workers and dispatcher as the online labeller service; the chunked,
-resumable loop is labeler/offline.py. Without ``--ray-address`` a local Ray
+resumable loop is labeler/offline/labeling.py. Without ``--ray-address`` a local Ray
 starts with ``--labelers`` CPUs; with it, the command joins that cluster and
 runs one worker per CPU there (or ``--labelers``). Interrupted (Ctrl-C, a
 crash, a lost node), the same command again continues where it stopped; the
@@ -69,7 +69,7 @@ def expert_config(path: str | None):
 
 
 def main(args: argparse.Namespace) -> int:
-    from labeler.offline import OfflineConfig, OfflineError, label_states
+    from labeler.offline.labeling import OfflineConfig, OfflineError, label_states
     from labeler.worker import WorkerSpec
 
     states = statefile.open_states(args.states)

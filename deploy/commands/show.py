@@ -85,7 +85,7 @@ def _surface(board, rig: RigOptions) -> tuple:
     """(heights in um on a 1 mm grid, a caption) of the board's surface under the chosen rig."""
     import numpy as np
 
-    from actors.surface import build_surface
+    from actors.sim.surface import build_surface
 
     cfg = rig.config()
     surface = build_surface(board, cfg)

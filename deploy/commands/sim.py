@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from tqdm import tqdm
 
 from actors.episode import EpisodeResult, run_episode, summarize
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from common import layout as layouts, recording
 from deploy import controllers
 from deploy.controllers import ControllerOptions

@@ -136,7 +136,7 @@ def compute(make_config, cases=CASES, vector=True) -> dict:
     import dataclasses
 
     from actors.baseline import BaselineController
-    from actors.rig import SimRig
+    from actors.sim.rig import SimRig
 
     out = {}
     for name, board_name, kind, seeds, timeout in cases:
@@ -179,7 +179,7 @@ def differences(got: dict, recorded: dict) -> list[str]:
 
 
 def _main(argv: list[str]) -> None:
-    from actors.rig_config import RigConfig
+    from actors.sim.config import RigConfig
 
     p = argparse.ArgumentParser(description="Write the recording of the golden episodes as JSON on stdout.")
     p.add_argument("--commit", required=True, help="the commit whose simulator is recorded")
@@ -187,7 +187,7 @@ def _main(argv: list[str]) -> None:
     import actors
 
     if Path(actors.__file__).with_name("presets.py").exists():
-        from actors import presets
+        from actors.sim import presets
 
         make = lambda: presets.NOMINAL  # noqa: E731 - the nominal preset where it exists
     else:

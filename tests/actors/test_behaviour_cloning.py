@@ -13,8 +13,8 @@ from actors.baseline import BaselineController
 from actors.collect import ControllerLabeller, collect
 from actors.episode import run_episode
 from actors.policy import NetworkController
-from actors.rig import SimRig
-from actors.rig_config import RigConfig
+from actors.sim.rig import SimRig
+from actors.sim.config import RigConfig
 from common import dataset
 from common.modelfile import ModelMeta
 from learner.config import TrainConfig

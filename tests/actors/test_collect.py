@@ -9,8 +9,8 @@ import pytest
 
 from actors.baseline import BaselineController
 from actors.collect import REFUSED, ControllerLabeller, collect
-from actors.rig import SimRig
-from actors.rig_config import RigConfig
+from actors.sim.rig import SimRig
+from actors.sim.config import RigConfig
 from common import dataset
 from common.dataset import ShardWriter, episode_id, episode_seed
 from common.roles import Controller, StateRefused, StepContext

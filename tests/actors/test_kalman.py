@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from actors.baseline import BaselineController
-from actors.rig import SimRig
-from actors.rig_config import RigConfig
+from actors.sim.rig import SimRig
+from actors.sim.config import RigConfig
 
 
 @pytest.fixture(scope="module")

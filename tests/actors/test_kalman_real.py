@@ -1,4 +1,4 @@
-"""The filter's accuracy under the ``real`` preset (documented in actors/kalman.py).
+"""The filter's accuracy under the ``real`` preset (documented in actors/sim/kalman.py).
 
 The filter knows only the nominal rig. Under ``real`` the board's unknown
 slopes (surface, dents, the tilt offset) can hold the ball while the tilt says
@@ -9,9 +9,9 @@ measured figures with a margin, on the same protocol as the nominal ones
 import numpy as np
 import pytest
 
-from actors import presets
+from actors.sim import presets
 from actors.baseline import BaselineController
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 
 
 @pytest.fixture(scope="module")

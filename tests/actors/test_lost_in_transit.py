@@ -11,8 +11,8 @@ import dataclasses
 import threading
 import time
 
-from actors.presets import preset
-from actors.rig import SimRig
+from actors.sim.presets import preset
+from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
 from common import layout as layouts, metrics as m, wire
 from common.keys import Keys

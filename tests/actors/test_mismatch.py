@@ -6,10 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from actors import presets
-from actors.mismatch import draw_truth, has_mismatch, nominal_truth, truth_rng
-from actors.rig import SimRig
-from actors.rig_config import RigConfig
+from actors.sim import presets
+from actors.sim.mismatch import draw_truth, has_mismatch, nominal_truth, truth_rng
+from actors.sim.rig import SimRig
+from actors.sim.config import RigConfig
 
 REAL = presets.REAL
 

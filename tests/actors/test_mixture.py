@@ -8,7 +8,7 @@ import pytest
 from actors.episode import run_episode
 from actors.mixture import MixtureController
 from actors.policy import NetworkController
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.rig_actor import initial_policy
 from common import mixture, modelfile, regions
 from common.modelfile import ModelFileError

@@ -14,7 +14,7 @@ import json
 
 import pytest
 
-from actors import presets
+from actors.sim import presets
 from tests.actors import golden
 
 

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from actors.physics import BallPhysics
-from actors.rig_config import RigConfig
+from actors.sim.physics import BallPhysics
+from actors.sim.config import RigConfig
 from common import layout
 from common.dynamics import PlateModel
 from common.layout import from_dict

@@ -7,8 +7,8 @@ import inspect
 
 import pytest
 
-from actors import presets, rig_config
-from actors.rig_config import RigConfig
+from actors.sim import config as rig_config, presets
+from actors.sim.config import RigConfig
 
 
 def test_nominal_is_the_default_config():

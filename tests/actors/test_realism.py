@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from actors import presets
-from actors.collision import resolve_contacts
-from actors.kalman import KalmanFilter
-from actors.mismatch import Truth, nominal_truth
-from actors.physics import BallPhysics
-from actors.rig import SimRig
-from actors.rig_config import RigConfig
-from actors.surface import Dents, HeightField, board_digest, build_surface
+from actors.sim import presets
+from actors.sim.collision import resolve_contacts
+from actors.sim.kalman import KalmanFilter
+from actors.sim.mismatch import Truth, nominal_truth
+from actors.sim.physics import BallPhysics
+from actors.sim.rig import SimRig
+from actors.sim.config import RigConfig
+from actors.sim.surface import Dents, HeightField, board_digest, build_surface
 from common import layout
 from common.layout import from_dict
 

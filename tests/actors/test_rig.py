@@ -5,8 +5,8 @@ import pytest
 
 from actors.baseline import BaselineController
 from actors.episode import run_episode, summarize
-from actors.rig import SimRig
-from actors.rig_config import RigConfig
+from actors.sim.rig import SimRig
+from actors.sim.config import RigConfig
 
 
 def test_same_seed_gives_the_same_episode(test_board):

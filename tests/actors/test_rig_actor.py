@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from common import metrics as m
 from common import modelfile, wire
 from common.keys import Keys

@@ -13,8 +13,8 @@ from actors.baseline import BaselineController
 from actors.episode import run_episode
 from actors.fake_cyberrunner import FakeCyberRunner
 from actors.policy import NetworkController
-from actors.presets import preset
-from actors.rig import SimRig
+from actors.sim.presets import preset
+from actors.sim.rig import SimRig
 from actors.rig_actor import initial_policy
 from actors.ros_config import RigError, RosRigConfig
 from actors.ros_rig import RosRig

@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from common import metrics as m
 from common import modelfile
 from common.keys import Keys

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from actors.fake_cyberrunner import FakeCyberRunner
-from actors.presets import preset
+from actors.sim.presets import preset
 from actors.ros_config import RosRigConfig
 from common import layout as layouts
 from common.transport import TransportConfig, open_session, router_config

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from actors import presets
+from actors.sim import presets
 from deploy import controllers, options
 from deploy.cli import build_parser, main
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import pytest
 
-from actors import presets
-from actors.rig_config import RigConfig
+from actors.sim import presets
+from actors.sim.config import RigConfig
 from common import config
 from deploy.cli import build_parser
 from deploy.commands.collect import CollectOptions

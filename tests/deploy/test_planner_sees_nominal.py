@@ -5,8 +5,8 @@ import dataclasses
 
 import numpy as np
 
-from actors import presets
-from actors.rig import SimRig
+from actors.sim import presets
+from actors.sim.rig import SimRig
 from common.dynamics import PlateModel
 from common.roles import StepContext
 from deploy import controllers

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from actors import presets
+from actors.sim import presets
 from actors.episode import run_episode
 from actors.fake_cyberrunner import FakeCyberRunner
 from actors.policy import NetworkController

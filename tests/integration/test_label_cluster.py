@@ -32,7 +32,7 @@ def scenario(out: Path) -> dict:
     from common import config, layout as layouts
     from deploy.ray_pool import RayBackend
     from labeler.config import offline
-    from labeler.offline import OfflineConfig, label_states
+    from labeler.offline.labeling import OfflineConfig, label_states
     from labeler.worker import WorkerSpec
     from tests.offline_data import DT, small_states
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from labeler.expert import Expert
 
 DT = RigConfig().dt

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeler import augment as aug
-from labeler.augment import AugmentConfig, AugmentError
+from labeler.offline import augment as aug
+from labeler.offline.augment import AugmentConfig, AugmentError
 from tests.offline_data import synthetic_run
 
 

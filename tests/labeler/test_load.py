@@ -19,9 +19,9 @@ import time
 import numpy as np
 import pytest
 
-from actors import presets
+from actors.sim import presets
 from actors.baseline import BaselineController
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from common.roles import StepContext
 from labeler.config import ExpertConfig
 from labeler.expert import Expert

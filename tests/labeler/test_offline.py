@@ -8,7 +8,7 @@ import pytest
 from common import config, dataset, layout as layouts
 from labeler.config import offline
 from labeler.dispatch import LocalBackend, WorkerLost
-from labeler.offline import (DirectoryLock, OfflineConfig, OfflineError, _batch, check, label_states,
+from labeler.offline.labeling import (DirectoryLock, OfflineConfig, OfflineError, _batch, check, label_states,
                              neighbour_order, pending_chunks)
 from labeler.worker import LabelWorker, WorkerSpec
 from tests.labeler.conftest import DT

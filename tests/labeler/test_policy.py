@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actors.rig import SimRig
+from actors.sim.rig import SimRig
 from common.dynamics import PlateModel
 from common.roles import NMPC, Label, StepContext
 from labeler.condensed import QpResult

@@ -18,7 +18,7 @@ precomputed gains, until the covariance is back at the steady state.
 
 The filter knows only the nominal rig: the nominal ball model, the nominal
 camera latency, no tilt latency, offset or backlash. Under the ``real``
-preset those differ from the truth (:mod:`actors.mismatch`).
+preset those differ from the truth (:mod:`actors.sim.mismatch`).
 
 Documented accuracy (baseline controller on the ``test`` board, seeds 0-1,
 after the first 20 steps; tests/actors/test_kalman.py and test_kalman_real.py):

@@ -4,10 +4,10 @@ Each control step holds the tilt-rate commands and integrates the shared ball
 model (:mod:`common.dynamics`) over ``substeps`` physics steps with
 semi-implicit Euler: the actuators as first-order lags with rate and angle
 limits, the servo backlash between actuator and board, the surface slope as a
-disturbance, and contacts from :mod:`actors.collision`.
+disturbance, and contacts from :mod:`actors.sim.collision`.
 
 The model, lags, tilt offset and backlash are the rig's *true* parameters
-(:class:`actors.mismatch.Truth`), which the rig draws per episode; until then
+(:class:`actors.sim.mismatch.Truth`), which the rig draws per episode; until then
 they are the config's nominal ones. ``tilt`` is the actuator's angle, what the
 tilt sensor reads; the ball feels the board's angle, which lags it by the
 backlash and leans by the calibration offset.
@@ -25,10 +25,10 @@ import math
 
 import numpy as np
 
-from actors.collision import CollisionGrid, in_hole, resolve_contacts
-from actors.mismatch import Truth, nominal_truth
-from actors.rig_config import RigConfig
-from actors.surface import build_surface
+from actors.sim.collision import CollisionGrid, in_hole, resolve_contacts
+from actors.sim.mismatch import Truth, nominal_truth
+from actors.sim.config import RigConfig
+from actors.sim.surface import build_surface
 from common import dynamics
 from common.layout import Layout
 

@@ -12,7 +12,7 @@ Flags and ``--rig-config`` files override single fields over the preset.
 """
 from __future__ import annotations
 
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 
 NOMINAL = RigConfig()
 """Every realism knob at zero: the rig, surface and sensing of commit b32da96, bit for bit."""

@@ -5,7 +5,7 @@ control step applies the commands, advances the physics, measures with noise
 and latency, filters, and tracks progress on the estimate (what a controller
 may use) and on the true state (what the evaluation scores).
 
-Each reset draws the episode's true rig parameters (:mod:`actors.mismatch`)
+Each reset draws the episode's true rig parameters (:mod:`actors.sim.mismatch`)
 from their own seeded stream; the filter and every controller keep the
 nominal ones. Sensing (:meth:`SimRig._measure`): the camera sees the position
 one frame late (``latency_frames``) give or take its jitter, now and then
@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from actors.collision import resolve_contacts
-from actors.kalman import KalmanFilter
-from actors.mismatch import Truth, draw_truth, truth_rng
-from actors.physics import BallPhysics
-from actors.rig_config import RigConfig
+from actors.sim.collision import resolve_contacts
+from actors.sim.kalman import KalmanFilter
+from actors.sim.mismatch import Truth, draw_truth, truth_rng
+from actors.sim.physics import BallPhysics
+from actors.sim.config import RigConfig
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
 

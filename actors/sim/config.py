@@ -3,12 +3,12 @@
 The defaults are the ``nominal`` rig: the measured figures of real BRIO
 testbenches (``../shared/reference/README.md``) with every realism knob of
 issue 9 at zero, which is the simulator as it was before them. The ``real``
-preset (:mod:`actors.presets`) sets those knobs to the values that make the
+preset (:mod:`actors.sim.presets`) sets those knobs to the values that make the
 simulator about as hard as the real rig, each with its source.
 
 ``model`` is the *nominal* ball model: what the planner, the filter and the
 baseline are built with. The rig's true parameters differ from it by the
-``mismatch_*`` spreads, drawn per episode (:mod:`actors.mismatch`), and are
+``mismatch_*`` spreads, drawn per episode (:mod:`actors.sim.mismatch`), and are
 never part of the config."""
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from common.layout import Layout
 
 

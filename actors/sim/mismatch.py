@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from actors.rig_config import RigConfig
+from actors.sim.config import RigConfig
 from common.dynamics import PlateModel
 
 TRUTH_STREAM = 0x7EA1
