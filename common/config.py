@@ -103,6 +103,20 @@ def field_docs(cls: type) -> dict[str, str]:
 
 
 def _coerce(value: Any, kind: Any, where: str) -> Any:
+    args = typing.get_args(kind)
+    if type(None) in args:  # ``X | None``: null, or an X
+        if value is None:
+            return None
+        rest = tuple(a for a in args if a is not type(None))
+        kind = rest[0] if len(rest) == 1 else kind
+    if typing.get_origin(kind) is tuple:  # ``tuple[X, ...]`` or ``tuple[X, Y]``: a JSON list
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        items = typing.get_args(kind)
+        kinds = [items[0]] * len(value) if len(items) == 2 and items[1] is Ellipsis else list(items)
+        if len(kinds) != len(value):
+            raise ConfigError(f"{where}: expected a list of {len(kinds)} values, got {value!r}")
+        return tuple(_coerce(v, k, f"{where}[{i}]") for i, (v, k) in enumerate(zip(value, kinds)))
     if kind in (float, "float"):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
             raise ConfigError(f"{where}: expected a number, got {value!r}")

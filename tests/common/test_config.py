@@ -110,3 +110,39 @@ def test_field_docs_are_the_doc_lines_under_the_fields():
     docs = config.field_docs(NmpcConfig)
     assert docs["weight_rate"].startswith("Weight of the tilt-rate command, per stage (high: the actuators lag")
     assert "\n" not in docs["weight_rate"]  # a doc over two lines comes back as one
+
+
+@dataclass(frozen=True)
+class Typed:
+    """Fields a JSON file gives as null or as a list."""
+
+    limit: float | None = None
+    """A bound, or none."""
+    scales: tuple[float, ...] = (1.0, 2.0)
+    """Any number of scales."""
+    pair: tuple[int, str] = (1, "a")
+    """Exactly two values."""
+
+
+def test_optional_and_tuple_fields_read_back_as_written():
+    value = Typed(limit=2.5, scales=(0.5, 3.0, 4.0), pair=(7, "b"))
+    raw = json.loads(json.dumps(config.to_dict(value)))  # tuples travel as JSON lists
+    assert config.from_dict(Typed, raw) == value
+    assert config.from_dict(Typed, {"limit": None, "scales": [1, 2]}) == Typed(limit=None, scales=(1.0, 2.0))
+    assert isinstance(config.from_dict(Typed, {"limit": 3}).limit, float)
+
+
+@pytest.mark.parametrize(
+    "raw, message",
+    [
+        ({"limit": "high"}, "here.limit: expected a number, got 'high'"),
+        ({"scales": 1.0}, "here.scales: expected a list, got 1.0"),
+        ({"scales": [1.0, "x"]}, "here.scales[1]: expected a number, got 'x'"),
+        ({"pair": [1]}, "here.pair: expected a list of 2 values, got [1]"),
+        ({"pair": [1, 2]}, "here.pair[1]: expected a string, got 2"),
+    ],
+)
+def test_bad_optional_and_tuple_values_are_refused_by_name(raw, message):
+    with pytest.raises(ConfigError) as info:
+        config.from_dict(Typed, raw, "here")
+    assert str(info.value) == message
