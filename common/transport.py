@@ -29,7 +29,6 @@ import json
 import logging
 import os
 import threading
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
@@ -38,6 +37,7 @@ import zenoh
 
 from common import wire
 from common.access import IDENTITIES, CertFiles, roles_acl
+from common.bus import HIGH, LOW, NORMAL, Priority, wait_for_match
 from common.keys import Keys
 from common.wire import Decoder
 
@@ -48,8 +48,8 @@ MODES = ("client", "peer", "router")
 SECURE_PROTOCOLS = ("tls", "quic")
 """Endpoints of these protocols authenticate both sides with the cluster's certificates."""
 CERTS_ENV, IDENTITY_ENV, PASSWORDS_ENV = "LABYRINTH_CERTS", "LABYRINTH_IDENTITY", "LABYRINTH_PASSWORDS"
-HIGH, NORMAL, LOW = zenoh.Priority.DATA_HIGH, zenoh.Priority.DATA, zenoh.Priority.DATA_LOW
-"""Publishing priorities: urgent states, data, weights."""
+ZENOH_PRIORITY = {HIGH: zenoh.Priority.DATA_HIGH, NORMAL: zenoh.Priority.DATA, LOW: zenoh.Priority.DATA_LOW}
+"""The Zenoh priority of each of common.bus's publishing priorities (HIGH, NORMAL, LOW, re-exported here)."""
 
 
 class TransportError(RuntimeError):
@@ -209,7 +209,11 @@ def router_config(listen: str, *, certs: str | None = None, passwords: bool = Fa
 
 
 class Bus:
-    """A Zenoh session of one process: typed publishers, validated subscribers, a liveliness token."""
+    """A Zenoh session of one process: typed publishers, validated subscribers, a liveliness token.
+
+    It is the :class:`common.bus.MessageBus` of a deployment; ``session`` is for deploy/'s own use of Zenoh
+    (liveliness of the others, ROS topics), never a role's service.
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys, *, role: str, process: str):
         self.session = session
@@ -243,6 +247,8 @@ class Bus:
         """A publisher on ``key``. With ``recover`` it is Zenoh's advanced publisher: it keeps its last
         RECOVER_SAMPLES samples for subscribers that join late or miss some (:meth:`subscribe` with ``recover``)."""
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        if isinstance(priority, Priority):
+            priority = ZENOH_PRIORITY[priority]
         if not recover:
             return self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
         publisher = RecoveringPublisher(self.session, key, congestion=congestion, priority=priority)
@@ -257,16 +263,7 @@ class Bus:
 
         False if ``stop`` was set, or ``give_up()`` returned True, first. Logs every ``log_every_s`` while it waits.
         """
-        start = last = time.monotonic()
-        while not publisher.matching_status.matching:
-            if (stop is not None and stop.is_set()) or (give_up is not None and give_up()):
-                return False
-            now = time.monotonic()
-            if now - last >= log_every_s:
-                log.warning("waiting %.0f s for %s on %s", now - start, what, publisher.key_expr)
-                last = now
-            time.sleep(0.02)
-        return True
+        return wait_for_match(publisher, stop, what=what, log_every_s=log_every_s, give_up=give_up)
 
     def put(self, publisher: zenoh.Publisher, message: Any) -> int:
         """Publish ``message`` on ``publisher``; the payload's size in bytes."""
@@ -274,21 +271,27 @@ class Bus:
         publisher.put(payload)
         return len(payload)
 
-    def subscribe(self, key: str, decoder: Decoder, on_message: Callable[[Any], None], *, recover: bool = False) -> None:
+    def subscribe(self, key: str, decoder: Decoder, on_message: Callable[..., None], *, recover: bool = False,
+                  with_payload: bool = False) -> None:
         """Call ``on_message`` with every valid message on ``key`` (invalid ones are counted by ``decoder``).
 
         With ``recover``, Zenoh's advanced subscriber: it fetches what recovering publishers sent before it
         was there (late joiners both ways) and what it missed (their heartbeats show the gap), so a message
         may come late or out of order; the receivers keep ids, so that one that comes twice counts once.
+        With ``with_payload``, ``on_message(message, payload)`` also gets the payload's bytes, to forward them.
         """
         self.decoders.append(decoder)
 
         def callback(sample: zenoh.Sample) -> None:
-            message = decoder.decode(sample.payload.to_bytes(), str(sample.key_expr))
+            payload = sample.payload.to_bytes()
+            message = decoder.decode(payload, str(sample.key_expr))
             if message is None:
                 return
             try:
-                on_message(message)
+                if with_payload:
+                    on_message(message, payload)
+                else:
+                    on_message(message)
             except Exception:  # noqa: BLE001 - a handler bug must not kill Zenoh's thread silently
                 log.exception("%s: handler for %s failed", self.process, sample.key_expr)
 
