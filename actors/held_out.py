@@ -22,9 +22,9 @@ from actors.sim.rig import SimRig
 from actors.rig_actor import PolicySlot
 from common import metrics as m
 from common import wire
+from common.bus import MessageBus
 from common.messages import STOP, Control, EvalResult, Weights
 from common.modelfile import ModelFileError
-from common.transport import Bus
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,7 @@ def eval_seeds(n: int) -> list[int]:
 class HeldOutEvaluator:
     """Evaluates each new network version on fixed held-out seeds."""
 
-    def __init__(self, bus: Bus, rig: SimRig, slot: PolicySlot, *, seeds: Sequence[int], reporter: m.Reporter,
+    def __init__(self, bus: MessageBus, rig: SimRig, slot: PolicySlot, *, seeds: Sequence[int], reporter: m.Reporter,
                  evaluate_initial: bool = True):
         self.bus, self.rig, self.slot, self.seeds, self.report = bus, rig, slot, list(seeds), reporter
         self.stopping = threading.Event()

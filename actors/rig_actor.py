@@ -48,7 +48,7 @@ from common.layout import Layout
 from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from common.modelfile import ModelFileError, PolicyWeights
 from common.roles import Controller, Rig, StepContext
-from common.transport import HIGH, NORMAL, Bus
+from common.bus import HIGH, NORMAL, MessageBus
 
 log = logging.getLogger(__name__)
 
@@ -169,7 +169,7 @@ class PolicySlot:
 class RigActor:
     """Drives a single-ball rig with the slot's network and streams the visited states."""
 
-    def __init__(self, bus: Bus, rig: Rig, slot: PolicySlot, config: ActorConfig, reporter: m.Reporter, *,
+    def __init__(self, bus: MessageBus, rig: Rig, slot: PolicySlot, config: ActorConfig, reporter: m.Reporter, *,
                  run: str, name: str):
         if rig.n != 1:
             raise ValueError("actor: drives a single-ball rig; build SimRig(..., n=1) or a RosRig")

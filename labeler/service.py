@@ -23,10 +23,10 @@ import time
 
 from common import metrics as m
 from common import wire
+from common.bus import HIGH, MessageBus
 from common.messages import STOP, Control, LabelledBatch, StateBatch
 from common.roles import LMPC, NONE
 from common.sequence import BatchNumbers
-from common.transport import HIGH, Bus
 from labeler.dispatch import Dispatcher
 
 log = logging.getLogger(__name__)
@@ -35,9 +35,9 @@ ROLE = "labeler"
 
 
 class LabelService:
-    """Feeds the dispatcher from Zenoh and publishes what it returns."""
+    """Feeds the dispatcher from the bus and publishes what it returns."""
 
-    def __init__(self, bus: Bus, dispatcher: Dispatcher, reporter: m.Reporter, *, poll_s: float = 0.02,
+    def __init__(self, bus: MessageBus, dispatcher: Dispatcher, reporter: m.Reporter, *, poll_s: float = 0.02,
                  undelivered_after_s: float = 10.0):
         self.bus = bus
         self.undelivered_after_s = undelivered_after_s

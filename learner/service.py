@@ -31,7 +31,7 @@ from common.dataset import SOURCES, Samples, ShardWriter
 from common.messages import STOP, Control, LabelledBatch, Weights
 from common.modelfile import PolicyWeights
 from common.sequence import BatchNumbers
-from common.transport import LOW, Bus
+from common.bus import LOW, MessageBus
 from learner.dagger import DaggerLearner
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,7 @@ def to_samples(labels: LabelledBatch) -> Samples:
 class LearnerService:
     """Intake, storage and training of the online learner."""
 
-    def __init__(self, bus: Bus, learner: DaggerLearner, run_dir: Path, reporter: m.Reporter, *,
+    def __init__(self, bus: MessageBus, learner: DaggerLearner, run_dir: Path, reporter: m.Reporter, *,
                  meta: dict | None = None):
         self.bus, self.learner, self.report = bus, learner, reporter
         self.run_dir = Path(run_dir)
