@@ -65,3 +65,19 @@ def test_the_ground_floors_value_modules_load_no_io_module(module):
     code = f"import sys, {module}; print(sorted(m for m in {IO_MODULES!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", f"{module} imports {out.strip()}"
+
+
+SERVICES = ("actors/rig_actor.py", "actors/held_out.py", "labeler/service.py", "learner/service.py")
+"""The roles' services: they take a common.bus.MessageBus and do not know how it travels."""
+
+
+@pytest.mark.parametrize("path", SERVICES)
+def test_a_service_knows_the_bus_interface_not_zenoh(path):
+    modules = set()
+    for node in ast.walk(ast.parse((ROOT / path).read_text(), path)):
+        if isinstance(node, ast.Import):
+            modules |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            modules |= {node.module}
+    assert "common.bus" in modules
+    assert not modules & {"zenoh", "zenoh.ext", "common.transport"}, f"{path} imports {modules & {'zenoh', 'common.transport'}}"
