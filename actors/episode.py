@@ -1,8 +1,9 @@
-"""Closed-loop episodes on the simulated rig, and the evaluation table's summary."""
+"""Closed-loop episodes on the simulated rig, and the one summary of a controller's episodes."""
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -82,20 +83,65 @@ def run_episode(rig: SimRig, controller: Controller, seed: int, *, record: bool 
     )
 
 
-def summarize(results: list[EpisodeResult]) -> dict:
-    """The real rig's table: success rate, distance, time per waypoint, success time, control time."""
-    n = len(results)
-    successes = [r for r in results if r.status == GOAL]
-    per_waypoint = [r.time_s / r.last_waypoint for r in results if r.last_waypoint > 0]
-    control = np.concatenate([np.asarray(r.control_ms) for r in results]) if n else np.zeros(0)
-    return {
-        "episodes": n,
-        "success_rate": len(successes) / n if n else 0.0,
-        "avg_distance": float(np.mean([r.distance for r in results])) if n else 0.0,
-        "avg_time_per_waypoint_s": float(np.mean(per_waypoint)) if per_waypoint else None,
-        "avg_success_time_s": float(np.mean([r.time_s for r in successes])) if successes else None,
-        "control_ms": {
-            "mean": float(control.mean()) if len(control) else 0.0,
-            "std": float(control.std()) if len(control) else 0.0,
-        },
-    }
+@dataclass(frozen=True)
+class Summary:
+    """What one controller's episodes scored: the method's table 3.1, and the runs behind it.
+
+    * ``control_ms_mean``, ``control_ms_std``, ``control_ms_p99``: wall time per control step over every
+      step of every run;
+    * ``avg_distance``: the mean fraction of the path covered;
+    * ``success_rate``: the share of runs that reached the goal;
+    * ``time_per_waypoint_s``: per run, its time over the last waypoint it reached (runs that reached at
+      least one), averaged over runs (None without one);
+    * ``success_time_s``: the mean time of the successful runs (None without one);
+    * ``seeds``, ``statuses``, ``last_waypoints``: each run's, in order.
+    """
+
+    seeds: tuple[int, ...]
+    statuses: tuple[str, ...]
+    last_waypoints: tuple[int, ...]
+    avg_distance: float
+    success_rate: float
+    time_per_waypoint_s: float | None
+    success_time_s: float | None
+    control_ms_mean: float
+    control_ms_std: float
+    control_ms_p99: float
+
+    @classmethod
+    def of(cls, results: Sequence[EpisodeResult]) -> Summary:
+        if not results:
+            raise ValueError("episode summary: no episodes to summarise; run at least one")
+        control = np.concatenate([np.asarray(r.control_ms, float) for r in results])
+        per_waypoint = [r.time_s / r.last_waypoint for r in results if r.last_waypoint > 0]
+        successes = [r.time_s for r in results if r.status == GOAL]
+        return cls(
+            seeds=tuple(int(r.seed) for r in results),
+            statuses=tuple(r.status for r in results),
+            last_waypoints=tuple(int(r.last_waypoint) for r in results),
+            avg_distance=float(np.mean([r.distance for r in results])),
+            success_rate=len(successes) / len(results),
+            time_per_waypoint_s=float(np.mean(per_waypoint)) if per_waypoint else None,
+            success_time_s=float(np.mean(successes)) if successes else None,
+            control_ms_mean=float(control.mean()) if len(control) else 0.0,
+            control_ms_std=float(control.std()) if len(control) else 0.0,
+            control_ms_p99=float(np.percentile(control, 99)) if len(control) else 0.0,
+        )
+
+    @property
+    def runs(self) -> int:
+        return len(self.seeds)
+
+    def to_json(self) -> dict:
+        """The figures as ``labyrinth sim --json`` and ``labyrinth eval``'s report show them."""
+        return {
+            "runs": self.runs,
+            "control_ms": {"mean": self.control_ms_mean, "std": self.control_ms_std},
+            "avg_distance": self.avg_distance,
+            "success_rate": self.success_rate,
+            "time_per_waypoint_s": self.time_per_waypoint_s,
+            "success_time_s": self.success_time_s,
+            "last_waypoints": list(self.last_waypoints),
+            "statuses": list(self.statuses),
+            "seeds": list(self.seeds),
+        }

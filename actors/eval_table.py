@@ -1,24 +1,14 @@
 """The evaluation report: the method's table 3.1 for any set of controllers, on the same seeds.
 
-For each controller, from its episodes (:class:`actors.episode.EpisodeResult`):
-
-* ``control_ms {mean, std}``: wall time per control step over every step of every run;
-* ``avg_distance``: the mean fraction of the path covered;
-* ``success_rate``: the share of runs that reached the goal;
-* ``time_per_waypoint_s``: per run, its time over the last waypoint it reached (runs that
-  reached at least one), averaged over runs;
-* ``success_time_s``: the mean time of the successful runs (None without one);
-* ``last_waypoints``: the last waypoint reached in each run.
+Each controller's column is :meth:`actors.episode.Summary.to_json` of its episodes (control
+time, distance, success rate, time per waypoint, success time, every run's last waypoint), with the
+MPC's plan latency where it has plans.
 
 :data:`REAL_RIG` holds the method's own figures on the real rig, shown beside them.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-import numpy as np
-
-from actors.episode import EpisodeResult
 
 REAL_RIG = {
     "real rig: network (MoE)": {"control_ms": {"mean": 1.0, "std": 0.1}, "avg_distance": 0.644, "success_rate": 0.133,
@@ -50,27 +40,6 @@ control time is the wall time of a control step (plans are solved once per plan,
 and the time a plan takes to take effect is the last row."""
 
 
-def report(results: list[EpisodeResult]) -> dict:
-    """The table's figures for one controller's episodes (see the module docstring)."""
-    if not results:
-        raise ValueError("evaluation: no episodes to report")
-    control = np.concatenate([np.asarray(r.control_ms, float) for r in results])
-    per_waypoint = [r.time_s / r.last_waypoint for r in results if r.last_waypoint > 0]
-    successes = [r.time_s for r in results if r.status == "goal"]
-    return {
-        "runs": len(results),
-        "control_ms": {"mean": float(control.mean()) if len(control) else 0.0,
-                       "std": float(control.std()) if len(control) else 0.0},
-        "avg_distance": float(np.mean([r.distance for r in results])),
-        "success_rate": sum(r.status == "goal" for r in results) / len(results),
-        "time_per_waypoint_s": float(np.mean(per_waypoint)) if per_waypoint else None,
-        "success_time_s": float(np.mean(successes)) if successes else None,
-        "last_waypoints": [int(r.last_waypoint) for r in results],
-        "statuses": [r.status for r in results],
-        "seeds": [int(r.seed) for r in results],
-    }
-
-
 @dataclass(frozen=True)
 class Table:
     """The report of several controllers on one board and the same seeds."""
@@ -78,7 +47,7 @@ class Table:
     board: str
     seeds: tuple[int, ...]
     reports: dict
-    """Controller name -> :func:`report`."""
+    """Controller name -> its column (:meth:`actors.episode.Summary.to_json`, plus ``plan_latency_ms``)."""
 
     def markdown(self, *, reference: dict | None = REAL_RIG) -> str:
         columns = dict(self.reports)

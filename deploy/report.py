@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from actors.episode import EpisodeResult, Summary
+
 log = logging.getLogger(__name__)
 
 
-def _episode(task: tuple) -> dict:
+def _episode(task: tuple) -> EpisodeResult:
     """One episode of one controller (runs in a pool worker; the task is plain values, the controller
     is built here by the same factory as ``labyrinth sim``'s)."""
     kind, model, layout_name, rig_json, seed = task
@@ -29,30 +31,33 @@ def _episode(task: tuple) -> dict:
     board = layouts.load(layout_name)
     rig_cfg = config.from_dict(RigConfig, json.loads(rig_json))
     controller = controllers.make(controllers.ControllerOptions(name=kind, model=model), board, rig_cfg)
-    result = run_episode(SimRig(board, rig_cfg), controller, seed)
-    return dict(result.to_json(), control_ms_mean=float(np.mean(result.control_ms)) if result.control_ms else 0.0,
-                control_ms=list(result.control_ms))
+    return run_episode(SimRig(board, rig_cfg), controller, seed)
 
 
 def compare(controllers: dict[str, tuple[str, str | None]], *, layout: str, rig_json: str, seeds: list[int],
             workers: int = 2) -> dict[str, dict]:
-    """Per controller name: its summary (success, distance, control time) and episodes on ``seeds``."""
+    """Per controller name: its :func:`entry` on ``seeds``."""
     tasks = [(name, (kind, model, layout, rig_json, seed)) for name, (kind, model) in controllers.items() for seed in seeds]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_episode, [t for _, t in tasks]))
-    out: dict[str, dict] = {}
-    for (name, _), episode in zip(tasks, results):
-        out.setdefault(name, {"episodes": []})["episodes"].append(episode)
-    for name, entry in out.items():
-        eps = entry["episodes"]
-        control = np.concatenate([np.asarray(e.pop("control_ms")) for e in eps])
-        entry.update(
-            distance=round(float(np.mean([e["distance"] for e in eps])), 4),
-            success_rate=round(sum(e["status"] == "goal" for e in eps) / len(eps), 4),
-            control_ms=round(float(control.mean()), 4),
-            control_ms_p99=round(float(np.percentile(control, 99)), 4),
-        )
-    return out
+    episodes: dict[str, list[EpisodeResult]] = {}
+    for (name, _), result in zip(tasks, results):
+        episodes.setdefault(name, []).append(result)
+    return {name: entry(runs) for name, runs in episodes.items()}
+
+
+def entry(episodes: list[EpisodeResult]) -> dict:
+    """One controller's episodes and their :class:`actors.episode.Summary` (distance, success rate, control
+    time mean and 99th percentile), rounded as the run's summary keeps them."""
+    s = Summary.of(episodes)
+    return {
+        "episodes": [dict(r.to_json(), control_ms_mean=float(np.mean(r.control_ms)) if r.control_ms else 0.0)
+                     for r in episodes],
+        "distance": round(s.avg_distance, 4),
+        "success_rate": round(s.success_rate, 4),
+        "control_ms": round(s.control_ms_mean, 4),
+        "control_ms_p99": round(s.control_ms_p99, 4),
+    }
 
 
 def table(results: dict[str, dict], seeds: list[int]) -> str:

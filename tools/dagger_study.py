@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from actors.episode import run_episode, summarize  # noqa: E402
+from actors.episode import Summary, run_episode  # noqa: E402
 from actors.policy import NetworkController  # noqa: E402
 from actors.sim.rig import SimRig  # noqa: E402
 from actors.threads import limit_blas_threads  # noqa: E402
@@ -151,10 +151,10 @@ def main() -> int:
         policy = result.policy
         t2 = time.monotonic()
         controller = NetworkController(policy, layout=layout, inference="numpy")
-        ev = summarize([run_episode(eval_rig, controller, args.eval_seed + i) for i in range(args.eval_episodes)])
+        ev = Summary.of([run_episode(eval_rig, controller, args.eval_seed + i) for i in range(args.eval_episodes)])
         t3 = time.monotonic()
         print(json.dumps({"round": r, "beta": round(beta, 3), "labels": len(data), "new": labels, "episodes": statuses,
-                          "distance": round(ev["avg_distance"], 4), "success": round(ev["success_rate"], 3),
+                          "distance": round(ev.avg_distance, 4), "success": round(ev.success_rate, 3),
                           "loss": round(result.train_loss, 5), "epochs": epochs, "label_s": round(t1 - t0, 1),
                           "train_s": round(t2 - t1, 1), "eval_s": round(t3 - t2, 1),
                           "wall_s": round(t3 - t_start, 1)}), flush=True)

@@ -150,7 +150,8 @@ def main(options: EvalOptions) -> int:
 
 def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
     from actors.episode import run_episode
-    from actors.eval_table import Table, report
+    from actors.episode import Summary
+    from actors.eval_table import Table
     from deploy import plotting
 
     reports, trajectories = {}, {}
@@ -162,7 +163,7 @@ def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
             results.append(run_episode(rig, controller, seed, record=True))
             bar.update(1)
             bar.set_postfix(controller=spec.label, status=results[-1].status)
-        reports[spec.label] = report(results)
+        reports[spec.label] = Summary.of(results).to_json()
         described = controllers.describe(controller)
         for key in ("plan_latency_ms", "solve_over_latency"):
             if described.get(key):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from tqdm import tqdm
 
-from actors.episode import EpisodeResult, run_episode, summarize
+from actors.episode import EpisodeResult, Summary, run_episode
 from actors.sim.rig import SimRig
 from common import layout as layouts, recording
 from deploy import controllers
@@ -64,7 +64,7 @@ def run(options: SimOptions) -> tuple[list[EpisodeResult], dict]:
     for seed in bar:
         results.append(run_episode(rig, controller, seed, record=bool(options.record)))
         bar.set_postfix(status=results[-1].status)
-    summary = summarize(results)
+    summary = Summary.of(results).to_json()
     summary.update(layout=layout.name, controller=options.controller.name, **controllers.describe(controller))
     if options.record:
         recording.save(options.record, recording.Recording(layout.name, tuple(r.recorded() for r in results)))
@@ -80,8 +80,8 @@ def main(options: SimOptions) -> int:
     for r in results:
         print(f"{r.seed:>6} {r.status:>8} {r.steps:>6} {r.time_s:>7.2f} {r.last_waypoint:>8} {r.distance:>8.3f}")
     s = summary
-    per_wp = "n/a" if s["avg_time_per_waypoint_s"] is None else f"{s['avg_time_per_waypoint_s']:.3f} s"
-    succ = "n/a" if s["avg_success_time_s"] is None else f"{s['avg_success_time_s']:.2f} s"
+    per_wp = "n/a" if s["time_per_waypoint_s"] is None else f"{s['time_per_waypoint_s']:.3f} s"
+    succ = "n/a" if s["success_time_s"] is None else f"{s['success_time_s']:.2f} s"
     print(
         f"\n{s['layout']} / {s['controller']}: success {s['success_rate']:.0%}, distance {s['avg_distance']:.1%}, "
         f"time per waypoint {per_wp}, success time {succ}, "

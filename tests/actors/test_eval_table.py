@@ -1,35 +1,13 @@
-"""The evaluation report's numbers, against a small case computed by hand."""
+"""The evaluation report's table: a column per controller (its episodes' Summary), the real rig beside them."""
 from __future__ import annotations
 
-import pytest
-
-from actors.episode import EpisodeResult
-from actors.eval_table import REAL_RIG, Table, report
-
-
-def _runs():
-    return [
-        EpisodeResult(seed=0, status="goal", steps=550, time_s=10.0, last_waypoint=7, distance=1.0, control_ms=(1.0, 3.0)),
-        EpisodeResult(seed=1, status="fell", steps=220, time_s=4.0, last_waypoint=2, distance=0.25, control_ms=(2.0,)),
-        EpisodeResult(seed=2, status="timeout", steps=99, time_s=1.8, last_waypoint=0, distance=0.05, control_ms=(6.0,)),
-        EpisodeResult(seed=3, status="goal", steps=660, time_s=12.0, last_waypoint=7, distance=1.0, control_ms=(4.0,)),
-    ]
+from actors.episode import Summary
+from actors.eval_table import REAL_RIG, Table
+from tests.actors.test_episode import runs as _runs
 
 
-def test_report_numbers_match_the_hand_computed_case():
-    r = report(_runs())
-    assert r["control_ms"]["mean"] == pytest.approx(16.0 / 5)  # every step of every run: 1, 3, 2, 6, 4
-    assert r["control_ms"]["std"] == pytest.approx(((1 - 3.2) ** 2 + (3 - 3.2) ** 2 + (2 - 3.2) ** 2 + (6 - 3.2) ** 2 + (4 - 3.2) ** 2) ** 0.5 / 5 ** 0.5)
-    assert r["avg_distance"] == pytest.approx((1.0 + 0.25 + 0.05 + 1.0) / 4)
-    assert r["success_rate"] == 0.5
-    assert r["time_per_waypoint_s"] == pytest.approx((10 / 7 + 4 / 2 + 12 / 7) / 3)  # the run at waypoint 0 is left out
-    assert r["success_time_s"] == pytest.approx(11.0)
-    assert r["last_waypoints"] == [7, 2, 0, 7]
-
-
-def test_no_success_gives_no_success_time():
-    r = report(_runs()[1:3])
-    assert r["success_rate"] == 0 and r["success_time_s"] is None
+def report(runs):
+    return Summary.of(runs).to_json()
 
 
 def test_the_markdown_table_has_a_column_per_controller_and_the_real_rig_beside_them():

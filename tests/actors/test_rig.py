@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from actors.baseline import BaselineController
-from actors.episode import run_episode, summarize
+from actors.episode import Summary, run_episode
 from actors.sim.rig import SimRig
 from actors.sim.config import RigConfig
 
@@ -61,13 +61,12 @@ def test_summary_has_the_evaluation_table(test_board):
     rig = SimRig(test_board)
     results = [run_episode(rig, BaselineController(test_board), s) for s in range(2)]
     results.append(run_episode(SimRig(test_board, RigConfig(timeout_s=0.5)), _Stop(), 9))
-    s = summarize(results)
-    assert s["episodes"] == 3
-    assert s["success_rate"] == 2 / 3
-    assert s["avg_success_time_s"] == np.mean([r.time_s for r in results[:2]])
-    assert 0 < s["avg_distance"] < 1
-    assert set(s["control_ms"]) == {"mean", "std"}
-    assert s["control_ms"]["mean"] > 0
+    s = Summary.of(results)
+    assert s.runs == 3 and s.statuses == ("goal", "goal", "timeout")
+    assert s.success_rate == 2 / 3
+    assert s.success_time_s == np.mean([r.time_s for r in results[:2]])
+    assert 0 < s.avg_distance < 1
+    assert s.control_ms_mean > 0
 
 
 def test_vectorised_rig_reports_per_ball_status(test_board):

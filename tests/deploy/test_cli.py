@@ -43,16 +43,16 @@ def test_sim_json_has_episodes_and_summary(capsys):
     assert [e["seed"] for e in data["episodes"]] == [3, 4]
     assert set(data["episodes"][0]) == {"seed", "status", "steps", "time_s", "last_waypoint", "distance"}
     s = data["summary"]
-    for key in ("episodes", "success_rate", "avg_distance", "avg_time_per_waypoint_s", "avg_success_time_s", "control_ms"):
+    for key in ("runs", "success_rate", "avg_distance", "time_per_waypoint_s", "success_time_s", "control_ms"):
         assert key in s
-    assert s["episodes"] == 2 and s["success_rate"] == 1.0
+    assert s["runs"] == 2 and s["success_rate"] == 1.0 and s["seeds"] == [3, 4]
 
 
 @pytest.mark.parametrize("board", ["cyberrunner_easy", "cyberrunner_medium", "cyberrunner_hard"])
 def test_sim_runs_the_measured_boards(capsys, board):
     code, out, _ = run(capsys, "sim", "--layout", board, "--episodes", "1", "--timeout", "3", "--json")
     assert code == 0
-    assert json.loads(out)["summary"]["episodes"] == 1
+    assert json.loads(out)["summary"]["runs"] == 1
 
 
 def test_record_and_show(capsys, tmp_path):
