@@ -177,10 +177,6 @@ class Samples:
         """(n,) the labelling solver of each row, by name."""
         return np.asarray(self.solvers, dtype=object)[self.solver] if len(self) else np.zeros(0, object)
 
-    def status_names(self) -> np.ndarray:
-        """(n,) the labelling status of each row, by name."""
-        return np.asarray(self.statuses, dtype=object)[self.status] if len(self) else np.zeros(0, object)
-
     @property
     def trainable(self) -> np.ndarray:
         """(n,) mask of rows a network may learn from: labelled by some solver, with finite commands."""

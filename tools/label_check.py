@@ -41,10 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=4, help="episodes to label again (their first 120 states)")
     a = p.parse_args(argv)
     s = dataset.read(dataset.shard_paths([a.data]))
-    solver, statuses = s.solver_names(), s.status_names()
-    names, counts = np.unique(statuses, return_counts=True)
+    solver = s.solver_names()
+    codes, counts = np.unique(s.status, return_counts=True)
     print(json.dumps({"rows": len(s), **{k: float((solver == k).mean()) for k in (NMPC, LMPC, NONE)},
-                      "statuses": {str(k): int(v) for k, v in zip(names, counts) if v >= 0.001 * len(s)}}))
+                      "statuses": {s.statuses[k]: int(v) for k, v in zip(codes, counts) if v >= 0.001 * len(s)}}))
     lay, cfg = layouts.load(a.layout), presets.preset(a.preset)
     u = s.commands[s.trainable]
     at = np.abs(u) >= cfg.model.rate_max - 1e-6

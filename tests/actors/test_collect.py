@@ -63,7 +63,7 @@ def test_the_mpc_labeller_stores_the_experts_label_of_exactly_each_visited_state
             fresh.forget()
         label = fresh.label(state, context)
         np.testing.assert_allclose(rows.commands[i], label.commands.astype(np.float32), rtol=0, atol=1e-7)
-        assert (rows.solver_names()[i], rows.status_names()[i], bool(rows.warm[i])) == (label.solver, label.status, label.warm)
+        assert (rows.solver_names()[i], rows.statuses[rows.status[i]], bool(rows.warm[i])) == (label.solver, label.status, label.warm)
         assert rows.solve_ms[i] > 0
         driven.append(driver.act(state, context))
     assert rows.warm.sum() > 0 and (~rows.warm).sum() >= 2  # each episode starts cold, then warm
@@ -79,7 +79,7 @@ def test_a_controller_labels_its_own_states_as_before(test_board, tmp_path):
     states = rows.states.astype(float)
     expected = np.array([baseline.act(s, StepContext(int(k), 0)) for s, k in zip(states, rows.step)])
     np.testing.assert_allclose(rows.commands, expected, atol=1e-5)
-    assert set(rows.solver_names()) == {"baseline"} and set(rows.status_names()) == {"ok"}
+    assert set(rows.solver_names()) == {"baseline"} and {rows.statuses[k] for k in rows.status} == {"ok"}
 
 
 def test_two_runs_into_one_dataset_keep_their_episodes_apart(test_board, tmp_path):
@@ -122,7 +122,7 @@ def test_refused_states_are_kept_unlabelled_and_reported(test_board, tmp_path, c
     rows = dataset.read([tmp_path])
     refused = rows.states[:, 0] > -0.05
     assert refused.any() and (~refused).any()
-    assert set(rows.solver_names()[refused]) == {"none"} and set(rows.status_names()[refused]) == {REFUSED}
+    assert set(rows.solver_names()[refused]) == {"none"} and {rows.statuses[k] for k in rows.status[refused]} == {REFUSED}
     assert np.isnan(rows.commands[refused]).all() and not rows.trainable[refused].any()
     assert rows.trainable[~refused].all()
     assert f"refused {int(refused.sum())} state(s)" in caplog.text and "refused: x = " in caplog.text

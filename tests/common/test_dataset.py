@@ -144,7 +144,7 @@ def test_per_row_provenance_round_trips(tmp_path):
         w.append(rows)
     back = dataset.read([tmp_path])
     assert list(back.solver_names()) == ["nmpc", "lmpc", "none"]
-    assert list(back.status_names())[1] == "nmpc warm: Maximum_Iterations_Exceeded"
+    assert back.statuses[back.status[1]] == "nmpc warm: Maximum_Iterations_Exceeded"
     np.testing.assert_allclose(back.solve_ms, [8.0, 30.5, 61.0])
     assert list(back.warm) == [True, True, False] and list(back.state_id) == [10, 11, 12]
     assert list(back.trainable) == [True, True, False]  # the unlabelled state is kept, never trained on
@@ -163,7 +163,7 @@ def test_a_version_1_shard_still_reads(tmp_path):
         dataset.MAGIC + dataset._frame(codec.encode(header)) + dataset._frame(codec.encode(v1)))
     back = dataset.read([tmp_path])
     assert len(back) == 2 and list(back.solver_names()) == ["baseline", "baseline"]
-    assert list(back.status_names()) == ["unknown", "unknown"] and np.isnan(back.solve_ms).all()
+    assert [back.statuses[k] for k in back.status] == ["unknown", "unknown"] and np.isnan(back.solve_ms).all()
 
 
 def test_a_frame_with_a_wrong_column_dtype_is_a_dataset_error():
