@@ -89,11 +89,6 @@ class Keys:
     def all_alive(self) -> str:
         return f"{self.prefix}/alive/**"
 
-    def all_keys(self) -> list[str]:
-        """One concrete key per kind of traffic (for tests that inject payloads everywhere)."""
-        return [self.states("rig-x"), self.labels("rig-x"), self.weights, self.eval,
-                self.metrics("actor", "rig-x"), self.control]
-
 
 def parse_alive(key: str) -> tuple[str, str]:
     """(role, process) of a liveliness key ``labyrinth/R/alive/<role>/<process>``."""

@@ -125,7 +125,10 @@ def test_keys_live_under_the_run_and_refuse_unsafe_names():
     keys = Keys("run-1")
     assert keys.states("rig-0") == "labyrinth/run-1/states/rig-0"
     assert keys.all_labels == "labyrinth/run-1/labels/*"
-    assert all(k.startswith("labyrinth/run-1/") for k in keys.all_keys())
+    every = (keys.states("rig-0"), keys.all_states, keys.labels("rig-0"), keys.all_labels, keys.weights, keys.weights_latest,
+             keys.eval, keys.metrics("actor", "rig-0"), keys.all_metrics, keys.control, keys.alive("actor", "rig-0"),
+             keys.all_alive)
+    assert all(k.startswith("labyrinth/run-1/") for k in every) and len(set(every)) == len(every)
     assert parse_alive(keys.alive("actor", "rig-0")) == ("actor", "rig-0")
     for bad in ("a/b", "x*", "", "has space", "q?"):
         with pytest.raises(ValueError, match="cannot be part of a key"):
