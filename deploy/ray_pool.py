@@ -138,10 +138,6 @@ class RayBackend:
         """Each worker's process id (the integration test kills one)."""
         return {name: self.ray.get(actor.pid.remote()) for name, actor in self.actors.items()}
 
-    def node_of(self) -> dict[str, str]:
-        """Each worker's Ray node id."""
-        return {name: self.ray.get(actor.node.remote()) for name, actor in self.actors.items()}
-
     def stats(self) -> dict[str, dict]:
         out = {}
         for name, actor in self.actors.items():
