@@ -22,7 +22,7 @@ from pathlib import Path
 
 from common import metrics as m
 from common import modelfile, wire
-from common.keys import Keys, parse_alive
+from common.keys import Keys
 from common.messages import STOP, Control, EvalResult, Metrics, Weights
 from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy import net
@@ -76,7 +76,6 @@ class Watch:
     """One row per version published: version, samples, wall_s, train_s, loss."""
     evals: dict = field(default_factory=dict)
     """version -> EvalResult."""
-    alive: dict = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def latest(self, role: str) -> dict:
@@ -170,14 +169,6 @@ class DaggerRun:
                      "success_rate": msg.success_rate, "statuses": list(msg.statuses),
                      "wall_s": round(msg.time - self.watch.started, 2)})
 
-    def _on_alive(self, sample) -> None:
-        try:
-            role, process = parse_alive(sample.key_expr)
-        except ValueError:
-            return
-        with self.watch.lock:
-            self.watch.alive[process] = str(sample.kind) == "SampleKind.PUT"
-
     # -- the run ----------------------------------------------------------------
     def execute(self) -> dict:
         o = self.o
@@ -194,7 +185,6 @@ class DaggerRun:
             bus.subscribe(self.keys.all_metrics, wire.Decoder(Metrics, where="dagger metrics"), self._on_metrics)
             bus.subscribe(self.keys.weights, wire.Decoder(Weights, where="dagger weights"), self._on_weights)
             bus.subscribe(self.keys.eval, wire.Decoder(EvalResult, where="dagger eval"), self._on_eval)
-            self._alive_sub = session.liveliness().declare_subscriber(self.keys.all_alive, self._on_alive, history=True)
             control = bus.publisher(self.keys.control)
             self._start_roles(connect)
             try:
@@ -209,10 +199,6 @@ class DaggerRun:
             for sig, handler in handlers.items():
                 signal.signal(sig, handler)
             self.launcher.stop_all()
-            try:
-                self._alive_sub.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
             bus.close()
             self._jsonl.close()
         return self.summary()
