@@ -94,3 +94,14 @@ class DaggerLearner(Learner):
 
     def latest(self) -> PolicyWeights | None:
         return self._latest
+
+    def restore(self, samples: Samples | None, latest: PolicyWeights | None) -> None:
+        """Hold ``samples`` (a stopped learner's stored pairs) and go on from ``latest`` (its newest weights): the
+        next version is the one after it, due once ``increment_samples`` pairs have come beyond those it saw."""
+        if samples is not None:
+            self.add(samples)
+        if latest is not None:
+            self._latest = latest
+            self.version = latest.meta.policy_version
+            with self._lock:
+                self._at_last_training = min(self._count, latest.meta.dataset_size)

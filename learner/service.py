@@ -7,7 +7,12 @@
 
 * Every :class:`LabelledBatch` on ``labels/*`` is appended to the run's
   dataset shards (``RUN_DIR/data``) as it arrives, failed rows included
-  (they are kept, never trained on), and added to the learner.
+  (they are kept, never trained on), and added to the learner; its number
+  goes to the batch ledger (:mod:`learner.resume`), so that a batch that
+  comes again, now or after a restart, is stored once.
+* With ``resume``, the service goes on from what a stopped (or killed)
+  learner of the same run directory left: its pairs, its ledger and its
+  newest weights, whose version the next one follows.
 * A training thread retrains whenever the learner is due (1000 new pairs by
   default), while intake and storage go on; each new version is written to
   ``RUN_DIR/weights/v0001.safetensors``, ... and published as
@@ -33,6 +38,7 @@ from common.modelfile import PolicyWeights
 from common.sequence import BatchNumbers
 from common.bus import LOW, MessageBus
 from learner.dagger import DaggerLearner
+from learner.resume import Ledger, Resumed, resume
 
 log = logging.getLogger(__name__)
 
@@ -52,9 +58,10 @@ class LearnerService:
     """Intake, storage and training of the online learner."""
 
     def __init__(self, bus: MessageBus, learner: DaggerLearner, run_dir: Path, reporter: m.Reporter, *,
-                 meta: dict | None = None):
+                 meta: dict | None = None, resume_run: bool = False):
         self.bus, self.learner, self.report = bus, learner, reporter
         self.run_dir = Path(run_dir)
+        self.resumed: Resumed | None = resume(self.run_dir, learner) if resume_run else None
         self.writer = ShardWriter(self.run_dir / "data", meta=dict(meta or {}, board=learner.board), sync=False)
         self.stopping = threading.Event()
         self._inbox: queue.Queue = queue.Queue()
@@ -62,8 +69,11 @@ class LearnerService:
         self._weights = bus.publisher(bus.keys.weights, priority=LOW)
         self._trainer = threading.Thread(target=self._train_loop, name="learner-train", daemon=True)
         self._stored = 0
-        self._numbers = BatchNumbers()
+        self._numbers = self.resumed.numbers if self.resumed else BatchNumbers()
         """The labelled batches stored, per rig (a batch recovered twice is stored once)."""
+        self._recent: set = self.resumed.recent if self.resumed else set()
+        """(episode, state_id) of the last rows a stopped learner stored (a resumed learner's repeats)."""
+        self._ledger = Ledger(self.run_dir / "data")
         self._received_at = time.monotonic()
         self.increments: list[dict] = []
         if learner.latest() is not None:
@@ -95,22 +105,30 @@ class LearnerService:
                 self._store(labels)
         finally:
             self.writer.close()
+            self._ledger.close()
             self.stopping.set()
             self._trainer.join(timeout=120)
         return self.report.snapshot()
 
     def _store(self, labels: LabelledBatch) -> None:
         self._received_at = time.monotonic()
-        if not self._numbers.first(labels.rig, labels.seq):  # delivered again: stored once
+        if not self._numbers.first(labels.rig, labels.seq) or self._stored_before(labels):  # again: stored once
             self.report.count(m.DUPLICATES_IGNORED, len(labels.states))
             return
         samples = to_samples(labels)
         self.writer.append(samples)
+        self._ledger.append(labels.rig, labels.seq, len(samples))
         self._stored += len(samples)
         self.learner.add(samples)
         self.report.count(m.STORED, len(samples))
         self.report.gauge(m.DATASET_SIZE, self.learner.size)
         self.report.gauge(m.SINCE_TRAINING, self.learner.since_training)
+
+    def _stored_before(self, labels: LabelledBatch) -> bool:
+        """Whether a stopped learner stored this batch but not its ledger line (it died between the two)."""
+        if not self._recent:
+            return False
+        return all((labels.episode, int(i)) in self._recent for i in labels.state_ids)
 
     def _train_loop(self) -> None:
         while not self.stopping.is_set():

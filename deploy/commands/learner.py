@@ -24,7 +24,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("learner", help="run the online learner", description=__doc__)
     net.add_run(p)
     options.add_layout(p)
-    p.add_argument("--run-dir", required=True, metavar="DIR", help="where the dataset shards and weights go")
+    p.add_argument("--run-dir", metavar="DIR", help="where the dataset shards and weights go")
+    p.add_argument("--resume", metavar="RUN_DIR",
+                   help="go on from the learner that stopped (or died) in RUN_DIR: its stored pairs, its batch "
+                        "ledger and its newest weights, whose version the next one follows (labyrinth dagger "
+                        "restarts a dead learner so)")
     p.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
     p.add_argument("--config", metavar="FILE", help="JSON file overriding DaggerConfig fields (learner/config.py)")
     p.add_argument("--init", metavar="MODEL", help="start from this model (its version is the first)")
@@ -69,11 +73,17 @@ def main(args: argparse.Namespace) -> int:
         log.warning("learner: --init %s is a mixture of experts; the learner trains a single network from scratch", args.init)
         init = None
     name = net.process_name(ROLE, args.name)
-    run_dir = Path(args.run_dir)
+    if args.resume and args.run_dir and Path(args.resume) != Path(args.run_dir):
+        raise UsageError(f"learner: --resume {args.resume} and --run-dir {args.run_dir} differ; give one of them")
+    if not (args.resume or args.run_dir):
+        raise UsageError("learner: say where the shards and weights go: --run-dir DIR (or --resume RUN_DIR)")
+    run_dir = Path(args.resume or args.run_dir)
+    if args.resume and not (run_dir / "data").is_dir():
+        raise UsageError(f"learner: --resume {run_dir}: no data/ folder there; is it a learner's run directory?")
     with Bus.open(net.transport_config(args), keys, role=ROLE, process=name) as bus:
         with m.Reporter(bus) as report:
             service = LearnerService(bus, DaggerLearner(cfg, board=board.name, init=init, layout=board), run_dir, report,
-                                     meta={"run": keys.run, "source": "online"})
+                                     meta={"run": keys.run, "source": "online"}, resume_run=bool(args.resume))
             net.stop_on_signals(service.stopping)
             service.start()
             log.info("learner %s: run %s, board %s, device %s", name, keys.run, board.name, cfg.train.device)
