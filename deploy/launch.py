@@ -45,6 +45,8 @@ class Child:
     log_path: Path
     stdout_path: Path
     started: float = field(default_factory=time.monotonic)
+    incarnation: int = 0
+    """0 for the first process of this role, then 1, 2, ... for each restart."""
 
     @property
     def alive(self) -> bool:
@@ -82,19 +84,50 @@ class Launcher:
         self.env.setdefault("RAY_AUTH_MODE", "disabled")
         self.env["PYTHONUNBUFFERED"] = "1"
         self.children: list[Child] = []
+        """The current process of each role started."""
+        self.ended: list[Child] = []
+        """Processes that a restart replaced."""
         self.pids_path = self.run_dir / PIDS_FILE
 
     def start(self, role: str, *args: str, name: str | None = None) -> Child:
         label = name or role
         argv = [sys.executable, "-m", "deploy.cli", *(["-v"] * max(1, self.verbose)), role, *args]
-        log_path = self.logs / f"{label}.log"
-        stdout_path = self.logs / f"{label}.out"
-        with open(log_path, "wb") as err, open(stdout_path, "wb") as out:
-            process = subprocess.Popen(argv, stdout=out, stderr=err, env=self.env, start_new_session=True)
-        child = Child(label, argv, process, log_path, stdout_path)
+        child = self._spawn(label, argv, incarnation=0)
         self.children.append(child)
         self._record_pids()
-        log.info("started %s (pid %d): %s", label, process.pid, " ".join(argv[3:]))
+        return child
+
+    def restart(self, child: Child, *extra: str) -> Child:
+        """Start ``child``'s role again (its argv plus ``extra``), in its place; its old process group is killed
+        first (a dead labeller service's Ray processes with it). The old log stays, as ``ROLE.log``; the new one
+        is ``ROLE.N.log``."""
+        _signal(child, signal.SIGKILL)
+        self.wait(child, 5.0)
+        incarnation = child.incarnation + 1
+        replacement = self._spawn(child.role, [*child.argv, *extra], incarnation=incarnation)
+        replacement.argv = child.argv  # a later restart starts from the original argv again
+        self.children[self.children.index(child)] = replacement
+        self.ended.append(child)
+        self._record_pids()
+        return replacement
+
+    def _spawn(self, label: str, argv: list[str], *, incarnation: int) -> Child:
+        stem = label if incarnation == 0 else f"{label}.{incarnation}"
+        log_path = self.logs / f"{stem}.log"
+        stdout_path = self.logs / f"{stem}.out"
+        with open(log_path, "wb") as err, open(stdout_path, "wb") as out:
+            process = subprocess.Popen(argv, stdout=out, stderr=err, env=self.env, start_new_session=True)
+        log.info("started %s (pid %d%s): %s", label, process.pid,
+                 f", restart {incarnation}" if incarnation else "", " ".join(argv[3:]))
+        return Child(label, argv, process, log_path, stdout_path, incarnation=incarnation)
+
+    def kill(self, role: str) -> Child:
+        """SIGKILL the live process of ``role`` (and its process group), as a fault drill does."""
+        child = next((c for c in self.children if c.role == role and c.alive), None)
+        if child is None:
+            raise LookupError(f"no live {role} process to kill")
+        _signal(child, signal.SIGKILL)
+        self.wait(child, 5.0)
         return child
 
     def _record_pids(self) -> None:
@@ -116,6 +149,10 @@ class Launcher:
         except subprocess.TimeoutExpired:
             return False
 
+    def rss_mb(self) -> dict[str, float]:
+        """Label -> resident memory (MB) of each live child's process group."""
+        return {c.role: group_rss_mb(c.process.pid) for c in self.children if c.alive}
+
     def stop_all(self, grace_s: float = 10.0) -> None:
         """SIGTERM every live child, then SIGKILL what is left after ``grace_s``."""
         for child in self.children:
@@ -134,3 +171,21 @@ def _signal(child: Child, sig: int) -> None:
         os.killpg(child.process.pid, sig)  # its own session: Ray's helpers go too
     except (ProcessLookupError, PermissionError):
         pass
+
+
+def group_rss_mb(group: int) -> float:
+    """Resident memory of every process in process group ``group`` (a child and its helpers, Ray's included), MB."""
+    total_kb = 0
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if os.getpgid(int(entry.name)) != group:
+                continue
+            for line in (entry / "status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total_kb += int(line.split()[1])
+                    break
+        except (OSError, ProcessLookupError, ValueError):
+            continue
+    return round(total_kb / 1024, 1)

@@ -4,7 +4,9 @@
 liveliness token's key. Each role watches that token; when it goes (the
 supervisor exited, was killed, or its router with it) the role stops in order,
 as on SIGTERM, instead of running on with nobody to stop it. A supervisor
-that is not alive within ``grace_s`` of the role's start counts as gone.
+that is not alive within ``grace_s`` of the role's start counts as gone, and
+so does one whose token has been gone for ``lost_s``: a token also goes while
+the router restarts, and comes back when the sessions reconnect (about 2 s).
 
 ::
 
@@ -25,6 +27,8 @@ log = logging.getLogger(__name__)
 
 GRACE_S = 10.0
 """How long a role waits to see its supervisor alive before it counts it as gone."""
+LOST_S = 8.0
+"""How long a supervisor's token may be gone (a router restarting) before the role counts it as gone."""
 
 
 def add_flag(parser: argparse.ArgumentParser) -> None:
@@ -35,12 +39,14 @@ def add_flag(parser: argparse.ArgumentParser) -> None:
 
 @contextlib.contextmanager
 def watch(session: zenoh.Session, key: str | None, stop: threading.Event, *, grace_s: float = GRACE_S,
-          on_gone: Callable[[], None] | None = None) -> Iterator[None]:
+          lost_s: float = LOST_S, on_gone: Callable[[], None] | None = None) -> Iterator[None]:
     """While in the block, set ``stop`` (and call ``on_gone``) when the token on ``key`` goes; nothing if ``key`` is None."""
     if key is None:
         yield
         return
     seen = threading.Event()
+    lock = threading.Lock()
+    lost: list[threading.Timer] = []
 
     def gone(why: str) -> None:
         if stop.is_set():
@@ -51,10 +57,17 @@ def watch(session: zenoh.Session, key: str | None, stop: threading.Event, *, gra
         stop.set()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            seen.set()
-        else:
-            gone("is gone")
+        with lock:
+            for pending in lost:
+                pending.cancel()
+            lost.clear()
+            if sample.kind == zenoh.SampleKind.PUT:
+                seen.set()
+                return
+            pending = threading.Timer(lost_s, gone, args=(f"gone for {lost_s:.0f} s",))
+            pending.daemon = True
+            lost.append(pending)
+            pending.start()
 
     subscriber = session.liveliness().declare_subscriber(key, on_sample, history=True)
     timer = threading.Timer(grace_s, lambda: None if seen.is_set() else gone(f"not alive after {grace_s:.0f} s"))
@@ -64,6 +77,9 @@ def watch(session: zenoh.Session, key: str | None, stop: threading.Event, *, gra
         yield
     finally:
         timer.cancel()
+        with lock:
+            for pending in lost:
+                pending.cancel()
         try:
             subscriber.undeclare()  # a live callback subscriber at exit would hang the process
         except Exception:  # noqa: BLE001 - the session is closing anyway

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from common.access import roles_acl
 from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, SECURE_PROTOCOLS, TransportConfig, open_session
-from deploy import net
+from deploy import net, supervision
 from deploy.errors import UsageError
 
 
@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "--certs for a cluster)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to connect to, repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file for any other setting")
+    supervision.add_flag(p)
     p.add_argument("--lease-ms", type=int, default=3000, metavar="MS", help="link lease (default: 3000)")
     net.add_certs(p, identity="router")
     p.add_argument("--acl", metavar="FILE",
@@ -107,8 +108,9 @@ def main(args: argparse.Namespace) -> int:
         rules = "access control: " + ((args.acl or "the roles'") if cfg.access_control else "none")
         print(f"labyrinth router: listening on {', '.join(cfg.listen)} ({secured}{rules}; zenoh id {session.zid()})",
               flush=True)
-        while not stop.wait(0.5):
-            pass
+        with supervision.watch(session, args.supervisor, stop):
+            while not stop.wait(0.5):
+                pass
     finally:
         session.close()
     print("labyrinth router: stopped", file=sys.stderr)
