@@ -56,6 +56,8 @@ ROLE = "actor"
 HURRY_DRAIN_S = 3.0
 """The drain after a signal or a lost supervisor: labels still on their way get this long (SIGTERM used to leave
 an actor draining for up to its 60 s)."""
+INCARNATION_SEEDS = 1_000_000
+"""Episode seeds each restart of a rig moves on by: a restarted actor never repeats the dead one's episode ids."""
 PACED_DEADLINE_PERIODS = 0.25
 """On a physical rig the expert's turn waits this share of a period: its command, if it comes, still goes out
 before the next frame. Waiting a whole period sent every late turn's command a frame late (567 frames missed in
@@ -170,13 +172,13 @@ class RigActor:
     """Drives a single-ball rig with the slot's network and streams the visited states."""
 
     def __init__(self, bus: MessageBus, rig: Rig, slot: PolicySlot, config: ActorConfig, reporter: m.Reporter, *,
-                 run: str, name: str):
+                 run: str, name: str, incarnation: int = 0):
         if rig.n != 1:
             raise ValueError("actor: drives a single-ball rig; build SimRig(..., n=1) or a RosRig")
         self.bus, self.rig, self.slot, self.config, self.report = bus, rig, slot, config, reporter
-        self.run_id, self.name = run, name
+        self.run_id, self.name, self.incarnation = run, name, incarnation
         self.stopping = threading.Event()
-        self.rng = np.random.default_rng(config.seed + 7919)
+        self.rng = np.random.default_rng(config.seed + INCARNATION_SEEDS * incarnation + 7919)
         self.versions: list[int] = [slot.version]
         """Policy versions driven, in the order they were swapped in."""
         self._answered = threading.Condition()
@@ -262,7 +264,7 @@ class RigActor:
 
     def run(self, *, max_episodes: int | None = None) -> dict:
         """Episodes until stopped (or ``max_episodes``); then send what is left, wait for its labels, report."""
-        seeds = itertools.count(self.config.seed)
+        seeds = itertools.count(self.config.seed + INCARNATION_SEEDS * self.incarnation)
         episodes = 0
         while not self.stopping.is_set() and (max_episodes is None or episodes < max_episodes):
             self._episode(next(seeds))
@@ -409,6 +411,7 @@ class RigActor:
             self._pending[seq] = (len(rows), time.monotonic())
         self.bus.put(publisher, batch)
         self.report.count(m.STATES_SENT, len(rows))
+        self.report.gauge(m.BATCHES_SENT, seq + 1)
         self.report.gauge(m.OUTSTANDING, self.outstanding)
         return seq
 

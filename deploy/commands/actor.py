@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     net.add_run(p)
     options.add_layout(p)
     p.add_argument("--name", default="rig-0", help="the rig's name, unique in the run (default: rig-0)")
+    p.add_argument("--incarnation", type=options.non_negative_int, default=0, metavar="K",
+                   help="this rig's K-th restart (labyrinth dagger sets it when it restarts a dead actor): the "
+                        "process is NAME.K, with its own batch numbers and episode seeds, so nothing it sends is "
+                        "taken for a repeat of what the dead one sent (default: 0)")
     p.add_argument("--init", metavar="MODEL", help="start from this model instead of a random network")
     p.add_argument("--seed", type=options.non_negative_int, default=0, help="seed of the first episode and of the random network")
     p.add_argument("--batch", type=options.positive_int, default=8, help="states per batch (default: 8)")
@@ -81,7 +85,8 @@ def main(args: argparse.Namespace) -> int:
     else:
         policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=args.seed)
     role = EVAL_ROLE if args.evaluate else ROLE
-    name = net.process_name(role, args.name if not args.evaluate else f"eval-{args.name}")
+    given = args.name if not args.evaluate else f"eval-{args.name}"
+    name = net.process_name(role, f"{given}.{args.incarnation}" if args.incarnation else given)
     slot = PolicySlot(policy, board=board.name, inference=args.inference, layout=board)
     physical = options.RosOptions.from_args(args)
     ros_cfg = physical.config() if physical.rig == "ros" else None
@@ -106,7 +111,7 @@ def main(args: argparse.Namespace) -> int:
                 from deploy.errors import UsageError
 
                 raise UsageError(str(exc)) from None
-            worker = RigActor(bus, rig, slot, cfg, report, run=keys.run, name=name)
+            worker = RigActor(bus, rig, slot, cfg, report, run=keys.run, name=name, incarnation=args.incarnation)
         net.on_signals(lambda _: worker.stop(hurry=True))  # a signal: the labels of a few seconds, no more
         worker.start()
         log.info("%s %s: run %s, board %s, inference %s", role, name, keys.run, board.name, slot.inference)
