@@ -13,12 +13,12 @@ from common.recording import RecordingError
 from common.statefile import StateFileError
 from actors.ros_config import RigError
 from common.transport import TransportError
-from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, eval, fake_rig, label, labeler, layout,
-                             learner, moe, monitor, record, replay, router, run, show, sim, train)
+from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, drill, eval, fake_rig, label, labeler,
+                             layout, learner, moe, monitor, record, replay, router, run, show, sim, train)
 from deploy.errors import UsageError
 
 SUBCOMMANDS = (run, dagger, router, certs, actor, labeler, learner, monitor, sim, eval, layout, show, collect, augment,
-               label, data, train, moe, bench, fake_rig, record, replay)
+               label, data, train, moe, bench, fake_rig, record, replay, drill)
 
 
 def build_parser() -> argparse.ArgumentParser:

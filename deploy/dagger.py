@@ -25,8 +25,10 @@ from common import modelfile, wire
 from common.keys import Keys
 from common.messages import STOP, Control, EvalResult, Metrics, Weights
 from common.transport import Bus, TransportConfig, open_session, router_config
-from deploy import net
+from deploy import delivery, net
+from deploy.drill import FaultDrill
 from deploy.launch import Launcher
+from deploy.recovery import RestartPolicy, Restarts, RoleFailed
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +63,20 @@ class DaggerOptions:
     progress: bool = True
     recipe: dict = field(default_factory=dict)
     """The learning recipe's settings as the roles run them (inputs, labels, beta, training), for the summary."""
+    restarts: int = 3
+    """Restarts per role when its process dies (0: a role that dies ends the run)."""
+    restart_backoff_s: float = 1.0
+    """Wait before a role's first restart, doubling with each further one (at most 30 s)."""
+    router_process: bool = False
+    """Run the router as a supervised process of its own instead of inside this one (a drill kills it)."""
+    faults: tuple[str, ...] = ()
+    """A fault drill: SIGKILL these in turn (deploy.drill.FAULTS), then end the run ``settle_s`` after the last."""
+    fault_gap_s: float = 15.0
+    """Seconds between one fault's recovery and the next fault."""
+    settle_s: float = 20.0
+    """Seconds a drill runs on after its last fault recovered."""
+    rss_every_s: float = 60.0
+    """How often the resident memory of every role is sampled for the summary."""
 
 
 @dataclass
@@ -98,14 +114,6 @@ _SUMMED = {m.STATES_VISITED, m.STATES_SENT, m.DROPPED, m.UNDELIVERED, m.LABELLED
 """Totals that add up over processes of one role; other figures are taken from the last process heard."""
 
 
-class RoleFailed(RuntimeError):
-    """A role's process exited with an error during the run."""
-
-    def __init__(self, role: str, message: str):
-        super().__init__(message)
-        self.role = role
-
-
 class DaggerRun:
     """Start, watch and stop one pipeline."""
 
@@ -123,6 +131,21 @@ class DaggerRun:
         """What went wrong, when a role failed (the run still stops the others and reports)."""
         self.interrupted: str | None = None
         """The signal (SIGINT, SIGTERM) that asked the run to end early, if one did."""
+        self.restarts = Restarts(self.launcher, RestartPolicy(tries=options.restarts, backoff_s=options.restart_backoff_s,
+                                                              max_backoff_s=max(30.0, options.restart_backoff_s)),
+                                 extra=self._restart_args)
+        self.drill = FaultDrill(tuple(options.faults), self.launcher, self.watch, gap_s=options.fault_gap_s) \
+            if options.faults else None
+        self.rss: list[dict] = []
+        """Resident memory (MB) of each role's process group, sampled every ``rss_every_s``."""
+
+    def _restart_args(self, child) -> tuple[str, ...]:
+        """What a restarted role gets on top of its first arguments."""
+        if child.role == "learner":
+            return ("--resume", str(self.run_dir))
+        if child.role in ("actor", "evaluator"):
+            return ("--incarnation", str(child.incarnation + 1))
+        return ()
 
     def _on_signal(self, name: str) -> None:
         self.interrupted = name
@@ -173,7 +196,10 @@ class DaggerRun:
     def execute(self) -> dict:
         o = self.o
         router = None
-        if not o.connect:
+        if o.router_process and not o.connect:
+            self.launcher.start("router", "--listen", o.listen)
+            session, connect = self._open_client((o.listen,)), (o.listen,)
+        elif not o.connect:
             router = open_session(router_config(o.listen))
             session, connect = router, (o.listen,)
         else:
@@ -203,6 +229,17 @@ class DaggerRun:
             self._jsonl.close()
         return self.summary()
 
+    def _open_client(self, connect: tuple[str, ...], timeout_s: float = 30.0):
+        """A client session to a router this run just started (it takes a moment to listen)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return open_session(TransportConfig(connect=connect, identity="dagger"))
+            except Exception:  # noqa: BLE001 - TransportError until the router listens
+                if time.monotonic() > deadline or self.launcher.dead():
+                    raise
+                time.sleep(0.3)
+
     def _start_roles(self, connect: tuple[str, ...]) -> None:
         o, run = self.o, self.keys.run
         # Where every child meets, and whose liveliness it watches: each role stops when this process is gone.
@@ -221,14 +258,22 @@ class DaggerRun:
     def _watch_until_done(self) -> None:
         o = self.o
         last_print = 0.0
+        last_rss = -o.rss_every_s
+        drill_done_at = None
         while True:
             time.sleep(0.2)
             elapsed = time.time() - self.watch.started
-            dead = self.launcher.dead()
-            if dead:
-                child = dead[0]
-                raise RoleFailed(child.role, f"the {child.role} process exited with status {child.process.returncode}:\n"
-                                   f"{child.log_tail()}\n(full log: {child.log_path})")
+            self.restarts.check()  # RoleFailed when a role is out of restarts
+            if elapsed - last_rss >= o.rss_every_s:
+                last_rss = elapsed
+                self.rss.append({"t_s": round(elapsed, 1), **self.launcher.rss_mb()})
+            if self.drill is not None:
+                self.drill.tick(self.restarts)
+                if self.drill.finished:
+                    drill_done_at = drill_done_at or time.monotonic()
+                    if time.monotonic() - drill_done_at >= o.settle_s:
+                        self.end_reason = f"the drill's {len(self.drill.done)} faults done"
+                        break
             with self.watch.lock:
                 published = list(self.watch.weights)
                 evals = dict(self.watch.evals)
@@ -267,7 +312,8 @@ class DaggerRun:
     def _stop_roles(self, bus: Bus, control) -> None:
         for role, timeout in (("actor", 120.0), ("labeler", 120.0), ("learner", 180.0)):
             bus.put(control, Control(command=STOP, role=role, time=time.time()))
-            expected = [c for c in self.launcher.children if (c.role in (role, "evaluator") if role == "actor" else c.role == role)]
+            expected = [c for c in self.launcher.children if c.alive
+                        and (c.role in (role, "evaluator") if role == "actor" else c.role == role)]
             deadline = time.monotonic() + timeout
             for child in expected:
                 if not self.launcher.wait(child, max(0.0, deadline - time.monotonic())):
@@ -295,6 +341,17 @@ class DaggerRun:
         rejected_by_role["dagger"] = self._bus.rejected
         reconciled = (counts["states_sent"] == counts["labelled"] + counts["failed"] + counts["dropped"] + counts["undelivered"]
                       and counts["stored"] == counts["labelled"] + counts["failed"])
+        sent: dict[str, int] = {}
+        with w.lock:
+            reports = {**{p: v for p, (r, v) in w.metrics.items() if r == "actor"},
+                       **{p: v for p, (r, v) in w.finals.items() if r == "actor"}}
+        for process, values in reports.items():
+            sent[process] = int(values.get(m.BATCHES_SENT, 0))
+        checked = delivery.account(self.run_dir, sent)
+        if self.restarts.events:
+            # Killed processes never sent their final totals: the ledger, batch by batch, is what holds.
+            reconciled = checked["batches_lost"] == 0 and checked["states_stored_twice"] == 0 \
+                and checked["batches_stored_twice"] == 0
         increments = []
         for row in sorted(w.weights, key=lambda r: r["version"]):
             ev = w.evals.get(row["version"])
@@ -328,6 +385,10 @@ class DaggerRun:
             "episodes": {"total": int(a.get(m.EPISODES, 0)), "goals": int(a.get(m.GOALS, 0)),
                          "falls": int(a.get(m.FALLS, 0)), "timeouts": int(a.get(m.TIMEOUTS, 0))},
             "recipe": dict(self.o.recipe),
+            "delivery": checked,
+            "restarts": [e.row() for e in self.restarts.events],
+            "drill": self.drill.rows(w.started) if self.drill is not None else None,
+            "rss_mb": self.rss,
         }
 
 

@@ -47,6 +47,9 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
     p.add_argument("--final-episodes", type=options.non_negative_int,
                    help="held-out episodes of the final network-against-expert table (default: --eval-episodes; 0 skips it)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.add_argument("--restarts", type=options.non_negative_int, default=3, metavar="N",
+                   help="restart a role whose process dies, up to N times each, with backoff (default: 3; 0: the "
+                        "first death ends the run)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     g = p.add_argument_group("rig actor")
     g.add_argument("--beta", type=float, default=1.0,
@@ -132,7 +135,7 @@ def dagger_options(args: argparse.Namespace):
         rig_args=tuple(options.RigOptions.from_args(args).argv()),
         ros_args=tuple(physical.argv()) if physical.rig == "ros" else (),
         fake_rig=args.fake_rig,
-        init=args.init, verbose=args.verbose, progress=not args.quiet,
+        init=args.init, verbose=args.verbose, progress=not args.quiet, restarts=args.restarts,
         recipe=recipe(args, learner),
     )
 

@@ -1,0 +1,82 @@
+"""``labyrinth drill``: a short online run that kills its parts one after another, and how it recovers.
+
+Runs ``labyrinth dagger`` with the router as a process of its own and, once the
+first weights are out, SIGKILLs each of ``--faults`` in turn (default: the
+actor, the labeller service, the learner, the router and one Ray worker),
+each ``--gap-s`` after the previous one recovered. The supervisor restarts
+what died (``--restarts``, with backoff). Per fault it prints the time to
+recover and the counts and versions before and after; for the whole run,
+batch by batch against the learner's ledger, what was sent, stored, stored
+twice and lost. The targets: every fault recovered, 0 lost, 0 stored twice.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+from deploy import options
+from deploy.commands.dagger import add_dagger_options, dagger_options
+from deploy.drill import FAULTS
+from deploy.errors import UsageError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("drill", help="kill each part of a short online run in turn and time its recovery",
+                       description=__doc__)
+    add_dagger_options(p)
+    g = p.add_argument_group("drill")
+    g.add_argument("--faults", default=",".join(FAULTS), metavar="LIST",
+                   help=f"what to kill, in order, comma-separated (default: {','.join(FAULTS)})")
+    g.add_argument("--gap-s", type=options.positive_float, default=15.0, metavar="S",
+                   help="seconds between one fault's recovery and the next fault (default: 15)")
+    g.add_argument("--settle-s", type=options.positive_float, default=20.0, metavar="S",
+                   help="seconds the run goes on after the last fault recovered (default: 20)")
+    p.set_defaults(handler=main, budget_s=900.0, until_distance=0.0, final_episodes=0, increment=300)
+
+
+def main(args: argparse.Namespace) -> int:
+    faults = tuple(f.strip() for f in args.faults.split(",") if f.strip())
+    unknown = [f for f in faults if f not in FAULTS]
+    if unknown or not faults:
+        raise UsageError(f"--faults {args.faults!r}: name one or more of {', '.join(FAULTS)}, comma-separated")
+    if args.connect:
+        raise UsageError("drill: --connect is not for a drill, which starts (and kills) its own router")
+    if args.restarts < 1:
+        raise UsageError("drill: --restarts must be at least 1, or nothing that is killed comes back")
+    o = dataclasses.replace(dagger_options(args), faults=faults, router_process=True, increments=None,
+                            until_distance=None, final_episodes=0, fault_gap_s=args.gap_s, settle_s=args.settle_s)
+    from deploy.dagger import DaggerRun
+
+    summary = DaggerRun(o).execute()
+    out = {k: summary.get(k) for k in ("run_id", "run_dir", "end", "failure", "wall_s", "drill", "restarts",
+                                       "delivery", "reconciled", "counts", "rss_mb")}
+    out["versions"] = [row["version"] for row in summary.get("increments", [])]
+    drill = summary.get("drill") or []
+    out["all_recovered"] = bool(drill) and all(row["recovered_at_s"] is not None for row in drill) \
+        and len(drill) == len(faults)
+    (o.run_dir / "drill.json").write_text(json.dumps(out, indent=1, default=str))
+    if args.json:
+        print(json.dumps(out, default=str))
+    else:
+        _print(out)
+    ok = out["all_recovered"] and summary.get("delivery", {}).get("batches_lost") == 0 and not summary.get("failure")
+    if not ok:
+        print(f"labyrinth drill: not every fault recovered without loss; see {o.run_dir}/drill.json and its logs/",
+              file=sys.stderr)
+    return 0 if ok else 1
+
+
+def _print(out: dict) -> None:
+    print(f"drill {out['run_id']}: {out['end']} after {out['wall_s']:.0f} s; everything is in {out['run_dir']}")
+    print(f"{'fault':<11} {'killed at':>9} {'recover s':>9}  {'sent':>6} {'labelled':>8} {'stored':>6} {'dups':>5}  versions")
+    for row in out["drill"] or []:
+        b, a = row["before"], row["after"] or {}
+        rec = "-" if row["recover_s"] is None else f"{row['recover_s']:.1f}"
+        print(f"{row['fault']:<11} {row['killed_at_s']:>9.1f} {rec:>9}  {a.get('states_sent', 0):>6} "
+              f"{a.get('labelled', 0):>8} {a.get('stored', 0):>6} {a.get('duplicates_suppressed', 0):>5}  "
+              f"v{b['version']} -> v{a.get('version', '?')}" + (f"  ({row['error']})" if row["error"] else ""))
+    d = out["delivery"] or {}
+    print(f"batches: {d.get('batches_sent')} sent, {d.get('batches_stored')} stored, {d.get('batches_lost')} lost, "
+          f"{d.get('batches_stored_twice')} stored twice; states stored twice {d.get('states_stored_twice')}")

@@ -1,0 +1,170 @@
+"""Fault drills: SIGKILL one part of a running pipeline after another, and time how long the run takes to recover.
+
+:class:`FaultDrill` rides on ``labyrinth dagger``'s watch loop (``DaggerOptions.faults``)::
+
+    drill = FaultDrill(("actor", "labeler", "learner", "router", "ray-worker"), launcher, watch)
+    while running:
+        restarts.check(); drill.tick(restarts)     # the next fault when due; recovery noticed
+    drill.rows()                                   # one row per fault: times, counts, versions
+
+A fault is injected once the first weights are out (so that versions before and after mean something) and each
+next one ``gap_s`` after the previous one recovered. A fault has recovered when the killed part is back (the
+supervisor restarted the process; Ray restarts its own worker) and the pipeline moves again: a new process of
+the role reports, and the learner stores a batch it did not have when the part came back.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from common import metrics as m
+
+log = logging.getLogger(__name__)
+
+FAULTS = ("actor", "labeler", "learner", "router", "ray-worker")
+"""What a drill can kill: a role's process (the supervisor restarts it), the router, or one Ray worker."""
+
+
+@dataclass
+class Fault:
+    """One fault injected, and what followed."""
+
+    target: str
+    killed: float
+    before: dict
+    back: float | None = None
+    stored_back: float = 0.0
+    recovered: float | None = None
+    after: dict = field(default_factory=dict)
+    known: set = field(default_factory=set)
+    error: str | None = None
+
+    def row(self, started: float) -> dict:
+        rel = (lambda t: None if t is None else round(t - started, 2))
+        return {"fault": self.target, "killed_at_s": rel(self.killed), "back_at_s": rel(self.back),
+                "recovered_at_s": rel(self.recovered),
+                "recover_s": None if self.recovered is None else round(self.recovered - self.killed, 2),
+                "before": self.before, "after": self.after, "error": self.error}
+
+
+def ray_workers(group: int) -> list[int]:
+    """Pids of the Ray worker processes (``ray::...``) in process group ``group`` (a labeller service's)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if os.getpgid(int(entry.name)) != group:
+                continue
+            cmdline = (entry / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+        except (OSError, ProcessLookupError):
+            continue
+        if cmdline.startswith("ray::") and "IDLE" not in cmdline:
+            found.append(int(entry.name))
+    return sorted(found)
+
+
+class FaultDrill:
+    """Injects the faults of a drill one after another into a launcher's processes, and notes their recovery."""
+
+    def __init__(self, faults: tuple[str, ...], launcher, watch, *, gap_s: float = 15.0, first_after_s: float = 5.0,
+                 recover_timeout_s: float = 180.0, clock: Callable[[], float] = time.time):
+        unknown = [f for f in faults if f not in FAULTS]
+        if unknown:
+            raise ValueError(f"drill: unknown fault {unknown[0]!r}; choose from {', '.join(FAULTS)}")
+        self.todo = list(faults)
+        self.launcher, self.watch, self.clock = launcher, watch, clock
+        self.gap_s, self.first_after_s, self.recover_timeout_s = gap_s, first_after_s, recover_timeout_s
+        self.done: list[Fault] = []
+        self.current: Fault | None = None
+        self._next_at: float | None = None
+
+    @property
+    def finished(self) -> bool:
+        """Every fault injected, and recovered or given up on."""
+        return not self.todo and self.current is None
+
+    def counts(self) -> dict:
+        w = self.watch
+        actor, lab, lrn = w.latest("actor"), w.latest("labeler"), w.latest("learner")
+        with w.lock:
+            version = max((r["version"] for r in w.weights), default=0)
+        return {"states_sent": int(actor.get(m.STATES_SENT, 0)), "labelled": int(lab.get(m.LABELLED, 0)),
+                "stored": int(lrn.get(m.STORED, 0)), "duplicates_suppressed": int(lrn.get(m.DUPLICATES_IGNORED, 0)),
+                "version": version}
+
+    def _processes(self, role: str) -> set[str]:
+        with self.watch.lock:
+            return {process for process, (r, _) in self.watch.metrics.items() if r == role}
+
+    def tick(self, restarts) -> None:
+        now = self.clock()
+        if self.current is not None:
+            self._follow(self.current, restarts, now)
+            return
+        if not self.todo:
+            return
+        if self._next_at is None:
+            with self.watch.lock:
+                published = bool(self.watch.weights)
+            if published:
+                self._next_at = now + self.first_after_s
+            return
+        if now >= self._next_at:
+            self._inject(self.todo.pop(0), now)
+
+    def _inject(self, target: str, now: float) -> None:
+        fault = Fault(target, killed=now, before=self.counts())
+        role = "labeler" if target == "ray-worker" else target
+        fault.known = self._processes(role)
+        try:
+            if target == "ray-worker":
+                labeler = next(c for c in self.launcher.children if c.role == "labeler" and c.alive)
+                workers = ray_workers(labeler.process.pid)
+                if not workers:
+                    raise LookupError("no busy Ray worker in the labeller service's process group")
+                os.kill(workers[0], signal.SIGKILL)
+                fault.back = now  # Ray restarts its worker; the dispatcher resubmits its batch
+                fault.stored_back = self.counts()["stored"]
+            else:
+                self.launcher.kill(target)
+        except (LookupError, StopIteration, OSError) as exc:
+            fault.error = f"could not kill the {target}: {exc}"
+            fault.recovered = None
+            self.done.append(fault)
+            self._next_at = now + self.gap_s
+            log.error("drill: %s", fault.error)
+            return
+        log.warning("drill: killed the %s (SIGKILL)", target)
+        self.current = fault
+
+    def _follow(self, fault: Fault, restarts, now: float) -> None:
+        role = "labeler" if fault.target == "ray-worker" else fault.target
+        if fault.back is None:
+            restarted = [e for e in restarts.events if e.role == role and e.restarted is not None
+                         and e.died >= fault.killed - 1.0]
+            if restarted:
+                fault.back = restarted[-1].restarted
+                fault.stored_back = self.counts()["stored"]
+        if fault.back is not None:
+            new_process = fault.target in ("router", "ray-worker") or bool(self._processes(role) - fault.known)
+            if new_process and self.counts()["stored"] > fault.stored_back:
+                fault.recovered = now
+                fault.after = self.counts()
+                log.warning("drill: the run recovered from the %s fault in %.1f s", fault.target, now - fault.killed)
+        if fault.recovered is None and now - fault.killed > self.recover_timeout_s:
+            fault.error = f"not recovered within {self.recover_timeout_s:.0f} s"
+            fault.after = self.counts()
+            log.error("drill: the %s fault: %s", fault.target, fault.error)
+        if fault.recovered is not None or fault.error is not None:
+            self.done.append(fault)
+            self.current = None
+            self._next_at = now + self.gap_s
+
+    def rows(self, started: float) -> list[dict]:
+        return [f.row(started) for f in self.done]
