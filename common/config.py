@@ -56,9 +56,14 @@ def load(cls: type[T], path: str | Path | None, base: T | None = None) -> T:
     base = cls() if base is None else base
     if path is None:
         return base
+    return merge(base, read_json(path), str(path))
+
+
+def read_json(path: str | Path) -> Any:
+    """The JSON in the file at ``path``; what keeps it from being read is a :class:`ConfigError` naming the file."""
     path = Path(path)
     try:
-        raw = json.loads(path.read_bytes().decode("utf-8"))
+        return json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"config {path}: no such file") from None
     except IsADirectoryError:
@@ -71,7 +76,6 @@ def load(cls: type[T], path: str | Path | None, base: T | None = None) -> T:
         ) from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
-    return merge(base, raw, str(path))
 
 
 def to_dict(config: Any) -> dict:

@@ -6,14 +6,22 @@ factories it calls read only those values, never the namespace. Flags that set
 config fields are generated from the config dataclass (:class:`ConfigFlags`):
 one flag per scalar field, typed by the field, with the field's doc line as
 help and its default shown, so a field added to a config gets its flag.
+
+A launcher hands its child processes their settings as one JSON file of frozen
+configs by name (``--settings FILE``, :func:`write_settings`), never as flags
+turned back into a command line: the child reads the configs as they were.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import json
 import math
+import re
 import typing
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from actors.sim import presets
@@ -24,7 +32,7 @@ from common.layout import Layout
 
 T = TypeVar("T")
 
-UNIT_METAVARS = {"s": "S", "ms": "MS", "m": "M", "deg": "DEG", "hz": "HZ"}
+UNIT_METAVARS = {"s": "S", "ms": "MS", "m": "M", "mm": "MM", "deg": "DEG", "hz": "HZ"}
 """Field-name suffix -> metavar of the generated flag (``timeout_s`` -> ``--timeout-s S``)."""
 
 
@@ -60,21 +68,37 @@ def positive_float(text: str) -> float:
 
 # -- flags generated from a config dataclass --------------------------------------
 
+def _scalar(hint: Any) -> type | None:
+    """The flag's type for a field typed ``hint``: int, float, str or bool, alone or ``| None``; else None."""
+    if hint in (int, float, str, bool):
+        return hint
+    args = typing.get_args(hint)
+    if type(None) in args and len(args) == 2:
+        inner = next(a for a in args if a is not type(None))
+        return inner if inner in (int, float, str, bool) else None
+    return None
+
+
 class ConfigFlags(Generic[T]):
     """One flag per scalar field of the config dataclass ``cls``.
 
     ``--field-name`` (underscores as dashes), typed by the field's annotation
-    (``bool`` fields get ``--name/--no-name``), the field's doc line as help.
-    ``aliases`` adds shorter names for a field (``{"surface_deg": "--surface"}``).
+    (``bool`` fields get ``--name/--no-name``; an ``X | None`` field's flag takes
+    an X), the field's doc line as help. ``aliases`` adds shorter names for a field
+    (``{"surface_deg": "--surface"}``); ``skip`` names fields the command sets itself.
     Nested configs are left to the config file. A field whose flag the command
-    already defines by hand is left to that flag. Unset flags override nothing.
+    already defines by hand is left to that flag. Unset flags override nothing;
+    a value the config refuses is reported with the flag that gave it.
     """
 
     def __init__(self, cls: type[T], *, aliases: dict[str, str] | None = None, defaults: T | None = None,
-                 defaults_name: str = "", prefix: str = ""):
+                 defaults_name: str = "", prefix: str = "", skip: tuple[str, ...] = (), dest_prefix: str | None = None):
         self.cls = cls
         self.prefix = prefix
         """Put before every flag's name (``ros-``: ``--ros-keys``), for configs whose field names would collide."""
+        self.dest_prefix = f"{cls.__name__}." if dest_prefix is None else dest_prefix
+        """Put before the field's name as argparse's dest (``RigConfig.``); ``""`` keeps the plain name, which a
+        command built on another's flags can give its own defaults (``set_defaults(budget_s=900)``)."""
         self.aliases = dict(aliases or {})
         self.defaults = defaults
         """The values the help shows as defaults (those of ``cls()`` unless given)."""
@@ -83,57 +107,75 @@ class ConfigFlags(Generic[T]):
         self.dests: dict[str, str] = {}
         """Field name -> argparse dest, for the flags this instance added."""
         hints = typing.get_type_hints(cls)
-        self.fields = [f for f in dataclasses.fields(cls) if hints[f.name] in (int, float, str, bool)]
-        self.hints = hints
-        unknown = set(self.aliases) - {f.name for f in self.fields}
+        self.kinds = {f.name: _scalar(hints[f.name]) for f in dataclasses.fields(cls) if f.name not in skip}
+        self.kinds = {name: kind for name, kind in self.kinds.items() if kind is not None}
+        """Field name -> the type its flag takes, for every field that gets a flag."""
+        unknown = (set(self.aliases) | set(skip)) - {f.name for f in dataclasses.fields(cls)}
+        unknown |= set(self.aliases) - set(self.kinds)
         if unknown:
-            raise ValueError(f"flags for {cls.__name__}: aliases for unknown or nested fields {sorted(unknown)}")
+            raise ValueError(f"flags for {cls.__name__}: aliases or skips for unknown, skipped or nested fields "
+                             f"{sorted(unknown)}")
+
+    def flag(self, name: str) -> str:
+        """The flag of the field ``name`` (``--ros-command-scale``)."""
+        return f"--{self.prefix}{name.replace('_', '-')}"
 
     def add(self, group: argparse._ActionsContainer) -> None:
         docs = config.field_docs(self.cls)
         defaults = self.defaults if self.defaults is not None else self.cls()
         where = f" in the {self.defaults_name}" if self.defaults_name else ""
         taken = getattr(group, "_option_string_actions", {})
-        for f in self.fields:
-            names = [f"--{self.prefix}{f.name.replace('_', '-')}"] + ([self.aliases[f.name]] if f.name in self.aliases else [])
-            if any(name in taken for name in names):
+        for name, kind in self.kinds.items():
+            names = [self.flag(name)] + ([self.aliases[name]] if name in self.aliases else [])
+            if any(n in taken for n in names):
                 continue  # defined by hand for this command
-            kind = self.hints[f.name]
-            dest = f"{self.cls.__name__}.{f.name}"
-            doc = docs.get(f.name, f.name).replace("``", "").rstrip(".").replace("%", "%%")  # argparse formats help with %
-            default = getattr(defaults, f.name)
-            kwargs: dict[str, Any] = {"dest": dest, "default": None, "help": f"{doc} (default: {default}{where})"}
+            dest = f"{self.dest_prefix}{name}"
+            doc = docs.get(name, name).replace("``", "").rstrip(".").replace("%", "%%")  # argparse formats help with %
+            default = getattr(defaults, name)
+            shown = "" if default is None else f" (default: {default}{where})"  # the doc line says what None means
+            kwargs: dict[str, Any] = {"dest": dest, "default": None, "help": doc + shown}
             if kind is bool:
                 kwargs["action"] = argparse.BooleanOptionalAction
             else:
-                suffix = f.name.rsplit("_", 1)[-1] if "_" in f.name else ""
+                suffix = name.rsplit("_", 1)[-1] if "_" in name else ""
                 kwargs["type"] = kind
                 kwargs["metavar"] = UNIT_METAVARS.get(suffix, {int: "N", float: "X", str: "NAME"}[kind])
             group.add_argument(*names, **kwargs)
-            self.dests[f.name] = dest
+            self.dests[name] = dest
 
     def overrides(self, args: argparse.Namespace) -> dict[str, Any]:
         """The fields set on the command line (field name -> value)."""
         values = ((name, getattr(args, dest, None)) for name, dest in self.dests.items())
         return {name: value for name, value in values if value is not None}
 
+    def apply(self, overrides: dict[str, Any], *, path: str | None = None, base: T | None = None) -> T:
+        """``base`` (default: the defaults of ``cls``), then the JSON file at ``path``, then ``overrides``
+        (of :meth:`overrides`); immutable after. A value the config refuses is reported with its flag
+        (``--beta 1.5: actor: beta 1.5 and beta_decay 0.5 must lie in [0, 1]``)."""
+        cfg = config.load(self.cls, path, base=base)
+        if not overrides:
+            return cfg
+        try:
+            return config.merge(cfg, overrides, "command line")
+        except config.ConfigError as exc:
+            named = [name for name in overrides if re.search(rf"\b{name}\b", str(exc))] or list(overrides)
+            raise config.ConfigError(f"{', '.join(self.given(name, overrides[name]) for name in named)}: {exc}") from None
+
     def argv(self, overrides) -> list[str]:
         """The flags that set ``overrides`` ((field, value) pairs) again, for a child process."""
         out: list[str] = []
         for name, value in overrides:
-            flag = f"{self.prefix}{name.replace('_', '-')}"
             if isinstance(value, bool):
-                out.append(f"--{flag}" if value else f"--no-{flag}")
+                out.append(self.given(name, value))
             else:
-                out += [f"--{flag}", str(value)]
+                out += [self.flag(name), str(value)]
         return out
 
-
-def apply(cls: type[T], path: str | None, overrides: dict[str, Any], base: T | None = None) -> T:
-    """``base`` (default: the defaults of ``cls``), then the JSON file at ``path``, then ``overrides``;
-    immutable after."""
-    cfg = config.load(cls, path, base=base)
-    return config.merge(cfg, overrides, "command line") if overrides else cfg
+    def given(self, name: str, value: Any) -> str:
+        """The field ``name`` set to ``value`` as typed on the command line (``--beta 1.5``, ``--no-realtime``)."""
+        if isinstance(value, bool):
+            return self.flag(name) if value else f"--no-{self.prefix}{name.replace('_', '-')}"
+        return f"{self.flag(name)} {value}"
 
 
 # -- shared groups ------------------------------------------------------------------
@@ -200,6 +242,8 @@ class RigOptions:
     """(field, value) pairs set by flags, applied after the file."""
     preset: str = presets.DEFAULT
     """The preset (actors/sim/presets.py) that the file and the flags override."""
+    handed: RigConfig | None = None
+    """The rig a launcher handed this process (``--settings``), in place of the preset."""
 
     @staticmethod
     def add(parser: argparse.ArgumentParser) -> None:
@@ -211,11 +255,12 @@ class RigOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "RigOptions":
         return cls(file=args.rig_config, overrides=tuple(RIG_FLAGS.overrides(args).items()),
-                   preset=getattr(args, "preset", None) or presets.DEFAULT)
+                   preset=getattr(args, "preset", None) or presets.DEFAULT, handed=handed(args).get("rig"))
 
     def config(self) -> RigConfig:
-        """The preset, then the file, then the flags."""
-        return apply(RigConfig, self.file, dict(self.overrides), base=presets.preset(self.preset))
+        """The preset (or the rig handed), then the file, then the flags."""
+        base = self.handed if self.handed is not None else presets.preset(self.preset)
+        return RIG_FLAGS.apply(dict(self.overrides), path=self.file, base=base)
 
     def argv(self) -> list[str]:
         """The same settings as flags, for a child process of the same command line."""
@@ -243,6 +288,9 @@ class RosOptions:
     file: str | None = None
     """JSON file overriding RosRigConfig fields."""
     overrides: tuple[tuple[str, Any], ...] = ()
+    """(field, value) pairs set by flags, applied after the file."""
+    handed: RosRigConfig | None = None
+    """The ROS 2 settings a launcher handed this process (``--settings``), in place of the defaults."""
 
     @staticmethod
     def add(parser: argparse.ArgumentParser, *, with_rig: bool = True) -> None:
@@ -260,11 +308,11 @@ class RosOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "RosOptions":
         return cls(rig=getattr(args, "rig", "sim") or "sim", file=getattr(args, "ros_config", None),
-                   overrides=tuple(ROS_FLAGS.overrides(args).items()))
+                   overrides=tuple(ROS_FLAGS.overrides(args).items()), handed=handed(args).get("ros"))
 
     def config(self) -> RosRigConfig:
-        """The defaults, then the file, then the flags."""
-        return apply(RosRigConfig, self.file, dict(self.overrides))
+        """The defaults (or the settings handed), then the file, then the flags."""
+        return ROS_FLAGS.apply(dict(self.overrides), path=self.file, base=self.handed)
 
     def argv(self) -> list[str]:
         """The same settings as flags, for a child process."""
@@ -278,3 +326,41 @@ def rig_config(args: argparse.Namespace) -> RigConfig:
     if "rig_config" not in vars(args):
         return presets.preset(presets.DEFAULT)
     return RigOptions.from_args(args).config()
+
+
+# -- the settings a launcher hands its child process ---------------------------------
+
+def add_settings(parser: argparse.ArgumentParser, **sections: type) -> None:
+    """``--settings FILE``: the configs a launcher hands this process, one JSON object with a config per section
+    (``sections``: its name -> its class), read once, when the command line is parsed."""
+    parser.add_argument(
+        "--settings", metavar="FILE", default={}, type=functools.partial(read_settings, sections=sections),
+        help=f"the settings a launcher hands this process (labyrinth dagger: RUN_DIR/config/ROLE.json): one JSON "
+             f"object of configs by name ({', '.join(sections)}), in place of their defaults; a config file or flag "
+             "given as well overrides them")
+
+
+def read_settings(path: str, *, sections: dict[str, type]) -> dict[str, Any]:
+    """The configs of the settings file at ``path`` by section (its name -> the frozen config)."""
+    try:
+        raw = config.read_json(path)
+        if not isinstance(raw, dict):
+            raise config.ConfigError(f"{path}: expected a JSON object of configs by name, got {type(raw).__name__}")
+        unknown = sorted(set(raw) - set(sections))
+        if unknown:
+            raise config.ConfigError(f"{path}: unknown section {unknown[0]!r}; this command reads {sorted(sections)}")
+        return {name: config.from_dict(sections[name], value, f"{path} {name}") for name, value in raw.items()}
+    except config.ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def handed(args: argparse.Namespace) -> dict[str, Any]:
+    """The configs a launcher handed this process with ``--settings`` (section -> config; empty if none)."""
+    return getattr(args, "settings", None) or {}
+
+
+def write_settings(path: Path, **configs: Any) -> Path:
+    """Write ``configs`` (section -> frozen config) as the settings file a child reads with ``--settings``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({name: config.to_dict(c) for name, c in configs.items()}, indent=1) + "\n")
+    return path

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from common import dataset, features, layout as layouts, modelfile
 from deploy.errors import UsageError
-from deploy.options import ConfigFlags, apply, positive_int
+from deploy.options import ConfigFlags, positive_int
 from learner.config import TrainConfig
 
 TRAIN_FLAGS = ConfigFlags(TrainConfig, aliases={"batch_size": "--batch"})
@@ -44,8 +44,8 @@ class TrainOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "TrainOptions":
-        return cls(data=tuple(args.data), out=Path(args.out), config=apply(TrainConfig, args.config, TRAIN_FLAGS.overrides(args)),
-                   init=args.init, log=Path(args.log) if args.log else None, board=args.board, region=args.region,
+        return cls(data=tuple(args.data), out=Path(args.out),
+                   config=TRAIN_FLAGS.apply(TRAIN_FLAGS.overrides(args), path=args.config), init=args.init, log=Path(args.log) if args.log else None, board=args.board, region=args.region,
                    threads=args.threads, layout=args.layout)
 
 

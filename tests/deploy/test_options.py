@@ -145,3 +145,99 @@ def test_the_rig_flags_given_to_a_child_set_the_same_configs():
     assert RigOptions.from_args(again).config() == rig.config()
     assert RosOptions.from_args(again).config() == ros.config()
     assert ros.config().keys == "rmw_zenoh" and ros.config().domain == 7 and ros.config().sign_x == -1.0
+
+
+@dataclass(frozen=True)
+class _Knobs:
+    """A config with an optional field, one the command sets itself, and a check."""
+
+    limit_ms: float | None = None
+    """How long to wait (default: as long as it takes)."""
+    count: int = 2
+    """How many, at least 1."""
+    loud: bool = False
+    """Say more."""
+    where: str = "here"
+    """Set by the command, not a flag."""
+
+    def __post_init__(self):
+        if self.count < 1:
+            raise ValueError(f"knobs: count must be at least 1, got {self.count}")
+
+
+def test_an_optional_field_gets_a_flag_of_its_type_and_a_skipped_field_none():
+    flags = ConfigFlags(_Knobs, skip=("where",))
+    parser = argparse.ArgumentParser()
+    flags.add(parser)
+    help_text = " ".join(parser.format_help().split())
+    assert "--limit-ms MS How long to wait (default: as long as it takes) --count N" in help_text  # no "(default: None)"
+    assert "--where" not in help_text
+    args = parser.parse_args(["--limit-ms", "40", "--no-loud"])
+    assert flags.overrides(args) == {"limit_ms": 40.0, "loud": False}
+    assert flags.apply(flags.overrides(args)) == _Knobs(limit_ms=40.0)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--limit-ms", "soon"])  # argparse: "argument --limit-ms: invalid float value"
+    with pytest.raises(ValueError, match="unknown, skipped or nested fields"):
+        ConfigFlags(_Knobs, skip=("wehre",))
+
+
+def test_a_value_the_config_refuses_is_reported_with_its_flag():
+    flags = ConfigFlags(_Knobs)
+    parser = argparse.ArgumentParser()
+    flags.add(parser)
+    with pytest.raises(config.ConfigError) as info:
+        flags.apply(flags.overrides(parser.parse_args(["--count", "0", "--loud"])))
+    assert str(info.value) == "--count 0: knobs: count must be at least 1, got 0"
+    assert flags.given("loud", False) == "--no-loud"
+    with pytest.raises(config.ConfigError, match="^--count 1.5: command line.count: expected an integer"):
+        flags.apply({"count": 1.5})
+
+
+def test_plain_dests_take_the_defaults_a_command_sets():
+    flags = ConfigFlags(_Knobs, dest_prefix="")
+    parser = argparse.ArgumentParser()
+    flags.add(parser)
+    parser.set_defaults(count=5)  # as `labyrinth drill` does on dagger's flags
+    assert flags.overrides(parser.parse_args([])) == {"count": 5}
+
+
+def _handed_parser():
+    from actors.ros_config import RosRigConfig
+    from deploy.options import RosOptions, add_settings
+
+    parser = argparse.ArgumentParser(prog="child")
+    add_settings(parser, rig=RigConfig, ros=RosRigConfig)
+    RigOptions.add(parser)
+    RosOptions.add(parser)
+    return parser
+
+
+def test_the_settings_file_handed_to_a_child_holds_its_configs_exactly(tmp_path):
+    from actors.ros_config import RosRigConfig
+    from deploy.options import RosOptions, handed, write_settings
+
+    rig = dataclasses.replace(presets.NOMINAL, timeout_s=12.5, surface_deg=0.3)
+    ros = RosRigConfig(keys="rmw_zenoh", domain=7, sign_x=-1.0)
+    path = write_settings(tmp_path / "config" / "child.json", rig=rig, ros=ros)
+    args = _handed_parser().parse_args(["--settings", str(path)])  # with no --preset: the real one, replaced
+    assert handed(args) == {"rig": rig, "ros": ros}
+    assert RigOptions.from_args(args).config() == rig and RosOptions.from_args(args).config() == ros
+    again = _handed_parser().parse_args(["--settings", str(path), "--surface", "0", "--ros-domain", "3"])  # flags win
+    assert RigOptions.from_args(again).config() == dataclasses.replace(rig, surface_deg=0.0)
+    assert RosOptions.from_args(again).config().domain == 3
+
+
+@pytest.mark.parametrize("content, message", [
+    ('{"rig": {"timeout_s": 5}, "actor": {}}', "unknown section 'actor'; this command reads ['rig', 'ros']"),
+    ('{"rig": {"timeout": 5}}', "rig: unknown key 'timeout'"),
+    ('{"rig": {"timeout_s": 0}}', "rig: timeout_s must be a positive number of seconds"),
+    ('[1]', "expected a JSON object of configs by name, got list"),
+    ('{"rig": ', "invalid JSON at line 1"),
+])
+def test_a_bad_settings_file_is_refused_naming_the_flag(tmp_path, capsys, content, message):
+    path = tmp_path / "child.json"
+    path.write_text(content)
+    with pytest.raises(SystemExit) as info:
+        _handed_parser().parse_args(["--settings", str(path)])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "child: error: argument --settings: " in err and message in err
