@@ -7,7 +7,9 @@
 
 It takes every :class:`StateBatch` on ``states/*``, counts gaps in each rig's
 sequence numbers, hands the batch to the dispatcher (sticky by episode, a
-bounded number of calls per worker), and publishes each :class:`LabelledBatch`
+bounded number of calls per worker) with the payload's bytes as they came
+(validated by the subscription's decoder, which counts a malformed one and
+drops it; not encoded again), and publishes each :class:`LabelledBatch`
 on ``labels/<rig>`` (with BLOCK congestion control: labelled data must
 arrive), where the learner stores it and the actor counts it as answered.
 On ``stop`` it labels what it has received and exits with its totals; if no
@@ -73,7 +75,7 @@ class LabelService:
             threading.Thread(target=self._report_pids, args=(pids,), name="labeler-pids", daemon=True).start()
         keys = self.bus.keys
         self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states,
-                           recover=True)
+                           recover=True, with_payload=True)
         self.bus.subscribe(keys.control, wire.Decoder(Control, where="labeler control"), self._on_control)
 
     def _report_pids(self, pids) -> None:
@@ -83,7 +85,7 @@ class LabelService:
         except Exception:  # noqa: BLE001 - figures only
             log.debug("labeler: could not read the workers' pids", exc_info=True)
 
-    def _on_states(self, batch: StateBatch) -> None:
+    def _on_states(self, batch: StateBatch, payload: bytes) -> None:
         with self._lock:
             if not self._numbers.first(batch.rig, batch.seq):
                 log.warning("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
@@ -93,7 +95,7 @@ class LabelService:
         self.report.count(m.STATES_RECEIVED, len(batch.states))
         if self._first_state is None:
             self._first_state = time.monotonic()
-        self.dispatcher.add(batch, wire.encode(batch))
+        self.dispatcher.add(batch, payload)  # the bytes the decoder accepted: the workers decode them again
 
     def _give_up(self) -> bool:
         """Whether a result waiting for a learner is dropped: only once stopping, after the bound."""

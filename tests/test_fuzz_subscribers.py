@@ -8,7 +8,7 @@ import hashlib
 import threading
 import time
 from collections import Counter
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -46,8 +46,7 @@ class RecordingBus(Bus):
         self.subscriptions: list[Subscription] = []
         self.changed = threading.Condition()
 
-    def subscribe(self, key: str, decoder: wire.Decoder, on_message: Callable[[Any], None], *,
-                  recover: bool = False) -> None:
+    def subscribe(self, key: str, decoder: wire.Decoder, on_message: Callable[..., None], **options) -> None:
         sub = Subscription(key, decoder)
         decode = decoder.decode
 
@@ -58,9 +57,9 @@ class RecordingBus(Bus):
                 with self.changed:
                     self.changed.notify_all()
 
-        def handle_and_notify(message):
+        def handle_and_notify(message, *payload):
             try:
-                on_message(message)
+                on_message(message, *payload)
             finally:
                 with self.changed:
                     sub.handled.append(message)
@@ -68,7 +67,7 @@ class RecordingBus(Bus):
 
         decoder.decode = decode_and_notify
         self.subscriptions.append(sub)
-        super().subscribe(key, decoder, handle_and_notify, recover=recover)
+        super().subscribe(key, decoder, handle_and_notify, **options)
 
     def wait_for(self, condition: Callable[[], bool], what: str) -> None:
         with self.changed:

@@ -1,30 +1,35 @@
-"""The labeller service over Zenoh: told to stop with no learner listening, it drops and counts what it
-cannot deliver after a bound, instead of waiting for ever."""
+"""The labeller service, over the in-process bus (and once over Zenoh): told to stop with no learner listening,
+it drops and counts what it cannot deliver after a bound instead of waiting for ever; batches that overtake
+each other are all labelled and a repeat is not; the states' payload reaches the workers as it was sent, and a
+malformed one is counted and never dispatched."""
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
 import numpy as np
+import pytest
 
-from common import metrics as m, wire
+from common import codec, metrics as m, wire
 from common.keys import Keys
 from common.messages import STOP, Control, LabelledBatch, StateBatch
-from common.transport import Bus, TransportConfig, open_session, router_config
-from deploy.net import free_port
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService
+from tests.buses import KINDS, Network, wait_until
 
 N = 8
 
 
 class Echo:
-    """A worker that labels every state with a fixed command at once."""
+    """A worker that labels every state with a fixed command at once; keeps the payloads it was given."""
 
     def __init__(self):
         self.decoder = wire.Decoder(StateBatch, where="echo")
+        self.payloads: list[bytes] = []
 
     def label_payload(self, payload: bytes) -> bytes:
+        self.payloads.append(payload)
         b = self.decoder.decode(payload, "states")
         n = len(b.states)
         return wire.encode(LabelledBatch(
@@ -40,61 +45,88 @@ def _states(seq: int) -> StateBatch:
                       states=np.zeros((N, 6), np.float32), policy_version=0, time=time.time(), urgent=False)
 
 
+def _service(net: Network, keys: Keys, worker=None, **options) -> tuple[LabelService, m.Reporter]:
+    bus = net.bus(keys, role="labeler", process="lab-t")
+    report = m.Reporter(bus, interval_s=3600)
+    service = LabelService(bus, Dispatcher(LocalBackend({"w0": worker or Echo()})), report, **options)
+    service.start()
+    return service, report
+
+
+def _run(service: LabelService, result: dict) -> threading.Thread:
+    thread = threading.Thread(target=lambda: result.update(service.run(idle_exit_s=0.2)), daemon=True)
+    thread.start()
+    return thread
+
+
 def test_a_stopped_labeller_without_a_learner_drops_and_counts_its_labels_after_the_bound():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
     keys = Keys("svc")
-    try:
-        bus = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="labeler", process="lab-t")
-        report = m.Reporter(bus, interval_s=3600)
-        service = LabelService(bus, Dispatcher(LocalBackend({"w0": Echo()})), report, undelivered_after_s=0.5)
-        service.start()
-        result = {}
-        thread = threading.Thread(target=lambda: result.update(service.run(idle_exit_s=0.2)), daemon=True)
-        thread.start()
-        with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="actor", process="act-t") as peer:
-            pub = peer.publisher(keys.states("rig-0"))
-            peer.wait_for_subscribers(pub)
-            peer.put(pub, _states(0))
-            peer.put(pub, _states(1))
-            time.sleep(1.0)  # labelled, and waiting: nobody listens on labels/rig-0 (not dropped before the stop)
-            assert thread.is_alive() and service.report.counters.get(m.UNDELIVERED, 0) == 0
-            peer.put(peer.publisher(keys.control), Control(command=STOP, role="*", time=time.time()))
-            t0 = time.monotonic()
-            thread.join(timeout=20)
-            waited = time.monotonic() - t0
-        bus.close()
-    finally:
-        router.close()
+    with Network() as net:
+        service, report = _service(net, keys, undelivered_after_s=0.3)
+        thread = _run(service, {})
+        peer = net.bus(keys, role="actor", process="act-t")
+        pub = peer.publisher(keys.states("rig-0"))
+        assert peer.wait_for_subscribers(pub, give_up=lambda: not thread.is_alive())
+        peer.put(pub, _states(0))
+        peer.put(pub, _states(1))
+        wait_until(lambda: report.counters.get(m.STATES_RECEIVED) == 2 * N and service.dispatcher.pending_states == N,
+                   "the first batch labelled (its labels wait for a learner, the second batch behind them)")
+        thread.join(timeout=0.6)  # twice the bound: nobody listens on labels/rig-0, and it is not stopping
+        assert thread.is_alive() and report.counters.get(m.UNDELIVERED, 0) == 0
+        peer.put(peer.publisher(keys.control), Control(command=STOP, role="*", time=time.time()))
+        t0 = time.monotonic()
+        thread.join(timeout=20)
+        waited = time.monotonic() - t0
     assert not thread.is_alive(), "the labeller kept waiting for a learner after the stop"
     assert waited < 10
-    assert service.report.counters[m.UNDELIVERED] == 2 * N
-    assert service.report.counters.get(m.LABELLED, 0) == 0  # nothing counted as delivered
+    assert report.counters[m.UNDELIVERED] == 2 * N
+    assert report.counters.get(m.LABELLED, 0) == 0  # nothing counted as delivered
 
 
-def test_a_batch_overtaken_on_the_way_is_labelled_and_a_repeat_is_not():
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_batch_overtaken_on_the_way_is_labelled_and_a_repeat_is_not(kind):
     """An urgent batch (an expert's turn, sent at a higher priority) can overtake the batches before it; those
     still arrive and must be labelled, not thrown away as repeats (they were, and the actor wrote them off)."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
     keys = Keys("svc-order")
-    try:
-        with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="labeler", process="lab-o") as bus:
-            report = m.Reporter(bus, interval_s=3600)
-            service = LabelService(bus, Dispatcher(LocalBackend({"w0": Echo()})), report)
-            service.start()
-            with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="actor", process="act-o") as peer:
-                pub = peer.publisher(keys.states("rig-0"))
-                peer.wait_for_subscribers(pub)
-                for seq in (0, 2, 1, 1):  # 2 overtakes 1; then 1 comes twice
-                    peer.put(pub, _states(seq))
-                deadline = time.monotonic() + 10
-                while report.counters.get(m.STATES_RECEIVED, 0) < 3 * N or "labeler/duplicates" not in report.counters:
-                    assert time.monotonic() < deadline, f"only {report.counters} after 10 s"
-                    time.sleep(0.02)
-            service.stopping.set()
-    finally:
-        router.close()
+    with Network(kind) as net:
+        service, report = _service(net, keys)
+        peer = net.bus(keys, role="actor", process="act-o")
+        pub = peer.publisher(keys.states("rig-0"))
+        assert peer.wait_for_subscribers(pub, give_up=lambda: False)
+        for seq in (0, 2, 1, 1):  # 2 overtakes 1; then 1 comes twice
+            peer.put(pub, _states(seq))
+        wait_until(lambda: report.counters.get(m.STATES_RECEIVED, 0) >= 3 * N and "labeler/duplicates" in report.counters,
+                   "three batches and a repeat")
+        service.stopping.set()
     assert report.counters[m.STATES_RECEIVED] == 3 * N
     assert report.counters["labeler/duplicates"] == 1
     assert report.gauges[m.GAPS] == 0
+
+
+def test_the_states_payload_reaches_the_worker_as_sent_and_a_malformed_one_never_does():
+    """The service forwards the bytes it received (it validated them) instead of encoding the batch again: a
+    payload whose map is in another order, valid all the same, reaches the worker byte for byte."""
+    keys = Keys("svc-bytes")
+    echo = Echo()
+    body = {f: getattr(_states(0), f) for f in reversed([f.name for f in dataclasses.fields(StateBatch)])}
+    reordered = codec.encode({"body": body, "v": StateBatch.VERSION, "kind": StateBatch.KIND})
+    assert reordered != wire.encode(_states(0))
+    with Network() as net:
+        service, report = _service(net, keys, worker=echo)
+        result: dict = {}
+        thread = _run(service, result)
+        learner = net.bus(keys, role="learner", process="learner-t")
+        labels: list[LabelledBatch] = []
+        learner.subscribe(keys.all_labels, wire.Decoder(LabelledBatch), labels.append)
+        peer = net.bus(keys, role="actor", process="act-b")
+        pub = peer.publisher(keys.states("rig-0"))
+        assert peer.wait_for_subscribers(pub, give_up=lambda: False)
+        pub.put(b"\xc1 not a message")
+        pub.put(codec.encode({"kind": StateBatch.KIND, "v": StateBatch.VERSION, "body": {**body, "seq": -1}}))
+        pub.put(reordered)
+        wait_until(lambda: len(labels) == 1, "the labels of the one valid batch")
+        peer.put(peer.publisher(keys.control), Control(command=STOP, role="*", time=time.time()))
+        thread.join(timeout=20)
+    assert echo.payloads == [reordered]
+    assert service.bus.rejected == 2 and result[m.REJECTED] == 2
+    assert report.counters[m.STATES_RECEIVED] == N and labels[0].seq == 0
