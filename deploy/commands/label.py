@@ -15,14 +15,61 @@ import logging
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from common import config, statefile
+from actors.sim.config import RigConfig
+from common import config, layout as layouts, statefile
 from common.solvers import LMPC, NMPC, NONE
+from common.transport import TransportConfig
 from deploy import net, options
 from deploy.errors import UsageError
+from labeler.config import ExpertConfig
+from labeler.offline.labeling import OfflineConfig
 
 log = logging.getLogger(__name__)
+
+FLAGS = options.ConfigFlags(OfflineConfig)
+"""A flag per scalar OfflineConfig field: ``--chunk``, ``--order``, ``--max-in-flight``, ``--stall-s`` ..."""
+
+
+@dataclass(frozen=True)
+class LabelOptions:
+    """Everything ``labyrinth label`` is told."""
+
+    states: str
+    """The states file of ``labyrinth augment``."""
+    out: Path
+    """The dataset directory for the labelled shards."""
+    offline: OfflineConfig
+    """How the states are cut into chunks and fed to the pool: defaults, then ``--offline-config``, then flags."""
+    expert: ExpertConfig
+    """The offline expert (labeler/config.py: offline), then ``--expert-config``."""
+    rig: RigConfig
+    """The rig whose model the expert plans on."""
+    labelers: int | None = None
+    """Expert workers (None: this machine's cores, or the Ray cluster's CPUs)."""
+    ray_address: str | None = None
+    """The Ray cluster to join (None: start a local Ray)."""
+    layout: str | None = None
+    """The board the states must have been made for (None: not checked)."""
+    local: bool = False
+    """Label in this process, without Ray."""
+    run_id: str | None = None
+    """Publish labeller metrics under this run id (None: publish none)."""
+    transport: TransportConfig | None = None
+    """How to reach the router, with ``run_id``."""
+    json: bool = False
+    """Print one JSON object at the end."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "LabelOptions":
+        return cls(states=args.states, out=Path(args.out),
+                   offline=FLAGS.apply(FLAGS.overrides(args), path=args.offline_config),
+                   expert=expert_config(args.expert_config), rig=options.RigOptions.from_args(args).config(),
+                   labelers=args.labelers, ray_address=args.ray_address, layout=args.layout, local=args.local,
+                   run_id=net.run_id(args.run_id) if args.run_id else None,
+                   transport=net.transport_config(args) if args.run_id else None, json=args.json)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,23 +80,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--labelers", type=options.positive_int, metavar="N",
                    help="expert workers, one CPU each (default: this machine's cores; with --ray-address, the cluster's CPUs)")
     p.add_argument("--ray-address", metavar="ADDR", help="join this Ray cluster (default: start a local Ray)")
-    p.add_argument("--chunk", type=options.positive_int, default=1000, metavar="K",
-                   help="states per chunk: one worker call, one shard frame (default: 1000, at most 4096)")
-    p.add_argument("--order", choices=("neighbours", "ids"), default="neighbours",
-                   help="order within a chunk: a nearest-neighbour tour for warm starts (default), or by id")
-    p.add_argument("--max-in-flight", type=options.positive_int, default=2, help="calls in flight per worker (default: 2)")
-    p.add_argument("--stall-s", type=float, default=900.0, metavar="S",
-                   help="stop when no chunk came back for S seconds with calls in flight (default: 900)")
     p.add_argument("--expert-config", metavar="FILE",
                    help="JSON file overriding ExpertConfig fields of the offline expert (labeler/config.py: offline)")
     p.add_argument("--layout", metavar="L", help="check that the states were made for this board")
     p.add_argument("--local", action="store_true", help="label in this process, without Ray (debugging)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    chunks = p.add_argument_group("chunks and the pool (labeler/offline/labeling.py: OfflineConfig)")
+    chunks.add_argument("--offline-config", metavar="FILE", help="JSON file overriding OfflineConfig fields; flags win")
+    FLAGS.add(chunks)
     watch = p.add_argument_group("metrics for `labyrinth monitor` (optional)")
     watch.add_argument("--run-id", metavar="ID", help="publish labeller metrics under this run id on the router")
     net.add_transport(p)
     options.add_rig(p)
-    p.set_defaults(handler=main)
+    p.set_defaults(handler=lambda args: main(LabelOptions.from_args(args)))
 
 
 def expert_config(path: str | None):
@@ -68,34 +111,28 @@ def expert_config(path: str | None):
     return config.merge(base, raw, path)
 
 
-def main(args: argparse.Namespace) -> int:
-    from labeler.offline.labeling import OfflineConfig, OfflineError, label_states
+def main(o: LabelOptions) -> int:
+    from labeler.offline.labeling import OfflineError, label_states
     from labeler.worker import WorkerSpec
 
-    states = statefile.open_states(args.states)
-    if args.layout:
-        states.check_board(options.load_layout(args))
-    try:
-        cfg = OfflineConfig(chunk=args.chunk, order=args.order, max_in_flight=args.max_in_flight, stall_s=args.stall_s)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    rig = options.rig_config(args)
-    expert = expert_config(args.expert_config)
-    spec = WorkerSpec(layout=states.header["layout"], dt=rig.dt, model=config.to_dict(rig.model),
-                      expert=config.to_dict(expert))
-    backend, workers = _backend(args, spec)
+    states = statefile.open_states(o.states)
+    if o.layout:
+        states.check_board(layouts.load(o.layout))
+    spec = WorkerSpec(layout=states.header["layout"], dt=o.rig.dt, model=config.to_dict(o.rig.model),
+                      expert=config.to_dict(o.expert))
+    backend, workers = _backend(o, spec)
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` ends like Ctrl-C (after ray.init, which sets its own)
     view = _Progress(states.count, workers)
     try:
-        with _metrics(args) as watch:
-            result = label_states(states, backend, Path(args.out), cfg, expert=spec.expert,
+        with _metrics(o) as watch:
+            result = label_states(states, backend, o.out, o.offline, expert=spec.expert,
                                   on_progress=lambda p: (view.update(p), watch and watch.update(p)))
         cpu_s = _worker_cpu_s(backend)
     except OfflineError as exc:
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
         view.close()
-        print(f"labyrinth label: interrupted; {args.out} keeps every chunk written so far. "
+        print(f"labyrinth label: interrupted; {o.out} keeps every chunk written so far. "
               "Run the same command again to continue.", file=sys.stderr)
         return 130
     finally:
@@ -120,14 +157,14 @@ def main(args: argparse.Namespace) -> int:
         "resubmitted": result.resubmitted,
         "check": {"ok": chk.ok, "samples": chk.samples, "unique_states": chk.unique, "duplicates": chk.duplicates,
                   "missing": chk.missing},
-        "out": str(args.out),
+        "out": str(o.out),
         "ray": getattr(backend, "address", None),
     }
-    if args.json:
+    if o.json:
         print(json.dumps(summary))
     else:
         print(f"{summary['labelled']} of {states.count} states labelled ({summary['fallback']} by the fallback, "
-              f"{summary['failed']} failed) in {args.out}; this run {p.done} in {p.elapsed_s:.0f} s, "
+              f"{summary['failed']} failed) in {o.out}; this run {p.done} in {p.elapsed_s:.0f} s, "
               f"{p.labels_per_s:.1f} labels/s on {workers} workers")
     if not chk.ok:
         print(f"labyrinth label: error: the final check failed: {summary['check']}", file=sys.stderr)
@@ -148,24 +185,24 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _backend(args: argparse.Namespace, spec):
+def _backend(o: LabelOptions, spec):
     """The worker pool and its size: in-process workers with --local, else Ray actors."""
-    if args.local:
+    if o.local:
         from labeler.dispatch import LocalBackend
         from labeler.worker import LabelWorker
 
-        n = args.labelers or 1
+        n = o.labelers or 1
         return LocalBackend({f"w{i}": LabelWorker(spec, name=f"w{i}") for i in range(n)}), n
     import os
 
     from deploy.ray_pool import RayBackend, init_ray
 
-    local_cpus = args.labelers or os.cpu_count() or 1
-    address = init_ray(address=args.ray_address, num_cpus=None if args.ray_address else local_cpus)
+    local_cpus = o.labelers or os.cpu_count() or 1
+    address = init_ray(address=o.ray_address, num_cpus=None if o.ray_address else local_cpus)
     import ray
 
-    n = args.labelers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-    joined = args.ray_address or os.environ.get("RAY_ADDRESS")
+    n = o.labelers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    joined = o.ray_address or os.environ.get("RAY_ADDRESS")
     log.info("label: %d workers on Ray at %s (%s)", n, address, "joined" if joined else "started locally")
     return RayBackend(spec, n, prefix="offline-w"), n
 
@@ -206,11 +243,11 @@ class _Progress:
         self.bar.close()
 
 
-def _metrics(args: argparse.Namespace):
+def _metrics(o: LabelOptions):
     """Labeller metrics on the router when --run-id is given (for `labyrinth monitor`), else nothing."""
     import contextlib
 
-    if not args.run_id:
+    if not o.run_id:
         return contextlib.nullcontext(None)
     from common import metrics as m
     from common.keys import Keys
@@ -218,8 +255,8 @@ def _metrics(args: argparse.Namespace):
 
     @contextlib.contextmanager
     def watch():
-        keys = Keys(net.run_id(args.run_id))
-        with Bus.open(net.transport_config(args), keys, role="labeler", process=net.process_name("label")) as bus:
+        keys = Keys(o.run_id)
+        with Bus.open(o.transport, keys, role="labeler", process=net.process_name("label")) as bus:
             with m.Reporter(bus) as report:
                 report.rate(m.LABELS_PER_S, m.LABELLED)
                 yield _Watch(report)

@@ -45,7 +45,8 @@ class TrainOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "TrainOptions":
         return cls(data=tuple(args.data), out=Path(args.out),
-                   config=TRAIN_FLAGS.apply(TRAIN_FLAGS.overrides(args), path=args.config), init=args.init, log=Path(args.log) if args.log else None, board=args.board, region=args.region,
+                   config=TRAIN_FLAGS.apply(TRAIN_FLAGS.overrides(args), path=args.config), init=args.init,
+                   log=Path(args.log) if args.log else None, board=args.board, region=args.region,
                    threads=args.threads, layout=args.layout)
 
 

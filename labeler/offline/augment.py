@@ -91,6 +91,8 @@ class AugmentConfig:
             raise ValueError(f"augment: copies must be at least 1, got {self.copies}")
         if self.noise_span > 2:
             raise ValueError(f"augment: noise_span {self.noise_span} is wider than [-Delta, Delta]; use at most 2")
+        if self.seed < 0:
+            raise ValueError(f"augment: seed must be >= 0, got {self.seed}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -81,6 +81,13 @@ class OfflineConfig:
             raise ValueError(f"offline: order must be neighbours or ids, got {self.order!r}")
         if len(self.order_scale) != 6 or min(self.order_scale) <= 0:
             raise ValueError("offline: order_scale needs six positive scales (x, y, vx, vy, alpha, beta)")
+        for name in ("max_in_flight", "give_up_after", "shard_samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"offline: {name} must be at least 1, got {getattr(self, name)}")
+        if self.ahead < 0 or self.retry_backoff_s < 0:
+            raise ValueError(f"offline: ahead and retry_backoff_s must be >= 0, got {self.ahead} and {self.retry_backoff_s}")
+        if not self.stall_s > 0:
+            raise ValueError(f"offline: stall_s must be positive, got {self.stall_s}")
 
 
 @dataclass(frozen=True)
