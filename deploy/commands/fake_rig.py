@@ -11,9 +11,39 @@ from __future__ import annotations
 import argparse
 import json
 import threading
+from dataclasses import dataclass
 
 from actors.fake_cyberrunner import CLOCKS
+from actors.ros_config import RosRigConfig
+from actors.sim.config import RigConfig
+from common.transport import TransportConfig
 from deploy import net, options, supervision
+
+
+@dataclass(frozen=True)
+class FakeRigOptions:
+    """Everything ``labyrinth fake-rig`` is told."""
+
+    layout: str
+    """The board: a built-in name or a layout file."""
+    rig: RigConfig
+    """The simulated rig behind the interface: the preset (or the rig handed), ``--rig-config``, flags."""
+    ros: RosRigConfig
+    """The real rig's ROS 2 names it serves."""
+    transport: TransportConfig
+    """How to reach the router."""
+    seed: int = 0
+    """Seed of the first episode."""
+    clock: str = "realtime"
+    """``realtime`` (the camera's rate, commands held) or ``lockstep`` (one step per command)."""
+    supervisor: str | None = None
+    """The liveliness key of the process that started this one (None: none watched)."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "FakeRigOptions":
+        return cls(layout=args.layout, rig=options.RigOptions.from_args(args).config(),
+                   ros=options.RosOptions.from_args(args).config(), transport=net.transport_config(args),
+                   seed=args.seed, clock=args.clock, supervisor=args.supervisor)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,27 +54,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock", choices=CLOCKS, default="realtime",
                    help="realtime: the camera's rate, commands held (a board); lockstep: one step per command "
                         "(default: realtime)")
+    options.add_settings(p, rig=RigConfig, ros=RosRigConfig)
     net.add_transport(p)
     options.add_rig(p)
     options.RosOptions.add(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=main)
+    p.set_defaults(handler=lambda args: main(FakeRigOptions.from_args(args)))
 
 
-def main(args: argparse.Namespace) -> int:
+def main(o: FakeRigOptions) -> int:
     from actors.fake_cyberrunner import FakeCyberRunner
+    from common import layout as layouts
     from common.transport import open_session
 
-    board = options.load_layout(args)
-    ros_cfg = options.RosOptions.from_args(args).config()
+    board = layouts.load(o.layout)
     stop = threading.Event()
     net.stop_on_signals(stop)
-    session = open_session(net.transport_config(args))
+    session = open_session(o.transport)
     try:
-        with FakeCyberRunner(session, board, options.rig_config(args), ros_cfg, seed=args.seed, clock=args.clock) as rig:
-            print(json.dumps({"fake_rig": board.name, "keys": ros_cfg.keys, "states": ros_cfg.names.state_publish_key,
-                              "commands": ros_cfg.names.command_key, "clock": args.clock}), flush=True)
-            with supervision.watch(session, args.supervisor, stop):
+        with FakeCyberRunner(session, board, o.rig, o.ros, seed=o.seed, clock=o.clock) as rig:
+            print(json.dumps({"fake_rig": board.name, "keys": o.ros.keys, "states": o.ros.names.state_publish_key,
+                              "commands": o.ros.names.command_key, "clock": o.clock}), flush=True)
+            with supervision.watch(session, o.supervisor, stop):
                 while not stop.wait(0.5):
                     pass
             served = {"episodes": rig.episodes, "states_published": rig.published, "commands_received": len(rig.commands),

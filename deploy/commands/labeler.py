@@ -11,10 +11,12 @@ import argparse
 import json
 import logging
 import os
+from dataclasses import dataclass
 
+from actors.sim.config import RigConfig
 from common import metrics as m
 from common.keys import Keys
-from common.transport import Bus
+from common.transport import Bus, TransportConfig
 from deploy import net, options, supervision
 
 log = logging.getLogger(__name__)
@@ -22,6 +24,38 @@ log = logging.getLogger(__name__)
 
 def default_labelers() -> int:
     return max(1, (os.cpu_count() or 2) - 1)
+
+
+@dataclass(frozen=True)
+class LabelerOptions:
+    """Everything ``labyrinth labeler`` is told."""
+
+    run_id: str
+    """The run whose states it labels."""
+    layout: str
+    """The board: a built-in name or a layout file."""
+    rig: RigConfig
+    """The rig whose model the experts plan on: the preset (or the rig handed), ``--rig-config``, flags."""
+    transport: TransportConfig
+    """How to reach the router."""
+    labelers: int = 1
+    """Expert workers, one CPU each."""
+    max_in_flight: int = 2
+    """Calls in flight per worker."""
+    ray_address: str | None = None
+    """The Ray cluster to join (None: start a local Ray)."""
+    local: bool = False
+    """Label in this process, without Ray."""
+    name: str | None = None
+    """The process name (None: labeler-HOST-PID)."""
+    supervisor: str | None = None
+    """The liveliness key of the process that started this one (None: none watched)."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "LabelerOptions":
+        return cls(run_id=net.run_id(args.run_id), layout=args.layout, rig=options.RigOptions.from_args(args).config(),
+                   transport=net.transport_config(args), labelers=args.labelers, max_in_flight=args.max_in_flight,
+                   ray_address=args.ray_address, local=args.local, name=args.name, supervisor=args.supervisor)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,43 +69,43 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="calls in flight per worker (default: 2)")
     p.add_argument("--local", action="store_true", help="label in this process, without Ray (debugging)")
     p.add_argument("--name", help="process name (default: labeler-HOST-PID)")
+    options.add_settings(p, rig=RigConfig)
     net.add_transport(p)
     options.add_rig(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=main)
+    p.set_defaults(handler=lambda args: main(LabelerOptions.from_args(args)))
 
 
-def build_backend(args: argparse.Namespace, spec):
+def build_backend(o: LabelerOptions, spec):
     """The pool: Ray actors (or in-process workers with --local)."""
-    if args.local:
+    if o.local:
         from labeler.dispatch import LocalBackend
         from labeler.worker import LabelWorker
 
-        return LocalBackend({f"w{i}": LabelWorker(spec, name=f"w{i}") for i in range(args.labelers)})
+        return LocalBackend({f"w{i}": LabelWorker(spec, name=f"w{i}") for i in range(o.labelers)})
     from deploy.ray_pool import RayBackend, init_ray
 
-    init_ray(address=args.ray_address, num_cpus=None if args.ray_address else args.labelers)
-    return RayBackend(spec, args.labelers)
+    init_ray(address=o.ray_address, num_cpus=None if o.ray_address else o.labelers)
+    return RayBackend(spec, o.labelers)
 
 
-def main(args: argparse.Namespace) -> int:
+def main(o: LabelerOptions) -> int:
     from labeler.dispatch import Dispatcher
     from labeler.service import ROLE, LabelService
     from labeler.worker import WorkerSpec
 
-    keys = Keys(net.run_id(args.run_id))
-    rig = options.rig_config(args)
-    spec = WorkerSpec.for_board(args.layout, rig.dt, rig.model)
-    name = net.process_name(ROLE, args.name)
-    backend = build_backend(args, spec)
+    keys = Keys(o.run_id)
+    spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model)
+    name = net.process_name(ROLE, o.name)
+    backend = build_backend(o, spec)
     try:
-        with Bus.open(net.transport_config(args), keys, role=ROLE, process=name) as bus:
+        with Bus.open(o.transport, keys, role=ROLE, process=name) as bus:
             with m.Reporter(bus) as report:
-                service = LabelService(bus, Dispatcher(backend, max_in_flight=args.max_in_flight), report)
+                service = LabelService(bus, Dispatcher(backend, max_in_flight=o.max_in_flight), report)
                 net.stop_on_signals(service.stopping)
                 service.start()
-                log.info("labeler %s: %d workers on %s, run %s", name, args.labelers, args.layout, keys.run)
-                with supervision.watch(bus.session, args.supervisor, service.stopping):
+                log.info("labeler %s: %d workers on %s, run %s", name, o.labelers, o.layout, keys.run)
+                with supervision.watch(bus.session, o.supervisor, service.stopping):
                     service.run()
                 totals = report.close()
     finally:
