@@ -1,20 +1,20 @@
-"""The learner service: every labelled pair stored as it arrives, a new version each increment,
-published and served to late joiners, unlabelled states kept but never trained on."""
+"""The learner service, over the in-process bus (and once over Zenoh): every labelled pair stored as it arrives,
+a new version each increment, published and served to late joiners, unlabelled states kept but never trained on."""
 from __future__ import annotations
 
 import threading
 import time
 
 import numpy as np
+import pytest
 
 from common import dataset, metrics as m, modelfile, wire
 from common.keys import Keys
 from common.messages import STOP, Control, LabelledBatch, Weights
-from common.transport import Bus, TransportConfig, open_session, router_config
-from deploy.net import free_port
 from learner.config import DaggerConfig, TrainConfig
 from learner.dagger import DaggerLearner
 from learner.service import LearnerService
+from tests.buses import KINDS, Network, wait_until
 
 
 def _labels(seq: int, n: int = 20, failed: int = 0) -> LabelledBatch:
@@ -29,64 +29,69 @@ def _labels(seq: int, n: int = 20, failed: int = 0) -> LabelledBatch:
                          warm=np.ones(n, bool), policy_version=0, sent=0.0, time=time.time(), urgent=False)
 
 
-def test_store_train_publish_and_serve(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
+class Received:
+    """The weights one subscriber got, and a condition to wait on them."""
+
+    def __init__(self):
+        self.weights: list[Weights] = []
+        self.changed = threading.Condition()
+
+    def __call__(self, message: Weights) -> None:
+        with self.changed:
+            self.weights.append(message)
+            self.changed.notify_all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_store_train_publish_and_serve(tmp_path, kind):
     keys = Keys("learn")
     cfg = DaggerConfig(increment_samples=50, first_epochs=3, epochs=2, min_steps=5,
                        train=TrainConfig(hidden_units=32, batch_size=32, validation_fraction=0.1))
-    received: list[Weights] = []
-    try:
-        bus = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="learner", process="learner-t")
+    received = Received()
+    with Network(kind) as net:
+        bus = net.bus(keys, role="learner", process="learner-t")
         report = m.Reporter(bus, interval_s=3600)
         service = LearnerService(bus, DaggerLearner(cfg, board="test"), tmp_path, report)
         service.start()
         thread = threading.Thread(target=service.run, kwargs={"idle_exit_s": 0.3}, daemon=True)
         thread.start()
-        with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="labeler", process="lab-t") as peer:
-            peer.subscribe(keys.weights, wire.Decoder(Weights), received.append)
-            pub = peer.publisher(keys.labels("rig-0"))
-            peer.wait_for_subscribers(pub)
-            for seq in range(6):
+        peer = net.bus(keys, role="labeler", process="lab-t")
+        peer.subscribe(keys.weights, wire.Decoder(Weights), received)
+        pub = peer.publisher(keys.labels("rig-0"))
+        assert peer.wait_for_subscribers(pub, give_up=lambda: not thread.is_alive())
+        for increment, seqs in enumerate(((0, 1, 2), (3, 4, 5))):  # 55 trainable pairs, then 60 more
+            for seq in seqs:
                 peer.put(pub, _labels(seq, failed=5 if seq == 0 else 0))
-                time.sleep(0.05)
-            deadline = time.monotonic() + 30
-            while len(received) < 2 and time.monotonic() < deadline:
-                time.sleep(0.1)
-            latest = peer.query(keys.weights_latest, wire.Decoder(Weights))
-            peer.put(peer.publisher(keys.control), Control(command=STOP, role="learner", time=time.time()))
-            thread.join(timeout=30)
+            wait_until(lambda: len(received.weights) > increment, f"version {increment + 1}", changed=received.changed)
+        latest = peer.query(keys.weights_latest, wire.Decoder(Weights))
+        peer.put(peer.publisher(keys.control), Control(command=STOP, role="learner", time=time.time()))
+        thread.join(timeout=30)
         totals = report.snapshot()
-        bus.close()
-    finally:
-        router.close()
+    assert not thread.is_alive()
     assert totals[m.STORED] == 120  # every row, the 5 unlabelled ones too
     stored = dataset.read([tmp_path / "data"])
     assert len(stored) == 120 and int((~stored.trainable).sum()) == 5
     np.testing.assert_array_equal(np.sort(stored.state_id), np.arange(120))
-    versions = [w.version for w in received]
+    versions = [w.version for w in received.weights]
     assert versions[:2] == [1, 2]
     assert latest is not None and latest.version == versions[-1]
     policy = modelfile.loads(latest.model, board="test")
     assert policy.meta.policy_version == latest.version and policy.meta.dataset_size >= 100
     assert sorted(p.name for p in (tmp_path / "weights").glob("*.safetensors"))[:2] == ["v0001.safetensors", "v0002.safetensors"]
-    assert received[0].samples < received[1].samples  # trained on everything so far
+    first, second = received.weights[:2]
+    assert first.samples == 55 and second.samples == 115  # trained on everything so far
 
 
 def test_a_batch_delivered_twice_is_stored_once(tmp_path):
     """Recovering subscribers deliver at least once: a repeat is counted, not stored again."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
-    try:
-        with Bus.open(TransportConfig(connect=(endpoint,)), Keys("twice"), role="learner", process="learner-2") as bus:
-            report = m.Reporter(bus, interval_s=3600)
-            service = LearnerService(bus, DaggerLearner(DaggerConfig(increment_samples=10_000), board="test"), tmp_path,
-                                     report)
-            for seq in (0, 1, 0, 2, 1):
-                service._store(_labels(seq))
-            service.writer.close()
-    finally:
-        router.close()
+    with Network() as net:
+        bus = net.bus(Keys("twice"), role="learner", process="learner-2")
+        report = m.Reporter(bus, interval_s=3600)
+        service = LearnerService(bus, DaggerLearner(DaggerConfig(increment_samples=10_000), board="test"), tmp_path,
+                                 report)
+        for seq in (0, 1, 0, 2, 1):
+            service._store(_labels(seq))
+        service.writer.close()
     assert report.counters[m.STORED] == 60
     assert report.counters[m.DUPLICATES_IGNORED] == 40
     np.testing.assert_array_equal(np.sort(dataset.read([tmp_path / "data"]).state_id), np.arange(60))
