@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-import time
 
 from actors.sim.presets import preset
 from actors.sim.rig import SimRig
@@ -22,6 +21,7 @@ from deploy.net import free_port
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService
 from tests.labeler.test_service import Echo
+from tests.waiting import wait_until
 
 
 def test_batches_sent_before_the_labeller_subscribed_are_labelled_not_written_off():
@@ -46,10 +46,8 @@ def test_batches_sent_before_the_labeller_subscribed_are_labelled_not_written_of
         actor.start()
         done = threading.Thread(target=actor.run, kwargs={"max_episodes": 1}, daemon=True)
         done.start()
-        deadline = time.monotonic() + 10
-        while report.counters.get(m.STATES_SENT, 0) < 16:  # two batches or more out, only the bystander there
-            assert time.monotonic() < deadline, "the actor sent nothing"
-            time.sleep(0.01)
+        # two batches or more out, only the bystander there
+        wait_until(lambda: report.counters.get(m.STATES_SENT, 0) >= 16, "the actor to send two batches", timeout_s=10)
         labeller_bus = Bus.open(connect, keys, role="labeler", process="lab-t")
         buses.append(labeller_bus)
         service = LabelService(labeller_bus, Dispatcher(LocalBackend({"w0": Echo()})), m.Reporter(labeller_bus, interval_s=3600))

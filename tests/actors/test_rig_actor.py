@@ -22,6 +22,7 @@ from common.keys import Keys
 from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy.net import free_port
+from tests.waiting import wait_until
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +61,7 @@ class ScriptedLabeller:
             threading.Thread(target=self._answer, args=(batch, delay), daemon=True).start()
 
     def _answer(self, batch: StateBatch, delay_s: float) -> None:
-        time.sleep(delay_s)
+        time.sleep(delay_s)  # the behaviour under test: a labeller this slow to answer
         n = len(batch.states)
         self.bus.put(self._pub, LabelledBatch(
             rig=batch.rig, seq=batch.seq, episode=batch.episode, worker="w0", state_ids=batch.state_ids,
@@ -132,9 +133,8 @@ def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goe
                                 timeout_s=1.0)
     try:
         totals = _run_bounded(actor, max_episodes=1)  # without the write-off it waits on the 12 for ever
-        deadline = time.monotonic() + (15 if late else 0)
-        while late and report.counters.get(m.LABELS_LATE, 0) < 12 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        if late:
+            wait_until(lambda: report.counters.get(m.LABELS_LATE, 0) >= 12, "the 12 late labels", timeout_s=15)
     finally:
         bus.close()
         labeller.close()

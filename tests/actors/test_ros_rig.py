@@ -23,6 +23,7 @@ from common.ros_keys import Attachment
 from common.ros_messages import encode_state
 from common.transport import TransportConfig, open_session, router_config
 from deploy.net import free_port
+from tests.waiting import wait_until
 
 RIG = preset("real")
 
@@ -46,10 +47,7 @@ def sessions():
 
 
 def wait_for(condition, timeout_s: float = 5.0, what: str = "the condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"{what} not met within {timeout_s} s"
-        time.sleep(0.005)
+    wait_until(condition, what, timeout_s=timeout_s, every_s=0.005)
 
 
 def controller_named(name: str, board):
@@ -168,15 +166,26 @@ def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessio
         (encode_state(good), None),                                                    # good: what the reset keeps
     ]
     with RosRig(sessions[0], board, RIG, ros) as rig:
+        # The reset takes the newest state after its start, one at a time: each state goes once the reset has
+        # begun and the one before it has been judged, so none is passed over.
+        begun = threading.Event()
+        arrivals_now = rig._arrivals_now
+
+        def mark():
+            begun.set()
+            return arrivals_now()
+
+        rig._arrivals_now = mark
         publisher = sessions[2].declare_publisher(names.state_publish_key)
         try:
             wait_for(lambda: publisher.matching_status.matching, what="the rig's subscription")
             def publish():
-                time.sleep(0.05)
-                for payload, stamp in sent:
+                assert begun.wait(5), "the reset never began"
+                for judged, (payload, stamp) in enumerate(sent, 1):
                     attachment = Attachment(1, stamp if stamp is not None else time.time_ns(), bytes(16)).to_bytes()
                     publisher.put(payload, attachment=attachment)
-                    time.sleep(0.02)
+                    if judged < len(sent):
+                        wait_for(lambda: sum(rig.refused.values()) == judged, what=f"state {judged} refused")
 
             thread = threading.Thread(target=publish, daemon=True)
             thread.start()

@@ -18,6 +18,7 @@ from actors.ros_config import RosRigConfig
 from common import layout as layouts
 from common.transport import TransportConfig, open_session, router_config
 from deploy.net import free_port
+from tests.waiting import wait_until
 
 
 @pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
@@ -35,16 +36,18 @@ def test_the_last_command_after_a_signal_is_zero_velocity(sig):
                 [sys.executable, "-m", "deploy.cli", "actor", "--rig", "ros", "--ros-keys", "rmw_zenoh", "--ros-settle-frames",
                  "3", "--layout", "test", "--run-id", "sig", "--connect", endpoint],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "RAY_AUTH_MODE": "disabled"})
-            deadline = time.monotonic() + 60
-            while sum(v.any() for _, v in fake.commands) < 20:  # driving: the random network's commands
+            def driving() -> bool:  # the random network's commands
                 assert proc.poll() is None, proc.stderr.read()
-                assert time.monotonic() < deadline, "the actor sent no commands within 60 s"
-                time.sleep(0.05)
+                return sum(v.any() for _, v in fake.commands) >= 20
+
+            wait_until(driving, "20 non-zero commands from the actor", timeout_s=60, every_s=0.05)
             signalled = time.monotonic()
             proc.send_signal(sig)
             out, err = proc.communicate(timeout=15)
             ended = time.monotonic()
-            time.sleep(0.2)  # anything still on its way
+            # The behaviour under test is what comes last: the actor has exited, and a command still on its way
+            # (in the router, in the fake rig's queue) arrives within this; none may follow the zero.
+            time.sleep(0.2)
             commands = list(fake.commands)
     finally:
         if proc is not None and proc.poll() is None:

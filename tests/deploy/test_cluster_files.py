@@ -8,11 +8,12 @@ from __future__ import annotations
 import os
 import stat
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 import yaml
+
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "deploy" / "cluster.sh"
@@ -42,13 +43,10 @@ def _run(env, *args):
 
 
 def _calls(log: Path, wanted: int = 1) -> list[str]:
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:  # the router starts in the background
-        lines = log.read_text().splitlines() if log.exists() else []
-        if len(lines) >= wanted:
-            return lines
-        time.sleep(0.05)
-    return log.read_text().splitlines() if log.exists() else []
+    """The commands the fakes logged, once there are ``wanted`` (the router starts in the background)."""
+    lines = lambda: log.read_text().splitlines() if log.exists() else []  # noqa: E731
+    wait_until(lambda: len(lines()) >= wanted, f"{wanted} commands in {log}", timeout_s=10, every_s=0.05)
+    return lines()
 
 
 def test_the_head_starts_ray_with_token_auth_and_explicit_cpus_and_the_router(fake, tmp_path):

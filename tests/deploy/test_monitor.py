@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import threading
-import time
 
 from common import metrics as m
 from common.keys import Keys
@@ -10,6 +9,7 @@ from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy.cli import main
 from deploy.commands.monitor import Board, render
 from deploy.net import free_port
+from tests.waiting import wait_until
 
 
 def test_monitor_lists_processes_and_their_figures_and_marks_the_gone(capsys, tmp_path):
@@ -24,14 +24,18 @@ def test_monitor_lists_processes_and_their_figures_and_marks_the_gone(capsys, tm
         stay_report.gauge(m.LABELS_PER_S, 88.0)
         leave_report.gauge(m.STATES_PER_S, 120.0)
 
-        def close_later():
-            time.sleep(1.0)
-            leave_report.close()
-            leave.close()
-
-        closer = threading.Thread(target=close_later)
-        closer.start()
         jsonl = tmp_path / "m.jsonl"
+
+        def close_once_seen():  # rig-0 goes once the monitor has heard it, within the monitor's 2.5 s
+            try:
+                wait_until(lambda: jsonl.exists() and '"process": "rig-0"' in jsonl.read_text(),
+                           "the monitor to hear rig-0", timeout_s=2.0)
+            finally:
+                leave_report.close()
+                leave.close()
+
+        closer = threading.Thread(target=close_once_seen)
+        closer.start()
         code = main(["monitor", "--connect", endpoint, "--run-id", "mon", "--once", "--stale-s", "2.5", "--jsonl", str(jsonl)])
         closer.join()
         out = capsys.readouterr().out

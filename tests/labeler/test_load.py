@@ -14,7 +14,6 @@ import dataclasses
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -26,7 +25,7 @@ from common.roles import StepContext
 from labeler.config import ExpertConfig
 from labeler.expert import Expert
 
-BURN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+BURN = "import time\nend = time.monotonic() + {seconds}\nprint('busy', flush=True)\nwhile time.monotonic() < end:\n    pass\n"
 
 
 def _visited(board, n: int) -> np.ndarray:
@@ -76,10 +75,10 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core):
     expert = Expert(test_board, presets.REAL.model, config, dt=presets.REAL.dt)
     idle = _label_all(expert, states)
 
-    burner = subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)])
+    burner = subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
     try:
         os.sched_setaffinity(burner.pid, {one_core})
-        time.sleep(0.5)  # let the scheduler give the busy loop its share
+        assert burner.stdout.readline() == "busy\n"  # its loop has started, on the core from now on
         loaded = _label_all(expert, states)
     finally:
         burner.kill()
