@@ -97,7 +97,8 @@ class Weights:
     """A trained policy: the model file's bytes (safetensors, checksummed) and its version."""
 
     KIND: ClassVar[str] = "weights"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    """2: train_s and loss, so that a watcher need not read the model file (4 MB for 2 x 1024) for them."""
 
     version: int = integer(0, doc="policy version (increments since the run began)")
     sha256: str = text(r"[0-9a-f]{64}", doc="SHA-256 of the model file's bytes")
@@ -105,6 +106,9 @@ class Weights:
     board: str = text(doc="the board the policy drives")
     samples: int = integer(0, doc="labelled samples it was trained on")
     time: float = real(0.0, doc="unix time it was published (s)")
+    train_s: float = real(0.0, doc="wall time of the training that made it (s; 0: not trained here)", default=0.0)
+    loss: float = real(0.0, doc="its training loss in its last epoch (0: not known, as of an initial network)",
+                       default=0.0)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,12 @@ carry one :class:`Spec` each in their metadata::
 A spec turns a decoded msgpack value into the field's value or raises
 :class:`SchemaError` saying which field is wrong and why. Array shapes may
 name a symbol (``"n"``): every field that names it must agree on its size.
+
+A change to a message's fields is a new ``VERSION``: a decoder refuses a
+payload of any other version (``version``, saying to run one build
+everywhere), since a body must hold exactly the fields of its class. New
+fields go last, with a ``default`` so that the code that builds messages
+keeps building them.
 """
 from __future__ import annotations
 
@@ -178,17 +184,19 @@ def _bind(sizes: dict, symbol: str, size: int, name: str) -> None:
     sizes[symbol] = size
 
 
-def spec(s: Spec, doc: str = ""):
-    """A dataclass field checked by ``s`` (``doc`` is its one-line meaning)."""
-    return field(metadata={"spec": s, "doc": doc})
+def spec(s: Spec, doc: str = "", *, default: Any = dataclasses.MISSING):
+    """A dataclass field checked by ``s`` (``doc`` is its one-line meaning), optionally with a ``default`` for
+    those who build the message (the wire always carries every field)."""
+    return field(default=default, metadata={"spec": s, "doc": doc})
 
 
 def integer(minimum: int | None = None, maximum: int | None = None, doc: str = ""):
     return spec(Integer(minimum, maximum), doc)
 
 
-def real(minimum: float | None = None, maximum: float | None = None, doc: str = ""):
-    return spec(Real(minimum, maximum), doc)
+def real(minimum: float | None = None, maximum: float | None = None, doc: str = "", *,
+         default: Any = dataclasses.MISSING):
+    return spec(Real(minimum, maximum), doc, default=default)
 
 
 def flag(doc: str = ""):

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common import metrics as m
-from common import modelfile, wire
+from common import wire
 from common.keys import Keys
 from common.messages import STOP, Control, EvalResult, Metrics, Weights
 from common.transport import Bus, TransportConfig, open_session, router_config
@@ -173,14 +173,10 @@ class DaggerRun:
                      "final": msg.final, "values": msg.values})
 
     def _on_weights(self, msg: Weights) -> None:
-        try:
-            meta = modelfile.loads(msg.model, source=f"weights v{msg.version}").meta
-        except modelfile.ModelFileError as exc:
-            log.error("dagger: weights v%d unreadable: %s", msg.version, exc)
-            return
+        """One row per version published, its figures as the message carries them (the model file is the actors'
+        to check and load; a payload that is not a valid Weights message never gets here: its decoder counts it)."""
         row = {"version": msg.version, "samples": msg.samples, "wall_s": round(msg.time - self.watch.started, 2),
-               "train_s": round(float(meta.training.get("train_s", 0.0)), 2),
-               "loss": float(meta.training.get("train_loss", float("nan")))}
+               "train_s": round(msg.train_s, 2), "loss": msg.loss}
         with self.watch.lock:
             self.watch.weights.append(row)
         self._write(dict(row, type="weights"))

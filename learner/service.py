@@ -16,8 +16,8 @@
 * A training thread retrains whenever the learner is due (1000 new pairs by
   default), while intake and storage go on; each new version is written to
   ``RUN_DIR/weights/v0001.safetensors``, ... and published as
-  :class:`Weights` (model file bytes and SHA-256) at a lower priority than
-  states, with BLOCK congestion control.
+  :class:`Weights` (model file bytes and SHA-256, its training's wall time
+  and loss) at a lower priority than states, with BLOCK congestion control.
 * A queryable on ``weights/latest`` answers with the newest version, so an
   actor that starts (or restarts) late drives with it at once.
 """
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import queue
 import threading
 import time
@@ -52,6 +53,12 @@ def to_samples(labels: LabelledBatch) -> Samples:
         solver=list(labels.solvers), status=list(labels.statuses), solve_ms=labels.solve_ms, warm=labels.warm,
         policy_version=labels.policy_version, state_id=labels.state_ids, waypoint=labels.waypoints,
     )
+
+
+def _figure(training: dict, key: str) -> float:
+    """``training[key]`` as a Weights field takes it: a finite number >= 0, else 0 (not known: an initial network)."""
+    value = training.get(key)
+    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) and value >= 0 else 0.0
 
 
 class LearnerService:
@@ -147,8 +154,10 @@ class LearnerService:
 
     def _message(self, policy: PolicyWeights) -> Weights:
         data = modelfile.dumps(policy)
+        training = policy.meta.training
         return Weights(version=policy.meta.policy_version, sha256=hashlib.sha256(data).hexdigest(), model=data,
-                       board=policy.meta.board, samples=policy.meta.dataset_size, time=time.time())
+                       board=policy.meta.board, samples=policy.meta.dataset_size, time=time.time(),
+                       train_s=_figure(training, "train_s"), loss=_figure(training, "train_loss"))
 
     def _publish(self, policy: PolicyWeights) -> None:
         version = policy.meta.policy_version

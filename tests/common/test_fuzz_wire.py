@@ -16,7 +16,7 @@ from collections import Counter, defaultdict
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -158,8 +158,9 @@ def test_fields_missing_or_extra_are_rejected(kind, data):
 
 @kinds
 @FUZZ
-@given(v=OBJECTS.filter(lambda v: not (type(v) is int and v == 1)))
+@given(v=OBJECTS)
 def test_wrong_schema_versions_are_rejected(kind, v):
+    assume(not (type(v) is int and v == BY_KIND[kind].VERSION))
     rejected(kind, envelope(kind, body(kind), v), "version", *CODEC)
 
 

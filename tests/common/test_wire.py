@@ -33,7 +33,8 @@ def test_every_message_round_trips():
     samples = [
         states(),
         labels(),
-        Weights(version=3, sha256="a" * 64, model=b"\x00" * 100, board="brio", samples=3000, time=1.0),
+        Weights(version=3, sha256="a" * 64, model=b"\x00" * 100, board="brio", samples=3000, time=1.0, train_s=4.5,
+                loss=0.02),
         Metrics(role="actor", process="rig-0", time=1.0, values={"actor/states_per_s": 80.5}, final=False),
         EvalResult(version=2, samples=2000, seeds=np.arange(3), distances=np.array([0.5, 1.0, 0.2]),
                    statuses=("fell", "goal", "timeout"), control_ms=0.05, time=1.0),
@@ -95,6 +96,19 @@ def test_bad_fields_are_rejected_with_what_is_wrong(change, reason, hint, caplog
         assert decoder.decode(codec.encode({"kind": "states", "v": 1, "body": body})) is None
     assert decoder.rejected == {reason: 1}
     assert hint in caplog.text
+
+
+def test_weights_of_the_previous_schema_are_refused_saying_to_run_one_version(caplog):
+    """Version 1 had no train_s and loss: a learner of an older build is refused by name, not half read."""
+    old = _body(Weights(version=3, sha256="a" * 64, model=b"\x00", board="brio", samples=30, time=1.0))
+    del old["train_s"], old["loss"]
+    decoder = wire.Decoder(Weights, where="actor weights")
+    with caplog.at_level(logging.WARNING):
+        assert decoder.decode(codec.encode({"kind": "weights", "v": 1, "body": old})) is None
+    assert decoder.rejected == {"version": 1}
+    assert "weights schema version 1, this build speaks version 2; run the same labyrinth-dagger version" in caplog.text
+    built = Weights(version=3, sha256="a" * 64, model=b"\x00", board="brio", samples=30, time=1.0)
+    assert (built.train_s, built.loss) == (0.0, 0.0)  # callers that do not know them still build a message
 
 
 def test_labels_may_be_nan_exactly_where_no_solver_answered():

@@ -31,7 +31,7 @@ def example(kind: str, **changes):
                                  solve_ms=np.ones(n, np.float32), warm=np.zeros(n, bool), policy_version=1, sent=1.0,
                                  time=2.0, urgent=False),
         Weights.KIND: dict(version=3, sha256=hashlib.sha256(b"\x01" * 64).hexdigest(), model=b"\x01" * 64,
-                           board="brio", samples=3000, time=1.0),
+                           board="brio", samples=3000, time=1.0, train_s=2.5, loss=0.01),
         Metrics.KIND: dict(role="actor", process="rig-x", time=1.0, values={"actor/states_per_s": 80.5, "gaps": 0},
                            final=False),
         EvalResult.KIND: dict(version=2, samples=2000, seeds=np.arange(n), distances=np.linspace(0.2, 1.0, n),
@@ -48,8 +48,14 @@ def body(kind: str) -> dict:
     return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in decoded.items()}
 
 
-def envelope(kind, body, v=1) -> bytes:
+OWN_VERSION = object()
+"""The version of the envelope's kind (1 for a kind that does not exist)."""
+
+
+def envelope(kind, body, v=OWN_VERSION) -> bytes:
     """A payload of ``body`` under the envelope ``kind`` and version ``v``, whatever they are."""
+    if v is OWN_VERSION:
+        v = BY_KIND[kind].VERSION if isinstance(kind, str) and kind in BY_KIND else 1
     return codec.encode({"kind": kind, "v": v, "body": body})
 
 
@@ -70,6 +76,7 @@ def bad_payloads(kind: str, max_bytes: int) -> dict[str, tuple[bytes, str]]:
     """Bad payloads of each sort, by name, with the reason the decoder of a subscriber of ``kind`` (taking at most
     ``max_bytes``) must count."""
     valid = wire.encode(example(kind))
+    version = BY_KIND[kind].VERSION
     other = KINDS[(KINDS.index(kind) + 1) % len(KINDS)]
     spoilt = body(kind)
     payloads = {
@@ -78,7 +85,8 @@ def bad_payloads(kind: str, max_bytes: int) -> dict[str, tuple[bytes, str]]:
         "not a map": (codec.encode([1, 2, 3]), "malformed"),
         "unknown kind": (envelope("telemetry", spoilt), "unknown-kind"),
         "another kind": (wire.encode(example(other)), "unexpected-kind"),
-        "version 2": (envelope(kind, spoilt, v=2), "version"),
+        "a later version": (envelope(kind, spoilt, v=version + 1), "version"),
+        "an earlier version": (envelope(kind, spoilt, v=version - 1), "version"),
         "version '1'": (envelope(kind, spoilt, v="1"), "version"),
         "version [1, 1]": (envelope(kind, spoilt, v=np.ones(2, np.int64)), "version"),
         "unknown field": (envelope(kind, {**spoilt, "extra": 1}), "schema"),

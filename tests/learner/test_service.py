@@ -80,6 +80,8 @@ def test_store_train_publish_and_serve(tmp_path, kind):
     assert sorted(p.name for p in (tmp_path / "weights").glob("*.safetensors"))[:2] == ["v0001.safetensors", "v0002.safetensors"]
     first, second = received.weights[:2]
     assert first.samples == 55 and second.samples == 115  # trained on everything so far
+    training = policy.meta.training  # what the message carries is the model file's own record
+    assert latest.train_s == training["train_s"] > 0 and latest.loss == training["train_loss"] > 0
 
 
 def test_a_batch_delivered_twice_is_stored_once(tmp_path):
