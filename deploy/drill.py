@@ -23,9 +23,12 @@ from pathlib import Path
 from typing import Callable
 
 from common import metrics as m
+from deploy.launch import process_tree
 
 log = logging.getLogger(__name__)
 
+RAY_QUIET_S = 5.0
+"""A killed Ray worker with no call in flight leaves nothing to resubmit: after this it counts as back."""
 FAULTS = ("actor", "labeler", "learner", "router", "ray-worker")
 """What a drill can kill: a role's process (the supervisor restarts it), the router, or one Ray worker."""
 
@@ -52,20 +55,17 @@ class Fault:
                 "before": self.before, "after": self.after, "error": self.error}
 
 
-def ray_workers(group: int) -> list[int]:
-    """Pids of the Ray worker processes (``ray::...``) in process group ``group`` (a labeller service's)."""
+def ray_workers(root: int) -> list[int]:
+    """Pids of the Ray actor processes (``ray::NAME``) under ``root`` (a labeller service's pid); not Ray's own
+    agents (killing the dashboard agent takes its raylet down with it), not idle workers."""
     found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
+    for pid in process_tree(root):
         try:
-            if os.getpgid(int(entry.name)) != group:
-                continue
-            cmdline = (entry / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
-        except (OSError, ProcessLookupError):
+            title = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+        except OSError:
             continue
-        if cmdline.startswith("ray::") and "IDLE" not in cmdline:
-            found.append(int(entry.name))
+        if title.startswith("ray::") and not title.endswith("Agent") and title != "ray::IDLE":
+            found.append(pid)
     return sorted(found)
 
 
@@ -96,6 +96,7 @@ class FaultDrill:
             version = max((r["version"] for r in w.weights), default=0)
         return {"states_sent": int(actor.get(m.STATES_SENT, 0)), "labelled": int(lab.get(m.LABELLED, 0)),
                 "stored": int(lrn.get(m.STORED, 0)), "duplicates_suppressed": int(lrn.get(m.DUPLICATES_IGNORED, 0)),
+                "resubmitted": int(lab.get(m.RESUBMITTED, 0)),
                 "version": version}
 
     def _processes(self, role: str) -> set[str]:
@@ -127,10 +128,8 @@ class FaultDrill:
                 labeler = next(c for c in self.launcher.children if c.role == "labeler" and c.alive)
                 workers = ray_workers(labeler.process.pid)
                 if not workers:
-                    raise LookupError("no busy Ray worker in the labeller service's process group")
-                os.kill(workers[0], signal.SIGKILL)
-                fault.back = now  # Ray restarts its worker; the dispatcher resubmits its batch
-                fault.stored_back = self.counts()["stored"]
+                    raise LookupError("no Ray worker under the labeller service's process")
+                os.kill(workers[0], signal.SIGKILL)  # Ray restarts its worker; the dispatcher resubmits its calls
             else:
                 self.launcher.kill(target)
         except (LookupError, StopIteration, OSError) as exc:
@@ -145,7 +144,12 @@ class FaultDrill:
 
     def _follow(self, fault: Fault, restarts, now: float) -> None:
         role = "labeler" if fault.target == "ray-worker" else fault.target
-        if fault.back is None:
+        if fault.back is None and fault.target == "ray-worker":
+            resubmitted = self.watch.latest("labeler").get(m.RESUBMITTED, 0)
+            if resubmitted > fault.before["resubmitted"] or now - fault.killed > RAY_QUIET_S:
+                fault.back = now  # the lost calls are submitted again (none were in flight: none to resubmit)
+                fault.stored_back = self.counts()["stored"]
+        elif fault.back is None:
             restarted = [e for e in restarts.events if e.role == role and e.restarted is not None
                          and e.died >= fault.killed - 1.0]
             if restarted:

@@ -150,8 +150,8 @@ class Launcher:
             return False
 
     def rss_mb(self) -> dict[str, float]:
-        """Label -> resident memory (MB) of each live child's process group."""
-        return {c.role: group_rss_mb(c.process.pid) for c in self.children if c.alive}
+        """Label -> resident memory (MB) of each live child with its descendants (a labeller's Ray processes)."""
+        return {c.role: rss_mb(process_tree(c.process.pid)) for c in self.children if c.alive}
 
     def stop_all(self, grace_s: float = 10.0) -> None:
         """SIGTERM every live child, then SIGKILL what is left after ``grace_s``."""
@@ -173,19 +173,37 @@ def _signal(child: Child, sig: int) -> None:
         pass
 
 
-def group_rss_mb(group: int) -> float:
-    """Resident memory of every process in process group ``group`` (a child and its helpers, Ray's included), MB."""
-    total_kb = 0
+def process_tree(root: int) -> list[int]:
+    """``root`` and every process descended from it (Ray's workers start their own sessions, so a process group
+    misses them; their parents do not)."""
+    parents: dict[int, list[int]] = {}
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
-            if os.getpgid(int(entry.name)) != group:
-                continue
             for line in (entry / "status").read_text().splitlines():
+                if line.startswith("PPid:"):
+                    parents.setdefault(int(line.split()[1]), []).append(int(entry.name))
+                    break
+        except (OSError, ValueError):
+            continue
+    tree, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        tree.append(pid)
+        todo.extend(parents.get(pid, ()))
+    return tree
+
+
+def rss_mb(pids: list[int]) -> float:
+    """Resident memory of the processes ``pids`` together, MB (those gone meanwhile count 0)."""
+    total_kb = 0
+    for pid in pids:
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
                     total_kb += int(line.split()[1])
                     break
-        except (OSError, ProcessLookupError, ValueError):
+        except (OSError, ValueError):
             continue
     return round(total_kb / 1024, 1)

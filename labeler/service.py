@@ -33,6 +33,12 @@ from labeler.dispatch import Dispatcher
 
 log = logging.getLogger(__name__)
 
+RETRY_BACKOFF_S = 0.5
+"""A call lost with its worker is submitted again after this, doubled per loss in a row: Ray restarts a killed
+worker in a few seconds, and without a wait the five retries failed within 13 ms and the worker was given up."""
+GIVE_UP_AFTER = 6
+"""Losses in a row after which a worker is given up (0.5 + 1 + ... + 16 s of retries first)."""
+
 ROLE = "labeler"
 
 

@@ -91,7 +91,7 @@ def build_backend(o: LabelerOptions, spec):
 
 def main(o: LabelerOptions) -> int:
     from labeler.dispatch import Dispatcher
-    from labeler.service import ROLE, LabelService
+    from labeler.service import GIVE_UP_AFTER, RETRY_BACKOFF_S, ROLE, LabelService
     from labeler.worker import WorkerSpec
 
     keys = Keys(o.run_id)
@@ -101,7 +101,9 @@ def main(o: LabelerOptions) -> int:
     try:
         with Bus.open(o.transport, keys, role=ROLE, process=name) as bus:
             with m.Reporter(bus) as report:
-                service = LabelService(bus, Dispatcher(backend, max_in_flight=o.max_in_flight), report)
+                service = LabelService(bus, Dispatcher(backend, max_in_flight=o.max_in_flight,
+                                                       give_up_after=GIVE_UP_AFTER, retry_backoff_s=RETRY_BACKOFF_S),
+                                       report)
                 net.stop_on_signals(service.stopping)
                 service.start()
                 log.info("labeler %s: %d workers on %s, run %s", name, o.labelers, o.layout, keys.run)
