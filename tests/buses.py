@@ -2,10 +2,6 @@
 loopback TCP (for the test of each service that checks the real transport)."""
 from __future__ import annotations
 
-import threading
-import time
-from typing import Callable
-
 from common.bus import MessageBus
 from common.keys import Keys
 from common.loopback import Loopback
@@ -13,7 +9,6 @@ from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy.net import free_port
 
 KINDS = ("loopback", "zenoh")
-WAIT_S = 20.0
 
 
 class Network:
@@ -51,16 +46,3 @@ class Network:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-def wait_until(condition: Callable[[], bool], what: str, *, timeout_s: float = WAIT_S,
-               changed: threading.Condition | None = None) -> None:
-    """Return once ``condition()`` holds (notified on ``changed``, else checked every 10 ms); fail after
-    ``timeout_s`` saying ``what`` was awaited."""
-    if changed is not None:
-        with changed:
-            assert changed.wait_for(condition, timeout_s), f"waited {timeout_s} s for {what}"
-        return
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"waited {timeout_s} s for {what}"
-        time.sleep(0.01)

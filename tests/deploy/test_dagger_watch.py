@@ -9,7 +9,7 @@ from common.keys import Keys
 from common.loopback import Loopback
 from common.messages import Weights
 from deploy.dagger import DaggerOptions, DaggerRun
-from tests.buses import wait_until
+from tests.waiting import wait_until
 from tests.common.wire_samples import body, envelope
 
 

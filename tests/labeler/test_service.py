@@ -16,7 +16,8 @@ from common.keys import Keys
 from common.messages import STOP, Control, LabelledBatch, StateBatch
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService
-from tests.buses import KINDS, Network, wait_until
+from tests.buses import KINDS, Network
+from tests.waiting import wait_until
 
 N = 8
 

@@ -14,7 +14,8 @@ from common.messages import STOP, Control, LabelledBatch, Weights
 from learner.config import DaggerConfig, TrainConfig
 from learner.dagger import DaggerLearner
 from learner.service import LearnerService
-from tests.buses import KINDS, Network, wait_until
+from tests.buses import KINDS, Network
+from tests.waiting import wait_until
 
 
 def _labels(seq: int, n: int = 20, failed: int = 0) -> LabelledBatch:
