@@ -84,13 +84,16 @@ class ActorConfig:
     """If positive, beta falls linearly to 0 over this many versions instead: beta(v) = beta * (1 - v / beta_rounds)."""
     deadline_ms: float | None = None
     """How long the actor waits for the expert's command on its turns (default: a quarter period on a physical
-    rig, whose next frame does not wait; one control period with ``realtime``; on the simulated rig ``label_timeout_s``, so that an expert's turn is the expert's command:
-    beta = 1 with a one-period deadline let the untrained network drive at every step the expert was late,
-    all 702 of 702 on this machine). The expert's command holds until the next streamed step."""
+    rig, whose next frame does not wait; one control period with ``realtime``; on the simulated rig
+    ``label_timeout_s``, so that an expert's turn is the expert's command). The expert's command holds until the
+    next streamed step."""
+    # Why the simulated rig waits the label timeout: beta = 1 with a one-period deadline let the untrained network
+    # drive at every step the expert was late, all 702 of 702 on this machine.
     label_every: int = 1
     """Stream every k-th visited state for labelling (1: all of them); the expert's turns fall on these steps."""
     seed: int = 0
-    """Seed of the first training episode (episode i uses seed + i) and of the expert's turns."""
+    """Seed of the first training episode (episode i uses seed + i), of the expert's turns and of a random first
+    network (``labyrinth actor`` without ``--init``)."""
     drain_timeout_s: float = 60.0
     """At stop, how long to wait for the labels of states already sent."""
     label_timeout_s: float = 30.0
@@ -107,6 +110,12 @@ class ActorConfig:
             raise ValueError(f"actor: label_every must be at least 1, got {self.label_every}")
         if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError(f"actor: beta {self.beta} and beta_decay {self.beta_decay} must lie in [0, 1]")
+        if self.seed < 0:
+            raise ValueError(f"actor: seed must be >= 0, got {self.seed}")
+        if self.deadline_ms is not None and not self.deadline_ms >= 0:
+            raise ValueError(f"actor: deadline_ms must be >= 0, got {self.deadline_ms}")
+        if self.drain_timeout_s < 0:
+            raise ValueError(f"actor: drain_timeout_s must be >= 0, got {self.drain_timeout_s}")
 
     def beta_at(self, version: int) -> float:
         """The expert's share of the control steps while the network of ``version`` drives."""

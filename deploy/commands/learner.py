@@ -9,15 +9,72 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 from common import config, layout as layouts, metrics as m, mixture
 from common.keys import Keys
-from common.transport import Bus
+from common.transport import Bus, TransportConfig
 from deploy import net, options, supervision
 from deploy.errors import UsageError
+from learner.config import DaggerConfig
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LearnerOptions:
+    """Everything ``labyrinth learner`` is told."""
+
+    run_id: str
+    """The run it learns for."""
+    layout: str
+    """The board: a built-in name or a layout file."""
+    config: DaggerConfig
+    """How it retrains: the defaults (or those handed), ``--config``, then ``--increment`` and ``--device``."""
+    transport: TransportConfig
+    """How to reach the router."""
+    run_dir: str | None = None
+    """Where the dataset shards and weights go."""
+    resume: str | None = None
+    """Go on from the learner that stopped (or died) in this run directory."""
+    init: str | None = None
+    """The model to start from."""
+    threads: int | None = None
+    """Torch CPU threads (None: torch's choice)."""
+    name: str | None = None
+    """The process name (None: learner-HOST-PID)."""
+    supervisor: str | None = None
+    """The liveliness key of the process that started this one (None: none watched)."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "LearnerOptions":
+        cfg = learner_config(args.config, increment=args.increment, device=args.device,
+                             base=options.handed(args).get("learner"))
+        return cls(run_id=net.run_id(args.run_id), layout=args.layout, config=cfg, transport=net.transport_config(args),
+                   run_dir=args.run_dir, resume=args.resume, init=args.init, threads=args.threads, name=args.name,
+                   supervisor=args.supervisor)
+
+
+def add_learner_flags(group: argparse._ActionsContainer, *, config_flag: str = "--config") -> None:
+    """``--increment``, ``--device`` and the DaggerConfig file (``labyrinth dagger`` names it ``--learner-config``)."""
+    group.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
+    group.add_argument(config_flag, metavar="FILE", dest="config",
+                       help="JSON file overriding DaggerConfig fields (learner/config.py)")
+    group.add_argument("--device", help="auto (default: CUDA when present), cpu, cuda or cuda:N")
+
+
+def learner_config(path: str | None, *, increment: int | None = None, device: str | None = None,
+                   base: DaggerConfig | None = None) -> DaggerConfig:
+    """``base`` (default: DaggerConfig's defaults), then the JSON file at ``path``, then ``--increment`` and
+    ``--device``."""
+    cfg = config.load(DaggerConfig, path, base=base)
+    overrides: dict = {}
+    if increment is not None:
+        overrides["increment_samples"] = increment
+    if device is not None:
+        overrides["train"] = {"device": device}
+    return config.merge(cfg, overrides, "command line") if overrides else cfg
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,65 +86,52 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="go on from the learner that stopped (or died) in RUN_DIR: its stored pairs, its batch "
                         "ledger and its newest weights, whose version the next one follows (labyrinth dagger "
                         "restarts a dead learner so)")
-    p.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
-    p.add_argument("--config", metavar="FILE", help="JSON file overriding DaggerConfig fields (learner/config.py)")
+    add_learner_flags(p)
     p.add_argument("--init", metavar="MODEL", help="start from this model (its version is the first)")
-    p.add_argument("--device", help="auto (default: CUDA when present), cpu, cuda or cuda:N")
     p.add_argument("--threads", type=options.positive_int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--name", help="process name (default: learner-HOST-PID)")
+    options.add_settings(p, learner=DaggerConfig)
     net.add_transport(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=main)
+    p.set_defaults(handler=lambda args: main(LearnerOptions.from_args(args)))
 
 
-def dagger_config(args: argparse.Namespace):
-    from learner.config import DaggerConfig
-
-    cfg = config.load(DaggerConfig, args.config)
-    overrides: dict = {}
-    if args.increment is not None:
-        overrides["increment_samples"] = args.increment
-    if args.device is not None:
-        overrides["train"] = {"device": args.device}
-    return config.merge(cfg, overrides, "command line") if overrides else cfg
-
-
-def main(args: argparse.Namespace) -> int:
+def main(o: LearnerOptions) -> int:
     import torch
 
     from learner.dagger import DaggerLearner
     from learner.service import ROLE, LearnerService
     from learner.train import pick_device
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    keys = Keys(net.run_id(args.run_id))
-    board = layouts.load(args.layout)
-    cfg = dagger_config(args)
+    if o.threads:
+        torch.set_num_threads(o.threads)
+    keys = Keys(o.run_id)
+    board = layouts.load(o.layout)
+    cfg = o.config
     try:
         pick_device(cfg.train.device)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    init = mixture.load_policy(args.init, board=board.name) if args.init else None
+    init = mixture.load_policy(o.init, board=board.name) if o.init else None
     if isinstance(init, mixture.MixtureWeights):  # a mixture cannot be fine-tuned as one network
-        log.warning("learner: --init %s is a mixture of experts; the learner trains a single network from scratch", args.init)
+        log.warning("learner: --init %s is a mixture of experts; the learner trains a single network from scratch", o.init)
         init = None
-    name = net.process_name(ROLE, args.name)
-    if args.resume and args.run_dir and Path(args.resume) != Path(args.run_dir):
-        raise UsageError(f"learner: --resume {args.resume} and --run-dir {args.run_dir} differ; give one of them")
-    if not (args.resume or args.run_dir):
+    name = net.process_name(ROLE, o.name)
+    if o.resume and o.run_dir and Path(o.resume) != Path(o.run_dir):
+        raise UsageError(f"learner: --resume {o.resume} and --run-dir {o.run_dir} differ; give one of them")
+    if not (o.resume or o.run_dir):
         raise UsageError("learner: say where the shards and weights go: --run-dir DIR (or --resume RUN_DIR)")
-    run_dir = Path(args.resume or args.run_dir)
-    if args.resume and not (run_dir / "data").is_dir():
+    run_dir = Path(o.resume or o.run_dir)
+    if o.resume and not (run_dir / "data").is_dir():
         raise UsageError(f"learner: --resume {run_dir}: no data/ folder there; is it a learner's run directory?")
-    with Bus.open(net.transport_config(args), keys, role=ROLE, process=name) as bus:
+    with Bus.open(o.transport, keys, role=ROLE, process=name) as bus:
         with m.Reporter(bus) as report:
             service = LearnerService(bus, DaggerLearner(cfg, board=board.name, init=init, layout=board), run_dir, report,
-                                     meta={"run": keys.run, "source": "online"}, resume_run=bool(args.resume))
+                                     meta={"run": keys.run, "source": "online"}, resume_run=bool(o.resume))
             net.stop_on_signals(service.stopping)
             service.start()
             log.info("learner %s: run %s, board %s, device %s", name, keys.run, board.name, cfg.train.device)
-            with supervision.watch(bus.session, args.supervisor, service.stopping):
+            with supervision.watch(bus.session, o.supervisor, service.stopping):
                 service.run()
             totals = report.close()
     (run_dir / "increments.json").write_text(json.dumps(service.increments, indent=1))
