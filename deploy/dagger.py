@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -20,6 +21,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from actors.rig_actor import ActorConfig
+from actors.ros_config import RosRigConfig
+from actors.sim import presets
+from actors.sim.config import RigConfig
 from common import metrics as m
 from common import wire
 from common.keys import Keys
@@ -28,45 +33,63 @@ from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy import delivery, net
 from deploy.drill import FaultDrill
 from deploy.launch import Launcher
+from deploy.options import write_settings
 from deploy.recovery import RestartPolicy, Restarts, RoleFailed
+from learner.config import DaggerConfig as LearnerConfig
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class DaggerOptions:
-    """One online DAgger run on one machine."""
+    """One online DAgger run on one machine: when it ends, what it evaluates, and what each role is handed.
+
+    ``labyrinth dagger`` has a flag for each scalar field (:data:`COMMAND_SET` it sets itself); the roles'
+    configs (``actor``, ``rig``, ``ros``, ``learner``) go to each role as one JSON file, RUN_DIR/config/ROLE.json,
+    which the role reads with ``--settings``.
+    """
 
     layout: str = "brio"
+    """The board: a built-in name or a layout JSON file."""
     labelers: int = 1
+    """MPC expert workers of the labeller service, one CPU each (labyrinth dagger: this machine's cores minus one)."""
+    max_in_flight: int = 2
+    """Labeller calls in flight per worker."""
+    threads: int | None = None
+    """Torch CPU threads of the learner (default: the cores the labellers leave, at least one)."""
     increments: int | None = None
+    """End after this many retrainings (default: no such end)."""
     until_distance: float | None = 1.0
+    """End when the network's evaluated average distance reaches this (0: no such end)."""
     budget_s: float = 1500.0
-    run_dir: Path = Path("runs/dagger")
-    run_id: str = "dagger"
-    seed: int = 0
-    connect: tuple[str, ...] = ()
-    listen: str = "tcp/127.0.0.1:7447"
+    """End after this many seconds."""
     eval_episodes: int = 3
-    final_episodes: int = 3
-    actor_args: tuple[str, ...] = ()
-    learner_args: tuple[str, ...] = ()
-    labeler_args: tuple[str, ...] = ()
-    rig_args: tuple[str, ...] = ()
-    ros_args: tuple[str, ...] = ()
-    """``--rig ros`` and its settings, for the rig actor only: the evaluator keeps to the simulator (one board
-    cannot serve both), and the labellers plan on the rig's model either way."""
+    """Held-out episodes per evaluated version."""
+    final_episodes: int | None = None
+    """Held-out episodes of the final network-against-expert table (default: eval_episodes; 0 skips it)."""
     fake_rig: bool = False
-    """Start ``labyrinth fake-rig`` too (a board's ROS 2 interface served by the simulator)."""
-    init: str | None = None
-    verbose: int = 0
-    progress: bool = True
-    recipe: dict = field(default_factory=dict)
-    """The learning recipe's settings as the roles run them (inputs, labels, beta, training), for the summary."""
+    """With the rig on ROS 2: also start labyrinth fake-rig (the simulator behind the real rig's ROS 2 interface),
+    to try the physical pipeline without a board."""
     restarts: int = 3
     """Restarts per role when its process dies (0: a role that dies ends the run)."""
     restart_backoff_s: float = 1.0
     """Wait before a role's first restart, doubling with each further one (at most 30 s)."""
+    rss_every_s: float = 60.0
+    """How often the resident memory of every role is sampled for the summary."""
+    run_dir: Path = Path("runs/dagger")
+    """Where everything goes."""
+    run_id: str = "dagger"
+    """The run's id: every key of the run lives under labyrinth/RUN_ID/."""
+    connect: tuple[str, ...] = ()
+    """The router to join (empty: an embedded one, on ``listen``)."""
+    listen: str = "tcp/127.0.0.1:7447"
+    """The embedded router's endpoint."""
+    init: str | None = None
+    """The model every role starts from (None: a random network)."""
+    verbose: int = 0
+    """The roles' log level (-v count)."""
+    progress: bool = True
+    """Print a progress line every 2 s."""
     router_process: bool = False
     """Run the router as a supervised process of its own instead of inside this one (a drill kills it)."""
     faults: tuple[str, ...] = ()
@@ -75,8 +98,55 @@ class DaggerOptions:
     """Seconds between one fault's recovery and the next fault."""
     settle_s: float = 20.0
     """Seconds a drill runs on after its last fault recovered."""
-    rss_every_s: float = 60.0
-    """How often the resident memory of every role is sampled for the summary."""
+    actor: ActorConfig = ActorConfig(beta=1.0, beta_rounds=15, label_every=2)
+    """The rig actor's settings: the expert drives at first (beta 1, falling to 0 over 15 versions) and every second
+    visited state is labelled."""
+    rig: RigConfig = presets.preset(presets.DEFAULT)
+    """The rig: the simulated one the actor and the evaluator drive, and the model the labellers plan on."""
+    ros: RosRigConfig | None = None
+    """The physical rig's ROS 2 settings, for the rig actor only (None: the simulated rig): the evaluator keeps to
+    the simulator (one board cannot serve both), and the labellers plan on the rig's model either way."""
+    learner: LearnerConfig = LearnerConfig()
+    """How the learner retrains."""
+    recipe: dict = field(default_factory=dict)
+    """The learning recipe's settings as the roles run them (inputs, labels, beta, training), for the summary."""
+
+    def __post_init__(self) -> None:
+        if self.until_distance == 0:
+            object.__setattr__(self, "until_distance", None)  # 0 on the command line: no such end
+        for name in ("labelers", "max_in_flight", "threads", "increments", "eval_episodes"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"dagger: {name} must be at least 1, got {value}")
+        for name in ("final_episodes", "restarts", "restart_backoff_s"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise ValueError(f"dagger: {name} must be >= 0, got {value}")
+        for name in ("budget_s", "rss_every_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"dagger: {name} must be positive, got {getattr(self, name)}")
+        if self.fake_rig and self.ros is None:
+            raise ValueError("dagger: fake_rig stands in for a physical board: use it with the rig on ROS 2 (--rig ros)")
+
+    @property
+    def seed(self) -> int:
+        """The first training episode's seed (the actor's; the fake rig's too)."""
+        return self.actor.seed
+
+    @property
+    def learner_threads(self) -> int:
+        """The learner's torch CPU threads: ``threads``, or the cores the labellers leave (at least one)."""
+        return self.threads or max(1, (os.cpu_count() or 2) - self.labelers)
+
+    @property
+    def final_table_episodes(self) -> int:
+        """Held-out episodes of the final table (0: none)."""
+        return self.eval_episodes if self.final_episodes is None else self.final_episodes
+
+
+COMMAND_SET = ("run_dir", "run_id", "connect", "listen", "init", "verbose", "progress", "router_process", "faults",
+               "fault_gap_s", "settle_s", "recipe")
+"""The fields a command sets itself (its own flags, the drill's), which get no flag of their own."""
 
 
 @dataclass
@@ -242,13 +312,21 @@ class DaggerRun:
         joined = [*(a for e in connect for a in ("--connect", e)), "--supervisor", self.keys.alive("dagger", "dagger")]
         common = ["--run-id", run, "--layout", o.layout, *joined]
         init = ["--init", o.init] if o.init else []
-        self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, *o.learner_args)
-        self.launcher.start("labeler", *common, "--labelers", str(o.labelers), *o.rig_args, *o.labeler_args)
+
+        def handed(role: str, **configs) -> list[str]:  # the role's configs, as one file it reads with --settings
+            return ["--settings", str(write_settings(self.run_dir / "config" / f"{role}.json", **configs))]
+
+        self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, "--threads", str(o.learner_threads),
+                            *handed("learner", learner=o.learner))
+        self.launcher.start("labeler", *common, "--labelers", str(o.labelers), "--max-in-flight", str(o.max_in_flight),
+                            *handed("labeler", rig=o.rig))
+        physical = {"ros": o.ros} if o.ros is not None else {}
         if o.fake_rig:
-            self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed), *o.rig_args,
-                                *o.ros_args)
-        self.launcher.start("actor", *common, "--seed", str(o.seed), *init, *o.rig_args, *o.ros_args, *o.actor_args)
-        self.launcher.start("actor", *common, "--evaluate", str(o.eval_episodes), *init, *o.rig_args,
+            self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed),
+                                *handed("fake-rig", rig=o.rig, **physical))
+        self.launcher.start("actor", *common, *init, *(["--rig", "ros"] if physical else []),
+                            *handed("actor", actor=o.actor, rig=o.rig, **physical))
+        self.launcher.start("actor", *common, "--evaluate", str(o.eval_episodes), *init, *handed("evaluator", rig=o.rig),
                             name="evaluator")
 
     def _watch_until_done(self) -> None:

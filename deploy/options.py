@@ -161,16 +161,6 @@ class ConfigFlags(Generic[T]):
             named = [name for name in overrides if re.search(rf"\b{name}\b", str(exc))] or list(overrides)
             raise config.ConfigError(f"{', '.join(self.given(name, overrides[name]) for name in named)}: {exc}") from None
 
-    def argv(self, overrides) -> list[str]:
-        """The flags that set ``overrides`` ((field, value) pairs) again, for a child process."""
-        out: list[str] = []
-        for name, value in overrides:
-            if isinstance(value, bool):
-                out.append(self.given(name, value))
-            else:
-                out += [self.flag(name), str(value)]
-        return out
-
     def given(self, name: str, value: Any) -> str:
         """The field ``name`` set to ``value`` as typed on the command line (``--beta 1.5``, ``--no-realtime``)."""
         if isinstance(value, bool):
@@ -262,12 +252,6 @@ class RigOptions:
         base = self.handed if self.handed is not None else presets.preset(self.preset)
         return RIG_FLAGS.apply(dict(self.overrides), path=self.file, base=base)
 
-    def argv(self) -> list[str]:
-        """The same settings as flags, for a child process of the same command line."""
-        out = ["--preset", self.preset]
-        out += ["--rig-config", self.file] if self.file else []
-        return out + RIG_FLAGS.argv(self.overrides)
-
 
 def add_rig(parser: argparse.ArgumentParser) -> None:
     """The rig's flags, :meth:`RigOptions.add` (for commands that read their namespace directly)."""
@@ -313,11 +297,6 @@ class RosOptions:
     def config(self) -> RosRigConfig:
         """The defaults (or the settings handed), then the file, then the flags."""
         return ROS_FLAGS.apply(dict(self.overrides), path=self.file, base=self.handed)
-
-    def argv(self) -> list[str]:
-        """The same settings as flags, for a child process."""
-        out = ["--rig", self.rig] + (["--ros-config", self.file] if self.file else [])
-        return out + ROS_FLAGS.argv(self.overrides)
 
 
 def rig_config(args: argparse.Namespace) -> RigConfig:

@@ -73,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
     expert = expert_config(args.expert_config)
     rig = options.rig_config(args)
     with tempfile.TemporaryDirectory(prefix="bench-label-") as tmp:
-        source = _source(args, Path(tmp))
+        source = _source(args, Path(tmp), rig)
         sample = _sample(source, Path(tmp) / "sample.states", args.chunk, args.chunks)
         init_ray(address=None, num_cpus=max(counts))
         result: dict = {"layout": source.layout.name, "states": sample.count, "chunk": args.chunk,
@@ -103,7 +103,7 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _source(args: argparse.Namespace, tmp: Path) -> statefile.StateFile:
+def _source(args: argparse.Namespace, tmp: Path, rig) -> statefile.StateFile:
     """The augmented set: --states, else the tube of --run, else of an expert run recorded now."""
     if args.states:
         return statefile.open_states(args.states)
@@ -117,7 +117,7 @@ def _source(args: argparse.Namespace, tmp: Path) -> statefile.StateFile:
         where = args.run
     else:
         board = options.load_layout(args)
-        run = _record_expert_run(board, options.rig_config(args))
+        run = _record_expert_run(board, rig)
         where = f"an expert run on {board.name}"
     episode = pick_episode(run, None, where)
     tube = augment(episode.estimates, board, AugmentConfig())

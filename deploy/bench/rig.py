@@ -23,13 +23,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from deploy.options import RigOptions, add_layout, positive_float
+from deploy.options import RigOptions, add_layout, positive_float, write_settings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -79,16 +82,17 @@ def main(args: argparse.Namespace) -> int:
     limit_blas_threads(1)
     sys.setswitchinterval(0.0005)
     board = layouts.load(args.layout)
-    rig_options = RigOptions.from_args(args)
-    rig_cfg = rig_options.config()
+    rig_cfg = RigOptions.from_args(args).config()
     policy = (modelfile.load(args.model, board=board.name) if args.model else
               initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=0))
     controller = NetworkController(policy, layout=board)
     ros = RosRigConfig(keys=args.keys, settle_frames=10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(router_config(endpoint))
+    handed = Path(tempfile.mkdtemp(prefix="bench-rig-"))
+    settings = write_settings(handed / "fake-rig.json", rig=rig_cfg, ros=ros)  # the fake rig serves what RosRig reads
     fake = subprocess.Popen([sys.executable, "-m", "deploy.cli", "fake-rig", "--layout", board.name, "--clock", "realtime",
-                             "--connect", endpoint, "--ros-keys", args.keys, *rig_options.argv()],
+                             "--connect", endpoint, "--settings", str(settings)],
                             stdout=subprocess.PIPE, text=True)
     tally, inference, steps, episodes, seen = Tally(), [], 0, 0, []
     try:
@@ -121,6 +125,7 @@ def main(args: argparse.Namespace) -> int:
             fake.kill()
             fake.wait()
         router.close()
+        shutil.rmtree(handed, ignore_errors=True)
     missed = stats["frames_missed"]
     controller.reset(0)
     back_to_back = []

@@ -17,4 +17,4 @@ from deploy.commands import dagger
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="the main job: online DAgger on the simulated brio rig", description=__doc__)
     dagger.add_dagger_options(p)
-    p.set_defaults(handler=dagger.main)
+    p.set_defaults(handler=dagger.handle)

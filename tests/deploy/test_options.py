@@ -117,36 +117,6 @@ def test_options_are_frozen_values_with_the_controller_of_each_role():
     assert default.driver == default.labeller and default.run.startswith("collect-")
 
 
-def test_dagger_passes_the_actor_flags_to_the_actor_process():
-    from deploy.commands.dagger import dagger_options
-
-    args = build_parser().parse_args(["dagger", "--label-timeout-s", "5", "--max-outstanding", "32", "--deadline-ms", "40"])
-    actor_args = list(dagger_options(args).actor_args)
-    for flag, value in (("--label-timeout-s", "5.0"), ("--max-outstanding", "32"), ("--deadline-ms", "40.0")):
-        assert actor_args[actor_args.index(flag) + 1] == value
-    parsed = build_parser().parse_args(["actor", "--run-id", "r", *actor_args])
-    assert parsed.label_timeout_s == 5.0 and parsed.max_outstanding == 32
-    assert "--label-timeout-s" not in dagger_options(build_parser().parse_args(["dagger"])).actor_args  # the actor's default
-
-
-def test_the_rig_flags_given_to_a_child_set_the_same_configs():
-    """dagger hands the actor and the fake rig their --rig/--ros-* (and rig) settings as flags again."""
-    import argparse
-
-    from deploy.options import RigOptions, RosOptions
-
-    parser = argparse.ArgumentParser()
-    RigOptions.add(parser)
-    RosOptions.add(parser)
-    given = parser.parse_args(["--rig", "ros", "--ros-keys", "rmw_zenoh", "--ros-domain", "7", "--ros-command-scale",
-                               "0", "--ros-sign-x", "-1", "--no-surface-from-board", "--preset", "nominal"])
-    rig, ros = RigOptions.from_args(given), RosOptions.from_args(given)
-    again = parser.parse_args(rig.argv() + ros.argv())
-    assert RigOptions.from_args(again).config() == rig.config()
-    assert RosOptions.from_args(again).config() == ros.config()
-    assert ros.config().keys == "rmw_zenoh" and ros.config().domain == 7 and ros.config().sign_x == -1.0
-
-
 @dataclass(frozen=True)
 class _Knobs:
     """A config with an optional field, one the command sets itself, and a check."""
