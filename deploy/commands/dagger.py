@@ -7,7 +7,8 @@ of ``--increments`` K, an evaluated distance of ``--until-distance`` D, or
 ``--budget-s`` S. Then it compares the final network with the expert on the
 same held-out seeds and writes everything to ``--run-dir``: dataset shards,
 the weights of every version, metrics JSONL, the final model, the DAgger
-curve (``dagger_curve.png``) and ``summary.json``.
+curve (``dagger_curve.png``), ``summary.json``, and the settings each role
+was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings``).
 """
 from __future__ import annotations
 
