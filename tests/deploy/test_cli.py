@@ -143,15 +143,3 @@ def test_every_subcommand_has_help(capsys):
             main([*sub, "--help"])
         assert info.value.code == 0
         assert "usage: labyrinth" in capsys.readouterr().out
-
-
-@pytest.mark.integration
-def test_main_job_runs_the_online_pipeline(capsys, tmp_path):
-    """``labyrinth run`` with a tiny budget: one increment on the test board, then the final table."""
-    code, out, err = run(capsys, "run", "--layout", "test", "--increments", "1", "--increment", "200",
-                         "--final-episodes", "1", "--eval-episodes", "1", "--timeout", "10", "--labelers", "1",
-                         "--run-dir", str(tmp_path / "run"), "--quiet")
-    assert code == 0, err
-    assert "1 increments" in out and "totals reconcile" in out
-    assert "network" in out and "expert" in out and "control time" in out
-    assert (tmp_path / "run" / "final.safetensors").exists() and (tmp_path / "run" / "dagger_curve.png").exists()

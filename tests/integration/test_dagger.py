@@ -1,9 +1,11 @@
-"""Online DAgger with real processes on loopback: a router, and ``labyrinth dagger`` starting the
-learner, the labeller service (two Ray workers), the rig actor and the evaluator.
+"""Online DAgger with real processes on loopback: a router, and ``labyrinth run`` (the main job, which is
+``labyrinth dagger``) starting the learner, the labeller service (two Ray workers), the rig actor and the
+evaluator. One run serves every test of the module.
 
 While it runs, the test injects malformed payloads on every key of the run and kills one labeller
 worker. The run must go on to its increments, every rejection must be counted, the worker must be
-restarted, and the totals must reconcile with every state labelled exactly once.
+restarted, and the totals must reconcile with every state labelled exactly once; at its end it prints
+its increments and the final comparison of the network with the expert.
 """
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +28,7 @@ from common.transport import Bus, TransportConfig
 from deploy.launch import recorded_pids
 from deploy.net import free_port
 from tests.processes import end_processes, running, stop_group
+from tests.waiting import wait_until
 
 RUN = f"itest-{os.getpid()}"
 
@@ -75,6 +80,20 @@ def _nan_labels() -> bytes:
         time=0.0, urgent=False))
 
 
+@dataclass(frozen=True)
+class Run:
+    """What the module's one run left: its summary (summary.json), its folder, what the test did to it, what it printed."""
+
+    summary: dict
+    run_dir: Path
+    injected: list[str]
+    """The keys malformed payloads were put on."""
+    killed: list[int]
+    """The labeller worker killed (its pid)."""
+    out: str
+    """What it printed on stdout (the increments, the totals, the final comparison's table)."""
+
+
 @pytest.fixture(scope="module")
 def dagger_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("dagger")
@@ -91,12 +110,16 @@ def dagger_run(tmp_path_factory):
     killed: list[int] = []
     try:
         assert b"listening" in router.stdout.readline()
+        # the main job, as the README runs it, with the final comparison on one held-out seed
         dagger = subprocess.Popen(
-            _cli("dagger", "--layout", "test", "--labelers", "2", "--increments", "3", "--increment", "300",
-                 "--until-distance", "0", "--budget-s", "1500", "--eval-episodes", "1", "--final-episodes", "0",
+            _cli("run", "--layout", "test", "--labelers", "2", "--increments", "3", "--increment", "300",
+                 "--until-distance", "0", "--budget-s", "1500", "--eval-episodes", "1", "--final-episodes", "1",
                  "--timeout", "20", "--learner-config", str(learner_cfg), "--connect", endpoint, "--run-id", RUN,
-                 "--run-dir", str(tmp / "run"), "--json", "--quiet"),
+                 "--run-dir", str(tmp / "run"), "--quiet"),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+        ended = lambda: dagger.poll() is not None  # noqa: E731
+        deadline = time.monotonic() + 1600  # the run ends at its third increment: minutes here, more on a slow machine
+        left = lambda: max(1.0, deadline - time.monotonic())  # noqa: E731
         with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="tester", process="tester") as bus:
             def on_metrics(msg: Metrics) -> None:
                 if msg.role == "labeler":
@@ -104,28 +127,28 @@ def dagger_run(tmp_path_factory):
                     seen["pids"] = {k: int(v) for k, v in msg.values.items() if k.endswith("/pid")}
 
             bus.subscribe(keys.all_metrics, wire.Decoder(Metrics), on_metrics)
-            deadline = time.monotonic() + 1600  # the run ends at its third increment: minutes here, more on a slow machine
-            publishers = {}
-            while dagger.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.2)
-                if not injected and seen["labelled"] >= 40:
-                    targets = {keys.states("rig-x"): "states", keys.labels("rig-0"): "labels", keys.weights: "weights",
-                               keys.eval: "eval", keys.metrics("actor", "fake"): "metrics", keys.control: "control"}
-                    for key, kind in targets.items():
-                        publishers[key] = bus.publisher(key)
-                        for payload in _bad_payloads(kind):
-                            publishers[key].put(payload)
-                        injected.append(key)
-                    publishers[keys.states("rig-x")].put(_nan_states())
-                    publishers[keys.labels("rig-0")].put(_nan_labels())
-                if not killed and seen["labelled"] >= 150 and seen["pids"]:
-                    pid = sorted(seen["pids"].items())[0][1]
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-        out, err = dagger.communicate(timeout=max(1.0, deadline - time.monotonic()))
+            wait_until(lambda: seen["labelled"] >= 40 or ended(), "40 states labelled", timeout_s=left(), every_s=0.2)
+            if not ended():
+                targets = {keys.states("rig-x"): "states", keys.labels("rig-0"): "labels", keys.weights: "weights",
+                           keys.eval: "eval", keys.metrics("actor", "fake"): "metrics", keys.control: "control"}
+                publishers = {}
+                for key, kind in targets.items():
+                    publishers[key] = bus.publisher(key)
+                    for payload in _bad_payloads(kind):
+                        publishers[key].put(payload)
+                    injected.append(key)
+                publishers[keys.states("rig-x")].put(_nan_states())
+                publishers[keys.labels("rig-0")].put(_nan_labels())
+            wait_until(lambda: (seen["labelled"] >= 150 and seen["pids"]) or ended(), "150 states labelled",
+                       timeout_s=left(), every_s=0.2)
+            if not ended():
+                pid = sorted(seen["pids"].items())[0][1]
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            out, err = dagger.communicate(timeout=left())
         assert dagger.returncode == 0, err[-3000:]
-        summary = json.loads(out.strip().splitlines()[-1])
-        yield summary, tmp / "run", injected, killed
+        summary = json.loads((tmp / "run" / "summary.json").read_text())
+        yield Run(summary, tmp / "run", injected, killed, out)
     finally:
         _end_run(dagger, tmp / "run", RUN)
         stop_group(router, 15.0)
@@ -135,7 +158,7 @@ def dagger_run(tmp_path_factory):
 @pytest.mark.integration
 @pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_the_run_reaches_its_increments_and_the_actor_swaps_them_in(dagger_run):
-    summary, _, _, _ = dagger_run
+    summary = dagger_run.summary
     increments = summary["increments"]
     assert len(increments) >= 3, summary["end"]
     assert [r["version"] for r in increments] == list(range(1, len(increments) + 1))
@@ -151,7 +174,7 @@ def test_the_run_reaches_its_increments_and_the_actor_swaps_them_in(dagger_run):
 @pytest.mark.integration
 @pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_totals_reconcile_and_every_state_is_labelled_exactly_once(dagger_run):
-    summary, run_dir, _, _ = dagger_run
+    summary, run_dir = dagger_run.summary, dagger_run.run_dir
     c = summary["counts"]
     assert summary["reconciled"], c
     assert c["dropped"] == 0 and c["gaps"] == 0
@@ -166,7 +189,7 @@ def test_totals_reconcile_and_every_state_is_labelled_exactly_once(dagger_run):
 @pytest.mark.integration
 @pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_malformed_payloads_on_every_key_are_rejected_and_counted(dagger_run):
-    summary, _, injected, _ = dagger_run
+    summary, injected = dagger_run.summary, dagger_run.injected
     assert len(injected) == 6
     by_role = summary["rejected_by_role"]
     # labeler: 4 bad payloads + a NaN state on states/, 4 on control; learner: 4 + a NaN row on labels/, 4 on control;
@@ -179,10 +202,23 @@ def test_malformed_payloads_on_every_key_are_rejected_and_counted(dagger_run):
 @pytest.mark.integration
 @pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
 def test_a_killed_labeller_worker_is_restarted_and_its_states_labelled(dagger_run):
-    summary, _, _, killed = dagger_run
+    summary, killed = dagger_run.summary, dagger_run.killed
     assert killed, "the run ended before a worker could be killed"
     assert summary["resubmitted"] >= 1
     assert summary["reconciled"]
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(2400)  # the shared run's setup counts here: minutes, more on a slow machine
+def test_the_main_job_prints_its_increments_and_the_network_against_the_expert(dagger_run):
+    summary, out, run_dir = dagger_run.summary, dagger_run.out, dagger_run.run_dir
+    assert f"{len(summary['increments'])} increments" in out and "totals reconcile" in out
+    assert "network" in out and "expert" in out and "control time" in out
+    assert "(same 1 held-out seeds: 1000000..1000000)" in out
+    assert set(summary["comparison"]) == {"network", "expert"}
+    assert summary["final"]["distance"] == summary["comparison"]["network"]["distance"]
+    assert summary["final_model"] == str(run_dir / "final.safetensors")
+    assert (run_dir / "final.safetensors").exists() and (run_dir / "dagger_curve.png").exists()
 
 
 def _long_dagger(run_dir, run_id: str, *extra: str) -> subprocess.Popen:
@@ -196,14 +232,13 @@ def _long_dagger(run_dir, run_id: str, *extra: str) -> subprocess.Popen:
 
 
 def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 600) -> bool:
-    """Wait until the learner has stored some labels (True), or the dagger ended or the time ran out."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and dagger.poll() is None:
-        time.sleep(0.5)
+    """Wait until the learner has stored some labels (True) or the dagger ended (False); fail after ``timeout_s``."""
+    def stored_or_ended() -> bool:
         shards = list((run_dir / "data").glob("*.lds"))
-        if shards and shards[0].stat().st_size > 5000:
-            return True
-    return False
+        return dagger.poll() is not None or bool(shards and shards[0].stat().st_size > 5000)
+
+    wait_until(stored_or_ended, "the learner to store some labels", timeout_s=timeout_s, every_s=0.5)
+    return dagger.poll() is None
 
 
 @pytest.mark.integration
