@@ -15,7 +15,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -25,6 +24,7 @@ from deploy.net import free_port
 from labeler import compiled
 from tests.offline_data import small_states
 from tests.processes import end_processes, stop_group, wait_gone
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -102,10 +102,9 @@ def test_label_beside_a_running_ray_starts_its_own_and_leaves_the_other_alone(fr
                              env=other_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         marker = tmp / "ray" / "ray_current_cluster"
-        deadline = time.monotonic() + 120
-        while not marker.exists() and other.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.5)
-        assert marker.exists(), other.stdout.read().decode(errors="replace")[-2000:] if other.poll() is not None else "no cluster"
+        wait_until(lambda: marker.exists() or other.poll() is not None, "the other Ray to write its address",
+                   timeout_s=120, every_s=0.5)
+        assert marker.exists(), other.stdout.read().decode(errors="replace")[-2000:]
         other_address = marker.read_text().strip()
         assert other_address.endswith(f":{port}")
 

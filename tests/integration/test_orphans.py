@@ -14,8 +14,10 @@ import pytest
 
 from deploy.launch import recorded_pids
 from tests.processes import end_processes, running, wait_gone
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.integration
+ROLES = {"learner", "labeler", "actor", "evaluator"}
 
 
 def test_every_role_stops_when_its_dagger_is_killed(tmp_path):
@@ -27,16 +29,13 @@ def test_every_role_stops_when_its_dagger_is_killed(tmp_path):
     dagger = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               env={**os.environ, "RAY_AUTH_MODE": "disabled"})
     try:
-        deadline = time.monotonic() + 120
-        roles: set[str] = set()
-        while roles != {"learner", "labeler", "actor", "evaluator"}:  # every role up and reporting
+        def every_role_reported() -> bool:
             assert dagger.poll() is None, "the dagger ended before its roles were up"
-            assert time.monotonic() < deadline, f"only {roles} reported within 120 s"
-            time.sleep(0.5)
             metrics = run_dir / "metrics.jsonl"
-            if metrics.exists():
-                roles = {json.loads(line).get("role") for line in metrics.read_text().splitlines() if line.strip()}
-                roles &= {"learner", "labeler", "actor", "evaluator"}
+            lines = metrics.read_text().splitlines() if metrics.exists() else []
+            return {json.loads(line).get("role") for line in lines if line.strip()} >= ROLES
+
+        wait_until(every_role_reported, f"every role ({', '.join(sorted(ROLES))}) to report", timeout_s=120, every_s=0.5)
         children = recorded_pids(run_dir)
         assert len(running(pattern)) >= 4
         os.kill(dagger.pid, signal.SIGKILL)
