@@ -17,6 +17,7 @@ from typing import Callable
 
 import numpy as np
 
+from common.bus import MessageBus
 from common.messages import Metrics
 
 log = logging.getLogger(__name__)
@@ -129,7 +130,7 @@ class Window:
 class Reporter:
     """Counters, gauges and sample windows of one process, published as Metrics once a second."""
 
-    def __init__(self, bus, *, interval_s: float = 1.0, extra: Callable[[], dict] | None = None):
+    def __init__(self, bus: MessageBus, *, interval_s: float = 1.0, extra: Callable[[], dict] | None = None):
         self.bus = bus
         self.interval_s = interval_s
         self.extra = extra
