@@ -413,8 +413,9 @@ class DaggerRun:
         }
         rejected_by_role = {role: int(f.get(m.REJECTED, 0)) for role, f in finals.items()}
         rejected_by_role["dagger"] = self._bus.rejected
+        # A batch the actor wrote off (its last resort against loss) leaves a run unreconciled, whatever came later.
         reconciled = (counts["states_sent"] == counts["labelled"] + counts["failed"] + counts["dropped"] + counts["undelivered"]
-                      and counts["stored"] == counts["labelled"] + counts["failed"])
+                      and counts["stored"] == counts["labelled"] + counts["failed"] and counts["expired"] == 0)
         sent: dict[str, int] = {}
         with w.lock:
             reports = {**{p: v for p, (r, v) in w.metrics.items() if r == "actor"},
@@ -425,7 +426,7 @@ class DaggerRun:
         if self.restarts.events:
             # Killed processes never sent their final totals: the ledger, batch by batch, is what holds.
             reconciled = checked["batches_lost"] == 0 and checked["states_stored_twice"] == 0 \
-                and checked["batches_stored_twice"] == 0
+                and checked["batches_stored_twice"] == 0 and counts["expired"] == 0
         increments = []
         for row in sorted(w.weights, key=lambda r: r["version"]):
             ev = w.evals.get(row["version"])
