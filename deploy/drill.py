@@ -47,12 +47,13 @@ class Fault:
     known: set = field(default_factory=set)
     error: str | None = None
 
-    def row(self, started: float) -> dict:
+    def row(self, started: float, version_later: int) -> dict:
         rel = (lambda t: None if t is None else round(t - started, 2))
         return {"fault": self.target, "killed_at_s": rel(self.killed), "back_at_s": rel(self.back),
                 "recovered_at_s": rel(self.recovered),
                 "recover_s": None if self.recovered is None else round(self.recovered - self.killed, 2),
-                "before": self.before, "after": self.after, "error": self.error}
+                "before": self.before, "after": self.after, "version_before": self.before["version"],
+                "version_later": version_later, "error": self.error}
 
 
 def ray_workers(root: int) -> list[int]:
@@ -171,4 +172,6 @@ class FaultDrill:
             self._next_at = now + self.gap_s
 
     def rows(self, started: float) -> list[dict]:
-        return [f.row(started) for f in self.done]
+        """One row per fault; ``version_later`` is the newest version when the next fault came (or now)."""
+        later = [f.before["version"] for f in self.done[1:]] + [self.counts()["version"]]
+        return [f.row(started, v) for f, v in zip(self.done, later)]

@@ -70,13 +70,14 @@ def main(args: argparse.Namespace) -> int:
 
 def _print(out: dict) -> None:
     print(f"drill {out['run_id']}: {out['end']} after {out['wall_s']:.0f} s; everything is in {out['run_dir']}")
+    print("counts when the run had recovered; versions when the fault came and when the next one came (or at the end)")
     print(f"{'fault':<11} {'killed at':>9} {'recover s':>9}  {'sent':>6} {'labelled':>8} {'stored':>6} {'dups':>5}  versions")
     for row in out["drill"] or []:
-        b, a = row["before"], row["after"] or {}
+        a = row["after"] or {}
         rec = "-" if row["recover_s"] is None else f"{row['recover_s']:.1f}"
         print(f"{row['fault']:<11} {row['killed_at_s']:>9.1f} {rec:>9}  {a.get('states_sent', 0):>6} "
               f"{a.get('labelled', 0):>8} {a.get('stored', 0):>6} {a.get('duplicates_suppressed', 0):>5}  "
-              f"v{b['version']} -> v{a.get('version', '?')}" + (f"  ({row['error']})" if row["error"] else ""))
+              f"v{row['version_before']} -> v{row['version_later']}" + (f"  ({row['error']})" if row["error"] else ""))
     d = out["delivery"] or {}
     print(f"batches: {d.get('batches_sent')} sent, {d.get('batches_stored')} stored, {d.get('batches_lost')} lost, "
           f"{d.get('batches_stored_twice')} stored twice; states stored twice {d.get('states_stored_twice')}")
