@@ -78,8 +78,8 @@ class MessageBus(Protocol):
     """The process's unique name."""
 
     def publisher(self, key: str, *, priority: Priority = NORMAL, block: bool = True,
-                  recover: bool = False) -> Publisher:
-        """A publisher on ``key``; ``recover`` keeps its recent payloads for subscribers that join late."""
+                  recover: bool = False, cache: int | None = None) -> Publisher:
+        """A publisher on ``key``; ``recover`` keeps its last ``cache`` payloads for subscribers that join late."""
 
     def put(self, publisher: Publisher, message: Any) -> int:
         """Encode a message of :mod:`common.messages` and send it; the payload's size in bytes."""

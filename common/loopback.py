@@ -203,10 +203,10 @@ class LoopbackBus:
 
     # -- MessageBus -----------------------------------------------------------------
     def publisher(self, key: str, *, priority: Priority = NORMAL, block: bool = True,  # noqa: ARG002 - not modelled
-                  recover: bool = False) -> LoopbackPublisher:
+                  recover: bool = False, cache: int | None = None) -> LoopbackPublisher:
         if not isinstance(priority, Priority):
             raise TypeError(f"loopback: priority {priority!r} must be one of common.bus's HIGH, NORMAL, LOW")
-        publisher = LoopbackPublisher(self, key_expr(key), recover)
+        publisher = LoopbackPublisher(self, key_expr(key), recover, deque(maxlen=cache or RECOVER_SAMPLES))
         self.net.add_publisher(publisher)
         return publisher
 

@@ -243,15 +243,18 @@ class Bus:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def publisher(self, key: str, *, priority=NORMAL, block: bool = True, recover: bool = False):
-        """A publisher on ``key``. With ``recover`` it is Zenoh's advanced publisher: it keeps its last
-        RECOVER_SAMPLES samples for subscribers that join late or miss some (:meth:`subscribe` with ``recover``)."""
+    def publisher(self, key: str, *, priority=NORMAL, block: bool = True, recover: bool = False,
+                  cache: int | None = None):
+        """A publisher on ``key``. With ``recover`` it is Zenoh's advanced publisher: it keeps its last ``cache``
+        (default RECOVER_SAMPLES) samples for subscribers that join late or miss some (:meth:`subscribe` with
+        ``recover``)."""
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         if isinstance(priority, Priority):
             priority = ZENOH_PRIORITY[priority]
         if not recover:
             return self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
-        publisher = RecoveringPublisher(self.session, key, congestion=congestion, priority=priority)
+        publisher = RecoveringPublisher(self.session, key, congestion=congestion, priority=priority,
+                                        cache=cache or RECOVER_SAMPLES)
         self._subscribers.append(publisher)  # its cache answers queries: undeclared before the session closes
         return publisher
 
@@ -300,7 +303,7 @@ class Bus:
 
             subscriber = ext.declare_advanced_subscriber(
                 self.session, key, callback,
-                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=RECOVER_SAMPLES),
+                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=HISTORY_SAMPLES),
                 recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None))
         else:
             subscriber = self.session.declare_subscriber(key, callback)
@@ -346,8 +349,11 @@ class Bus:
 
 
 RECOVER_SAMPLES = 256
-"""Samples a recovering publisher keeps, per key, for late or lossy subscribers (state and label batches of a
-few kB: at most the actor's bound on states outstanding, in batches, many times over)."""
+"""Samples a recovering publisher keeps by default, per key, for late or lossy subscribers (state batches of a
+few kB: the actor's bound on states outstanding, in batches, four times over; a restarted labeller service
+labels what they hold again, so more costs labels). The labeller keeps more labels (labeler.service)."""
+HISTORY_SAMPLES = 4096
+"""Samples a recovering subscriber fetches, at most, from each recovering publisher's cache when it joins."""
 HEARTBEAT_S = 0.5
 """How often a recovering publisher tells its subscribers its last sequence number (so a lost last sample shows)."""
 
@@ -356,12 +362,12 @@ class RecoveringPublisher:
     """Zenoh's advanced publisher (a cache, miss detection by heartbeat, publisher detection) with the
     matching status of a plain one on the same key, which :meth:`Bus.wait_for_subscribers` reads."""
 
-    def __init__(self, session: zenoh.Session, key: str, *, congestion, priority):
+    def __init__(self, session: zenoh.Session, key: str, *, congestion, priority, cache: int = 256):
         from zenoh import ext
 
         self._advanced = ext.declare_advanced_publisher(
             session, key, congestion_control=congestion, priority=priority,
-            cache=ext.CacheConfig(max_samples=RECOVER_SAMPLES),
+            cache=ext.CacheConfig(max_samples=cache),
             sample_miss_detection=ext.MissDetectionConfig(heartbeat=HEARTBEAT_S, sporadic_heartbeat=None),
             publisher_detection=True)
         self._plain = session.declare_publisher(key, congestion_control=congestion, priority=priority)

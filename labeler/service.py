@@ -36,6 +36,10 @@ log = logging.getLogger(__name__)
 RETRY_BACKOFF_S = 0.5
 """A call lost with its worker is submitted again after this, doubled per loss in a row: Ray restarts a killed
 worker in a few seconds, and without a wait the five retries failed within 13 ms and the worker was given up."""
+LABELS_CACHE = 4096
+"""Label batches kept per rig for a learner that restarts. A restarted labeller service labels the actor's cached
+batches again, up to 256 single-state ones at once under beta 1, and with a cache of 256 those pushed out the
+batches a learner killed right after had not yet stored (14 lost in a drill with 5 s between faults)."""
 GIVE_UP_AFTER = 6
 """Losses in a row after which a worker is given up (0.5 + 1 + ... + 16 s of retries first)."""
 
@@ -142,7 +146,7 @@ class LabelService:
         publisher = self._publishers.get(labels.rig)
         if publisher is None:
             publisher = self._publishers[labels.rig] = self.bus.publisher(self.bus.keys.labels(labels.rig), priority=HIGH,
-                                                                                  recover=True)
+                                                                                  recover=True, cache=LABELS_CACHE)
         n = len(labels.states)
         if not self.bus.wait_for_subscribers(publisher, what="the learner", give_up=self._give_up):
             self.report.count(m.UNDELIVERED, n)

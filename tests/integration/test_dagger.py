@@ -243,23 +243,33 @@ def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 600) -> b
 
 @pytest.mark.integration
 @pytest.mark.timeout(1500)
-def test_a_role_that_dies_mid_run_ends_the_run_with_an_error_and_keeps_what_was_stored(tmp_path):
-    """The learner is killed once it has stored labels: dagger stops the others, reports, exits 1."""
+def test_a_role_that_keeps_dying_is_restarted_then_ends_the_run_with_an_error_and_keeps_what_was_stored(tmp_path):
+    """The learner is killed once it has stored labels: dagger restarts it (--restarts 1, with --resume); killed
+    again, it is out of restarts, and dagger stops the others, reports and exits 1."""
     run_dir, run_id = tmp_path / "run", f"dies-{os.getpid()}"
-    dagger = _long_dagger(run_dir, run_id, "--final-episodes", "0")
+    dagger = _long_dagger(run_dir, run_id, "--final-episodes", "0", "--restarts", "1")
     try:
-        learner_pid = recorded_pids(run_dir).get("learner") if _stored_some(run_dir, dagger) else None
-        assert learner_pid is not None, "no learner stored labels (or none was recorded in pids.json)"
-        os.kill(learner_pid, signal.SIGKILL)
+        first = recorded_pids(run_dir).get("learner") if _stored_some(run_dir, dagger) else None
+        assert first is not None, "no learner stored labels (or none was recorded in pids.json)"
+        os.kill(first, signal.SIGKILL)
+        wait_until(lambda: recorded_pids(run_dir).get("learner") not in (None, first) or dagger.poll() is not None,
+                   "the learner restarted", timeout_s=120)
+        second = recorded_pids(run_dir).get("learner")
+        assert dagger.poll() is None and second != first, "the dagger did not restart its learner"
+        wait_until(lambda: (run_dir / "logs" / "learner.1.log").exists()
+                   and "resumed" in (run_dir / "logs" / "learner.1.log").read_text(), "the restarted learner resumed",
+                   timeout_s=120)
+        os.kill(second, signal.SIGKILL)
         out, err = dagger.communicate(timeout=300)
     finally:
         _end_run(dagger, run_dir, run_id)
     assert _left(run_id) == []
     assert dagger.returncode == 1, err[-2000:]
-    assert "the learner process exited with status -9" in err
+    assert "the learner process exited with status -9 after 1 restarts" in err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["end"] == "the learner process failed"
-    stored = dataset.read([run_dir / "data"])  # what was stored before the kill is still readable
+    assert [r["role"] for r in summary["restarts"]] == ["learner"]
+    stored = dataset.read([run_dir / "data"])  # what was stored before the kills is still readable
     assert len(stored) > 0 and len(np.unique(stored.state_id)) == len(stored)
 
 

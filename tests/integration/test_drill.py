@@ -57,7 +57,7 @@ def test_versions_keep_rising_past_the_learners_restart(drill):
     versions = out["versions"]
     assert versions == sorted(versions) and len(set(versions)) == len(versions), versions
     learner = next(r for r in out["drill"] if r["fault"] == "learner")
-    assert learner["version_later"] > learner["version_before"] >= 1
+    assert versions[-1] > learner["version_before"] >= 1  # the restarted learner published more, numbered on
 
 
 def test_every_role_s_memory_is_sampled(drill):
