@@ -199,9 +199,13 @@ class RigActor:
         self._outbox: deque = deque()
         self._warned_alone = False
         self._drain_s = config.drain_timeout_s
-        # Recovering publishers: a labeller service that joins late, or misses a batch, fetches it from their cache.
-        self._states = bus.publisher(bus.keys.states(name), priority=NORMAL, recover=True)
-        self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH, recover=True)
+        # Recovering publishers: a labeller service that joins late, restarts, or misses a batch, fetches it from
+        # their cache. Batches sent and unanswered are at most max_outstanding (one state each, at the least), and
+        # the newest ones: a cache that size holds them, and a restarted service labels no more than that again
+        # (with 256 it labelled up to 256 answered batches first, and an unanswered one waited past label_timeout_s).
+        cache = max(16, config.max_outstanding)
+        self._states = bus.publisher(bus.keys.states(name), priority=NORMAL, recover=True, cache=cache)
+        self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH, recover=True, cache=cache)
         self.period = rig.config.dt
         if config.deadline_ms is not None:
             self.deadline_s = config.deadline_ms / 1e3
