@@ -50,6 +50,8 @@ class Expert:
         self.layout = layout
         self.model = model or PlateModel()
         self.config = config or ExpertConfig()
+        if self.config.plan_delay_steps < 0:  # before the solvers' build (seconds)
+            raise ValueError(f"expert: plan_delay_steps must be >= 0, got {self.config.plan_delay_steps}")
         self.dt = dt
         self.geometry = BoardGeometry(layout)
         self.nmpc = NonlinearMpc(layout, self.model, self.config.nmpc, dt=dt, geometry=self.geometry)
@@ -57,8 +59,6 @@ class Expert:
         self._last: tuple[int, int, Plan] | None = None
         self.tracker = Tracker(self.model, self.config.tracker, dt=dt)
         self._plans: deque[tuple[int, int, np.ndarray, np.ndarray]] = deque(maxlen=PLAN_MEMORY)
-        if self.config.plan_delay_steps < 0:
-            raise ValueError(f"expert: plan_delay_steps must be >= 0, got {self.config.plan_delay_steps}")
 
     def forget(self) -> None:
         """Drop the warm-start and plan memory (the next label starts cold, from its own plan)."""

@@ -161,6 +161,6 @@ def test_plan_ahead_labels_with_the_plan_from_the_state_the_model_predicts(test_
     assert np.linalg.norm(ahead[:2] - state[:2]) > 2e-3  # the ball moved on
     label = expert.label(state, _at(2, episode=9, step=0))
     assert label.ok and label.status == "ok; ahead 2"
-    fresh = Expert(test_board, dt=DT, config=replace(ExpertConfig(), plan_delay_steps=0))
-    np.testing.assert_allclose(label.commands, fresh.plan(ahead, _at(2, episode=9, step=0)).commands, atol=1e-9)
+    expert.forget()  # the plan from there, cold, as a fresh expert would make it
+    np.testing.assert_allclose(label.commands, expert.plan(ahead, _at(2, episode=9, step=0)).commands, atol=1e-9)
     np.testing.assert_allclose(label.plan_states[0], ahead, atol=1e-9)  # the plan starts where the model says
