@@ -57,8 +57,10 @@ def controller_named(name: str, board):
     return NetworkController(policy, layout=board)
 
 
-@pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
-@pytest.mark.parametrize("name", ["network", "baseline"])
+# Each controller and each key scheme once in the default run, the other two pairs in the second lane (2 s each).
+@pytest.mark.parametrize("name, keys", [("baseline", "bridge"), ("network", "rmw_zenoh"),
+                                        pytest.param("baseline", "rmw_zenoh", marks=pytest.mark.slow),
+                                        pytest.param("network", "bridge", marks=pytest.mark.slow)])
 def test_an_episode_through_the_fake_rig_equals_the_simulators(sessions, board, keys, name):
     # Lockstep answers once per command: a state refused as stale under load would end the episode; no staleness.
     ros = RosRigConfig(keys=keys, settle_frames=1, lost_frames=50, reset_timeout_s=5.0, stale_ms=60_000.0,

@@ -67,6 +67,7 @@ def _bench(*args: str) -> dict:
     return json.loads(out)
 
 
+@pytest.mark.slow  # the second lane: a bench in a child process that loads torch (3 to 5 s); the paths' agreement is test_policy's
 def test_bench_policy_times_every_path_with_max_and_catch_up_cost():
     result = _bench("policy", "--controls", "60", "--repeats", "1")
     assert result["states"] == 60 and result["states_from"] == "baseline run on test"
@@ -91,6 +92,7 @@ def test_bench_policy_times_every_path_with_max_and_catch_up_cost():
     assert catch_up["median"] > 0 and result["paths"]["numpy-incremental"]["median"] > 0
 
 
+@pytest.mark.slow  # the second lane: a bench in a child process that loads torch (3 to 5 s)
 def test_bench_policy_takes_the_states_of_a_recorded_run(tmp_path, capsys):
     rec = tmp_path / "run.json"
     assert main(["sim", "--layout", "test", "--episodes", "1", "--timeout", "1", "--record", str(rec)]) == 0
@@ -99,6 +101,7 @@ def test_bench_policy_takes_the_states_of_a_recorded_run(tmp_path, capsys):
     assert result["states"] == 55 and result["states_from"] == str(rec)  # 1 s at 55 Hz
 
 
+@pytest.mark.slow  # the second lane: a bench in a child process that loads torch (3 to 5 s)
 def test_bench_train_prints_its_figures():
     result = _bench("train", "--samples", "1024", "--rounds", "1")
     assert {"samples_per_s", "epoch_samples_per_s", "ceiling_samples_per_s", "loop_over_ceiling", "naive_samples_per_s",

@@ -13,9 +13,9 @@ from deploy.cli import main
 def test_collect_with_the_mpc_labeller_stores_expert_labels_and_their_provenance(tmp_path, capsys):
     out = tmp_path / "data"
     assert main(["collect", "--layout", "test", "--controller", "mpc", "--driver", "baseline", "--episodes", "2",
-                 "--timeout", "1", "--run", "r1", "--out", str(out)]) == 0
+                 "--timeout", "0.5", "--run", "r1", "--out", str(out)]) == 0
     printed = json.loads(capsys.readouterr().out)
-    assert printed["run"] == "r1" and printed["samples"] == 110
+    assert printed["run"] == "r1" and printed["samples"] == 56  # two episodes of 0.5 s at 55 Hz
     rows = dataset.read([out])
     assert printed["labels"] == {"nmpc": int((rows.solver_names() == "nmpc").sum()), **(
         {"lmpc": int((rows.solver_names() == "lmpc").sum())} if "lmpc" in rows.solver_names() else {})}

@@ -104,6 +104,10 @@ def test_label_runs_the_expert_of_expert_config_and_records_it(capsys, tmp_path,
     assert expert["nmpc"]["horizon"] == 30 and expert["warm_shift"] is False  # the offline expert, overridden
     plans = dataset.read([tmp_path / "labels"])
     assert len(plans) == statefile.open_states(states).count
-    # Resuming with the default expert would mix two experts' labels: refused, with the fix.
-    code, _, err = run(capsys, "label", "--states", str(states), "--out", str(tmp_path / "labels"), "--local", "--json")
+    # Resuming with another expert would mix two experts' labels: refused, with the fix. (Another short one: label
+    # builds its expert before it reads the directory, and the default's longer horizon takes seconds to build.)
+    shorter = tmp_path / "shorter.json"
+    shorter.write_text(json.dumps({"nmpc": {"horizon": 20}}))
+    code, _, err = run(capsys, "label", "--states", str(states), "--out", str(tmp_path / "labels"), "--local",
+                       "--expert-config", str(shorter), "--json")
     assert code == 2 and "nmpc.horizon" in err and "--expert-config" in err
