@@ -26,6 +26,9 @@ log = logging.getLogger(__name__)
 AUTH_ENV = "RAY_AUTH_MODE"
 NICENESS_ENV = "RAY_worker_niceness"
 """Ray's niceness of its worker processes (read when the node starts; Ray's default is 15)."""
+TASK_EVENTS_ENV = "RAY_task_events_report_interval_ms"
+"""0 turns off the task events Ray's workers report to its GCS (for its dashboard and state API, which a local Ray
+here does not run): kept there, they grew the GCS by about 7 MB a minute at the labeller's 5 calls a second."""
 
 
 def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "labyrinth") -> str:
@@ -70,6 +73,7 @@ def _local_environment() -> None:
     """The environment a local Ray is started with: no token authentication and workers at normal priority,
     unless the environment says otherwise, and one authentication mode for this client and its cluster."""
     os.environ.setdefault(NICENESS_ENV, "0")
+    os.environ.setdefault(TASK_EVENTS_ENV, "0")
     if "ray" not in sys.modules:
         os.environ.setdefault(AUTH_ENV, "disabled")
         return
