@@ -86,11 +86,21 @@ def test_a_knob_has_an_effect_when_set(test_board, nominal_digest, knob):
     assert _digest(cfg, test_board) != nominal_digest
 
 
-@pytest.mark.parametrize("knob", sorted(KNOBS))
+def _zero(knob: str):
+    return False if knob == "surface_from_board" else type(getattr(NOMINAL, knob))(0)
+
+
+def test_the_nominal_rig_runs_every_knob_without_companions_at_zero():
+    """So the nominal digest is each such knob's zero: running it again would only repeat the nominal rig."""
+    assert {knob: getattr(NOMINAL, knob) for knob in KNOBS if not KNOBS[knob]} == {
+        knob: _zero(knob) for knob in KNOBS if not KNOBS[knob]}
+
+
+@pytest.mark.parametrize("knob", sorted(k for k in KNOBS if KNOBS[k]))
 def test_a_knob_has_no_effect_at_zero(test_board, nominal_digest, knob):
-    zero = False if knob == "surface_from_board" else type(getattr(NOMINAL, knob))(0)
-    cfg = dataclasses.replace(NOMINAL, **{knob: zero}, **KNOBS[knob])
-    assert _digest(cfg, test_board) == nominal_digest
+    """The knobs that need companions to act: at zero, with their companions set, the rig is the nominal one."""
+    cfg = dataclasses.replace(NOMINAL, **{knob: _zero(knob)}, **KNOBS[knob])
+    assert cfg != NOMINAL and _digest(cfg, test_board) == nominal_digest
 
 
 # --- the mechanisms -------------------------------------------------------------------------
