@@ -1,4 +1,4 @@
-"""The rig actor against a real Zenoh router on loopback and a scripted labeller.
+"""The rig actor on the in-process bus (the flow test over Zenoh as well) against a scripted labeller.
 
 The scripted labeller answers every state batch with a LabelledBatch after a
 delay the test chooses, so flow control, drops, the expert's turns and weight
@@ -20,19 +20,15 @@ from common import metrics as m
 from common import modelfile, wire
 from common.keys import Keys
 from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
-from common.transport import Bus, TransportConfig, open_session, router_config
-from deploy.net import free_port
+from tests.buses import KINDS, Network
 from tests.waiting import wait_until
 
 
-@pytest.fixture(scope="module")
-def endpoint():
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(ep))
-    try:
-        yield ep
-    finally:
-        router.close()
+@pytest.fixture
+def net(request):
+    """The buses' network: in-process unless a test asks for ``zenoh`` (``indirect`` parametrisation)."""
+    with Network(getattr(request, "param", "loopback")) as network:
+        yield network
 
 
 class ScriptedLabeller:
@@ -42,8 +38,8 @@ class ScriptedLabeller:
     in transit.
     """
 
-    def __init__(self, endpoint, keys, *, delay_s=0.0, command=(0.3, -0.2), first=0, first_delay_s=None):
-        self.bus = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="labeler", process="scripted")
+    def __init__(self, net, keys, *, delay_s=0.0, command=(0.3, -0.2), first=0, first_delay_s=None):
+        self.bus = net.bus(keys, role="labeler", process="scripted")
         self.delay_s, self.command = delay_s, np.asarray(command, np.float32)
         self.first, self.first_delay_s = first, first_delay_s
         self.batches: list[StateBatch] = []
@@ -87,10 +83,10 @@ def _run_bounded(actor, within_s=30.0, **run):
     return result
 
 
-def _actor(endpoint, keys, test_board, config, *, timeout_s=3.0):
+def _actor(net, keys, test_board, config, *, timeout_s=3.0):
     rig = SimRig(test_board, RigConfig(timeout_s=timeout_s))
     policy = initial_policy(test_board.name, half_extent=test_board.half_extent, tilt_max=rig.config.model.tilt_max, seed=0)
-    bus = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="actor", process="rig-t")
+    bus = net.bus(keys, role="actor", process="rig-t")
     report = m.Reporter(bus, interval_s=3600)
     slot = PolicySlot(policy, board=test_board.name, inference="numpy")
     actor = RigActor(bus, rig, slot, config, report, run=keys.run, name="rig-t")
@@ -98,10 +94,11 @@ def _actor(endpoint, keys, test_board, config, *, timeout_s=3.0):
     return actor, bus, report
 
 
-def test_on_the_sim_the_actor_waits_for_labels_and_never_exceeds_the_bound(endpoint, test_board):
+@pytest.mark.parametrize("net", KINDS, indirect=True)
+def test_on_the_sim_the_actor_waits_for_labels_and_never_exceeds_the_bound(net, test_board):
     keys = Keys("flow")
-    labeller = ScriptedLabeller(endpoint, keys, delay_s=0.02)
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12))
+    labeller = ScriptedLabeller(net, keys, delay_s=0.02)
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=12))
     outstanding = []
     original = actor._send
 
@@ -126,10 +123,10 @@ def test_on_the_sim_the_actor_waits_for_labels_and_never_exceeds_the_bound(endpo
 
 
 @pytest.mark.parametrize("late", [False, True], ids=["never-answered", "answered-late"])
-def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goes_on(endpoint, test_board, late):
+def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goes_on(net, test_board, late):
     keys = Keys(f"expire-{late}")
-    labeller = ScriptedLabeller(endpoint, keys, first=3, first_delay_s=5.0 if late else None)  # 12 states "lost"
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=1.0),
+    labeller = ScriptedLabeller(net, keys, first=3, first_delay_s=5.0 if late else None)  # 12 states "lost"
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=1.0),
                                 timeout_s=1.0)
     try:
         totals = _run_bounded(actor, max_episodes=1)  # without the write-off it waits on the 12 for ever
@@ -145,10 +142,10 @@ def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goe
     assert report.counters.get(m.LABELS_LATE, 0) == (12 if late else 0)  # counted, not taken off twice
 
 
-def test_at_stop_the_actor_writes_off_lost_batches_instead_of_waiting_the_whole_drain(endpoint, test_board):
+def test_at_stop_the_actor_writes_off_lost_batches_instead_of_waiting_the_whole_drain(net, test_board):
     keys = Keys("expire-drain")
-    labeller = ScriptedLabeller(endpoint, keys, first=10**9)  # nothing ever answered: every batch lost
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=0.5,
+    labeller = ScriptedLabeller(net, keys, first=10**9)  # nothing ever answered: every batch lost
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=0.5,
                                                                        drain_timeout_s=60.0), timeout_s=1.0)
     try:
         totals = _run_bounded(actor, within_s=20.0, max_episodes=1)  # the drain alone would wait 60 s
@@ -159,10 +156,10 @@ def test_at_stop_the_actor_writes_off_lost_batches_instead_of_waiting_the_whole_
     assert actor.outstanding == 0 and totals.get(m.LABELS_RECEIVED, 0) == 0
 
 
-def test_in_realtime_the_actor_holds_the_rate_and_drops_the_oldest_states(endpoint, test_board):
+def test_in_realtime_the_actor_holds_the_rate_and_drops_the_oldest_states(net, test_board):
     keys = Keys("realtime")
-    labeller = ScriptedLabeller(endpoint, keys, delay_s=0.5)  # far slower than the rig
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=8, realtime=True),
+    labeller = ScriptedLabeller(net, keys, delay_s=0.5)  # far slower than the rig
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=8, realtime=True),
                                 timeout_s=1.0)
     try:
         t0 = time.monotonic()
@@ -193,10 +190,10 @@ def _one_episode_executing(actor, bus, labeller):
         labeller.close()
 
 
-def test_the_expert_drives_on_its_turns_and_late_answers_are_counted(endpoint, test_board):
+def test_the_expert_drives_on_its_turns_and_late_answers_are_counted(net, test_board):
     keys = Keys("beta")
-    labeller = ScriptedLabeller(endpoint, keys, delay_s=0.0, command=(1.0, -1.0))
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(batch=4, max_outstanding=12, beta=1.0, deadline_ms=500),
+    labeller = ScriptedLabeller(net, keys, delay_s=0.0, command=(1.0, -1.0))
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=12, beta=1.0, deadline_ms=500),
                                 timeout_s=0.5)
     totals, applied = _one_episode_executing(actor, bus, labeller)
     assert totals[m.EXPERT_STEPS] == len(applied) > 20
@@ -205,8 +202,8 @@ def test_the_expert_drives_on_its_turns_and_late_answers_are_counted(endpoint, t
     assert all(b.urgent and len(b.states) == 1 for b in labeller.batches)
 
     keys = Keys("beta-late")
-    slow = ScriptedLabeller(endpoint, keys, delay_s=0.05, command=(1.0, -1.0))
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(beta=1.0, deadline_ms=5), timeout_s=0.2)
+    slow = ScriptedLabeller(net, keys, delay_s=0.05, command=(1.0, -1.0))
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(beta=1.0, deadline_ms=5), timeout_s=0.2)
     try:
         totals = actor.run(max_episodes=1)
     finally:
@@ -216,12 +213,12 @@ def test_the_expert_drives_on_its_turns_and_late_answers_are_counted(endpoint, t
 
 
 def test_on_the_simulated_rig_an_expert_slower_than_a_period_still_drives_and_holds_between_streamed_steps(
-        endpoint, test_board):
+        net, test_board):
     """No deadline given and not realtime: the actor waits for the expert, whose turn lasts to the next
     streamed step (with label_every 2, both steps get its command)."""
     keys = Keys("beta-slow-sim")
-    slow = ScriptedLabeller(endpoint, keys, delay_s=0.04, command=(1.0, -1.0))  # two periods late
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(beta=1.0, label_every=2), timeout_s=0.4)
+    slow = ScriptedLabeller(net, keys, delay_s=0.04, command=(1.0, -1.0))  # two periods late
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(beta=1.0, label_every=2), timeout_s=0.4)
     totals, applied = _one_episode_executing(actor, bus, slow)
     assert actor.deadline_s == actor.config.label_timeout_s
     assert totals.get(m.EXPERT_LATE, 0) == 0 and totals[m.EXPERT_STEPS] >= len(applied) // 2 > 5
@@ -236,36 +233,29 @@ def _weights(policy, version, *, sha=None):
                    samples=version, time=time.time())
 
 
-def test_new_weights_are_swapped_in_between_steps_and_bad_ones_refused(endpoint, test_board):
+def test_new_weights_are_swapped_in_between_steps_and_bad_ones_refused(net, test_board):
     keys = Keys("swap")
-    labeller = ScriptedLabeller(endpoint, keys)
-    actor, bus, report = _actor(endpoint, keys, test_board, ActorConfig(label_timeout_s=2.0), timeout_s=60.0)
-    source = Bus.open(TransportConfig(connect=(endpoint,)), keys, role="learner", process="src")
+    labeller = ScriptedLabeller(net, keys)
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(label_timeout_s=2.0), timeout_s=60.0)
+    source = net.bus(keys, role="learner", process="src")
     pub = source.publisher(keys.weights)
     other = initial_policy(test_board.name, half_extent=test_board.half_extent, tilt_max=np.radians([9, 6]), seed=5)
     thread = threading.Thread(target=actor.run, daemon=True)
-    def until(condition, what, again=None):
+    def until(condition, what):
         deadline = time.monotonic() + 20
-        repeat_at = time.monotonic() + 0.5
         while not condition():
             assert time.monotonic() < deadline, (
                 f"timed out waiting for {what}: versions {actor.versions}, offered up to v{actor.slot.latest_seen}, "
                 f"{actor.outstanding} states outstanding, {len(labeller.batches)} batches at the labeller")
-            if again is not None and time.monotonic() >= repeat_at:
-                again()  # a repeat of an offered version is refused as stale, so repeating is harmless
-                repeat_at = time.monotonic() + 0.5
             time.sleep(0.01)
 
     try:
         source.wait_for_subscribers(pub)
         thread.start()
-        # Messages sent in the first moments after the sessions open are sometimes lost here, matching or not:
-        # v1 itself (so it is repeated; in a deployment the learner's queryable answers a starting actor), and in
-        # some runs (from none in 9 to 5 in 8 between two loops) state batches or labels; the actor writes those
-        # off after label_timeout_s (2 s here) and goes on. The assertion's message says which case a failure is.
-        first = _weights(other, 1)
-        source.put(pub, first)
-        until(lambda: actor.versions[-1] == 1, "v1 to be swapped in", again=lambda: source.put(pub, first))
+        # Over Zenoh this test had to repeat v1: messages sent in the first moments after the sessions opened were
+        # sometimes lost. The in-process bus loses nothing, so each version is sent once.
+        source.put(pub, _weights(other, 1))
+        until(lambda: actor.versions[-1] == 1, "v1 to be swapped in")
         source.put(pub, _weights(other, 2, sha="0" * 64))  # corrupt: refused and counted
         until(lambda: report.counters.get(m.REJECTED, 0) >= 1, "the corrupt v2 to be refused")
         source.put(pub, _weights(other, 3))
