@@ -63,8 +63,11 @@ def controller_named(name: str, board):
                                         pytest.param("network", "bridge", marks=pytest.mark.slow)])
 def test_an_episode_through_the_fake_rig_equals_the_simulators(sessions, board, keys, name):
     # Lockstep answers once per command: a state refused as stale under load would end the episode; no staleness.
+    # The watchdog counts wall-clock frames: on a loaded machine (a fresh clone compiling the expert) the lockstep
+    # rig once took 5 of them to answer, the watchdog sent zero and the episode diverged. It has a test of its own
+    # (below); here it waits as long as the episode.
     ros = RosRigConfig(keys=keys, settle_frames=1, lost_frames=50, reset_timeout_s=5.0, stale_ms=60_000.0,
-                       origin_x_m=0.2, sign_y=-1.0, sign_alpha=-1.0)  # a frame unlike the project's
+                       watchdog_frames=100_000, origin_x_m=0.2, sign_y=-1.0, sign_alpha=-1.0)  # a frame unlike the project's
     ctl = controller_named(name, board)
     seed = 11  # the baseline reaches the goal in 1271 steps; the random network wanders until its timeout
     rig_cfg = RIG if name == "baseline" else dataclasses.replace(RIG, timeout_s=8.0)
@@ -78,7 +81,7 @@ def test_an_episode_through_the_fake_rig_equals_the_simulators(sessions, board, 
     # The frame's round trip moves a state by ~1e-17; the network computes in float32, which can round that
     # differently (1e-7 of a command): float32's tolerance for it, float64's for the baseline.
     np.testing.assert_allclose(through_ros.estimates, on_sim.estimates, atol=1e-6 if name == "network" else 1e-12)
-    assert stats["refused"] == {} and stats["bad_commands"] == 0
+    assert stats["refused"] == {} and stats["bad_commands"] == 0 and stats["watchdog_stops"] == 0
     if name == "baseline":
         assert on_sim.status == "goal"
 
