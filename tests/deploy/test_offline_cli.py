@@ -96,7 +96,7 @@ def test_label_runs_the_expert_of_expert_config_and_records_it(capsys, tmp_path,
     assert run(capsys, "augment", "--run", str(recorded), "--out", str(states), "--window", "10", "--across", "2",
                "--copies", "1", "--spacing-mm", "40")[0] == 0
     short = tmp_path / "short.json"
-    short.write_text(json.dumps({"nmpc": {"horizon": 30}}))
+    short.write_text(json.dumps({"nmpc": {"horizon": 30, "compiled": False}}))  # compiling takes minutes on a clean machine
     code, _, err = run(capsys, "label", "--states", str(states), "--out", str(tmp_path / "labels"), "--local",
                        "--chunk", "4", "--expert-config", str(short), "--json")
     assert code == 0, err
@@ -107,7 +107,7 @@ def test_label_runs_the_expert_of_expert_config_and_records_it(capsys, tmp_path,
     # Resuming with another expert would mix two experts' labels: refused, with the fix. (Another short one: label
     # builds its expert before it reads the directory, and the default's longer horizon takes seconds to build.)
     shorter = tmp_path / "shorter.json"
-    shorter.write_text(json.dumps({"nmpc": {"horizon": 20}}))
+    shorter.write_text(json.dumps({"nmpc": {"horizon": 20, "compiled": False}}))
     code, _, err = run(capsys, "label", "--states", str(states), "--out", str(tmp_path / "labels"), "--local",
                        "--expert-config", str(shorter), "--json")
     assert code == 2 and "nmpc.horizon" in err and "--expert-config" in err

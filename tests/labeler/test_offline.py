@@ -1,6 +1,7 @@
 """The chunked offline labelling loop: every state once, resumable after an interrupt, a torn write or a lost worker."""
 from __future__ import annotations
 
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,9 +18,16 @@ from tests.offline_data import small_states
 N, CHUNK = 24, 6
 
 
+def offline_uncompiled():
+    """The offline expert on CasADi's virtual machine: the same plans (tests/labeler/test_compiled.py), without the
+    minutes a clean machine spends compiling it (the fast lane's first run on a fresh clone took 5.5 minutes)."""
+    expert = offline()
+    return replace(expert, nmpc=replace(expert.nmpc, compiled=False))
+
+
 @pytest.fixture(scope="module")
 def spec(test_board):
-    return WorkerSpec(layout=layouts.to_dict(test_board), dt=DT, expert=config.to_dict(offline()))
+    return WorkerSpec(layout=layouts.to_dict(test_board), dt=DT, expert=config.to_dict(offline_uncompiled()))
 
 
 @pytest.fixture(scope="module")
