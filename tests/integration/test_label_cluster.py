@@ -23,7 +23,7 @@ import pytest
 N, CHUNK = 360, 12
 
 
-def nodes(backend) -> dict[str, str]:
+def node_of_each(backend) -> dict[str, str]:
     """Each worker's Ray node id, as the worker itself sees it."""
     return {name: backend.ray.get(actor.node.remote()) for name, actor in backend.actors.items()}
 
@@ -52,7 +52,7 @@ def scenario(out: Path) -> dict:
         cluster.wait_for_nodes()
         ray.init(address=cluster.address, log_to_driver=False)
         backend = RayBackend(spec, 2, prefix="w")
-        placed = nodes(backend)
+        placed = node_of_each(backend)
         by_id = {n.node_id: n for n in nodes}
         events: dict = {"before": [], "after": [], "removed": None}
         victim = sorted(placed)[1]
@@ -69,7 +69,7 @@ def scenario(out: Path) -> dict:
 
         result = label_states(states, backend, out / "labels", OfflineConfig(chunk=CHUNK, max_in_flight=2, stall_s=900),
                               expert=spec.expert, on_labels=on_labels)
-        after = nodes(backend)
+        after = node_of_each(backend)
         survivor = next(node for name, node in placed.items() if name != victim)
         report = {
             "placed_on_distinct_nodes": len(set(placed.values())) == 2,
