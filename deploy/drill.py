@@ -135,7 +135,6 @@ class FaultDrill:
                 self.launcher.kill(target)
         except (LookupError, StopIteration, OSError) as exc:
             fault.error = f"could not kill the {target}: {exc}"
-            fault.recovered = None
             self.done.append(fault)
             self._next_at = now + self.gap_s
             log.error("drill: %s", fault.error)

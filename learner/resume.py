@@ -102,12 +102,13 @@ def resume(run_dir: Path, learner) -> Resumed:
         state.samples = len(samples)
         tail = samples.take(np.arange(max(0, len(samples) - RECENT_ROWS), len(samples)))
         state.recent = set(zip(tail.episode.tolist(), tail.state_id.tolist()))
-    for rig, seq, _ in read_ledger(data_dir):
+    ledger = read_ledger(data_dir)
+    for rig, seq, _ in ledger:
         state.numbers.first(rig, seq)
     weights = latest_weights(run_dir)
     policy: PolicyWeights | None = modelfile.load(weights, board=learner.board) if weights else None
     learner.restore(samples, policy)
     state.version = learner.version
     log.info("learner: resumed %s: %d rows, %d batches in the ledger, version %d%s", run_dir, state.samples,
-             len(read_ledger(data_dir)), state.version, f", {state.cut_bytes} torn bytes cut" if state.cut_bytes else "")
+             len(ledger), state.version, f", {state.cut_bytes} torn bytes cut" if state.cut_bytes else "")
     return state
