@@ -36,11 +36,18 @@ after the first 20 steps; tests/actors/test_kalman.py and test_kalman_real.py):
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from common import dynamics
+
+MEMO_ENTRIES = 4096
+"""Carried covariances remembered per filter, least recently used dropped first. Lost frames come at random,
+so the sequences of carried covariances branch without end: unbounded (and at 100,000 entries, the bound
+before), the memo grew an actor's memory by about 2 MB a minute over a 20-minute run. A few thousand hold the
+sequences that do repeat (a single lost frame and its recovery); the rest cost a 2x2 inverse each."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +87,7 @@ class KalmanFilter:
         self.q, self.r = q, r
         self.gains, self.priors = self._gains(a, q, r, cfg.gain_steps)
         self._h_tilt, self._r_tilt = self.h[1:], self.r[1:, 1:]
-        self._memo: dict[tuple[bytes, bool], tuple[np.ndarray, np.ndarray | None]] = {}
+        self._memo: OrderedDict[tuple[bytes, bool], tuple[np.ndarray, np.ndarray | None]] = OrderedDict()
         self.p: np.ndarray | None = None
         """The covariance carried step by step once a frame was lost (None: the precomputed gains)."""
         self.steps = 0
@@ -148,6 +155,7 @@ class KalmanFilter:
         key = (p.tobytes(), camera)
         hit = self._memo.get(key)
         if hit is not None:
+            self._memo.move_to_end(key)
             return hit
         h, r = (self.h, self.r) if camera else (self._h_tilt, self._r_tilt)
         ph = p @ h.T
@@ -158,8 +166,9 @@ class KalmanFilter:
         steady = self.priors[-1]
         if camera and self.steps >= len(self.priors) and np.abs(nxt - steady).max() <= 1e-7 * np.abs(steady).max():
             nxt = None
-        if len(self._memo) < 100_000:
-            self._memo[key] = (k, nxt)
+        self._memo[key] = (k, nxt)
+        if len(self._memo) > MEMO_ENTRIES:
+            self._memo.popitem(last=False)
         return k, nxt
 
     def correct(self, index: np.ndarray, position: np.ndarray, velocity: np.ndarray) -> None:

@@ -76,3 +76,24 @@ def test_a_ball_pinned_against_a_wall_is_estimated_at_the_wall_at_rest(test_boar
     assert np.abs(errs[:, 1]).max() < 2e-3
     assert np.sqrt((errs[:, 3] ** 2).mean()) < 0.02
     assert np.abs(errs[:, 3]).max() < 0.05
+
+
+def test_carried_covariances_are_remembered_within_a_bound_and_answer_alike(monkeypatch):
+    """Lost frames at random branch the carried covariances without end: the memo keeps the most recent few and
+    the estimates are those of a filter that remembers nothing."""
+    from actors.sim import kalman
+
+    monkeypatch.setattr(kalman, "MEMO_ENTRIES", 64)
+    config = RigConfig()
+    filters = [kalman.KalmanFilter(config.model, config.dt, config.position_noise_m, np.radians(config.tilt_noise_deg))
+               for _ in range(2)]
+    rng = np.random.default_rng(0)
+    for f in filters:
+        f.reset(np.zeros((3, 2)), np.zeros((3, 2)))
+    for step in range(3000):
+        camera = bool(rng.random() > 0.15)
+        position, tilt, command = rng.normal(0, 1e-3, (3, 2)), rng.normal(0, 1e-3, (3, 2)), rng.normal(0, 0.1, (3, 2))
+        estimates = [f.update(position, tilt, command, camera=camera).copy() for f in filters]
+        filters[1]._memo.clear()  # the second remembers nothing
+        np.testing.assert_array_equal(estimates[0], estimates[1])
+    assert len(filters[0]._memo) == 64
