@@ -23,6 +23,7 @@ from actors.rig_actor import PolicySlot
 from common import metrics as m
 from common import wire
 from common.bus import MessageBus
+from common.heap import release_free_memory
 from common.messages import STOP, Control, EvalResult, Weights
 from common.modelfile import ModelFileError
 
@@ -86,6 +87,7 @@ class HeldOutEvaluator:
                 break
             self.slot.swap()
             self.results.append(self.evaluate())
+            release_free_memory()
         return self.results
 
     def evaluate(self) -> EvalResult:

@@ -44,6 +44,7 @@ from actors.policy import NetworkController
 from common import metrics as m
 from common import modelfile, wire
 from common.dataset import episode_id
+from common.heap import release_free_memory
 from common.layout import Layout
 from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from common.modelfile import ModelFileError, PolicyWeights
@@ -282,6 +283,7 @@ class RigActor:
         while not self.stopping.is_set() and (max_episodes is None or episodes < max_episodes):
             self._episode(next(seeds))
             episodes += 1
+            release_free_memory()  # between episodes: never inside a control step
         self._drain()
         return self.report.snapshot()
 

@@ -34,6 +34,7 @@ from pathlib import Path
 from common import metrics as m
 from common import modelfile, wire
 from common.dataset import SOURCES, Samples, ShardWriter
+from common.heap import release_free_memory
 from common.messages import STOP, Control, LabelledBatch, Weights
 from common.modelfile import PolicyWeights
 from common.sequence import BatchNumbers
@@ -151,6 +152,7 @@ class LearnerService:
             if self.stopping.is_set():
                 break  # cut short by the stop: not a full increment, not published
             self._publish(policy)
+            release_free_memory()  # an increment's batches and gradients
 
     def _message(self, policy: PolicyWeights) -> Weights:
         data = modelfile.dumps(policy)
