@@ -2,11 +2,14 @@
 
 The model file (``common/modelfile.py``) is read without torch. The input
 normalisation is folded into the first layer once, at load time, so a control
-is only matrix-vector products. Three float32 evaluators compute the same
-function (within 1e-5 of the trained torch model):
+is only matrix-vector products. Four float32 evaluators compute the same
+function (within float32 rounding of the trained torch model):
 
 * ``numpy``: dense matrix-vector products into preallocated buffers;
 * ``torch``: the same with ``torch.addmv`` under ``inference_mode``;
+* ``c``: the whole network in one call of a small compiled C kernel, which
+  reads only the weights of the units that fire (:mod:`actors.native_policy`;
+  needs a C compiler);
 * ``numpy-incremental``: uses that a ReLU network is piecewise linear: while
   the first layer's active units stay the same, the second layer is an affine
   map of the input, updated from the few units that flip between
@@ -24,6 +27,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from common.roles import Controller, StepContext
+from actors.native_policy import CEvaluator, Unavailable
 from actors.threads import limit_blas_threads
 from common.features import Features
 from common.geometry import BoardGeometry
@@ -32,8 +36,8 @@ from common.modelfile import PolicyWeights
 
 log = logging.getLogger(__name__)
 
-EXACT = ("numpy", "torch", "numpy-incremental")
-"""Evaluators that agree with the trained float32 model within 1e-5."""
+EXACT = ("numpy", "torch", "numpy-incremental", "c")
+"""Evaluators that agree with the trained float32 model within float32 rounding (2e-5)."""
 
 
 class InferencePath(Protocol):
@@ -209,6 +213,7 @@ EVALUATORS: dict[str, Callable[[PolicyWeights], InferencePath]] = {
     "numpy": NumpyEvaluator,
     "torch": TorchEvaluator,
     "numpy-incremental": IncrementalEvaluator,
+    "c": CEvaluator,
 }
 
 
@@ -240,7 +245,11 @@ def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ..
     """The candidate with the lowest :func:`control_cost_us` on ``states``."""
     best, best_us = None, np.inf
     for name in candidates:
-        evaluator = EVALUATORS[name](policy)
+        try:
+            evaluator = EVALUATORS[name](policy)
+        except Unavailable as exc:
+            log.info("actor/control_us %s: unavailable (%s)", name, exc)
+            continue
         us = control_cost_us(time_evaluator(evaluator, states))
         log.info("actor/control_us %s: mean %.1f", name, us)
         if us < best_us:

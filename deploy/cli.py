@@ -11,6 +11,7 @@ from common.layout import LayoutError
 from common.modelfile import ModelFileError
 from common.recording import RecordingError
 from common.statefile import StateFileError
+from actors.native_policy import Unavailable
 from actors.ros_config import RigError
 from common.transport import TransportError
 from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, drill, eval, fake_rig, label, labeler,
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.handler(args) or 0)
     except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError,
-            TransportError, RigError) as exc:
+            TransportError, RigError, Unavailable) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,9 +9,10 @@ full-speed states) or dataset shards, in order. Without it, a baseline run on
 the board, which the baseline caps at 6 cm/s: slower than the expert and the
 network drive, so fewer first-layer units flip per control than in their runs.
 
-* ``numpy_us``, ``torch_us``: ``{median, p99, max}`` microseconds of the
-  fastest float32 numpy path and of the torch path;
-* ``best_us``: the median of the faster of the two by the actor's own
+* ``numpy_us``, ``torch_us``, ``c_us``: ``{median, p99, max}`` microseconds
+  of the fastest float32 numpy path, of the torch path and of the compiled
+  C path (None without a C compiler);
+* ``best_us``: the median of the fastest of them by the actor's own
   criterion (``cost``, :func:`actors.policy.control_cost_us`: the mean time
   per call, the slowest 1 % left out), the one the actor would keep;
 * ``control_step_us``: ``{median, p99, max}`` of the actor's whole control
@@ -38,6 +39,7 @@ import numpy as np
 
 from actors.baseline import BaselineController
 from actors.collect import ControllerLabeller, collect
+from actors.native_policy import Unavailable
 from actors.policy import EVALUATORS, IncrementalEvaluator, control_cost_us, time_evaluator
 from actors.sim.rig import SimRig
 from actors.threads import limit_blas_threads
@@ -51,6 +53,7 @@ from deploy.options import non_negative_int, positive_int
 
 NUMPY_PATHS = ("numpy", "numpy-incremental")
 TORCH_PATHS = ("torch",)
+C_PATHS = ("c",)
 
 
 @dataclass(frozen=True)
@@ -117,19 +120,23 @@ def main(args: PolicyBenchOptions) -> int:
     states_6d, states = states, x  # the evaluators see the network's inputs
     reference = _reference(policy, states)
     paths = {}
-    for name in (*NUMPY_PATHS, *TORCH_PATHS):
-        evaluator = EVALUATORS[name](policy)
+    for name in (*NUMPY_PATHS, *TORCH_PATHS, *C_PATHS):
+        try:
+            evaluator = EVALUATORS[name](policy)
+        except Unavailable:
+            continue
         err = max(float(np.abs(evaluator(s) - r).max()) for s, r in zip(states, reference))
         times = time_evaluator(evaluator, states, repeats=args.repeats)
         paths[name] = dict(_summary(times), cost=_r(control_cost_us(times)), max_abs_err=float(f"{err:.3g}"))
     by_cost = lambda n: paths[n]["cost"]  # noqa: E731  (the actor's own criterion, actors.policy.fastest)
     best_numpy, best_torch = min(NUMPY_PATHS, key=by_cost), min(TORCH_PATHS, key=by_cost)
-    best = min((best_numpy, best_torch), key=by_cost)
+    best = min(paths, key=by_cost)
     pick = lambda n: {k: paths[n][k] for k in ("median", "p99", "max")}  # noqa: E731
     step = _ControlStep(inputs, EVALUATORS[best](policy), states_6d, waypoints)
     control_us = _summary(time_evaluator(step, np.arange(len(states_6d)), repeats=args.repeats))
     print(json.dumps({
-        "numpy_us": pick(best_numpy), "torch_us": pick(best_torch), "best_us": paths[best]["median"],
+        "numpy_us": pick(best_numpy), "torch_us": pick(best_torch), "c_us": pick("c") if "c" in paths else None,
+        "best_us": paths[best]["median"],
         "best": best, "numpy_path": best_numpy, "paths": paths,
         "features": input_set, "control_step_us": control_us,
         "incremental_catch_up": _catch_up(policy, states, args.repeats),

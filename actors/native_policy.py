@@ -1,0 +1,101 @@
+"""The network in compiled C: one call per control, and only the weights of the units that fire are read.
+
+A hidden layer's input is a ReLU's output, and in a trained policy most of
+it is zero (on the ``test`` board 44 % of the first layer's units fire at a
+time): the product ``W h`` needs only the columns of ``W`` whose ``h`` is
+positive. numpy cannot skip them without copying them first (a gather costs
+more than the 4 MB it saves), so this path computes the whole network in a
+small C kernel, compiled once per machine by the system compiler
+(:mod:`common.native`) and called through ctypes into preallocated buffers.
+It computes the same float32 function as the numpy path, in another order of
+summation (within 2e-5 of the trained torch model). Without a C compiler the
+path is unavailable and the actor keeps numpy.
+"""
+from __future__ import annotations
+
+import ctypes
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from common.modelfile import PolicyWeights
+from common.native import cache_root, machine_key, shared_library
+
+SOURCE = r"""
+/* A ReLU network at batch size 1; each layer's weights transposed, (in, out) row-major. */
+static void layer(int n_in, int n_out, const float *restrict h, const float *restrict wt,
+                  const float *restrict b, float *restrict out, int relu_input) {
+    for (int j = 0; j < n_out; ++j) out[j] = b[j];
+    for (int i = 0; i < n_in; ++i) {
+        const float a = h[i];
+        if (relu_input ? a <= 0.0f : a == 0.0f) continue;  /* a unit that does not fire: its row is not read */
+        const float *restrict row = wt + (long)i * n_out;
+        for (int j = 0; j < n_out; ++j) out[j] += a * row[j];
+    }
+}
+
+void mlp_forward(int n_layers, const int *dims, const float *const *wts, const float *const *bs,
+                 const float *x, float *scratch_a, float *scratch_b, float *out) {
+    const float *h = x;
+    for (int k = 0; k < n_layers; ++k) {
+        float *o = (k == n_layers - 1) ? out : ((k % 2) ? scratch_b : scratch_a);
+        layer(dims[k], dims[k + 1], h, wts[k], bs[k], o, k > 0);
+        if (k < n_layers - 1)
+            for (int j = 0; j < dims[k + 1]; ++j) o[j] = o[j] > 0.0f ? o[j] : 0.0f;
+        h = o;
+    }
+}
+"""
+
+FLAGS = ("-O3", "-march=native", "-std=c99")
+
+
+class Unavailable(RuntimeError):
+    """No C compiler here, or compiling failed: the caller keeps another path."""
+
+
+@functools.cache
+def _kernel():
+    path: Path | None = shared_library(SOURCE, stem="policy", flags=FLAGS, directory=cache_root() / "policy",
+                                       extra_key=machine_key(), fallback="the actor keeps the numpy path")
+    if path is None:
+        return None
+    fn = ctypes.CDLL(str(path)).mlp_forward
+    p = ctypes.c_void_p
+    fn.argtypes = [ctypes.c_int, p, p, p, p, p, p, p]
+    fn.restype = None
+    return fn
+
+
+class CEvaluator:
+    """The network in one C call per control, skipping the weights of units that do not fire."""
+
+    name = "c"
+
+    def __init__(self, policy: PolicyWeights):
+        from actors.policy import folded_layers
+
+        kernel = _kernel()
+        if kernel is None:
+            raise Unavailable("the c inference path needs a C compiler (set $CC); use numpy")
+        layers = folded_layers(policy)
+        self._keep = [np.ascontiguousarray(w.T, np.float32) for w, _ in layers]  # (in, out)
+        self._keep += [np.ascontiguousarray(b, np.float32) for _, b in layers]
+        wts, bs = self._keep[: len(layers)], self._keep[len(layers):]
+        self.dims = np.array([wts[0].shape[0], *(w.shape[1] for w in wts)], np.int32)
+        self._wts = (ctypes.c_void_p * len(wts))(*(w.ctypes.data for w in wts))
+        self._bs = (ctypes.c_void_p * len(bs))(*(b.ctypes.data for b in bs))
+        widest = int(self.dims.max())
+        self.x = np.empty(self.dims[0], np.float32)
+        self.out = np.empty(self.dims[-1], np.float32)
+        self._scratch = (np.empty(widest, np.float32), np.empty(widest, np.float32))
+        self._kernel = kernel
+        self._args = (len(wts), self.dims.ctypes.data, ctypes.addressof(self._wts), ctypes.addressof(self._bs),
+                      self.x.ctypes.data, self._scratch[0].ctypes.data, self._scratch[1].ctypes.data,
+                      self.out.ctypes.data)
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        self.x[:] = state
+        self._kernel(*self._args)
+        return self.out.copy()
