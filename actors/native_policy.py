@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import logging
 from pathlib import Path
 
 import numpy as np
 
 from common.modelfile import PolicyWeights
-from common.native import cache_root, machine_key, shared_library
+from common.native import cache_root, shared_library
 
 SOURCE = r"""
 /* A ReLU network at batch size 1; each layer's weights transposed, (in, out) row-major. */
@@ -42,13 +43,15 @@ void mlp_forward(int n_layers, const int *dims, const float *const *wts, const f
         float *o = (k == n_layers - 1) ? out : ((k % 2) ? scratch_b : scratch_a);
         layer(dims[k], dims[k + 1], h, wts[k], bs[k], o, k > 0);
         if (k < n_layers - 1)
-            for (int j = 0; j < dims[k + 1]; ++j) o[j] = o[j] > 0.0f ? o[j] : 0.0f;
+            for (int j = 0; j < dims[k + 1]; ++j) o[j] = o[j] < 0.0f ? 0.0f : o[j];  /* NaN stays NaN */
         h = o;
     }
 }
 """
 
 FLAGS = ("-O3", "-march=native", "-std=c99")
+
+log = logging.getLogger(__name__)
 
 
 class Unavailable(RuntimeError):
@@ -58,10 +61,15 @@ class Unavailable(RuntimeError):
 @functools.cache
 def _kernel():
     path: Path | None = shared_library(SOURCE, stem="policy", flags=FLAGS, directory=cache_root() / "policy",
-                                       extra_key=machine_key(), fallback="the actor keeps the numpy path")
+                                       fallback="the actor keeps the numpy path")
     if path is None:
         return None
-    fn = ctypes.CDLL(str(path)).mlp_forward
+    try:
+        fn = ctypes.CDLL(str(path)).mlp_forward
+    except (OSError, AttributeError) as exc:  # a damaged library in the cache: delete it to compile again
+        log.warning("policy: cannot load %s (%s); the actor keeps the numpy path (delete the file to compile again)",
+                    path, exc)
+        return None
     p = ctypes.c_void_p
     fn.argtypes = [ctypes.c_int, p, p, p, p, p, p, p]
     fn.restype = None
@@ -69,7 +77,10 @@ def _kernel():
 
 
 class CEvaluator:
-    """The network in one C call per control, skipping the weights of units that do not fire."""
+    """The network in one C call per control, skipping the weights of units that do not fire.
+
+    One instance per thread: its input, scratch and output buffers are its own, and the call releases the GIL.
+    """
 
     name = "c"
 
@@ -78,7 +89,8 @@ class CEvaluator:
 
         kernel = _kernel()
         if kernel is None:
-            raise Unavailable("the c inference path needs a C compiler (set $CC); use numpy")
+            raise Unavailable("the c inference path needs a C compiler (set $CC), and its compile failed or none was "
+                              "found (see the log); use --inference numpy or auto")
         layers = folded_layers(policy)
         self._keep = [np.ascontiguousarray(w.T, np.float32) for w, _ in layers]  # (in, out)
         self._keep += [np.ascontiguousarray(b, np.float32) for _, b in layers]

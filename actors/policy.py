@@ -37,7 +37,7 @@ from common.modelfile import PolicyWeights
 log = logging.getLogger(__name__)
 
 EXACT = ("numpy", "torch", "numpy-incremental", "c")
-"""Evaluators that agree with the trained float32 model within float32 rounding (2e-5)."""
+"""Evaluators that agree with the trained float32 model within float32 rounding (1e-5 in tests/actors)."""
 
 
 class InferencePath(Protocol):

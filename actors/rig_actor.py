@@ -283,7 +283,8 @@ class RigActor:
         while not self.stopping.is_set() and (max_episodes is None or episodes < max_episodes):
             self._episode(next(seeds))
             episodes += 1
-            release_free_memory()  # between episodes: never inside a control step
+            if not self.stopping.is_set():
+                release_free_memory()  # between episodes: never inside a control step
         self._drain()
         return self.report.snapshot()
 

@@ -40,14 +40,21 @@ def compiler() -> str | None:
     return None
 
 
+def usable_compiler(cc: str | None = None) -> str | None:
+    """``cc`` (or :func:`compiler`) where it can be run, else None."""
+    cc = cc or compiler()
+    return cc if cc is not None and shutil.which(cc) is not None else None
+
+
 def machine_key() -> str:
     """What a library built with ``-march=native`` depends on: the CPU's model and instruction set (a cache
     shared between different machines must not hand one's library to the other)."""
+    fields = ("model name", "flags", "Features", "CPU implementer", "CPU part")  # x86, then ARM
     try:
         with open("/proc/cpuinfo") as f:
-            lines = [line for line in f if line.startswith(("model name", "flags"))][:2]
+            lines = sorted({line for line in f if line.startswith(fields)})
     except OSError:
-        lines = []
+        lines = [platform.processor()]
     return platform.machine() + "".join(lines)
 
 
@@ -56,11 +63,13 @@ def shared_library(source: str, *, stem: str, flags: tuple[str, ...], directory:
                    logger: logging.Logger = log) -> Path | None:
     """The shared library of C ``source`` (from ``directory`` or compiled now), or None without a compiler or
     when compiling fails; ``fallback`` says in the warning what the caller does then."""
-    cc = cc or compiler()
-    if cc is None or shutil.which(cc) is None:
+    cc = usable_compiler(cc)
+    if cc is None:
         logger.warning("%s: no C compiler found (set $CC); %s", stem, fallback)
         return None
     directory.mkdir(parents=True, exist_ok=True)
+    if any("native" in flag for flag in flags):  # the code is this CPU's own
+        extra_key += machine_key()
     key = hashlib.sha256((source + " ".join((cc, *flags, extra_key))).encode()).hexdigest()[:24]
     target = directory / f"{stem}-{key}.so"
     if target.exists():

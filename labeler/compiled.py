@@ -18,7 +18,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from common.native import CACHE_ENV, cache_root, compiler, shared_library
+from common.native import CACHE_ENV, cache_root, compiler, shared_library, usable_compiler
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +31,11 @@ def cache_dir() -> Path:
 
 def library(solver: ca.Function, *, flags: tuple[str, ...], cc: str | None = None, directory: Path | None = None) -> Path | None:
     """A shared library of ``solver``'s functions (from the cache or compiled now), or None without a compiler."""
+    fallback = "the plan's functions run on CasADi's virtual machine, about a tenth slower"
+    cc = usable_compiler(cc)
+    if cc is None:  # before generating the code
+        log.warning("nmpc: no C compiler found (set $CC); %s", fallback)
+        return None
     directory = directory or cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
@@ -40,5 +45,4 @@ def library(solver: ca.Function, *, flags: tuple[str, ...], cc: str | None = Non
             generator.add(solver.get_function(name))
         source = Path(generator.generate(tmp + os.sep)).read_text()
     return shared_library(source, stem="nmpc", flags=flags, directory=directory, extra_key=ca.__version__, cc=cc,
-                          fallback="the plan's functions run on CasADi's virtual machine, about a tenth slower",
-                          logger=log)
+                          fallback=fallback, logger=log)

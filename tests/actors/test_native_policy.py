@@ -35,7 +35,7 @@ def test_the_rows_of_units_that_do_not_fire_are_never_read(policy):
     evaluator = native_policy.CEvaluator(policy)
     state = _states(policy, 1)[0]
     expected = _reference(policy, state[None])[0]
-    w0, b0 = evaluator._keep[0], evaluator._keep[3]  # (in, out) first layer, its bias
+    w0, b0 = evaluator._keep[0], evaluator._keep[len(evaluator._keep) // 2]  # (in, out) first layer, its bias
     off = (state @ w0 + b0) <= 0
     assert 0.2 < off.mean() < 0.8
     second = evaluator._keep[1]  # (in, out): a unit's outgoing weights are a row
@@ -61,3 +61,21 @@ def test_a_library_is_compiled_once_per_source(tmp_path, monkeypatch):
 
     monkeypatch.setattr(native.subprocess, "run", no_compiler)
     assert native.shared_library(source, stem="t", flags=("-O1",), directory=tmp_path) == first
+
+
+def test_a_non_finite_state_gives_a_non_finite_command(policy):
+    """The rig's watchdog stops the motors on a non-finite command: the kernel must not turn NaN into a number."""
+    evaluator = native_policy.CEvaluator(policy)
+    state = _states(policy, 1)[0].copy()
+    state[2] = np.nan
+    assert not np.isfinite(evaluator(state)).any()
+
+
+@pytest.mark.parametrize("hidden", [(64,), (256, 128, 64)])
+def test_networks_of_other_depths_match_the_torch_model(hidden):
+    mean, std = np.zeros(6, np.float32), np.full(6, 0.05, np.float32)
+    net = PolicyNet(Architecture(hidden=hidden), mean, std).initialize(torch.Generator().manual_seed(7))
+    policy = net.to_weights(ModelMeta(board="test", dataset_size=0))
+    states = _states(policy, 100)
+    out = np.array([native_policy.CEvaluator(policy)(s) for s in states])
+    np.testing.assert_allclose(out, _reference(policy, states), atol=1e-5, rtol=0)

@@ -1,4 +1,5 @@
 import ctypes
+import os
 import sys
 
 import pytest
@@ -8,10 +9,13 @@ from common.heap import release_free_memory
 
 def _rss_mb() -> float:
     with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * 4096 / 1e6
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim")
+GLIBC = sys.platform.startswith("linux") and "CS_GNU_LIBC_VERSION" in getattr(os, "confstr_names", {})
+
+
+@pytest.mark.skipif(not GLIBC, reason="glibc's malloc_trim")
 def test_free_heap_pages_go_back_to_the_system():
     """Freed memory below a live allocation stays resident until it is released."""
     libc = ctypes.CDLL(None)
