@@ -45,6 +45,11 @@ class TrainingError(ValueError):
     """Training cannot go on with this data or these settings; the message says what to change."""
 
 
+EVAL_CHUNK = 4096
+"""Rows per forward pass of :meth:`Trainer.evaluate`. Its activations are chunk x 1024 float32 per hidden layer:
+32 MB at 4096 rows, where 65,536 rows took 537 MB, and a learner's validation pass grew with its data to that."""
+
+
 def pick_device(name: str) -> torch.device:
     """``auto`` is CUDA when a GPU is present and the CPU otherwise."""
     if name == "auto":
@@ -95,8 +100,8 @@ class Trainer:
         return float(total) / n
 
     @torch.no_grad()
-    def evaluate(self, states: torch.Tensor, commands: torch.Tensor, chunk: int = 65536) -> float:
-        """Mean MSE over a set, in large chunks without gradients (nan for an empty set)."""
+    def evaluate(self, states: torch.Tensor, commands: torch.Tensor, chunk: int = EVAL_CHUNK) -> float:
+        """Mean MSE over a set, in chunks without gradients (nan for an empty set)."""
         if len(states) == 0:
             return float("nan")
         self.net.eval()

@@ -124,3 +124,22 @@ def test_renormalised_network_computes_the_same_function():
     with torch.no_grad():
         torch.testing.assert_close(PolicyNet.from_weights(moved)(x), PolicyNet.from_weights(policy)(x), atol=1e-5, rtol=1e-4)
     assert not np.allclose(moved.mean, policy.mean)
+
+
+def test_the_validation_pass_runs_in_bounded_chunks_and_gives_the_whole_set_s_loss():
+    """Its activations are chunk x hidden floats: a pass over the whole set at once grows with the data."""
+    from common.modelfile import Architecture
+    from learner.train import EVAL_CHUNK, Trainer
+
+    net = PolicyNet(Architecture(hidden=(32, 32)), np.zeros(6, np.float32), np.ones(6, np.float32))
+    net.initialize(torch.Generator().manual_seed(0))
+    trainer = Trainer(net, TrainConfig(**SMALL), device=torch.device("cpu"), generator=torch.Generator())
+    states, commands = torch.randn(2 * EVAL_CHUNK + 100, 6), torch.randn(2 * EVAL_CHUNK + 100, 2)
+    rows = []
+    hook = net.register_forward_hook(lambda module, inputs, output: rows.append(len(inputs[0])))
+    loss = trainer.evaluate(states, commands)
+    hook.remove()
+    assert max(rows) <= EVAL_CHUNK and sum(rows) == len(states)
+    with torch.no_grad():
+        whole = float(((net(states) - commands) ** 2).mean(dim=1).mean())
+    assert loss == pytest.approx(whole, rel=1e-5)
