@@ -1,8 +1,8 @@
 """The network in compiled C: one call per control, and only the weights of the units that fire are read.
 
 A hidden layer's input is a ReLU's output, and in a trained policy most of
-it is zero (on the ``test`` board 44 % of the first layer's units fire at a
-time): the product ``W h`` needs only the columns of ``W`` whose ``h`` is
+it is zero (41-44 % of the first layer's units fire at a time in the trained
+``test`` and ``brio`` networks): the product ``W h`` needs only the columns of ``W`` whose ``h`` is
 positive. numpy cannot skip them without copying them first (a gather costs
 more than the 4 MB it saves), so this path computes the whole network in a
 small C kernel, compiled once per machine by the system compiler
