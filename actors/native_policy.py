@@ -27,11 +27,20 @@ SOURCE = r"""
 /* A ReLU network at batch size 1; each layer's weights transposed, (in, out) row-major. */
 static void layer(int n_in, int n_out, const float *restrict h, const float *restrict wt,
                   const float *restrict b, float *restrict out, int relu_input) {
+    int active[n_in], n = 0;  /* the units that fire (NaN counts as firing: it must reach the command) */
+    for (int i = 0; i < n_in; ++i)
+        if (relu_input ? !(h[i] <= 0.0f) : h[i] != 0.0f) active[n++] = i;
     for (int j = 0; j < n_out; ++j) out[j] = b[j];
-    for (int i = 0; i < n_in; ++i) {
-        const float a = h[i];
-        if (relu_input ? a <= 0.0f : a == 0.0f) continue;  /* a unit that does not fire: its row is not read */
-        const float *restrict row = wt + (long)i * n_out;
+    int k = 0;
+    for (; k + 4 <= n; k += 4) {  /* four rows per pass: the output is loaded and stored a quarter as often */
+        const float a0 = h[active[k]], a1 = h[active[k + 1]], a2 = h[active[k + 2]], a3 = h[active[k + 3]];
+        const float *restrict r0 = wt + (long)active[k] * n_out, *restrict r1 = wt + (long)active[k + 1] * n_out;
+        const float *restrict r2 = wt + (long)active[k + 2] * n_out, *restrict r3 = wt + (long)active[k + 3] * n_out;
+        for (int j = 0; j < n_out; ++j) out[j] += a0 * r0[j] + a1 * r1[j] + a2 * r2[j] + a3 * r3[j];
+    }
+    for (; k < n; ++k) {
+        const float a = h[active[k]];
+        const float *restrict row = wt + (long)active[k] * n_out;
         for (int j = 0; j < n_out; ++j) out[j] += a * row[j];
     }
 }
