@@ -8,7 +8,7 @@ more than the 4 MB it saves), so this path computes the whole network in a
 small C kernel, compiled once per machine by the system compiler
 (:mod:`common.native`) and called through ctypes into preallocated buffers.
 It computes the same float32 function as the numpy path, in another order of
-summation (within 2e-5 of the trained torch model). Without a C compiler the
+summation (within float32 rounding of the trained torch model). Without a C compiler the
 path is unavailable and the actor keeps numpy.
 """
 from __future__ import annotations

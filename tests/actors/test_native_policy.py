@@ -8,16 +8,14 @@ from actors.policy import NetworkController
 from common import native
 from common.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
+from tests.actors.networks import torch_reference, untrained_policy
 
 pytestmark = pytest.mark.skipif(native.compiler() is None, reason="no C compiler on this machine")
 
 
 @pytest.fixture(scope="module")
 def policy():
-    mean = np.array([0.02, -0.01, 0.0, 0.0, 0.0, 0.0], np.float32)
-    std = np.array([0.06, 0.05, 0.03, 0.03, 0.02, 0.02], np.float32)
-    net = PolicyNet(Architecture(), mean, std).initialize(torch.Generator().manual_seed(5))
-    return net.to_weights(ModelMeta(board="test", dataset_size=0))
+    return untrained_policy(5)
 
 
 def _states(policy, n=200):
@@ -25,9 +23,7 @@ def _states(policy, n=200):
     return (policy.mean + policy.std * rng.normal(0, 1, (n, 6))).astype(np.float32)
 
 
-def _reference(policy, states):
-    with torch.inference_mode():
-        return PolicyNet.from_weights(policy)(torch.from_numpy(states)).numpy()
+_reference = torch_reference
 
 
 def test_the_rows_of_units_that_do_not_fire_are_never_read(policy):

@@ -6,16 +6,15 @@ import torch
 
 from common.roles import StepContext
 from actors.policy import EVALUATORS, EXACT, IncrementalEvaluator, NetworkController, forward_batch
+from common import native
 from common.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
+from tests.actors.networks import torch_reference, untrained_policy
 
 
 @pytest.fixture(scope="module")
 def policy():
-    mean = np.array([0.02, -0.01, 0.0, 0.0, 0.0, 0.0], np.float32)
-    std = np.array([0.06, 0.05, 0.03, 0.03, 0.02, 0.02], np.float32)
-    net = PolicyNet(Architecture(), mean, std).initialize(torch.Generator().manual_seed(3))
-    return net.to_weights(ModelMeta(board="test", dataset_size=0))
+    return untrained_policy(3)
 
 
 def _trajectory(policy, n=400, seed=0, step=0.05):
@@ -26,12 +25,13 @@ def _trajectory(policy, n=400, seed=0, step=0.05):
     return (policy.mean + policy.std * walk).astype(np.float32)
 
 
-def _reference(policy, states):
-    with torch.inference_mode():
-        return PolicyNet.from_weights(policy)(torch.from_numpy(states)).numpy()
+_reference = torch_reference
+AVAILABLE = [pytest.param(name, marks=pytest.mark.skipif(name == "c" and native.compiler() is None,
+                                                          reason="the c path needs a C compiler"))
+             for name in EXACT]
 
 
-@pytest.mark.parametrize("name", EXACT)
+@pytest.mark.parametrize("name", AVAILABLE)
 def test_exact_paths_match_the_torch_model(policy, name):
     states = _trajectory(policy)
     shuffled = np.random.default_rng(1).permutation(states)  # incoherent states: many sign flips
@@ -98,7 +98,7 @@ def _slowed(make, seconds=2e-3):
     return build
 
 
-@pytest.mark.parametrize("fast", EXACT)
+@pytest.mark.parametrize("fast", AVAILABLE)
 def test_auto_keeps_the_path_measured_fastest(policy, monkeypatch, fast):
     """Whichever path is fastest on the probe states is the one ``auto`` keeps."""
     import actors.policy as module
