@@ -99,6 +99,10 @@ class MixtureController(Controller):
         region = self.select(state, context)
         return self.experts[self.mixture.expert_of_region[region]].act(state, context)
 
+    def rehearse(self, state: np.ndarray, context: StepContext) -> None:
+        if self.region is not None:  # the network that drives now; choosing one would move the hysteresis
+            self.experts[self.mixture.expert_of_region[self.region]].rehearse(state, context)
+
     def describe(self) -> dict:
         return {"experts": len(self.experts), "regions": [r.name for r in self.mixture.map.regions],
                 "inference": self.experts[0].evaluator.name}

@@ -92,6 +92,7 @@ class CEvaluator:
     """
 
     name = "c"
+    keeps_state = False
 
     def __init__(self, policy: PolicyWeights):
         from actors.policy import folded_layers

@@ -44,6 +44,8 @@ class InferencePath(Protocol):
     """One way of computing the network at batch size 1 (the actor's inference path; not the held-out evaluator)."""
 
     name: str
+    keeps_state: bool
+    """Whether an answer depends on the calls before it (in its rounding), so a rehearsal must not call it."""
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         """(2,) commands for one (6,) state."""
@@ -78,6 +80,7 @@ class NumpyEvaluator:
     """Dense float32 numpy, weights stored (in, out) so each product streams rows."""
 
     name = "numpy"
+    keeps_state = False
 
     def __init__(self, policy: PolicyWeights):
         self.layers = [(np.ascontiguousarray(w.T), b) for w, b in folded_layers(policy)]
@@ -101,6 +104,7 @@ class TorchEvaluator:
     """Dense float32 ``torch.addmv`` into preallocated tensors, under ``inference_mode``."""
 
     name = "torch"
+    keeps_state = False
 
     def __init__(self, policy: PolicyWeights, *, threads: int | None = 1):
         import torch
@@ -150,6 +154,7 @@ class IncrementalEvaluator:
     """
 
     name = "numpy-incremental"
+    keeps_state = True
 
     def __init__(self, policy: PolicyWeights, *, max_flips: int | None = None, refresh_every: int = 1 << 16):
         layers = folded_layers(policy)
@@ -288,6 +293,11 @@ class NetworkController(Controller):
 
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
         return self.evaluator(self.features.one(state, context.waypoint)).astype(np.float64)
+
+    def rehearse(self, state: np.ndarray, context: StepContext) -> None:
+        x = self.features.one(state, context.waypoint)
+        if not self.evaluator.keeps_state:  # the incremental path's map would round its next answer anew
+            self.evaluator(x)
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
         return forward_batch(self.policy, self.features.batch(states, waypoints)).astype(np.float64)

@@ -31,6 +31,7 @@ Each control step:
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import threading
@@ -321,7 +322,7 @@ class RigActor:
                     time.sleep(delay)
                 else:
                     next_tick = time.monotonic()
-            obs = rig.step(command)
+            obs = rig.step(command, rehearse=functools.partial(self.slot.current.rehearse, state, context))
         self._send_outbox(episode, flush=True)
         status = str(obs.status[0])
         if status != "running":

@@ -74,6 +74,10 @@ class RosRigConfig(RosNames):
     """A state older than this when it arrives is refused (its age from the sample's source timestamp)."""
     board_margin_m: float = 0.01
     """A state further than this outside the board is refused."""
+    warm_ms: float = 1.5
+    """How long before each frame is due the actor wakes, rehearses its control step on the last state and
+    polls for the frame, so that the frame's step runs on warm caches (:mod:`actors.frame_wait`; it costs this
+    much of one core per frame). 0 sleeps until the frame arrives."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -91,6 +95,8 @@ class RosRigConfig(RosNames):
         for name in ("settle_frames", "watchdog_frames", "lost_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ros rig: {name} must be at least 1, got {getattr(self, name)}")
+        if not 0.0 <= self.warm_ms < 15.0:
+            raise ValueError(f"ros rig: warm_ms {self.warm_ms} must lie in [0, 15) ms (0: sleep until each frame)")
         if self.stale_ms <= 0 or self.reset_timeout_s <= 0:
             raise ValueError("ros rig: stale_ms and reset_timeout_s must be > 0")
 

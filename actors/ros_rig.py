@@ -5,7 +5,8 @@
     with RosRig(session, layout, rig_config, RosRigConfig(keys="bridge"), reporter=report) as rig:
         obs = rig.reset(seed)                  # reset (service, key press or none), wait for the ball at rest
         while obs.running[0]:
-            obs = rig.step(controller.act(obs.estimate[0], context))
+            u = controller.act(obs.estimate[0], context)
+            obs = rig.step(u, rehearse=functools.partial(controller.rehearse, obs.estimate[0], context))
 
 Each step sends the command (clamped to the tilt-rate limit, mapped to the
 servos' speeds by :class:`~actors.ros_config.RosRigConfig`) and returns with
@@ -22,6 +23,11 @@ the next valid state the estimator publishes: the rig sets the pace
 - at every episode's end, and on :meth:`close` (which the ``with`` block
   calls on Ctrl-C, SIGTERM or an error), zero velocity is sent, reliably.
 
+While it waits, the step sleeps until ``warm_ms`` before the next frame is
+due (a period after the last one), then rehearses the controller's step on
+the last state between short polls until the frame comes
+(:mod:`actors.frame_wait`): the frame's own step runs on warm caches.
+
 The real rig has no hidden truth: ``true_state`` and ``true_progress`` are
 the estimate's, which is what the method's own table scored on the rig.
 """
@@ -37,6 +43,7 @@ from typing import Callable
 import numpy as np
 import zenoh
 
+from actors.frame_wait import FrameCounter
 from actors.sim.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
 from actors.sim.config import RigConfig
 from actors.ros_config import RigError, RosRigConfig
@@ -49,6 +56,8 @@ from common.ros_messages import RESET_REQUEST, RESET_RESPONSE, RosPayloadError, 
 log = logging.getLogger(__name__)
 
 ZERO = np.zeros(2)
+POLL_S = 1e-4
+"""Between two rehearsals, the poll for the frame lasts this long (a rehearsal of the network takes about half)."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +109,8 @@ class RosRig:
         self._last_command = self._last_valid = time.monotonic()
         self._attach = AttachmentSource() if self.names.attached else None
         self._closed = threading.Event()
+        self._frames = FrameCounter()
+        """The arrivals, for a step that polls for the next one."""
         self._commands = session.declare_publisher(self.names.command_key, congestion_control=zenoh.CongestionControl.DROP,
                                                    priority=zenoh.Priority.REAL_TIME, express=True)
         self._states = session.declare_subscriber(self.names.state_key, self._on_state)
@@ -120,6 +131,7 @@ class RosRig:
         with self._cond:
             self._arrivals += 1
             self._latest = _Arrival(self._arrivals, raw, received, transit)
+            self._frames.set(self._arrivals)
             self._cond.notify_all()
 
     @staticmethod
@@ -142,9 +154,10 @@ class RosRig:
         if self.report is not None:
             self.report.count(m.STATES_REFUSED)
 
-    def _next(self, after: int, timeout_s: float) -> _Arrival | None:
-        """The newest arrival past ``after``, waiting up to ``timeout_s``."""
+    def _next(self, after: int, timeout_s: float, rehearse: Callable[[], object] | None = None) -> _Arrival | None:
+        """The newest arrival past ``after``, waiting up to ``timeout_s`` (rehearsing as it comes near)."""
         deadline = time.monotonic() + timeout_s
+        self._approach(after, deadline, rehearse)
         with self._cond:
             while self._arrivals <= after:
                 left = deadline - time.monotonic()
@@ -152,6 +165,24 @@ class RosRig:
                     return None
                 self._cond.wait(left)
             return self._latest
+
+    def _approach(self, after: int, deadline: float, rehearse: Callable[[], object] | None) -> None:
+        """Sleep until ``warm_ms`` before the frame after ``after`` is due, then rehearse between polls until it
+        comes, or until ``warm_ms`` past its time (then the caller waits as before)."""
+        latest, warm_s = self._latest, self.ros.warm_ms * 1e-3
+        if rehearse is None or warm_s <= 0 or latest is None or latest.seq != after:
+            return
+        due = latest.received + self.config.dt
+        with self._cond:
+            while self._arrivals <= after and not self._closed.is_set():
+                left = min(due - warm_s, deadline) - time.monotonic()
+                if left <= 0:
+                    break
+                self._cond.wait(left)
+        until = min(deadline, due + warm_s)
+        while self._frames.value == after and not self._closed.is_set() and time.monotonic() < until:
+            rehearse()
+            self._frames.poll(after, min(until, time.monotonic() + POLL_S))
 
     def _verdict(self, arrival: _Arrival) -> tuple[str, np.ndarray]:
         """``ok``, ``unseen`` (NaN position) or a refusal reason, and the state in the project's frame."""
@@ -166,7 +197,8 @@ class RosRig:
             return "stale", state
         return "ok", state
 
-    def _take(self, timeout_s: float, after: int | None = None) -> tuple[str, np.ndarray | None]:
+    def _take(self, timeout_s: float, after: int | None = None,
+              rehearse: Callable[[], object] | None = None) -> tuple[str, np.ndarray | None]:
         """The next usable state past arrival ``after`` (default: the last one used): ``ok`` with it, or
         ``lost`` (not seen, or nothing valid, for ``timeout_s``)."""
         deadline = time.monotonic() + timeout_s
@@ -174,7 +206,7 @@ class RosRig:
             after = self._used.seq if self._used is not None else self._arrivals_now()
         unseen = 0
         while True:
-            arrival = self._next(after, deadline - time.monotonic())
+            arrival = self._next(after, deadline - time.monotonic(), rehearse)
             if arrival is None:
                 return "lost", None
             after = arrival.seq
@@ -323,12 +355,13 @@ class RosRig:
         if success != 1:
             raise RigError(f"rig: the reset service answered success={success}; check the servo driver's log")
 
-    def step(self, command: np.ndarray) -> RigStep:
-        """Send one command; return with the next valid state (or the episode's end)."""
+    def step(self, command: np.ndarray, *, rehearse: Callable[[], object] | None = None) -> RigStep:
+        """Send one command; return with the next valid state (or the episode's end), calling ``rehearse``
+        between polls as the frame comes near (with ``warm_ms`` > 0)."""
         if self.codes[0] != RUN_CODE:
             raise RigError("rig: the episode has ended; reset the rig first")
         self._send(command)
-        verdict, state = self._take(self.ros.lost_frames * self.config.dt)
+        verdict, state = self._take(self.ros.lost_frames * self.config.dt, rehearse=rehearse)
         self.steps += 1
         if verdict != "ok":
             self.codes = np.array([FELL_CODE])

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Callable, Protocol
 
 import numpy as np
 
@@ -71,6 +71,11 @@ class Controller(ABC):
     @abstractmethod
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
         """Two tilt-rate commands (rad/s) for the (6,) state estimate."""
+
+    def rehearse(self, state: np.ndarray, context: StepContext) -> None:
+        """Compute ``act``'s command for the state and drop it, changing nothing: a real-time loop calls it while
+        it waits for the next frame, so that the frame's ``act`` runs on warm caches (default: nothing, for a
+        controller whose step is not worth rehearsing or would change its state)."""
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
         """(n, 2) commands for (n, 6) states; controllers override this when they can vectorise."""
@@ -159,8 +164,9 @@ class Rig(Protocol):
     def reset(self, seed: int):
         """Start an episode (the simulator's seed; a physical rig resets its board) and report the first state."""
 
-    def step(self, commands: np.ndarray):
-        """Apply the tilt-rate commands for one control period and report the next state."""
+    def step(self, commands: np.ndarray, *, rehearse: Callable[[], object] | None = None):
+        """Apply the tilt-rate commands for one control period and report the next state; a paced rig calls
+        ``rehearse`` (the controller's :meth:`Controller.rehearse` on the last state) while it waits for it."""
 
     @property
     def true_state(self) -> np.ndarray:

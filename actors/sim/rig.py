@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -146,8 +147,10 @@ class SimRig:
         last = self._last_pos
         return last + np.maximum(1.0 - frames, 0.0) * (self.physics.pos - last) + np.maximum(frames - 1.0, 0.0) * (self._prev_pos - last)
 
-    def step(self, commands: np.ndarray) -> RigStep:
+    def step(self, commands: np.ndarray, *, rehearse: Callable[[], object] | None = None) -> RigStep:
         """Apply (n, 2) commands (or (2,) for one ball) for one control period.
+
+        The simulator keeps no camera's pace, so it has no wait to ``rehearse`` in and ignores it.
 
         A non-finite command (a controller's NaN) is replaced by zero, which
         holds the board's tilt, and counted in ``bad_commands`` with a warning:

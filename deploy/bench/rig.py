@@ -1,27 +1,39 @@
 """``labyrinth bench rig``: the physical rig's real-time loop at the camera's rate, through the fake CyberRunner.
 
-A router runs in this process; ``labyrinth fake-rig --clock realtime`` runs in
-a process of its own (its simulator must not share this loop's interpreter),
-publishing StateEstimate at 55 Hz and holding the last command, as a board
-does. This process drives it through :class:`~actors.ros_rig.RosRig` with a
-network for ``--seconds``, episodes one after another (the reset service
-between them), and prints per control step:
+As on a rig, three processes meet: a Zenoh router (``labyrinth router``, in
+the place of the rig computer's ``zenohd`` or bridge), ``labyrinth fake-rig
+--clock realtime`` (the board: StateEstimate at 55 Hz, the last command
+held) and this one, the actor, a client of the router. This process drives
+the board through :class:`~actors.ros_rig.RosRig` with a network for
+``--seconds``, episodes one after another (the reset service between them),
+and prints per control step:
 
 * ``state_age_ms``: from the state's source timestamp (rmw_zenoh's
   attachment; with the bridge's keys, from its arrival) to the step that acts
   on it;
-* ``inference_us``: the network's command for the state;
+* ``control_us``: the controller's whole step for the state, in two parts:
+  ``inputs_us``, the network's inputs from the estimate (the path ahead,
+  the nearest holes), and ``inference_us``, the network on them;
 * ``send_us``: encoding and putting the command;
 * ``frames_missed``: camera frames the loop did not act on, of ``frames``
   the camera sent while an episode ran;
-* ``inference_back_to_back_us``: the same network on the same states, one
-  call after another with no wait between: the ratio to ``inference_us``
-  is what waiting 18 ms for each frame costs (cold caches, a core that
-  slowed down), measured in the same sitting.
+* ``ended``: how the episodes ended (``running`` for the one cut at the
+  end); in a fall the ball is not seen, and the watchdog's stop after
+  ``watchdog_frames`` frames of it is counted in ``watchdog_stops``;
+* ``back_to_back``: the same three on the same states, one call after
+  another with no wait between, after the run: the ratio to the loop's is
+  what waiting for each frame costs (cold caches, a core that slowed down,
+  the other processes' work at the frame's time), in the same sitting.
+
+With ``--warm-ms`` (RosRigConfig's ``warm_ms``) the loop wakes that long
+before each frame is due and rehearses its step until the frame comes
+(:mod:`actors.frame_wait`); ``--warm-ms 0`` sleeps until each frame.
 """
 from __future__ import annotations
 
 import argparse
+import collections
+import functools
 import json
 import shutil
 import subprocess
@@ -32,7 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.options import RigOptions, add_layout, positive_float, write_settings
+from actors.ros_config import RosRigConfig
+from deploy.options import RigOptions, add_layout, non_negative_float, positive_float, write_settings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,6 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", metavar="MODEL", help="the network to drive with (default: a random one)")
     p.add_argument("--keys", choices=("bridge", "rmw_zenoh"), default="rmw_zenoh",
                    help="the key format (default: rmw_zenoh, whose attachment gives the state's source time)")
+    p.add_argument("--warm-ms", type=non_negative_float, default=RosRigConfig.warm_ms, metavar="MS",
+                   help="wake this long before each frame and rehearse the step until it comes; 0 sleeps until the "
+                        f"frame (default: {RosRigConfig.warm_ms})")
     RigOptions.add(p)
     p.set_defaults(handler=main)
 
@@ -68,15 +84,38 @@ def _figures(values, scale: float = 1.0, digits: int = 3) -> dict:
             "max": round(float(a.max()), digits), "n": int(len(a))}
 
 
+def act_timed(controller, state: np.ndarray, context) -> tuple[np.ndarray, float, float]:
+    """:meth:`NetworkController.act` in its two parts, each timed: its command, the inputs' and the network's s."""
+    t0 = time.perf_counter()
+    x = controller.features.one(state, context.waypoint)
+    t1 = time.perf_counter()
+    u = controller.evaluator(x)
+    return u.astype(np.float64), t1 - t0, time.perf_counter() - t1
+
+
+def _parts(timed: list[tuple[float, float]]) -> dict:
+    a = np.asarray(timed, dtype=float).reshape(-1, 2)
+    return {"control_us": _figures(a.sum(axis=1), 1e6, 1), "inputs_us": _figures(a[:, 0], 1e6, 1),
+            "inference_us": _figures(a[:, 1], 1e6, 1)}
+
+
+def _stop(process: subprocess.Popen) -> None:
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
 def main(args: argparse.Namespace) -> int:
     from actors.policy import NetworkController
     from actors.rig_actor import initial_policy
-    from actors.ros_config import RosRigConfig
     from actors.ros_rig import RosRig
     from actors.threads import limit_blas_threads
     from common import layout as layouts, metrics as m, modelfile
     from common.roles import StepContext
-    from common.transport import TransportConfig, open_session, router_config
+    from common.transport import TransportConfig, open_session
     from deploy.net import free_port
 
     limit_blas_threads(1)
@@ -86,15 +125,17 @@ def main(args: argparse.Namespace) -> int:
     policy = (modelfile.load(args.model, board=board.name) if args.model else
               initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=0))
     controller = NetworkController(policy, layout=board)
-    ros = RosRigConfig(keys=args.keys, settle_frames=10)
+    ros = RosRigConfig(keys=args.keys, settle_frames=10, warm_ms=args.warm_ms)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
+    router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint],
+                              stdout=subprocess.PIPE, text=True)
+    router.stdout.readline()  # its first line: listening
     handed = Path(tempfile.mkdtemp(prefix="bench-rig-"))
     settings = write_settings(handed / "fake-rig.json", rig=rig_cfg, ros=ros)  # the fake rig serves what RosRig reads
     fake = subprocess.Popen([sys.executable, "-m", "deploy.cli", "fake-rig", "--layout", board.name, "--clock", "realtime",
                              "--connect", endpoint, "--settings", str(settings)],
                             stdout=subprocess.PIPE, text=True)
-    tally, inference, steps, episodes, seen = Tally(), [], 0, 0, []
+    tally, timed, steps, episodes, seen, ended = Tally(), [], 0, 0, [], collections.Counter()
     try:
         fake.stdout.readline()  # its first line: serving
         session = open_session(TransportConfig(connect=(endpoint,)))
@@ -108,36 +149,27 @@ def main(args: argparse.Namespace) -> int:
                     while obs.running[0] and time.monotonic() - started < args.seconds:
                         context = StepContext(obs.step, int(obs.waypoint[0]), episodes)
                         seen.append((obs.estimate[0].copy(), context))
-                        t0 = time.perf_counter()
-                        u = controller.act(obs.estimate[0], context)
-                        inference.append(time.perf_counter() - t0)
-                        obs = rig.step(u)
+                        u, inputs_s, network_s = act_timed(controller, obs.estimate[0], context)
+                        timed.append((inputs_s, network_s))
+                        obs = rig.step(u, rehearse=functools.partial(controller.rehearse, obs.estimate[0], context))
                         steps += 1
+                    ended[str(obs.status[0])] += 1
                 driven_s = time.monotonic() - started
                 stats = rig.stats()
         finally:
             session.close()
     finally:
-        fake.terminate()
-        try:
-            fake.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            fake.kill()
-            fake.wait()
-        router.close()
+        _stop(fake)
+        _stop(router)
         shutil.rmtree(handed, ignore_errors=True)
     missed = stats["frames_missed"]
     controller.reset(0)
-    back_to_back = []
-    for state, context in seen:
-        t0 = time.perf_counter()
-        controller.act(state, context)
-        back_to_back.append(time.perf_counter() - t0)
+    back_to_back = [act_timed(controller, state, context)[1:] for state, context in seen]
     print(json.dumps({
-        "layout": board.name, "keys": args.keys, "control_hz": rig_cfg.control_hz, "seconds": round(driven_s, 1),
-        "episodes": episodes, "steps": steps, "steps_per_s": round(steps / driven_s, 2),
+        "layout": board.name, "keys": args.keys, "control_hz": rig_cfg.control_hz, "warm_ms": ros.warm_ms, "seconds": round(driven_s, 1),
+        "episodes": episodes, "ended": dict(ended), "steps": steps, "steps_per_s": round(steps / driven_s, 2),
         "state_age_ms": _figures(tally.samples.get(m.STATE_AGE_MS, [])),
-        "inference_us": _figures(inference, 1e6, 1), "inference_back_to_back_us": _figures(back_to_back, 1e6, 1),
+        **_parts(timed), "back_to_back": _parts(back_to_back),
         "send_us": _figures(tally.samples.get(m.SEND_MS, []), 1e3, 1),
         "frames": steps + missed, "frames_missed": missed, "watchdog_stops": stats["watchdog_stops"],
         "refused": stats["refused"], "inference": controller.describe().get("inference"),

@@ -85,7 +85,7 @@ def _slowed(make, seconds=2e-3):
         inner = make(policy)
 
         class Slow:
-            name = inner.name
+            name, keeps_state = inner.name, inner.keeps_state
 
             def __call__(self, state):
                 end = time.perf_counter() + seconds
@@ -161,3 +161,16 @@ def test_a_paths_cost_is_its_mean_time_without_the_slowest_percent():
 
     assert control_cost_us(np.r_[np.ones(60), np.full(40, 10.0)]) == pytest.approx((60 + 39 * 10) / 99)
     assert control_cost_us(np.r_[np.ones(99), 1000.0]) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("name", AVAILABLE)
+def test_a_rehearsal_changes_no_command(policy, name):
+    """A real-time loop rehearses the last state while it waits for the next frame: the commands that follow
+    are those of a controller that never rehearsed, on every exact path (the incremental one keeps a map)."""
+    states = _trajectory(policy, 60)
+    plain, rehearsing = (NetworkController(policy, inference=name) for _ in range(2))
+    context = StepContext(0, -1)
+    for previous, state in zip(states, states[1:]):
+        rehearsing.rehearse(previous, context)
+        rehearsing.rehearse(previous, context)
+        np.testing.assert_array_equal(rehearsing.act(state, context), plain.act(state, context))

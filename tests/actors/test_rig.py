@@ -7,6 +7,7 @@ from actors.baseline import BaselineController
 from actors.episode import Summary, run_episode
 from actors.sim.rig import SimRig
 from actors.sim.config import RigConfig
+from common.roles import Controller
 
 
 def test_same_seed_gives_the_same_episode(test_board):
@@ -34,7 +35,7 @@ def test_timeout_ends_an_episode(test_board):
     assert 0 < result.distance < 1
 
 
-class _Stop:
+class _Stop(Controller):
     name = "stop"
 
     def reset(self, seed):

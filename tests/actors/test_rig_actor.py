@@ -182,7 +182,7 @@ def _one_episode_executing(actor, bus, labeller):
     """One episode of ``actor``; its totals and every command the rig executed. Closes bus and labeller."""
     applied = []
     step = actor.rig.step
-    actor.rig.step = lambda u: (applied.append(np.array(u)), step(u))[1]
+    actor.rig.step = lambda u, **kw: (applied.append(np.array(u)), step(u, **kw))[1]
     try:
         return actor.run(max_episodes=1), applied
     finally:

@@ -19,6 +19,7 @@ from actors.rig_actor import initial_policy
 from actors.ros_config import RigError, RosRigConfig
 from actors.ros_rig import RosRig
 from common import layout as layouts
+from common.roles import Controller
 from common.ros_keys import Attachment
 from common.ros_messages import encode_state
 from common.transport import TransportConfig, open_session, router_config
@@ -158,6 +159,29 @@ def test_dry_run_sends_only_zero(sessions, board):
         assert not any(v.any() for _, v in fake.commands)
 
 
+@pytest.mark.parametrize("warm_ms", [4.0, 0.0])
+def test_the_step_rehearses_only_as_the_frame_comes_near(sessions, board, warm_ms):
+    """With warm_ms, a step sleeps until warm_ms before its frame is due (a period after the last frame), then
+    rehearses until the frame comes; with 0 it sleeps until the frame and never rehearses."""
+    ros = RosRigConfig(settle_frames=2, reset_timeout_s=5.0, warm_ms=warm_ms)
+    steps = []
+    with FakeCyberRunner(sessions[1], board, RIG, ros, seed=10, clock="realtime"), \
+            RosRig(sessions[0], board, RIG, ros) as rig:
+        rig.reset(10)
+        for _ in range(30):
+            last, calls = rig._used.received, []
+            rig.step(np.zeros(2), rehearse=lambda: calls.append(time.monotonic()))
+            steps.append((last, calls, rig._used.received))
+    if warm_ms == 0:
+        assert not any(calls for _, calls, _ in steps)
+        return
+    rehearsed = [(last, calls, came) for last, calls, came in steps if calls]
+    assert len(rehearsed) >= len(steps) // 3, f"only {len(rehearsed)} of {len(steps)} steps rehearsed"
+    for last, calls, came in rehearsed:
+        assert calls[0] >= last + RIG.dt - warm_ms * 1e-3 - 1e-4, "rehearsed before the frame came near"
+        assert calls[-1] <= came + 0.002, "went on rehearsing after the frame came"
+
+
 def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessions, board):
     ros = RosRigConfig(keys="rmw_zenoh", reset="none", settle_frames=1, reset_timeout_s=5.0)
     names = ros.names
@@ -229,7 +253,7 @@ def test_config_refuses_what_would_drive_wrongly():
     np.testing.assert_allclose(ros.command_of(ros.velocities([0.3, -0.2])), [0.3, -0.2])
 
 
-class Push:
+class Push(Controller):
     """Tilts one way for ever: on brio the ball drops into the hole beside the start in 17 steps."""
 
     def reset(self, seed):
