@@ -1,7 +1,6 @@
 """Closed-loop episodes on the simulated rig, and the one summary of a controller's episodes."""
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -66,7 +65,7 @@ def run_episode(rig: SimRig, controller: Controller, seed: int, *, record: bool 
         t0 = time.perf_counter()
         u = controller.act(obs.estimate[0], context)
         control_ms.append((time.perf_counter() - t0) * 1e3)
-        obs = rig.step(u, rehearse=functools.partial(controller.rehearse, obs.estimate[0], context))
+        obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))
         if record:
             path.append(rig.true_state[0, :2].copy())
     progress = rig.true_progress(0)

@@ -26,11 +26,12 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+import platform
 import time
 
 import numpy as np
 
-from common.native import cache_root, shared_library
+from common.native import CACHE_ENV, cache_root, shared_library
 
 SOURCE = r"""
 #define _GNU_SOURCE
@@ -44,15 +45,18 @@ SOURCE = r"""
 #define RELAX() ((void)0)
 #endif
 
-/* Poll *counter until it differs from seen or CLOCK_MONOTONIC (Python's time.monotonic on Linux) reaches
-   deadline_s; return the counter's last value. */
-long long poll_counter(const volatile long long *counter, long long seen, double deadline_s) {
+static double seconds(void) {
     struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Poll *counter until it differs from seen or timeout_s have passed; return the counter's last value. */
+long long poll_counter(const long long *counter, long long seen, double timeout_s) {
+    const double deadline = seconds() + timeout_s;
     for (;;) {
-        long long now = *counter;
-        if (now != seen) return now;
-        clock_gettime(CLOCK_MONOTONIC, &ts);
-        if ((double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec >= deadline_s) return now;
+        long long now = __atomic_load_n(counter, __ATOMIC_ACQUIRE);
+        if (now != seen || seconds() >= deadline) return now;
         for (int i = 0; i < 32; ++i) RELAX();
         sched_yield();
     }
@@ -67,8 +71,13 @@ log = logging.getLogger(__name__)
 
 @functools.cache
 def _poll():
-    path = shared_library(SOURCE, stem="frame_wait", flags=("-O2",), directory=cache_root() / "frame_wait",
-                          fallback="the rig naps between looks for each frame")
+    try:
+        path = shared_library(SOURCE, stem="frame_wait", flags=("-O2", "-std=gnu99"), directory=cache_root() / "frame_wait",
+                              extra_key=platform.machine(), fallback="the rig naps between looks for each frame")
+    except OSError as exc:  # no writable cache
+        log.warning("frame wait: cannot compile the poll (%s); the rig naps between looks for each frame (set %s to "
+                    "a writable folder)", exc, CACHE_ENV)
+        return None
     if path is None:
         return None
     try:
@@ -104,7 +113,7 @@ class FrameCounter:
     def poll(self, seen: int, deadline: float) -> int:
         """Wait until the counter differs from ``seen`` or ``time.monotonic()`` reaches ``deadline``; its value."""
         if self._poll is not None:
-            return int(self._poll(self._value.ctypes.data, seen, deadline))
+            return int(self._poll(self._value.ctypes.data, seen, max(0.0, deadline - time.monotonic())))
         while (now := self.value) == seen and time.monotonic() < deadline:
             time.sleep(NAP_S)
         return now

@@ -13,6 +13,8 @@ no border within the hysteresis, the region follows from the waypoint alone
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from actors.policy import NetworkController
@@ -99,9 +101,10 @@ class MixtureController(Controller):
         region = self.select(state, context)
         return self.experts[self.mixture.expert_of_region[region]].act(state, context)
 
-    def rehearse(self, state: np.ndarray, context: StepContext) -> None:
-        if self.region is not None:  # the network that drives now; choosing one would move the hysteresis
-            self.experts[self.mixture.expert_of_region[self.region]].rehearse(state, context)
+    def rehearsal(self, state: np.ndarray, context: StepContext) -> Callable[[], object] | None:
+        if self.region is None:  # the network that drives now; choosing one would move the hysteresis
+            return None
+        return self.experts[self.mixture.expert_of_region[self.region]].rehearsal(state, context)
 
     def describe(self) -> dict:
         return {"experts": len(self.experts), "regions": [r.name for r in self.mixture.map.regions],

@@ -20,6 +20,7 @@ function (within float32 rounding of the trained torch model):
 """
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from typing import Callable, Protocol
@@ -294,9 +295,12 @@ class NetworkController(Controller):
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
         return self.evaluator(self.features.one(state, context.waypoint)).astype(np.float64)
 
-    def rehearse(self, state: np.ndarray, context: StepContext) -> None:
-        x = self.features.one(state, context.waypoint)
-        if not self.evaluator.keeps_state:  # the incremental path's map would round its next answer anew
+    def rehearsal(self, state: np.ndarray, context: StepContext) -> Callable[[], object]:
+        return functools.partial(self._rehearse, state, context.waypoint)
+
+    def _rehearse(self, state: np.ndarray, waypoint: int) -> None:
+        x = self.features.one(state, waypoint)
+        if not getattr(self.evaluator, "keeps_state", True):  # the incremental map would round its next answer anew
             self.evaluator(x)
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:

@@ -31,7 +31,6 @@ Each control step:
 """
 from __future__ import annotations
 
-import functools
 import itertools
 import logging
 import threading
@@ -322,7 +321,7 @@ class RigActor:
                     time.sleep(delay)
                 else:
                     next_tick = time.monotonic()
-            obs = rig.step(command, rehearse=functools.partial(self.slot.current.rehearse, state, context))
+            obs = rig.step(command, rehearse=self.slot.current.rehearsal(state, context))
         self._send_outbox(episode, flush=True)
         status = str(obs.status[0])
         if status != "running":

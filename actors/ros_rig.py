@@ -6,7 +6,7 @@
         obs = rig.reset(seed)                  # reset (service, key press or none), wait for the ball at rest
         while obs.running[0]:
             u = controller.act(obs.estimate[0], context)
-            obs = rig.step(u, rehearse=functools.partial(controller.rehearse, obs.estimate[0], context))
+            obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))
 
 Each step sends the command (clamped to the tilt-rate limit, mapped to the
 servos' speeds by :class:`~actors.ros_config.RosRigConfig`) and returns with
@@ -109,8 +109,9 @@ class RosRig:
         self._last_command = self._last_valid = time.monotonic()
         self._attach = AttachmentSource() if self.names.attached else None
         self._closed = threading.Event()
-        self._frames = FrameCounter()
-        """The arrivals, for a step that polls for the next one."""
+        self._frames = FrameCounter() if ros.warm_ms > 0 else None
+        """The arrivals, for a step that polls for the next one (with ``warm_ms``)."""
+        self._rehearsal_failed = False
         self._commands = session.declare_publisher(self.names.command_key, congestion_control=zenoh.CongestionControl.DROP,
                                                    priority=zenoh.Priority.REAL_TIME, express=True)
         self._states = session.declare_subscriber(self.names.state_key, self._on_state)
@@ -131,7 +132,8 @@ class RosRig:
         with self._cond:
             self._arrivals += 1
             self._latest = _Arrival(self._arrivals, raw, received, transit)
-            self._frames.set(self._arrivals)
+            if self._frames is not None:
+                self._frames.set(self._arrivals)
             self._cond.notify_all()
 
     @staticmethod
@@ -168,9 +170,10 @@ class RosRig:
 
     def _approach(self, after: int, deadline: float, rehearse: Callable[[], object] | None) -> None:
         """Sleep until ``warm_ms`` before the frame after ``after`` is due, then rehearse between polls until it
-        comes, or until ``warm_ms`` past its time (then the caller waits as before)."""
-        latest, warm_s = self._latest, self.ros.warm_ms * 1e-3
-        if rehearse is None or warm_s <= 0 or latest is None or latest.seq != after:
+        comes, or until ``warm_ms`` past its time (then the caller waits as before). A rehearsal starts only if
+        the last one's time fits before then, so that none holds up a frame by much."""
+        latest, warm_s, frames = self._latest, self.ros.warm_ms * 1e-3, self._frames
+        if rehearse is None or frames is None or self._rehearsal_failed or latest is None or latest.seq != after:
             return
         due = latest.received + self.config.dt
         with self._cond:
@@ -179,10 +182,19 @@ class RosRig:
                 if left <= 0:
                     break
                 self._cond.wait(left)
-        until = min(deadline, due + warm_s)
-        while self._frames.value == after and not self._closed.is_set() and time.monotonic() < until:
-            rehearse()
-            self._frames.poll(after, min(until, time.monotonic() + POLL_S))
+        until, cost = min(deadline, due + warm_s), 0.0
+        while frames.value == after and not self._closed.is_set():
+            start = time.monotonic()
+            if start + cost >= until:
+                return
+            try:
+                rehearse()
+            except Exception:  # noqa: BLE001 - a rehearsal is an optimisation: the step itself must go on
+                self._rehearsal_failed = True
+                log.exception("ros rig: the controller's rehearsal failed; the loop sleeps until each frame from now on")
+                return
+            cost = time.monotonic() - start
+            frames.poll(after, min(until, time.monotonic() + POLL_S))
 
     def _verdict(self, arrival: _Arrival) -> tuple[str, np.ndarray]:
         """``ok``, ``unseen`` (NaN position) or a refusal reason, and the state in the project's frame."""

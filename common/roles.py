@@ -12,7 +12,7 @@ only through these interfaces (and, across processes, through the messages of
       while obs.running[0]:
           context = StepContext(step=obs.step, waypoint=int(obs.waypoint[0]), episode=seed)
           u = controller.act(obs.estimate[0], context)   # (6,) -> (2,)
-          obs = rig.step(u)
+          obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))  # a board's wait warms the next
 
 * a :class:`Labeller` answers a visited state with the expert's command and
   its provenance (a :class:`Label`)::
@@ -72,10 +72,11 @@ class Controller(ABC):
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
         """Two tilt-rate commands (rad/s) for the (6,) state estimate."""
 
-    def rehearse(self, state: np.ndarray, context: StepContext) -> None:
-        """Compute ``act``'s command for the state and drop it, changing nothing: a real-time loop calls it while
-        it waits for the next frame, so that the frame's ``act`` runs on warm caches (default: nothing, for a
-        controller whose step is not worth rehearsing or would change its state)."""
+    def rehearsal(self, state: np.ndarray, context: StepContext) -> Callable[[], object] | None:
+        """What a real-time loop may call while it waits for the next frame, so that the frame's ``act`` runs on
+        warm caches: ``act``'s computation for this state, its result dropped, changing nothing. None (the
+        default) where the step is not worth rehearsing or would change the controller's state."""
+        return None
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
         """(n, 2) commands for (n, 6) states; controllers override this when they can vectorise."""
@@ -166,7 +167,7 @@ class Rig(Protocol):
 
     def step(self, commands: np.ndarray, *, rehearse: Callable[[], object] | None = None):
         """Apply the tilt-rate commands for one control period and report the next state; a paced rig calls
-        ``rehearse`` (the controller's :meth:`Controller.rehearse` on the last state) while it waits for it."""
+        ``rehearse`` (the controller's :meth:`Controller.rehearsal` of the last state) while it waits for it."""
 
     @property
     def true_state(self) -> np.ndarray:

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import functools
 import json
 import shutil
 import subprocess
@@ -45,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from actors.ros_config import RosRigConfig
+from deploy.errors import UsageError
 from deploy.options import RigOptions, add_layout, non_negative_float, positive_float, write_settings
 
 
@@ -125,19 +125,23 @@ def main(args: argparse.Namespace) -> int:
     policy = (modelfile.load(args.model, board=board.name) if args.model else
               initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=0))
     controller = NetworkController(policy, layout=board)
-    ros = RosRigConfig(keys=args.keys, settle_frames=10, warm_ms=args.warm_ms)
+    try:
+        ros = RosRigConfig(keys=args.keys, settle_frames=10, warm_ms=args.warm_ms)
+    except ValueError as exc:
+        raise UsageError(f"bench rig: {exc}") from None
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint],
-                              stdout=subprocess.PIPE, text=True)
-    router.stdout.readline()  # its first line: listening
     handed = Path(tempfile.mkdtemp(prefix="bench-rig-"))
     settings = write_settings(handed / "fake-rig.json", rig=rig_cfg, ros=ros)  # the fake rig serves what RosRig reads
-    fake = subprocess.Popen([sys.executable, "-m", "deploy.cli", "fake-rig", "--layout", board.name, "--clock", "realtime",
-                             "--connect", endpoint, "--settings", str(settings)],
-                            stdout=subprocess.PIPE, text=True)
     tally, timed, steps, episodes, seen, ended = Tally(), [], 0, 0, [], collections.Counter()
+    processes = []
     try:
-        fake.stdout.readline()  # its first line: serving
+        for command in (["router", "--listen", endpoint],
+                        ["fake-rig", "--layout", board.name, "--clock", "realtime", "--connect", endpoint,
+                         "--settings", str(settings)]):
+            processes.append(subprocess.Popen([sys.executable, "-m", "deploy.cli", *command], stdout=subprocess.PIPE,
+                                              text=True))
+            if not processes[-1].stdout.readline():  # its first line: listening, then serving
+                raise UsageError(f"bench rig: `labyrinth {command[0]}` ended before it started (its log is above)")
         session = open_session(TransportConfig(connect=(endpoint,)))
         try:
             with RosRig(session, board, rig_cfg, ros, reporter=tally) as rig:
@@ -151,7 +155,7 @@ def main(args: argparse.Namespace) -> int:
                         seen.append((obs.estimate[0].copy(), context))
                         u, inputs_s, network_s = act_timed(controller, obs.estimate[0], context)
                         timed.append((inputs_s, network_s))
-                        obs = rig.step(u, rehearse=functools.partial(controller.rehearse, obs.estimate[0], context))
+                        obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))
                         steps += 1
                     ended[str(obs.status[0])] += 1
                 driven_s = time.monotonic() - started
@@ -159,8 +163,8 @@ def main(args: argparse.Namespace) -> int:
         finally:
             session.close()
     finally:
-        _stop(fake)
-        _stop(router)
+        for process in reversed(processes):
+            _stop(process)
         shutil.rmtree(handed, ignore_errors=True)
     missed = stats["frames_missed"]
     controller.reset(0)

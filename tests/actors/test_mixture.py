@@ -78,6 +78,24 @@ def test_only_the_active_expert_runs(test_board, models):
     assert calls == [10, 0]
 
 
+def test_a_rehearsal_runs_the_driving_expert_and_moves_no_border(test_board, models):
+    moe = _mixture(test_board, [((0, 3), models[0]), ((3, len(test_board.waypoints)), models[1])])
+    ctrl = MixtureController(moe, test_board, inference="numpy", hysteresis_m=0.01)
+    s = np.zeros(6)
+    s[:2] = test_board.waypoints[0]
+    ctrl.reset(0)
+    assert ctrl.rehearsal(s, StepContext(0, 0, 0)) is None  # no expert drives yet: choosing one would move the state
+    ctrl.act(s, StepContext(0, 0, 0))
+    calls = [0, 0]
+    for i, e in enumerate(ctrl.experts):
+        e.evaluator = type("Counted", (), {"keeps_state": False, "__call__": lambda self, x, i=i, f=e.evaluator: (
+            calls.__setitem__(i, calls[i] + 1), f(x))[1]})()
+    far = s.copy()
+    far[:2] = test_board.waypoints[-1]  # in the other region: an act there would switch
+    ctrl.rehearsal(far, StepContext(0, 0, 0))()
+    assert calls == [1, 0] and ctrl.region == 0 and ctrl.switches == 0
+
+
 def test_the_policy_file_round_trips_and_refuses_corruption(test_board, models, tmp_path):
     moe = _mixture(test_board, [((0, 3), models[0]), ((3, 6), models[1]), ((6, len(test_board.waypoints)), models[0])])
     assert len(moe.experts) == 2 and moe.expert_of_region == (0, 1, 0)  # one copy of a network used twice

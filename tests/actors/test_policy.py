@@ -171,6 +171,17 @@ def test_a_rehearsal_changes_no_command(policy, name):
     plain, rehearsing = (NetworkController(policy, inference=name) for _ in range(2))
     context = StepContext(0, -1)
     for previous, state in zip(states, states[1:]):
-        rehearsing.rehearse(previous, context)
-        rehearsing.rehearse(previous, context)
+        rehearsing.rehearsal(previous, context)()
+        rehearsing.rehearsal(previous, context)()
         np.testing.assert_array_equal(rehearsing.act(state, context), plain.act(state, context))
+
+
+@pytest.mark.parametrize("name", AVAILABLE)
+def test_a_rehearsal_runs_the_network_unless_its_path_keeps_state(policy, name, monkeypatch):
+    ctrl = NetworkController(policy, inference=name)
+    calls = []
+    evaluate = ctrl.evaluator.__call__
+    monkeypatch.setattr(ctrl, "evaluator", type("Counted", (), {
+        "keeps_state": ctrl.evaluator.keeps_state, "__call__": lambda self, x: (calls.append(x), evaluate(x))[1]})())
+    ctrl.rehearsal(_trajectory(policy, 1)[0], StepContext(0, -1))()
+    assert len(calls) == (0 if EVALUATORS[name](policy).keeps_state else 1)

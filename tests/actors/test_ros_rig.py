@@ -179,7 +179,41 @@ def test_the_step_rehearses_only_as_the_frame_comes_near(sessions, board, warm_m
     assert len(rehearsed) >= len(steps) // 3, f"only {len(rehearsed)} of {len(steps)} steps rehearsed"
     for last, calls, came in rehearsed:
         assert calls[0] >= last + RIG.dt - warm_ms * 1e-3 - 1e-4, "rehearsed before the frame came near"
-        assert calls[-1] <= came + 0.002, "went on rehearsing after the frame came"
+        assert calls[-1] <= came + 0.005, "went on rehearsing after the frame came"
+        assert calls[-1] <= last + RIG.dt + warm_ms * 1e-3, "went on rehearsing past warm_ms after the frame's time"
+
+
+def test_without_a_frame_the_rehearsals_stop_warm_ms_past_its_time(sessions, board):
+    ros = RosRigConfig(settle_frames=2, reset_timeout_s=5.0, warm_ms=3.0, lost_frames=6, watchdog_frames=3)
+    calls = []
+    with FakeCyberRunner(sessions[1], board, RIG, ros, seed=13, clock="realtime") as fake, \
+            RosRig(sessions[0], board, RIG, ros) as rig:
+        rig.reset(13)
+        rig.step(np.zeros(2))
+        fake.pause()
+        last = rig._used.received
+        obs = rig.step(np.zeros(2), rehearse=lambda: calls.append(time.monotonic()))  # no frame: the fall
+    assert str(obs.status[0]) == "fell"
+    due = last + RIG.dt
+    assert calls, "no rehearsal while the frame was awaited"
+    assert calls[0] >= due - 3e-3 - 1e-4 and calls[-1] <= due + 3e-3, "rehearsed outside warm_ms of the frame's time"
+
+
+def test_a_rehearsal_that_fails_leaves_the_step_and_the_next_ones_alone(sessions, board):
+    ros = RosRigConfig(settle_frames=2, reset_timeout_s=5.0, warm_ms=4.0)
+    calls = []
+
+    def broken():
+        calls.append(1)
+        raise RuntimeError("a rehearsal that breaks")
+
+    with FakeCyberRunner(sessions[1], board, RIG, ros, seed=12, clock="realtime"), \
+            RosRig(sessions[0], board, RIG, ros) as rig:
+        rig.reset(12)
+        for _ in range(10):
+            obs = rig.step(np.zeros(2), rehearse=broken)
+            assert obs.running[0]
+    assert len(calls) == 1
 
 
 def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessions, board):

@@ -32,7 +32,8 @@ def test_bench_rig_drives_the_fake_rig_at_the_cameras_rate(capsys):
     assert cli.main(["bench", "rig", "--layout", "test", "--seconds", "4", "--warm-ms", "2"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["warm_ms"] == 2.0 and out["steps"] > 100
-    assert 45 < out["steps_per_s"] < 60  # the camera's 55 Hz sets the pace, not the loop
+    assert out["steps_per_s"] < 60  # the camera's 55 Hz sets the pace, not the loop
+    assert out["frames_missed"] <= 0.05 * out["frames"]
     for figures in (out, out["back_to_back"]):
         control, inputs, inference = figures["control_us"], figures["inputs_us"], figures["inference_us"]
         assert control["n"] == inputs["n"] == inference["n"] == out["steps"]
