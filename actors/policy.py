@@ -28,6 +28,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from common.roles import Controller, StepContext
+from actors.native_features import CompiledPathInputs, compiled_inputs
 from actors.native_policy import CEvaluator, Unavailable
 from actors.threads import limit_blas_threads
 from common.features import Features
@@ -272,6 +273,8 @@ class NetworkController(Controller):
                  probe_states: np.ndarray | None = None):
         self.policy = policy
         self.features = Features(layout, policy.architecture.features, board=policy.meta.board)
+        self.inputs = compiled_inputs(self.features)
+        """The network's inputs for one state and its waypoint: ``features.one``, compiled where it can be."""
         limit_blas_threads(1)
         if inference == "auto":
             if probe_states is not None:
@@ -293,13 +296,13 @@ class NetworkController(Controller):
             reset()
 
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
-        return self.evaluator(self.features.one(state, context.waypoint)).astype(np.float64)
+        return self.evaluator(self.inputs(state, context.waypoint)).astype(np.float64)
 
     def rehearsal(self, state: np.ndarray, context: StepContext) -> Callable[[], object]:
         return functools.partial(self._rehearse, state, context.waypoint)
 
     def _rehearse(self, state: np.ndarray, waypoint: int) -> None:
-        x = self.features.one(state, waypoint)
+        x = self.inputs(state, waypoint)
         if not getattr(self.evaluator, "keeps_state", True):  # the incremental map would round its next answer anew
             self.evaluator(x)
 
@@ -308,7 +311,7 @@ class NetworkController(Controller):
 
     def describe(self) -> dict:
         return {"inference": self.evaluator.name, "policy_version": self.policy.meta.policy_version,
-                "features": self.features.name}
+                "features": self.features.name, "inputs": "c" if isinstance(self.inputs, CompiledPathInputs) else "python"}
 
 
 def control_loop_inputs(features: Features, layout: Layout, n: int, *, speed: float = 0.15,

@@ -39,6 +39,7 @@ import numpy as np
 
 from actors.baseline import BaselineController
 from actors.collect import ControllerLabeller, collect
+from actors.native_features import compiled_inputs
 from actors.native_policy import Unavailable
 from actors.policy import EVALUATORS, IncrementalEvaluator, control_cost_us, time_evaluator
 from actors.sim.rig import SimRig
@@ -174,11 +175,11 @@ class _ControlStep:
     """The actor's control step on the i-th state: the network's inputs from the estimate, then inference."""
 
     def __init__(self, features: Features, evaluator, states: np.ndarray, waypoints: np.ndarray):
-        self.features, self.evaluator = features, evaluator
+        self.inputs, self.evaluator = compiled_inputs(features), evaluator  # as NetworkController computes them
         self.states, self.waypoints = states, [int(w) for w in waypoints]
 
     def __call__(self, i):
-        return self.evaluator(self.features.one(self.states[i], self.waypoints[i]))
+        return self.evaluator(self.inputs(self.states[i], self.waypoints[i]))
 
 
 def _states(paths: tuple[str, ...], lay: layouts.Layout, controls: int) -> tuple[np.ndarray, np.ndarray, str]:

@@ -87,7 +87,7 @@ def _figures(values, scale: float = 1.0, digits: int = 3) -> dict:
 def act_timed(controller, state: np.ndarray, context) -> tuple[np.ndarray, float, float]:
     """:meth:`NetworkController.act` in its two parts, each timed: its command, the inputs' and the network's s."""
     t0 = time.perf_counter()
-    x = controller.features.one(state, context.waypoint)
+    x = controller.inputs(state, context.waypoint)
     t1 = time.perf_counter()
     u = controller.evaluator(x)
     return u.astype(np.float64), t1 - t0, time.perf_counter() - t1
