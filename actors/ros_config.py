@@ -75,9 +75,9 @@ class RosRigConfig(RosNames):
     board_margin_m: float = 0.01
     """A state further than this outside the board is refused."""
     warm_ms: float = 1.5
-    """How long before each frame is due the actor wakes, rehearses its control step on the last state and
-    polls for the frame, so that the frame's step runs on warm caches (:mod:`actors.frame_wait`; it costs this
-    much of one core per frame). 0 sleeps until the frame arrives."""
+    """How long before each frame is due the actor wakes and rehearses its control step on the last state,
+    polling for the frame, until it comes or as long past its time, so that the frame's step runs warm
+    (:mod:`actors.frame_wait`; up to twice this much of one core per frame). 0 sleeps until the frame."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
