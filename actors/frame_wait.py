@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from common.native import CACHE_ENV, cache_root, shared_library
+from common.native import c_function
 
 SOURCE = r"""
 #define _GNU_SOURCE
@@ -71,24 +71,9 @@ log = logging.getLogger(__name__)
 
 @functools.cache
 def _poll():
-    try:
-        path = shared_library(SOURCE, stem="frame_wait", flags=("-O2", "-std=gnu99"), directory=cache_root() / "frame_wait",
-                              extra_key=platform.machine(), fallback="the rig naps between looks for each frame")
-    except OSError as exc:  # no writable cache
-        log.warning("frame wait: cannot compile the poll (%s); the rig naps between looks for each frame (set %s to "
-                    "a writable folder)", exc, CACHE_ENV)
-        return None
-    if path is None:
-        return None
-    try:
-        fn = ctypes.CDLL(str(path)).poll_counter
-    except (OSError, AttributeError) as exc:  # a damaged library in the cache: delete it to compile again
-        log.warning("frame wait: cannot load %s (%s); the rig naps between looks for each frame (delete the file "
-                    "to compile again)", path, exc)
-        return None
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_double]
-    fn.restype = ctypes.c_longlong
-    return fn
+    return c_function(SOURCE, "poll_counter", stem="frame_wait", flags=("-O2", "-std=gnu99"),
+                      argtypes=[ctypes.c_void_p, ctypes.c_longlong, ctypes.c_double], restype=ctypes.c_longlong,
+                      extra_key=platform.machine(), fallback="the rig naps between looks for each frame", logger=log)
 
 
 class FrameCounter:

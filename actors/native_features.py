@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from common import features as F
-from common.native import cache_root, shared_library
+from common.native import c_function
 
 SOURCE = r"""
 #include <math.h>
@@ -99,24 +99,10 @@ class Unavailable(RuntimeError):
 
 @functools.cache
 def _kernel():
-    try:
-        path = shared_library(SOURCE, stem="features", flags=FLAGS, directory=cache_root() / "features",
-                              fallback="the actor computes the path inputs in Python")
-    except OSError as exc:
-        log.warning("features: cannot compile (%s); the actor computes the path inputs in Python", exc)
-        return None
-    if path is None:
-        return None
-    try:
-        fn = ctypes.CDLL(str(path)).path_inputs
-    except (OSError, AttributeError) as exc:
-        log.warning("features: cannot load %s (%s); the actor computes the path inputs in Python (delete the file "
-                    "to compile again)", path, exc)
-        return None
     p, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-    fn.argtypes = [p, i, p, i, p, p, i, p, p, i, i, d, d, d, p, i, i, i, i, p]
-    fn.restype = None
-    return fn
+    return c_function(SOURCE, "path_inputs", stem="features", flags=FLAGS,
+                      argtypes=[p, i, p, i, p, p, i, p, p, i, i, d, d, d, p, i, i, i, i, p], restype=None,
+                      fallback="the actor computes the path inputs in Python", logger=log)
 
 
 def compiled_inputs(features: F.Features) -> Callable[[np.ndarray, int], np.ndarray]:

@@ -16,12 +16,11 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
-from pathlib import Path
 
 import numpy as np
 
 from common.modelfile import PolicyWeights
-from common.native import cache_root, shared_library
+from common.native import c_function
 
 SOURCE = r"""
 /* A ReLU network at batch size 1; each layer's weights transposed, (in, out) row-major. */
@@ -69,20 +68,9 @@ class Unavailable(RuntimeError):
 
 @functools.cache
 def _kernel():
-    path: Path | None = shared_library(SOURCE, stem="policy", flags=FLAGS, directory=cache_root() / "policy",
-                                       fallback="the actor keeps the numpy path")
-    if path is None:
-        return None
-    try:
-        fn = ctypes.CDLL(str(path)).mlp_forward
-    except (OSError, AttributeError) as exc:  # a damaged library in the cache: delete it to compile again
-        log.warning("policy: cannot load %s (%s); the actor keeps the numpy path (delete the file to compile again)",
-                    path, exc)
-        return None
     p = ctypes.c_void_p
-    fn.argtypes = [ctypes.c_int, p, p, p, p, p, p, p]
-    fn.restype = None
-    return fn
+    return c_function(SOURCE, "mlp_forward", stem="policy", flags=FLAGS, argtypes=[ctypes.c_int, p, p, p, p, p, p, p],
+                      restype=None, fallback="the actor keeps the numpy path", logger=log)
 
 
 class CEvaluator:

@@ -10,6 +10,7 @@ slowly.
 """
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -91,6 +92,28 @@ def shared_library(source: str, *, stem: str, flags: tuple[str, ...], directory:
         os.replace(built, target)
         logger.info("%s: compiled in %.1f s into %s", stem, time.perf_counter() - t0, target)
     return target
+
+
+def c_function(source: str, symbol: str, *, stem: str, flags: tuple[str, ...], argtypes: list, restype,
+               fallback: str, extra_key: str = "", logger: logging.Logger = log):
+    """``symbol`` of C ``source``, compiled once into ``cache_root() / stem`` and loaded through ctypes with its
+    argument and result types set; None, after a warning that says ``fallback`` (what the caller does then),
+    without a compiler, when compiling fails, where the cache cannot be written or its library does not load."""
+    try:
+        path = shared_library(source, stem=stem, flags=flags, directory=cache_root() / stem, extra_key=extra_key,
+                              fallback=fallback, logger=logger)
+    except OSError as exc:  # no writable cache
+        logger.warning("%s: cannot compile (%s); %s (set %s to a writable folder)", stem, exc, fallback, CACHE_ENV)
+        return None
+    if path is None:
+        return None
+    try:
+        fn = getattr(ctypes.CDLL(str(path)), symbol)
+    except (OSError, AttributeError) as exc:  # a damaged library in the cache: delete it to compile again
+        logger.warning("%s: cannot load %s (%s); %s (delete the file to compile again)", stem, path, exc, fallback)
+        return None
+    fn.argtypes, fn.restype = argtypes, restype
+    return fn
 
 
 class FileLock:
