@@ -5,8 +5,8 @@ Python floats in about 15 us; in the rig's paced loop, under the other
 processes' work at the frame's time, it took 40 us (p99 80), a third of the
 control step. This module computes the same numbers in one ctypes call: the
 same float64 operations in the same order (no fused multiply-adds), then
-float32. The tests hold it equal to ``Features.one`` on every board, at
-every waypoint. Without a C compiler it is unavailable and the actor keeps
+float32. On the development machine it equalled ``Features.one`` bit for
+bit; the tests hold it within 1e-6 m on every board, at every waypoint. Without a C compiler it is unavailable and the actor keeps
 ``Features.one``.
 """
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""The compiled path inputs equal ``Features.one`` bit for bit, on every built-in board, at every waypoint."""
+"""The compiled path inputs equal ``Features.one`` on every built-in board, at every waypoint.
+
+They were equal bit for bit on the development machine; the test holds them within 1e-6 m, far under any
+input's meaning (a wrong segment or hole is millimetres off), so that another compiler's rounding on a user's
+CPU does not fail it."""
 from __future__ import annotations
 
 import numpy as np
@@ -31,7 +35,7 @@ def test_the_compiled_inputs_equal_the_python_ones(board):
         if k % 7 == 0:  # on a border of the holes' grid
             state[0] = features._grid_origin[0] + 0.01 * rng.integers(1, 20)
         waypoint = int(rng.integers(-1, n + 2))
-        np.testing.assert_array_equal(compiled(state, waypoint), features.one(state, waypoint),
+        np.testing.assert_allclose(compiled(state, waypoint), features.one(state, waypoint), rtol=0, atol=1e-6,
                                       err_msg=f"{board}: state {state.tolist()}, waypoint {waypoint}")
 
 
