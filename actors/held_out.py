@@ -25,7 +25,6 @@ from common import wire
 from common.bus import MessageBus
 from common.heap import release_free_memory
 from common.messages import STOP, Control, EvalResult, Weights
-from common.modelfile import ModelFileError
 
 log = logging.getLogger(__name__)
 
@@ -61,13 +60,9 @@ class HeldOutEvaluator:
             self._on_weights(latest)
 
     def _on_weights(self, message: Weights) -> None:
-        try:
-            if self.slot.offer(message):
-                self._samples[message.version] = message.samples
-                self._new.set()
-        except ModelFileError as exc:
-            self.report.count(m.REJECTED)
-            log.error("evaluator: refused weights v%d: %s", message.version, exc)
+        if self.slot.take(message, self.report, "evaluator"):
+            self._samples[message.version] = message.samples
+            self._new.set()
 
     def stop(self, *, hurry: bool = False) -> None:  # noqa: ARG002 - nothing to drain: it sends nothing
         """End after the current episode."""

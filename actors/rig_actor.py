@@ -59,6 +59,8 @@ HURRY_DRAIN_S = 3.0
 an actor draining for up to its 60 s)."""
 INCARNATION_SEEDS = 1_000_000
 """Episode seeds each restart of a rig moves on by: a restarted actor never repeats the dead one's episode ids."""
+REFUSAL_LOG_S = 60.0
+"""Refused weights are logged at most this often (each is counted)."""
 PACED_DEADLINE_PERIODS = 0.25
 """On a physical rig the expert's turn waits this share of a period: its command, if it comes, still goes out
 before the next frame. Waiting a whole period sent every late turn's command a frame late (567 frames missed in
@@ -150,6 +152,9 @@ class PolicySlot:
         self._next: tuple[NetworkController, int, float] | None = None
         self.latest_seen = self.version
         self._lock = threading.Lock()
+        self.refused = 0
+        """Weights refused (checksum, model file, board, architecture)."""
+        self._refusal_logged = -REFUSAL_LOG_S
 
     def offer(self, message: Weights) -> bool:
         """Decode and check new weights (any thread); True if they will be swapped in."""
@@ -166,6 +171,23 @@ class PolicySlot:
                 self.latest_seen = message.version
                 self._next = (controller, message.version, message.time)
                 return True
+        return False
+
+    def take(self, message: Weights, report: m.Reporter, who: str) -> bool:
+        """:meth:`offer` for a subscriber: True if the weights will be swapped in; stale ones are counted
+        (``actor/weights_stale``), refused ones counted as rejected and logged at most once a minute."""
+        try:
+            if self.offer(message):
+                return True
+            report.count(m.WEIGHTS_STALE)
+        except ModelFileError as exc:
+            self.refused += 1
+            report.count(m.REJECTED)
+            now = time.monotonic()
+            if now - self._refusal_logged >= REFUSAL_LOG_S:
+                self._refusal_logged = now
+                log.error("%s: refused weights v%d: %s (%d refused so far, logged once a minute)", who,
+                          message.version, exc, self.refused)
         return False
 
     def swap(self) -> tuple[int, float] | None:
@@ -239,14 +261,8 @@ class RigActor:
         self.report.count(m.LABELS_RECEIVED, len(labels.states))
 
     def _on_weights(self, message: Weights) -> None:
-        try:
-            if self.slot.offer(message):
-                log.info("actor %s: weights v%d ready to swap in", self.name, message.version)
-            else:
-                self.report.count(m.WEIGHTS_STALE)
-        except ModelFileError as exc:
-            self.report.count(m.REJECTED)
-            log.error("actor %s: refused weights v%d: %s", self.name, message.version, exc)
+        if self.slot.take(message, self.report, f"actor {self.name}"):
+            log.info("actor %s: weights v%d ready to swap in", self.name, message.version)
 
     def _on_control(self, message: Control) -> None:
         if message.command == STOP and message.role in ("*", ROLE):

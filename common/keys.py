@@ -89,6 +89,10 @@ class Keys:
     def all_alive(self) -> str:
         return f"{self.prefix}/alive/**"
 
+    def all_alive_of(self, role: str) -> str:
+        """The liveliness tokens of every process of ``role``."""
+        return f"{self.prefix}/alive/{check_name(role, 'role')}/*"
+
 
 def parse_alive(key: str) -> tuple[str, str]:
     """(role, process) of a liveliness key ``labyrinth/R/alive/<role>/<process>``."""

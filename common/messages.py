@@ -116,10 +116,13 @@ class Metrics:
     """One process's figures, published once a second (names are ``role/metric``)."""
 
     KIND: ClassVar[str] = "metrics"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    """2: lineage, so that a watcher adds up the processes of a role without counting a restarted one twice."""
 
     role: str = text(NAME, doc="actor, evaluator, labeler, learner or dagger")
     process: str = text(NAME, doc="the process's unique name")
+    lineage: str = text(NAME, doc="what a restart of this process goes on as (the role, or the rig's name): a process "
+                                  "of a lineage carries its predecessors' counters, so only the newest one counts")
     time: float = real(0.0, doc="unix time of the figures (s)")
     values: dict = spec(Numbers(), doc="metric name -> value")
     final: bool = flag(doc="the process's last report before it exits (its totals)")

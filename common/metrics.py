@@ -6,13 +6,21 @@
         report.count(DROPPED)                        # counters only grow
         report.gauge(POLICY_VERSION, 3)              # gauges hold their last value
         report.sample(CONTROL_MS, 0.21)              # samples feed a rolling median / p99
+
+Counters span every incarnation of a process: with ``carry=RUN_DIR/counters/LINEAGE.json`` the reporter
+starts from the counters a killed predecessor of the same lineage last wrote there, and writes its own
+(atomically) with every report, so that a restart goes on counting where the dead process stopped (to within
+its last second; the roles that keep a ledger set the exact totals from it with :meth:`Reporter.set_counter`).
 """
 from __future__ import annotations
 
+import json
 import logging
+import os
 import threading
 import time
 from collections import deque
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -88,7 +96,10 @@ UNDELIVERED = "labeler/undelivered"
 """Labels dropped because no learner listened when the service was told to stop (counted, never silent)."""
 WORKERS = "labeler/workers"
 ACTIVE_S = "labeler/active_s"
-"""Seconds from the first state received to the last label published."""
+"""Seconds from the first state received to the last label published (added up over restarts)."""
+RELABELLED = "labeler/relabelled"
+"""Labels of batches an earlier incarnation of the service had published (after a restart): published again, for
+a learner that may have missed them, but not counted as labelled twice."""
 BUSY_S = "labeler/busy_s"
 """Seconds the workers spent labelling (summed over workers)."""
 
@@ -130,11 +141,20 @@ class Window:
 class Reporter:
     """Counters, gauges and sample windows of one process, published as Metrics once a second."""
 
-    def __init__(self, bus: MessageBus, *, interval_s: float = 1.0, extra: Callable[[], dict] | None = None):
+    def __init__(self, bus: MessageBus, *, interval_s: float = 1.0, extra: Callable[[], dict] | None = None,
+                 lineage: str | None = None, carry: Path | None = None):
         self.bus = bus
         self.interval_s = interval_s
         self.extra = extra
-        self.counters: dict[str, float] = {}
+        self.lineage = lineage or bus.role
+        """What a restart of this process goes on as (Metrics.lineage)."""
+        self.carry = Path(carry) if carry is not None else None
+        """Where this lineage's counters are kept across restarts (None: not kept)."""
+        self.counters: dict[str, float] = read_counters(self.carry) if self.carry is not None else {}
+        self.carried = dict(self.counters)
+        """The counters the predecessors of this lineage left (empty for the first process)."""
+        if self.carried:
+            log.info("metrics: %s goes on from the counters its predecessors left in %s", self.lineage, self.carry)
         self.gauges: dict[str, float] = {}
         self.windows: dict[str, Window] = {}
         self.rates: dict[str, tuple[str, float, float]] = {}
@@ -154,6 +174,11 @@ class Reporter:
     def count(self, name: str, by: float = 1) -> None:
         with self._lock:
             self.counters[name] = self.counters.get(name, 0) + by
+
+    def set_counter(self, name: str, value: float) -> None:
+        """Set a counter to a total known exactly (a ledger's), across incarnations."""
+        with self._lock:
+            self.counters[name] = value
 
     def gauge(self, name: str, value: float | None) -> None:
         with self._lock:
@@ -191,10 +216,23 @@ class Reporter:
             values.update(self.extra())
         return {k: float(v) for k, v in values.items() if v is not None and np.isfinite(v)}
 
+    def _keep(self) -> None:
+        """Write the counters (the bus's rejections folded in) where a restart of this lineage finds them."""
+        with self._lock:
+            counters = dict(self.counters)
+        counters[REJECTED] = float(self.bus.rejected) + counters.get(REJECTED, 0.0)
+        try:
+            write_counters(self.carry, counters)
+        except OSError:
+            log.warning("metrics: could not keep the counters in %s", self.carry, exc_info=True)
+
     def publish(self, final: bool = False) -> dict[str, float]:
         values = self.snapshot()
         self.last = values
-        message = Metrics(role=self.bus.role, process=self.bus.process, time=time.time(), values=values, final=final)
+        if self.carry is not None:
+            self._keep()
+        message = Metrics(role=self.bus.role, process=self.bus.process, lineage=self.lineage, time=time.time(),
+                          values=values, final=final)
         try:
             self.bus.put(self._publisher, message)
         except Exception:  # noqa: BLE001 - a closed session at exit; the figures are also returned
@@ -213,3 +251,25 @@ class Reporter:
         if self._thread.is_alive():
             self._thread.join(timeout=2 * self.interval_s + 1)
         return self.publish(final=final)
+
+
+def read_counters(path: Path) -> dict[str, float]:
+    """The counters kept at ``path`` (empty when there are none, or the file is unreadable: logged)."""
+    try:
+        raw = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError) as exc:
+        log.warning("metrics: the counters kept in %s are unreadable (%s); counting from zero", path, exc)
+        return {}
+    if not isinstance(raw, dict):
+        return {}
+    return {str(k): float(v) for k, v in raw.items() if isinstance(v, (int, float)) and np.isfinite(v)}
+
+
+def write_counters(path: Path, counters: dict[str, float]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(counters))
+    os.replace(tmp, path)

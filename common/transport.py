@@ -39,6 +39,7 @@ from common import wire
 from common.access import IDENTITIES, CertFiles, roles_acl
 from common.bus import HIGH, LOW, NORMAL, Priority, wait_for_match
 from common.keys import Keys
+from common.seal import RUN_KEY_ENV, RunSeal, SealError, open_plain
 from common.wire import Decoder
 
 log = logging.getLogger(__name__)
@@ -81,6 +82,10 @@ class TransportConfig:
     where TLS cannot be had: the router and all its sessions alike (default: $LABYRINTH_PASSWORDS=1)."""
     access_control: str | None = None
     """A router's Zenoh ``access_control`` section as JSON or JSON5 (common.access.roles_acl for the roles')."""
+    run_key: str | None = field(default_factory=lambda: os.environ.get(RUN_KEY_ENV) or None)
+    """The run's key file (RUN_DIR/run.key, common.seal): every payload on the run's keys is sealed with it and
+    only payloads sealed with it are taken (default: $LABYRINTH_RUN_KEY, which a dagger's children inherit;
+    None: plain payloads, a run of hand-started roles)."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -215,11 +220,13 @@ class Bus:
     (liveliness of the others, ROS topics), never a role's service.
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, *, role: str, process: str):
+    def __init__(self, session: zenoh.Session, keys: Keys, *, role: str, process: str, seal: RunSeal | None = None):
         self.session = session
         self.keys = keys
         self.role = role
         self.process = process
+        self.seal = seal
+        """The run's seal (common.seal): what this bus sends is sealed, and only what is sealed with it is taken."""
         self._subscribers: list[Any] = []
         self._token = session.liveliness().declare_token(keys.alive(role, process))
         self._lock = threading.Lock()
@@ -230,9 +237,16 @@ class Bus:
         """A session for ``process`` of ``role``; over TLS it shows the role's certificate unless ``cfg`` names one."""
         if cfg.identity is None and role in IDENTITIES:
             cfg = replace(cfg, identity=role)
+        seal = RunSeal.load(cfg.run_key) if cfg.run_key else None
         session = open_session(cfg)
         try:
-            return cls(session, keys, role=role, process=process)
+            taken = [r for r in session.liveliness().get(keys.alive(role, process), timeout=2.0) if r.ok is not None]
+            if taken:
+                raise TransportError(
+                    f"run {keys.run}: the {role} {process} is already live on this router; two processes of one "
+                    f"name would take each other's messages: give this one another name (--name), or another run "
+                    f"its own --run-id")
+            return cls(session, keys, role=role, process=process, seal=seal)
         except Exception:
             session.close()
             raise
@@ -252,11 +266,19 @@ class Bus:
         if isinstance(priority, Priority):
             priority = ZENOH_PRIORITY[priority]
         if not recover:
-            return self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
-        publisher = RecoveringPublisher(self.session, key, congestion=congestion, priority=priority,
-                                        cache=cache or RECOVER_SAMPLES)
-        self._subscribers.append(publisher)  # its cache answers queries: undeclared before the session closes
-        return publisher
+            publisher = self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
+        else:
+            publisher = RecoveringPublisher(self.session, key, congestion=congestion, priority=priority,
+                                            cache=cache or RECOVER_SAMPLES)
+            self._subscribers.append(publisher)  # its cache answers queries: undeclared before the session closes
+        return SealedPublisher(publisher, self.seal) if self.seal is not None else publisher
+
+    def _open(self, key: str, payload: bytes) -> bytes:
+        """The payload a service may decode: opened with the run's seal (or plain, without one); SealError."""
+        return self.seal.open(key, payload) if self.seal is not None else open_plain(payload)
+
+    def _sealed(self, key: str, payload: bytes) -> bytes:
+        return self.seal.seal(key, payload) if self.seal is not None else payload
 
     @staticmethod
     def wait_for_subscribers(publisher: zenoh.Publisher, stop: threading.Event | None = None, *,
@@ -286,8 +308,13 @@ class Bus:
         self.decoders.append(decoder)
 
         def callback(sample: zenoh.Sample) -> None:
-            payload = sample.payload.to_bytes()
-            message = decoder.decode(payload, str(sample.key_expr))
+            where = str(sample.key_expr)
+            try:
+                payload = self._open(where, sample.payload.to_bytes())
+            except SealError as exc:
+                decoder.reject(exc.reason, str(exc), where)
+                return
+            message = decoder.decode(payload, where)
             if message is None:
                 return
             try:
@@ -314,7 +341,7 @@ class Bus:
         def callback(query: zenoh.Query) -> None:
             payload = reply()
             if payload is not None:
-                query.reply(key, payload)
+                query.reply(key, self._sealed(key, payload))
 
         self._subscribers.append(self.session.declare_queryable(key, callback))
 
@@ -322,7 +349,13 @@ class Bus:
         """The first valid reply to a query on ``key``, or None."""
         for reply in self.session.get(key, timeout=timeout_s):
             if reply.ok is not None:
-                message = decoder.decode(reply.ok.payload.to_bytes(), key)
+                where = str(reply.ok.key_expr)
+                try:
+                    payload = self._open(where, reply.ok.payload.to_bytes())
+                except SealError as exc:
+                    decoder.reject(exc.reason, str(exc), where)
+                    continue
+                message = decoder.decode(payload, where)
                 if message is not None:
                     return message
         return None
@@ -356,6 +389,25 @@ HISTORY_SAMPLES = 4096
 """Samples a recovering subscriber fetches, at most, from each recovering publisher's cache when it joins."""
 HEARTBEAT_S = 0.5
 """How often a recovering publisher tells its subscribers its last sequence number (so a lost last sample shows)."""
+
+
+class SealedPublisher:
+    """A publisher of a sealed run: each payload put goes out sealed for the publisher's key (common.seal)."""
+
+    def __init__(self, inner, seal: RunSeal):
+        self._inner, self._seal = inner, seal
+        self.key_expr = inner.key_expr
+        self._key = str(inner.key_expr)
+
+    @property
+    def matching_status(self):
+        return self._inner.matching_status
+
+    def put(self, payload: bytes) -> None:
+        self._inner.put(self._seal.seal(self._key, payload))
+
+    def undeclare(self) -> None:
+        self._inner.undeclare()
 
 
 class RecoveringPublisher:

@@ -74,7 +74,7 @@ class Decoder:
         self.limits = dataclasses.replace(LIMITS, max_bytes=max(self.max_bytes.values()))
         self.rejected: Counter = Counter()
         """Rejections by reason: malformed, too-large, too-deep, unknown-kind, unexpected-kind, version, schema,
-        non-finite."""
+        non-finite, and the seal's unsealed, forged and sealed (:mod:`common.seal`)."""
         self._lock = threading.Lock()
 
     @property
@@ -124,6 +124,10 @@ class Decoder:
             except ValueError as exc:
                 raise _Reject("schema", f"{kind}: {exc}") from None
         return message
+
+    def reject(self, reason: str, detail: str, key: str = "") -> None:
+        """Count (and, once per reason, log) a payload refused before decoding (the bus's seal refused it)."""
+        self._reject(reason, detail, key)
 
     def _reject(self, reason: str, detail: str, key: str) -> None:
         with self._lock:

@@ -11,6 +11,8 @@ reconciles their totals, and leaves the final comparison to
 """
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import logging
 import os
@@ -18,6 +20,8 @@ import signal
 import sys
 import threading
 import time
+import uuid
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,11 +30,13 @@ from actors.ros_config import RosRigConfig
 from actors.sim import presets
 from actors.sim.config import RigConfig
 from common import metrics as m
-from common import wire
+from common import modelfile, wire
 from common.keys import Keys
 from common.messages import STOP, Control, EvalResult, Metrics, Weights
+from common.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunSeal
 from common.transport import Bus, TransportConfig, open_session, router_config
-from deploy import delivery, net
+from deploy import delivery, net, supervision
+from deploy.errors import UsageError
 from deploy.drill import FaultDrill
 from deploy.launch import Launcher
 from deploy.options import write_settings
@@ -86,6 +92,9 @@ class DaggerOptions:
     """The embedded router's endpoint."""
     init: str | None = None
     """The model every role starts from (None: a random network)."""
+    run_key: str | None = None
+    """The run's key file (common.seal), for roles started elsewhere by hand with the same one (None: a new secret
+    per run, in RUN_DIR/run.key)."""
     verbose: int = 0
     """The roles' log level (-v count)."""
     progress: bool = True
@@ -144,7 +153,7 @@ class DaggerOptions:
         return self.eval_episodes if self.final_episodes is None else self.final_episodes
 
 
-COMMAND_SET = ("run_dir", "run_id", "connect", "listen", "init", "verbose", "progress", "router_process", "faults",
+COMMAND_SET = ("run_dir", "run_id", "connect", "listen", "init", "run_key", "verbose", "progress", "router_process", "faults",
                "fault_gap_s", "settle_s", "recipe")
 """The fields a command sets itself (its own flags, the drill's), which get no flag of their own."""
 
@@ -155,27 +164,31 @@ class Watch:
 
     started: float = field(default_factory=time.time)
     metrics: dict = field(default_factory=dict)
-    """process -> (role, latest values)."""
-    finals: dict = field(default_factory=dict)
-    """process -> (role, final values)."""
+    """process -> its newest report (:class:`common.messages.Metrics`)."""
     weights: list = field(default_factory=list)
     """One row per version published: version, samples, wall_s, train_s, loss."""
     evals: dict = field(default_factory=dict)
     """version -> EvalResult."""
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def latest(self, role: str) -> dict:
+    def newest(self, role: str) -> dict[str, Metrics]:
+        """Lineage -> the newest report of ``role``'s lineage (a restarted process carries its predecessors'
+        counters, so only the newest process of each lineage counts)."""
         with self.lock:
-            merged: dict = {}
-            for r, values in self.metrics.values():
-                if r == role:
-                    for k, v in values.items():
-                        merged[k] = merged.get(k, 0.0) + v if k in _SUMMED else v
-            return merged
+            out: dict[str, Metrics] = {}
+            for msg in self.metrics.values():
+                if msg.role == role and (msg.lineage not in out or msg.time >= out[msg.lineage].time):
+                    out[msg.lineage] = msg
+            return out
 
-    def final(self, role: str) -> list[dict]:
+    def latest(self, role: str) -> dict:
+        """``role``'s figures now: its totals added up over its lineages, the other figures of the last one."""
+        return _sum([msg.values for _, msg in sorted(self.newest(role).items())])
+
+    def processes(self, role: str) -> set[str]:
+        """Every process of ``role`` heard from."""
         with self.lock:
-            return [values for r, values in self.finals.values() if r == role]
+            return {process for process, msg in self.metrics.items() if msg.role == role}
 
 
 _SUMMED = {m.STATES_VISITED, m.STATES_SENT, m.DROPPED, m.UNDELIVERED, m.LABELLED, m.FAILED, m.STORED, m.REJECTED, m.WARM,
@@ -192,6 +205,7 @@ class DaggerRun:
         self.keys = Keys(options.run_id)
         self.run_dir = Path(options.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._hold_run_dir()
         self.watch = Watch()
         self.launcher = Launcher(self.run_dir, verbose=options.verbose)
         self._jsonl = open(self.run_dir / "metrics.jsonl", "a")
@@ -208,12 +222,20 @@ class DaggerRun:
             if options.faults else None
         self.rss: list[dict] = []
         """Resident memory (MB) of each role's process group, sampled every ``rss_every_s``."""
+        self.process = f"dagger-{uuid.uuid4().hex[:6]}"
+        """This supervisor's process name: the roles it starts watch its liveliness token."""
+        self.weights_refused: Counter = Counter()
+        """Weights messages not counted as increments, by reason (stale, checksum, model, ledger)."""
+        self._newest_version = -1
+        from common import layout as layouts
+
+        self.board = layouts.load(options.layout).name
 
     def _restart_args(self, child) -> tuple[str, ...]:
         """What a restarted role gets on top of its first arguments."""
         if child.role == "learner":
             return ("--resume", str(self.run_dir))
-        if child.role in ("actor", "evaluator"):
+        if child.role in ("actor", "evaluator", "labeler"):
             return ("--incarnation", str(child.incarnation + 1))
         return ()
 
@@ -236,20 +258,56 @@ class DaggerRun:
 
     def _on_metrics(self, msg: Metrics) -> None:
         with self.watch.lock:
-            self.watch.metrics[msg.process] = (msg.role, msg.values)
-            if msg.final:
-                self.watch.finals[msg.process] = (msg.role, msg.values)
+            known = self.watch.metrics.get(msg.process)
+            if known is None or not known.final:  # a process's totals are its last word
+                self.watch.metrics[msg.process] = msg
         self._write({"type": "metrics", "role": msg.role, "process": msg.process, "time": msg.time,
                      "final": msg.final, "values": msg.values})
 
     def _on_weights(self, msg: Weights) -> None:
-        """One row per version published, its figures as the message carries them (the model file is the actors'
-        to check and load; a payload that is not a valid Weights message never gets here: its decoder counts it)."""
+        """One row per version the run's own learner published. Only weights sealed by this run's processes get
+        here (common.seal); of those, a version no newer than the newest counted, a model that does not match its
+        checksum, is not a network for the board, or claims more samples than the learner's ledger holds is not an
+        increment: counted by reason, logged once per reason."""
+        why = self._refusal(msg)
+        if why is not None:
+            reason, detail = why
+            self.weights_refused[reason] += 1
+            if self.weights_refused[reason] == 1:
+                log.error("dagger: weights v%d not counted (%s): %s; further ones of this kind are counted in the "
+                          "summary's weights_refused", msg.version, reason, detail)
+            return
+        self._newest_version = msg.version
         row = {"version": msg.version, "samples": msg.samples, "wall_s": round(msg.time - self.watch.started, 2),
                "train_s": round(msg.train_s, 2), "loss": msg.loss}
         with self.watch.lock:
             self.watch.weights.append(row)
         self._write(dict(row, type="weights"))
+
+    def _refusal(self, msg: Weights) -> tuple[str, str] | None:
+        """Why ``msg`` is not an increment of this run's learner, or None."""
+        if msg.version <= self._newest_version:
+            return "stale", f"v{msg.version} is no newer than v{self._newest_version}, the newest counted"
+        if hashlib.sha256(msg.model).hexdigest() != msg.sha256:
+            return "checksum", "the model's bytes do not match their SHA-256"
+        train = self.o.learner.train
+        try:
+            policy = modelfile.loads(msg.model, source=f"weights v{msg.version}", board=self.board)
+        except modelfile.ModelFileError as exc:
+            return "model", str(exc)
+        arch = policy.architecture
+        if (arch.features, tuple(arch.hidden)) != (train.features, tuple(train.hidden)):
+            return "model", (f"a network of {arch.features} inputs and hidden layers {list(arch.hidden)}; this run's "
+                             f"learner trains {train.features} inputs and {list(train.hidden)}")
+        if policy.meta.policy_version != msg.version or policy.meta.dataset_size != msg.samples:
+            return "model", (f"the model file says v{policy.meta.policy_version} on {policy.meta.dataset_size} samples, "
+                             f"the message v{msg.version} on {msg.samples}")
+        ledger = self.run_dir / "data"
+        if (ledger / "batches.jsonl").exists():  # the learner writes here when this dagger started it
+            rows = sum(n for _, _, n in delivery.read_ledger(ledger))
+            if msg.samples > rows:
+                return "ledger", f"trained on {msg.samples} samples, but the learner's ledger holds {rows} rows"
+        return None
 
     def _on_eval(self, msg: EvalResult) -> None:
         with self.watch.lock:
@@ -261,16 +319,27 @@ class DaggerRun:
     # -- the run ----------------------------------------------------------------
     def execute(self) -> dict:
         o = self.o
-        router = None
+        seal = self._run_seal()
         if o.router_process and not o.connect:
             self.launcher.start("router", "--listen", o.listen)
             session, connect = self._open_client((o.listen,)), (o.listen,)
         elif not o.connect:
-            router = open_session(router_config(o.listen))
-            session, connect = router, (o.listen,)
+            session, connect = open_session(router_config(o.listen)), (o.listen,)
         else:
             session, connect = open_session(TransportConfig(connect=o.connect, identity="dagger")), o.connect
-        bus = Bus(session, self.keys, role="dagger", process="dagger")
+        try:
+            self._refuse_live_run(session, connect)
+            bus = Bus(session, self.keys, role="dagger", process=self.process, seal=seal)
+            self._refuse_live_run(session, connect, own=self.keys.alive("dagger", self.process))
+        except BaseException:
+            if "bus" in locals():
+                bus.close()
+            elif not session.is_closed():
+                session.close()
+            self.launcher.stop_all()
+            self._jsonl.close()
+            self._lock_file.close()
+            raise
         self._bus = bus
         handlers = self._catch_signals()
         try:
@@ -293,7 +362,45 @@ class DaggerRun:
             self.launcher.stop_all()
             bus.close()
             self._jsonl.close()
+            self._lock_file.close()  # the run directory is free again
         return self.summary()
+
+    def _hold_run_dir(self) -> None:
+        """Hold RUN_DIR/dagger.lock for this run: a second dagger on the same run directory is refused."""
+        self._lock_file = open(self.run_dir / "dagger.lock", "a+")
+        try:
+            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock_file.close()
+            raise UsageError(f"dagger: {self.run_dir} is held by another labyrinth dagger that is running; give this "
+                             "run its own --run-dir (or wait for that one to end)") from None
+        self._lock_file.seek(0)
+        self._lock_file.truncate()
+        self._lock_file.write(f"{os.getpid()}\n")
+        self._lock_file.flush()
+
+    def _run_seal(self) -> RunSeal:
+        """The run's seal (common.seal): the key file given, or a new secret in RUN_DIR/run.key; the roles it
+        starts find it in their environment."""
+        if self.o.run_key:
+            seal, path = RunSeal.load(self.o.run_key), Path(self.o.run_key).resolve()
+        else:
+            seal = RunSeal.generate()
+            path = seal.save(self.run_dir / RUN_KEY_FILE).resolve()
+        self.launcher.env[RUN_KEY_ENV] = str(path)
+        log.info("dagger: run %s sealed with key %s (%s)", self.keys.run, seal.fingerprint, path)
+        return seal
+
+    def _refuse_live_run(self, session, connect: tuple[str, ...], *, own: str | None = None) -> None:
+        """A UsageError if processes of this run id are live on the router already (with ``own``: another
+        supervisor besides this one, two daggers started at once), before this run starts any role."""
+        key = self.keys.all_alive if own is None else self.keys.all_alive_of("dagger")
+        others = [k for k in supervision.live(session, key) if k != own]
+        if others:
+            names = ", ".join("/".join(k.split("/")[-2:]) for k in others[:6]) + (" ..." if len(others) > 6 else "")
+            raise UsageError(f"dagger: run {self.keys.run} is already live on {', '.join(connect)} ({names}); give "
+                             f"this run another --run-id, or watch that one with `labyrinth monitor --run-id "
+                             f"{self.keys.run}`")
 
     def _open_client(self, connect: tuple[str, ...], timeout_s: float = 30.0):
         """A client session to a router this run just started (it takes a moment to listen)."""
@@ -309,7 +416,7 @@ class DaggerRun:
     def _start_roles(self, connect: tuple[str, ...]) -> None:
         o, run = self.o, self.keys.run
         # Where every child meets, and whose liveliness it watches: each role stops when this process is gone.
-        joined = [*(a for e in connect for a in ("--connect", e)), "--supervisor", self.keys.alive("dagger", "dagger")]
+        joined = [*(a for e in connect for a in ("--connect", e)), "--supervisor", self.keys.alive("dagger", self.process)]
         common = ["--run-id", run, "--layout", o.layout, *joined]
         init = ["--init", o.init] if o.init else []
 
@@ -318,16 +425,17 @@ class DaggerRun:
 
         self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, "--threads", str(o.learner_threads),
                             *handed("learner", learner=o.learner))
-        self.launcher.start("labeler", *common, "--labelers", str(o.labelers), "--max-in-flight", str(o.max_in_flight),
-                            *handed("labeler", rig=o.rig))
+        kept = ["--run-dir", str(self.run_dir)]  # where each role keeps what its restart goes on from
+        self.launcher.start("labeler", *common, *kept, "--labelers", str(o.labelers), "--max-in-flight",
+                            str(o.max_in_flight), *handed("labeler", rig=o.rig))
         physical = {"ros": o.ros} if o.ros is not None else {}
         if o.fake_rig:
             self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed),
                                 *handed("fake-rig", rig=o.rig, **physical))
-        self.launcher.start("actor", *common, *init, *(["--rig", "ros"] if physical else []),
+        self.launcher.start("actor", *common, *kept, *init, *(["--rig", "ros"] if physical else []),
                             *handed("actor", actor=o.actor, rig=o.rig, **physical))
-        self.launcher.start("actor", *common, "--evaluate", str(o.eval_episodes), *init, *handed("evaluator", rig=o.rig),
-                            name="evaluator")
+        self.launcher.start("actor", *common, *kept, "--evaluate", str(o.eval_episodes), *init,
+                            *handed("evaluator", rig=o.rig), name="evaluator")
 
     def _watch_until_done(self) -> None:
         o = self.o
@@ -385,6 +493,7 @@ class DaggerRun:
 
     def _stop_roles(self, bus: Bus, control) -> None:
         for role, timeout in (("actor", 120.0), ("labeler", 120.0), ("learner", 180.0)):
+            self.launcher.expect_exit(*(("actor", "evaluator") if role == "actor" else (role,)))
             bus.put(control, Control(command=STOP, role=role, time=time.time()))
             expected = [c for c in self.launcher.children if c.alive
                         and (c.role in (role, "evaluator") if role == "actor" else c.role == role)]
@@ -397,7 +506,7 @@ class DaggerRun:
     # -- results ----------------------------------------------------------------
     def summary(self) -> dict:
         w = self.watch
-        finals = {role: _sum(w.final(role)) for role in ("actor", "labeler", "learner", "evaluator")}
+        finals = {role: w.latest(role) for role in ("actor", "labeler", "learner", "evaluator")}
         a, lab, lrn = finals["actor"], finals["labeler"], finals["learner"]
         counts = {
             "states_sent": int(a.get(m.STATES_VISITED, 0)),
@@ -413,20 +522,14 @@ class DaggerRun:
         }
         rejected_by_role = {role: int(f.get(m.REJECTED, 0)) for role, f in finals.items()}
         rejected_by_role["dagger"] = self._bus.rejected
-        # A batch the actor wrote off (its last resort against loss) leaves a run unreconciled, whatever came later.
-        reconciled = (counts["states_sent"] == counts["labelled"] + counts["failed"] + counts["dropped"] + counts["undelivered"]
-                      and counts["stored"] == counts["labelled"] + counts["failed"] and counts["expired"] == 0)
         sent: dict[str, int] = {}
         with w.lock:
-            reports = {**{p: v for p, (r, v) in w.metrics.items() if r == "actor"},
-                       **{p: v for p, (r, v) in w.finals.items() if r == "actor"}}
+            reports = {p: msg.values for p, msg in w.metrics.items() if msg.role == "actor"}
         for process, values in reports.items():
             sent[process] = int(values.get(m.BATCHES_SENT, 0))
         checked = delivery.account(self.run_dir, sent)
-        if self.restarts.events:
-            # Killed processes never sent their final totals: the ledger, batch by batch, is what holds.
-            reconciled = checked["batches_lost"] == 0 and checked["states_stored_twice"] == 0 \
-                and checked["batches_stored_twice"] == 0 and counts["expired"] == 0
+        actor_killed = any(e.role == "actor" for e in self.restarts.events)
+        disagree = reconcile(counts, checked, totals_hold=not actor_killed)
         increments = []
         for row in sorted(w.weights, key=lambda r: r["version"]):
             ev = w.evals.get(row["version"])
@@ -447,7 +550,9 @@ class DaggerRun:
                       for v, e in sorted(w.evals.items())},
             "actor_versions": actor_out.get("versions", []),
             "counts": counts,
-            "reconciled": reconciled,
+            "reconciled": not disagree,
+            "disagree": disagree,
+            "weights_refused": dict(self.weights_refused),
             "rejected_by_role": rejected_by_role,
             "resubmitted": int(lab.get(m.RESUBMITTED, 0)),
             "labels_per_s": round(labelled_total / lab[m.ACTIVE_S], 1) if lab.get(m.ACTIVE_S) else None,
@@ -465,6 +570,35 @@ class DaggerRun:
             "drill": self.drill.rows(w.started) if self.drill is not None else None,
             "rss_mb": self.rss,
         }
+
+
+def reconcile(counts: dict, checked: dict, *, totals_hold: bool = True) -> list[str]:
+    """What does not add up in a run's counts (empty: it reconciles), one line each, saying which count.
+
+    The totals span every incarnation of each role (their counters are carried across restarts, the learner's
+    stored rows come from its shards, the labeller's from its journal), so they must add up whatever was
+    restarted, but for a killed actor: its last second of counts died with it (``totals_hold`` False), and then
+    the ledger alone speaks for its batches. The ledger must always hold: every batch a rig numbered stored
+    once, every state id once, and nothing written off as lost in transit.
+    """
+    c = counts
+    out = []
+    if totals_hold:
+        settled = c["labelled"] + c["failed"] + c["dropped"] + c["undelivered"]
+        if c["states_sent"] != settled:
+            out.append(f"states_sent {c['states_sent']} != labelled {c['labelled']} + failed {c['failed']} + dropped "
+                       f"{c['dropped']} + undelivered {c['undelivered']} = {settled}")
+        if c["stored"] != c["labelled"] + c["failed"]:
+            out.append(f"stored {c['stored']} != labelled {c['labelled']} + failed {c['failed']} = "
+                       f"{c['labelled'] + c['failed']}")
+        if checked["rows_in_shards"] and c["stored"] != checked["rows_in_shards"]:
+            out.append(f"stored {c['stored']} != {checked['rows_in_shards']} rows in the shards")
+    for name in ("batches_lost", "batches_stored_twice", "states_stored_twice"):
+        if checked[name]:
+            out.append(f"{name} {checked[name]} (the ledger and the shards, batch by batch)")
+    if c["expired"]:
+        out.append(f"expired {c['expired']}: states the actor wrote off as lost in transit")
+    return out
 
 
 def _sum(rows: list[dict]) -> dict:

@@ -101,8 +101,7 @@ class FaultDrill:
                 "version": version}
 
     def _processes(self, role: str) -> set[str]:
-        with self.watch.lock:
-            return {process for process, (r, _) in self.watch.metrics.items() if r == role}
+        return self.watch.processes(role)
 
     def tick(self, restarts) -> None:
         now = self.clock()

@@ -87,6 +87,8 @@ class Launcher:
         """The current process of each role started."""
         self.ended: list[Child] = []
         """Processes that a restart replaced."""
+        self.expected: set[str] = set()
+        """Roles asked to stop: their exit is the end of their work, not a death."""
         self.pids_path = self.run_dir / PIDS_FILE
 
     def start(self, role: str, *args: str, name: str | None = None) -> Child:
@@ -138,9 +140,14 @@ class Launcher:
         tmp.write_text(json.dumps(record, indent=1))
         os.replace(tmp, self.pids_path)
 
+    def expect_exit(self, *roles: str) -> None:
+        """The roles are being asked to stop: from now on their exit, with status 0, is no death."""
+        self.expected.update(roles)
+
     def dead(self) -> list[Child]:
-        """Children that exited with an error."""
-        return [c for c in self.children if not c.alive and c.process.returncode not in (0, None)]
+        """Children that exited with an error, or at all before they were asked to (a role stopped by something
+        else than its supervisor, or one that lost sight of it)."""
+        return [c for c in self.children if not c.alive and (c.process.returncode != 0 or c.role not in self.expected)]
 
     def wait(self, child: Child, timeout: float) -> bool:
         try:
@@ -155,6 +162,7 @@ class Launcher:
 
     def stop_all(self, grace_s: float = 10.0) -> None:
         """SIGTERM every live child, then SIGKILL what is left after ``grace_s``."""
+        self.expect_exit(*(c.role for c in self.children))
         for child in self.children:
             if child.alive:
                 _signal(child, signal.SIGTERM)

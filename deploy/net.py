@@ -13,6 +13,7 @@ from typing import Callable
 
 from common.access import IDENTITIES
 from common.keys import check_name
+from common.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunKeyError, RunSeal
 from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, PASSWORDS_ENV, TransportConfig
 from deploy.errors import UsageError
 
@@ -29,6 +30,10 @@ def add_transport(parser: argparse.ArgumentParser, *, default_connect: str | Non
     group.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file for any other setting")
     group.add_argument("--lease-ms", type=int, default=3000, metavar="MS",
                        help="a peer silent this long counts as gone (default: 3000)")
+    group.add_argument("--run-key", metavar="FILE",
+                       help=f"the run's key (RUN_DIR/{RUN_KEY_FILE}, made by labyrinth dagger): seal what this process "
+                            f"sends and take only what the run's processes sealed (default: ${RUN_KEY_ENV}; none: plain "
+                            "payloads, as in a run of hand-started roles)")
     add_certs(parser, group, identity=COMMAND_IDENTITY.get(parser.prog.split()[-1]))
 
 
@@ -50,11 +55,15 @@ def auth_fields(args: argparse.Namespace) -> dict:
 
 
 def transport_config(args: argparse.Namespace, *, mode: str = "client") -> TransportConfig:
+    key = getattr(args, "run_key", None)
     try:
-        return TransportConfig(mode=mode, connect=tuple(args.connect or (DEFAULT_ENDPOINT,)), listen=tuple(args.listen or ()),
-                               config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity,
-                               **auth_fields(args))
-    except ValueError as exc:
+        cfg = TransportConfig(mode=mode, connect=tuple(args.connect or (DEFAULT_ENDPOINT,)), listen=tuple(args.listen or ()),
+                              config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity,
+                              **auth_fields(args), **({"run_key": key} if key else {}))
+        if cfg.run_key:
+            RunSeal.load(cfg.run_key)  # a key that cannot be read is refused before anything starts
+        return cfg
+    except (ValueError, RunKeyError) as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -103,6 +112,20 @@ def stop_on_signals(event: threading.Event) -> None:
     """SIGTERM (and SIGINT) set ``event``: the process finishes what is in flight and reports; a second
     Ctrl-C stops it at once."""
     on_signals(lambda name: event.set())
+
+
+def carried_counters(run_dir: str | os.PathLike | None, lineage: str, *, restarted: bool) -> "Path | None":
+    """Where a role keeps its counters across restarts (RUN_DIR/counters/LINEAGE.json; common.metrics.Reporter), or
+    None without a run directory. A first start (not ``restarted``) begins from zero: what an earlier run left
+    there goes."""
+    from pathlib import Path
+
+    if run_dir is None:
+        return None
+    path = Path(run_dir) / "counters" / f"{lineage}.json"
+    if not restarted:
+        path.unlink(missing_ok=True)
+    return path
 
 
 def free_port() -> int:

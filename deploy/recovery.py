@@ -118,15 +118,17 @@ class Restarts:
                 continue
             attempt = self.count(child.role) + 1
             code = getattr(getattr(child, "process", None), "returncode", None)
+            unasked = " without being asked to stop (a stop from elsewhere, or it lost sight of this supervisor)" \
+                if code == 0 else ""
             if attempt > self.policy.tries:
-                raise RoleFailed(child.role, f"the {child.role} process exited with status {code}"
+                raise RoleFailed(child.role, f"the {child.role} process exited with status {code}{unasked}"
                                  + (f" after {attempt - 1} restarts" if attempt > 1 else "")
                                  + f":\n{child.log_tail()}\n(full log: {getattr(child, 'log_path', '?')})")
             event = Restart(child.role, attempt, code, died=now, due=now + self.policy.delay(attempt))
             self.events.append(event)
             self._waiting[id(child)] = (child, event)
-            log.error("dagger: the %s process exited with status %s; restart %d of %d in %.1f s:\n%s", child.role, code,
-                      attempt, self.policy.tries, event.due - now, child.log_tail(5))
+            log.error("dagger: the %s process exited with status %s%s; restart %d of %d in %.1f s:\n%s", child.role, code,
+                      unasked, attempt, self.policy.tries, event.due - now, child.log_tail(5))
         started = []
         for key, (child, event) in list(self._waiting.items()):
             if now >= event.due:

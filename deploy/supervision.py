@@ -31,6 +31,15 @@ LOST_S = 8.0
 """How long a supervisor's token may be gone (a router restarting) before the role counts it as gone."""
 
 
+def live(session: zenoh.Session, key: str, *, timeout_s: float = 2.0) -> list[str]:
+    """The liveliness tokens alive on ``key`` (a key expression) now, as the router knows them."""
+    found = []
+    for reply in session.liveliness().get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            found.append(str(reply.ok.key_expr))
+    return sorted(found)
+
+
 def add_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--supervisor", metavar="KEY",
                         help="liveliness key of the process that started this one (labyrinth dagger sets it): when "

@@ -16,6 +16,11 @@ On ``stop`` it labels what it has received and exits with its totals; if no
 learner listens by then (it stopped first, or died), it waits for one at most
 ``undelivered_after_s`` and then drops those labels, counted as
 ``labeler/undelivered`` and logged, instead of waiting for ever.
+
+With a :class:`~labeler.journal.Journal` its totals span its restarts: a batch
+an earlier incarnation published is labelled and published again (the
+learner stores it once), but counted as ``labeler/relabelled``, not again as
+labelled; and the numbers an earlier incarnation saw are no gaps.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ from common.messages import STOP, Control, LabelledBatch, StateBatch
 from common.roles import LMPC, NONE
 from common.sequence import BatchNumbers
 from labeler.dispatch import Dispatcher
+from labeler.journal import Entry, Journal
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +56,7 @@ class LabelService:
     """Feeds the dispatcher from the bus and publishes what it returns."""
 
     def __init__(self, bus: MessageBus, dispatcher: Dispatcher, reporter: m.Reporter, *, poll_s: float = 0.02,
-                 undelivered_after_s: float = 10.0):
+                 undelivered_after_s: float = 10.0, journal: Journal | None = None):
         self.bus = bus
         self.undelivered_after_s = undelivered_after_s
         """Once stopping, how long a result waits for a learner to listen before it is dropped (and counted)."""
@@ -60,11 +66,22 @@ class LabelService:
         self.poll_s = poll_s
         self.stopping = threading.Event()
         self._numbers = BatchNumbers()
-        """The state batches received, per rig (urgent batches overtake the others; recovered ones come late)."""
+        """The state batches received by this process, per rig (urgent batches overtake the others; recovered ones
+        come late): each is labelled once."""
+        self._seen = BatchNumbers()
+        """The state batches received by any incarnation (those journaled, then this one's): what the gaps are of."""
+        self.journal = journal
+        if journal is not None:
+            for rig, seq in sorted(journal.entries):
+                self._seen.first(rig, seq)
+            done = journal.totals
+            for name, value in ((m.LABELLED, done["rows"] - done["failed"]), (m.FAILED, done["failed"]),
+                                (m.FALLBACK, done["fallback"]), (m.WARM, done["warm"]), (m.BUSY_S, done["busy_s"])):
+                reporter.set_counter(name, value)
+        self._last_active: float | None = None
         self._publishers: dict[str, object] = {}
         self._labels_decoder = wire.Decoder(LabelledBatch, where="labeler results")
         self._lock = threading.Lock()
-        self._first_state: float | None = None
         for name in dispatcher.workers:
             reporter.rate(m.worker_metric(name, "labels_per_s"), m.worker_metric(name, "labelled"))
         reporter.rate(m.LABELS_PER_S, m.LABELLED)
@@ -101,10 +118,11 @@ class LabelService:
                 log.warning("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
                 self.report.count("labeler/duplicates")
                 return
-            self.report.gauge(m.GAPS, self._numbers.missing)
+            self._seen.first(batch.rig, batch.seq)
+            self.report.gauge(m.GAPS, self._seen.missing)
         self.report.count(m.STATES_RECEIVED, len(batch.states))
-        if self._first_state is None:
-            self._first_state = time.monotonic()
+        if self._last_active is None:
+            self._last_active = time.monotonic()
         self.dispatcher.add(batch, payload)  # the bytes the decoder accepted: the workers decode them again
 
     def _give_up(self) -> bool:
@@ -154,18 +172,27 @@ class LabelService:
                       "(%d undelivered in all); stop the labeller before the learner to keep them",
                       publisher.key_expr, self.undelivered_after_s, n, labels.rig, self.report.counters[m.UNDELIVERED])
             return
-        publisher.put(payload)
         failed = labels.failed
-        if self._first_state is not None:
-            self.report.gauge(m.ACTIVE_S, time.monotonic() - self._first_state)
         fallback = sum(s == LMPC for s in labels.solvers)
+        busy_s = float(labels.solve_ms.sum()) / 1e3
         r = self.report
+        again = self.journal is not None and not self.journal.first(labels.rig, labels.seq)
+        if self.journal is not None and not again:  # written before the labels go: a kill between leaves it counted
+            self.journal.append(Entry(labels.rig, labels.seq, n, failed, fallback, int(labels.warm.sum()), busy_s))
+        publisher.put(payload)
+        if self._last_active is not None:
+            now = time.monotonic()
+            r.count(m.ACTIVE_S, now - self._last_active)
+            self._last_active = now
+        r.count(m.worker_metric(labels.worker, "labelled"), n)
+        if again:  # an earlier incarnation published this batch: the learner stores it once, and it counts once
+            r.count(m.RELABELLED, n)
+            return
         r.count(m.LABELLED, n - failed)
         r.count(m.FAILED, failed)
         r.count(m.FALLBACK, fallback)
         r.count(m.WARM, int(labels.warm.sum()))
-        r.count(m.worker_metric(labels.worker, "labelled"), n)
-        r.count(m.BUSY_S, float(labels.solve_ms.sum()) / 1e3)
+        r.count(m.BUSY_S, busy_s)
         for ms, warm, solver in zip(labels.solve_ms, labels.warm, labels.solvers):
             if solver != NONE:
                 r.sample(m.SOLVE_MS, float(ms))

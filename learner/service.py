@@ -76,7 +76,9 @@ class LearnerService:
         self._latest: bytes | None = None
         self._weights = bus.publisher(bus.keys.weights, priority=LOW)
         self._trainer = threading.Thread(target=self._train_loop, name="learner-train", daemon=True)
-        self._stored = 0
+        self._stored = self.resumed.samples if self.resumed else 0
+        if self.resumed:  # the rows stored by every incarnation: what the shards hold
+            reporter.set_counter(m.STORED, self._stored)
         self._numbers = self.resumed.numbers if self.resumed else BatchNumbers()
         """The labelled batches stored, per rig (a batch recovered twice is stored once)."""
         self._recent: set = self.resumed.recent if self.resumed else set()

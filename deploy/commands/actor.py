@@ -62,6 +62,8 @@ class ActorOptions:
     """The network's inference path."""
     evaluate: int | None = None
     """Be the evaluator: this many held-out episodes per new version (None: the rig actor)."""
+    run_dir: str | None = None
+    """Where the rig's counters are kept, so that they span its restarts (None: not kept)."""
     supervisor: str | None = None
     """The liveliness key of the process that started this one (None: none watched)."""
 
@@ -75,7 +77,7 @@ class ActorOptions:
         return cls(run_id=net.run_id(args.run_id), layout=args.layout, actor=actor,
                    rig=options.RigOptions.from_args(args).config(), transport=net.transport_config(args), ros=ros,
                    name=args.name, incarnation=args.incarnation, init=args.init, inference=args.inference,
-                   evaluate=args.evaluate, supervisor=args.supervisor)
+                   evaluate=args.evaluate, run_dir=args.run_dir, supervisor=args.supervisor)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -91,6 +93,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inference", default="auto", help="network inference path (default: auto, the fastest measured)")
     p.add_argument("--evaluate", type=options.positive_int, metavar="N",
                    help="be the evaluator: N held-out episodes per new version, no streaming")
+    p.add_argument("--run-dir", metavar="DIR", help="keep the rig's counters in DIR, so that a restart (--incarnation) "
+                                                    "goes on counting where the dead process stopped (labyrinth dagger "
+                                                    "sets it)")
     options.add_settings(p, actor=ActorConfig, rig=RigConfig, ros=RosRigConfig)
     FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
     net.add_transport(p)
@@ -122,8 +127,9 @@ def main(o: ActorOptions) -> int:
     given = o.name if not o.evaluate else f"eval-{o.name}"
     name = net.process_name(role, f"{given}.{o.incarnation}" if o.incarnation else given)
     slot = PolicySlot(policy, board=board.name, inference=o.inference, layout=board)
+    carry = net.carried_counters(o.run_dir, given, restarted=o.incarnation > 0)
     with Bus.open(o.transport, keys, role=role, process=name) as bus, \
-            m.Reporter(bus) as report, contextlib.ExitStack() as rigs:
+            m.Reporter(bus, lineage=given, carry=carry) as report, contextlib.ExitStack() as rigs:
         if o.ros is not None:
             from actors.ros_rig import RosRig
 

@@ -12,6 +12,7 @@ import json
 import logging
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 from actors.sim.config import RigConfig
 from common import metrics as m
@@ -48,6 +49,10 @@ class LabelerOptions:
     """Label in this process, without Ray."""
     name: str | None = None
     """The process name (None: labeler-HOST-PID)."""
+    run_dir: str | None = None
+    """Where its journal and counters are kept, so that its totals span its restarts (None: not kept)."""
+    incarnation: int = 0
+    """Its restart count (0: a first start, which begins a new journal)."""
     supervisor: str | None = None
     """The liveliness key of the process that started this one (None: none watched)."""
 
@@ -55,7 +60,8 @@ class LabelerOptions:
     def from_args(cls, args: argparse.Namespace) -> "LabelerOptions":
         return cls(run_id=net.run_id(args.run_id), layout=args.layout, rig=options.RigOptions.from_args(args).config(),
                    transport=net.transport_config(args), labelers=args.labelers, max_in_flight=args.max_in_flight,
-                   ray_address=args.ray_address, local=args.local, name=args.name, supervisor=args.supervisor)
+                   ray_address=args.ray_address, local=args.local, name=args.name, run_dir=args.run_dir,
+                   incarnation=args.incarnation, supervisor=args.supervisor)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -69,6 +75,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="calls in flight per worker (default: 2)")
     p.add_argument("--local", action="store_true", help="label in this process, without Ray (debugging)")
     p.add_argument("--name", help="process name (default: labeler-HOST-PID)")
+    p.add_argument("--run-dir", metavar="DIR", help="keep a journal of the batches labelled and the counters in DIR, so "
+                                                    "that a restarted service counts each batch once (labyrinth dagger "
+                                                    "sets it)")
+    p.add_argument("--incarnation", type=options.non_negative_int, default=0, metavar="K",
+                   help="this service's K-th restart (labyrinth dagger sets it): it goes on from the journal and "
+                        "counters in --run-dir (default: 0, a new journal)")
     options.add_settings(p, rig=RigConfig)
     net.add_transport(p)
     options.add_rig(p)
@@ -91,19 +103,27 @@ def build_backend(o: LabelerOptions, spec):
 
 def main(o: LabelerOptions) -> int:
     from labeler.dispatch import Dispatcher
+    from labeler.journal import FILE, Journal
     from labeler.service import GIVE_UP_AFTER, RETRY_BACKOFF_S, ROLE, LabelService
     from labeler.worker import WorkerSpec
 
     keys = Keys(o.run_id)
     spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model)
     name = net.process_name(ROLE, o.name)
+    journal = None
+    if o.run_dir is not None:
+        folder = Path(o.run_dir) / ROLE
+        if not o.incarnation:
+            (folder / FILE).unlink(missing_ok=True)
+        journal = Journal(folder)
     backend = build_backend(o, spec)
     try:
         with Bus.open(o.transport, keys, role=ROLE, process=name) as bus:
-            with m.Reporter(bus) as report:
+            with m.Reporter(bus, lineage=ROLE,
+                            carry=net.carried_counters(o.run_dir, ROLE, restarted=o.incarnation > 0)) as report:
                 service = LabelService(bus, Dispatcher(backend, max_in_flight=o.max_in_flight,
                                                        give_up_after=GIVE_UP_AFTER, retry_backoff_s=RETRY_BACKOFF_S),
-                                       report)
+                                       report, journal=journal)
                 net.stop_on_signals(service.stopping)
                 service.start()
                 log.info("labeler %s: %d workers on %s, run %s", name, o.labelers, o.layout, keys.run)
@@ -111,6 +131,8 @@ def main(o: LabelerOptions) -> int:
                     service.run()
                 totals = report.close()
     finally:
+        if journal is not None:
+            journal.close()
         close = getattr(backend, "close", None)
         if close:
             close()

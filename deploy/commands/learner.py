@@ -125,7 +125,7 @@ def main(o: LearnerOptions) -> int:
     if o.resume and not (run_dir / "data").is_dir():
         raise UsageError(f"learner: --resume {run_dir}: no data/ folder there; is it a learner's run directory?")
     with Bus.open(o.transport, keys, role=ROLE, process=name) as bus:
-        with m.Reporter(bus) as report:
+        with m.Reporter(bus, lineage=ROLE, carry=net.carried_counters(run_dir, ROLE, restarted=bool(o.resume))) as report:
             service = LearnerService(bus, DaggerLearner(cfg, board=board.name, init=init, layout=board), run_dir, report,
                                      meta={"run": keys.run, "source": "online"}, resume_run=bool(o.resume))
             net.stop_on_signals(service.stopping)

@@ -3,7 +3,10 @@
 Each process publishes its figures once a second and holds a liveliness
 token; the monitor shows the newest figures per process and marks a process
 ``gone`` when its token disappears (or it has been silent for ``--stale-s``).
-``--jsonl FILE`` also appends every report to FILE.
+``--jsonl FILE`` also appends every report to FILE. With ``--run-key``
+(RUN_DIR/run.key) it shows only reports sealed by that run's processes;
+without it, it reads sealed reports unchecked (it only looks: nothing it
+reads steers anything).
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from common import metrics as m
 from common import wire
 from common.keys import ROOT, check_name
 from common.messages import Metrics
+from common.seal import RunSeal, SealError, unverified
 from common.transport import open_session
 from deploy import net
 from deploy.errors import UsageError
@@ -119,9 +123,17 @@ def main(args: argparse.Namespace) -> int:
     jsonl = open(args.jsonl, "a") if args.jsonl else None
     lock = threading.Lock()
 
+    cfg = net.transport_config(args)
+    seal = RunSeal.load(cfg.run_key) if cfg.run_key else None
+
     def on_metrics(sample) -> None:
         key = str(sample.key_expr)
-        msg = decoder.decode(sample.payload.to_bytes(), key)
+        try:
+            payload = seal.open(key, sample.payload.to_bytes()) if seal else unverified(sample.payload.to_bytes())
+        except SealError as exc:
+            decoder.reject(exc.reason, str(exc), key)
+            return
+        msg = decoder.decode(payload, key)
         if msg is None:
             return
         run_of = key.split("/")[1]
@@ -137,7 +149,7 @@ def main(args: argparse.Namespace) -> int:
         if len(parts) == 5:
             (board.leave if str(sample.kind) == "SampleKind.DELETE" else board.join)(parts[1], parts[4])
 
-    session = open_session(net.transport_config(args))
+    session = open_session(cfg)
     subscribers = []
     console = Console()
     try:

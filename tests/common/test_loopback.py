@@ -100,7 +100,7 @@ def test_keys_match_as_zenoh_matches_them_one_chunk_for_star_any_for_double_star
         sender.put(sender.publisher(key), states(0, rig="rig-1" if key == KEYS.states("rig-1") else "rig-0"))
     for process in ("a", "b"):
         sender.put(sender.publisher(KEYS.metrics("actor", process)),
-                   Metrics(role="actor", process=process, time=1.0, values={}, final=False))
+                   Metrics(role="actor", process=process, lineage=process, time=1.0, values={}, final=False))
     assert [m.process for m in many.wait(2)] == ["a", "b"]
     # One thread delivers in the order published: the states went before the metrics, so all of them are in.
     assert [b.rig for b in one.messages] == ["rig-1"]  # the one key of the four that matches states/*

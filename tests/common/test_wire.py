@@ -35,7 +35,7 @@ def test_every_message_round_trips():
         labels(),
         Weights(version=3, sha256="a" * 64, model=b"\x00" * 100, board="brio", samples=3000, time=1.0, train_s=4.5,
                 loss=0.02),
-        Metrics(role="actor", process="rig-0", time=1.0, values={"actor/states_per_s": 80.5}, final=False),
+        Metrics(role="actor", process="rig-0", lineage="rig-0", time=1.0, values={"actor/states_per_s": 80.5}, final=False),
         EvalResult(version=2, samples=2000, seeds=np.arange(3), distances=np.array([0.5, 1.0, 0.2]),
                    statuses=("fell", "goal", "timeout"), control_ms=0.05, time=1.0),
         Control(command="stop", role="*", time=1.0),

@@ -32,7 +32,7 @@ def example(kind: str, **changes):
                                  time=2.0, urgent=False),
         Weights.KIND: dict(version=3, sha256=hashlib.sha256(b"\x01" * 64).hexdigest(), model=b"\x01" * 64,
                            board="brio", samples=3000, time=1.0, train_s=2.5, loss=0.01),
-        Metrics.KIND: dict(role="actor", process="rig-x", time=1.0, values={"actor/states_per_s": 80.5, "gaps": 0},
+        Metrics.KIND: dict(role="actor", process="rig-x", lineage="rig-x", time=1.0, values={"actor/states_per_s": 80.5, "gaps": 0},
                            final=False),
         EvalResult.KIND: dict(version=2, samples=2000, seeds=np.arange(n), distances=np.linspace(0.2, 1.0, n),
                               statuses=("fell", "goal", "timeout")[:n], control_ms=0.05, time=1.0),

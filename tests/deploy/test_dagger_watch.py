@@ -1,35 +1,109 @@
-"""What ``labyrinth dagger`` records of each published version comes from the Weights message, never from
-parsing its model file; a payload on the weights key that is no valid Weights message is counted, not recorded."""
+"""What ``labyrinth dagger`` records of each published version comes from the Weights message of the run's own
+learner: a payload on the weights key that is no valid Weights message is counted, not recorded, and so is a valid
+one that is stale, whose bytes are not their checksum, that is no network of the run's board and architecture,
+or that claims more samples than the learner's ledger holds (issue 32: forged weights ended a run)."""
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 
-from common import wire
+import numpy as np
+import pytest
+
+from common import modelfile, wire
 from common.keys import Keys
 from common.loopback import Loopback
 from common.messages import Weights
 from deploy.dagger import DaggerOptions, DaggerRun
+from learner.resume import Ledger
 from tests.waiting import wait_until
 from tests.common.wire_samples import body, envelope
+
+
+def network(version: int, samples: int, *, board: str = "brio", hidden=(1024, 1024), features: str = "path") -> bytes:
+    arch = modelfile.Architecture(inputs=14 if features == "path" else 6, hidden=hidden, features=features)
+    meta = modelfile.ModelMeta(board=board, dataset_size=samples, policy_version=version)
+    policy = modelfile.random_policy(arch, np.zeros(arch.inputs), np.ones(arch.inputs), meta, np.random.default_rng(version))
+    return modelfile.dumps(policy)
+
+
+def weights(version: int, samples: int, at: float, model: bytes | None = None, **changes) -> Weights:
+    model = network(version, samples) if model is None else model
+    fields = dict(version=version, sha256=hashlib.sha256(model).hexdigest(), model=model, board="brio",
+                  samples=samples, time=at, train_s=3.456, loss=0.0125)
+    fields.update(changes)
+    return Weights(**fields)
+
+
+def watched(run: DaggerRun, keys: Keys, messages: list) -> tuple[list, int]:
+    net = Loopback()
+    with net.bus(keys, role="dagger", process="dagger") as bus, net.bus(keys, role="learner", process="l") as learner:
+        bus.subscribe(keys.weights, wire.Decoder(Weights, where="dagger weights"), run._on_weights)  # as execute()
+        publisher = learner.publisher(keys.weights)
+        for message in messages:
+            publisher.put(message) if isinstance(message, bytes) else learner.put(publisher, message)
+        judged = len([m for m in messages if not isinstance(m, bytes)])
+        wait_until(lambda: len(run.watch.weights) + sum(run.weights_refused.values()) >= judged,
+                   "every weights message judged")
+        rejected = bus.rejected
+    run._jsonl.close()
+    run._lock_file.close()
+    return run.watch.weights, rejected
 
 
 def test_a_versions_row_holds_the_figures_its_weights_message_carries(tmp_path):
     keys = Keys("watch")
     run = DaggerRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
-    weights = Weights(version=2, sha256="0" * 64, model=b"not a model file", board="brio", samples=2000,
-                      time=run.watch.started + 5.0, train_s=3.456, loss=0.0125)
-    net = Loopback()
-    with net.bus(keys, role="dagger", process="dagger") as bus, net.bus(keys, role="learner", process="l") as learner:
-        bus.subscribe(keys.weights, wire.Decoder(Weights, where="dagger weights"), run._on_weights)  # as execute()
-        publisher = learner.publisher(keys.weights)
-        publisher.put(b"\xc1 garbage")
-        publisher.put(envelope("weights", body("weights"), v=1))  # a learner of the previous schema
-        learner.put(publisher, weights)
-        wait_until(lambda: run.watch.weights, "the row of v2")
-        rejected = bus.rejected
-    run._jsonl.close()
+    real = weights(2, 2000, run.watch.started + 5.0)
+    rows, rejected = watched(run, keys, [b"\xc1 garbage", envelope("weights", body("weights"), v=1), real])
     row = {"version": 2, "samples": 2000, "wall_s": 5.0, "train_s": 3.46, "loss": 0.0125}
-    assert run.watch.weights == [row]
+    assert rows == [row]
     assert rejected == 2
     assert [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()] == [
         dict(row, type="weights")]
+
+
+FORGERIES = {
+    "stale": lambda at: weights(1, 1000, at),
+    "again": lambda at: weights(2, 2000, at),
+    "checksum": lambda at: weights(3, 3000, at, sha256="0" * 64),
+    "board": lambda at: weights(3, 3000, at, model=network(3, 3000, board="test")),
+    "architecture": lambda at: weights(3, 3000, at, model=network(3, 3000, hidden=(64, 64))),
+    "inputs": lambda at: weights(3, 3000, at, model=network(3, 3000, features="estimate")),
+    "claims": lambda at: weights(3, 424242, at, model=network(3, 3000)),
+    "ledger": lambda at: weights(3, 9000, at, model=network(3, 9000)),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(FORGERIES))
+def test_forged_weights_are_not_increments(tmp_path, kind):
+    keys = Keys("watch")
+    ledger = Ledger(tmp_path / "data")  # the learner stored 3000 rows
+    for seq in range(3):
+        ledger.append("rig-0", seq, 1000)
+    ledger.close()
+    run = DaggerRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
+    at = run.watch.started + 5.0
+    rows, _ = watched(run, keys, [weights(2, 2000, at), FORGERIES[kind](at)])
+    assert [r["version"] for r in rows] == [2], f"a forged {kind} message was counted as an increment"
+    assert sum(run.weights_refused.values()) == 1
+    # the next real version still counts
+    run2 = DaggerRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
+    rows, _ = watched(run2, keys, [weights(2, 2000, at), FORGERIES[kind](at), weights(3, 3000, at)])
+    assert [r["version"] for r in rows] == [2, 3]
+
+
+def test_the_summary_names_what_does_not_add_up():
+    from deploy.dagger import reconcile
+
+    counts = dict(states_sent=100, labelled=90, failed=2, dropped=8, undelivered=0, stored=92, expired=0)
+    checked = dict(rows_in_shards=92, batches_lost=0, batches_stored_twice=0, states_stored_twice=0)
+    assert reconcile(counts, checked) == []
+    assert reconcile(dict(counts, stored=91), checked) == ["stored 91 != labelled 90 + failed 2 = 92",
+                                                            "stored 91 != 92 rows in the shards"]
+    assert reconcile(dict(counts, labelled=80), dict(checked, rows_in_shards=82))[0] == \
+        "states_sent 100 != labelled 80 + failed 2 + dropped 8 + undelivered 0 = 90"
+    assert reconcile(counts, dict(checked, batches_lost=1)) == [
+        "batches_lost 1 (the ledger and the shards, batch by batch)"]
+    assert reconcile(dict(counts, stored=50), checked, totals_hold=False) == []

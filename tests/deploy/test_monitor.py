@@ -54,7 +54,7 @@ def test_a_silent_process_counts_as_gone():
     from common.messages import Metrics
 
     board = Board()
-    board.update("r", Metrics(role="learner", process="l", time=0.0, values={m.DATASET_SIZE: 5.0}, final=False))
+    board.update("r", Metrics(role="learner", process="l", lineage="learner", time=0.0, values={m.DATASET_SIZE: 5.0}, final=False))
     assert not board.rows(stale_s=5.0)[0][-1]
     assert board.rows(stale_s=0.0)[0][-1]
     assert render(board, 5.0).row_count == 1

@@ -24,7 +24,8 @@ import pytest
 from common import codec, dataset, wire
 from common.keys import Keys
 from common.messages import LabelledBatch, Metrics, StateBatch
-from common.transport import Bus, TransportConfig
+from common.seal import unverified
+from common.transport import TransportConfig, open_session
 from deploy.launch import recorded_pids
 from deploy.net import free_port
 from tests.processes import end_processes, running, stop_group
@@ -120,32 +121,38 @@ def dagger_run(tmp_path_factory):
         ended = lambda: dagger.poll() is not None  # noqa: E731
         deadline = time.monotonic() + 1600  # the run ends at its third increment: minutes here, more on a slow machine
         left = lambda: max(1.0, deadline - time.monotonic())  # noqa: E731
-        with Bus.open(TransportConfig(connect=(endpoint,)), keys, role="tester", process="tester") as bus:
-            def on_metrics(msg: Metrics) -> None:
-                if msg.role == "labeler":
+        # An outsider: a plain session (no token, no run key) that reads the sealed metrics unchecked, as
+        # `labyrinth monitor` does, and puts payloads on every key of the run.
+        session = open_session(TransportConfig(connect=(endpoint,)))
+        decoder = wire.Decoder(Metrics)
+        try:
+            def on_metrics(sample) -> None:
+                msg = decoder.decode(unverified(sample.payload.to_bytes()))
+                if msg is not None and msg.role == "labeler":
                     seen["labelled"] = msg.values.get("labeler/labelled", 0)
                     seen["pids"] = {k: int(v) for k, v in msg.values.items() if k.endswith("/pid")}
 
-            bus.subscribe(keys.all_metrics, wire.Decoder(Metrics), on_metrics)
+            watcher = session.declare_subscriber(keys.all_metrics, on_metrics)
             wait_until(lambda: seen["labelled"] >= 40 or ended(), "40 states labelled", timeout_s=left(), every_s=0.2)
             if not ended():
                 targets = {keys.states("rig-x"): "states", keys.labels("rig-0"): "labels", keys.weights: "weights",
                            keys.eval: "eval", keys.metrics("actor", "fake"): "metrics", keys.control: "control"}
-                publishers = {}
                 for key, kind in targets.items():
-                    publishers[key] = bus.publisher(key)
                     for payload in _bad_payloads(kind):
-                        publishers[key].put(payload)
+                        session.put(key, payload)
                     injected.append(key)
-                publishers[keys.states("rig-x")].put(_nan_states())
-                publishers[keys.labels("rig-0")].put(_nan_labels())
+                session.put(keys.states("rig-x"), _nan_states())
+                session.put(keys.labels("rig-0"), _nan_labels())
             wait_until(lambda: (seen["labelled"] >= 150 and seen["pids"]) or ended(), "150 states labelled",
                        timeout_s=left(), every_s=0.2)
             if not ended():
                 pid = sorted(seen["pids"].items())[0][1]
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
+            watcher.undeclare()
             out, err = dagger.communicate(timeout=left())
+        finally:
+            session.close()
         assert dagger.returncode == 0, err[-3000:]
         summary = json.loads((tmp / "run" / "summary.json").read_text())
         yield Run(summary, tmp / "run", injected, killed, out)

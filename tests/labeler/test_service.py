@@ -131,3 +131,46 @@ def test_the_states_payload_reaches_the_worker_as_sent_and_a_malformed_one_never
     assert echo.payloads == [reordered]
     assert service.bus.rejected == 2 and result[m.REJECTED] == 2
     assert report.counters[m.STATES_RECEIVED] == N and labels[0].seq == 0
+
+
+def test_a_restarted_service_counts_each_batch_once_and_no_gap_for_what_its_predecessor_saw(tmp_path):
+    """Issue 32: after a restart the new service labels the batches the actor's cache still holds, some of
+    which the dead one had published. With the journal its labelled count spans both incarnations, each batch
+    once (the repeats are relabelled, published for the learner, and counted apart), and the numbers the dead one
+    saw are no gaps (a restarted service counted 2,369 gaps where nothing was lost)."""
+    from labeler.journal import Journal
+
+    keys = Keys("svc-journal")
+
+    def incarnation(batches: list[int], carried: dict) -> tuple[m.Reporter, list]:
+        with Network() as net:
+            bus = net.bus(keys, role="labeler", process=f"lab-{len(carried)}")
+            report = m.Reporter(bus, interval_s=3600)
+            report.counters.update(carried)
+            journal = Journal(tmp_path / "labeler")
+            service = LabelService(bus, Dispatcher(LocalBackend({"w0": Echo()})), report, journal=journal)
+            service.start()
+            learner = net.bus(keys, role="learner", process="learner-t")
+            labels: list[LabelledBatch] = []
+            learner.subscribe(keys.all_labels, wire.Decoder(LabelledBatch), labels.append)
+            result: dict = {}
+            thread = _run(service, result)
+            peer = net.bus(keys, role="actor", process="act-j")
+            pub = peer.publisher(keys.states("rig-0"))
+            assert peer.wait_for_subscribers(pub, give_up=lambda: False)
+            for seq in batches:
+                peer.put(pub, _states(seq))
+            wait_until(lambda: len(labels) == len(batches), "every batch labelled and published")
+            service.stopping.set()
+            thread.join(timeout=20)
+            journal.close()
+        return report, labels
+
+    first, _ = incarnation(list(range(40, 45)), {})  # a run's numbers go on from where it was
+    carried = dict(first.counters)
+    del carried[m.LABELLED]  # as if its last report before the kill had not been kept: the journal knows
+    second, labels = incarnation(list(range(43, 47)), carried)
+    assert len(labels) == 4, "the repeats are published again, for a learner that may have missed them"
+    assert second.counters[m.LABELLED] == 7 * N
+    assert second.counters[m.RELABELLED] == 2 * N
+    assert second.gauges[m.GAPS] == 40  # 0-39 never came to either; 43 and 44 are no gaps

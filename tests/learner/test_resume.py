@@ -66,7 +66,8 @@ def test_a_resumed_learner_holds_what_it_stored_and_its_version(tmp_path):
     assert service.resumed.samples == 5 * N and service.resumed.version == 3
     assert service.learner.version == 3  # the next one published is v4
     assert service.learner.size == 6 * N and service.learner.since_training == 6 * N - 24
-    assert totals[m.STORED] == N and totals[m.DUPLICATES_IGNORED] == 2 * N
+    # stored counts every incarnation's rows (what the shards hold), so that a restart does not hide them
+    assert totals[m.STORED] == 6 * N and totals[m.DUPLICATES_IGNORED] == 2 * N
     stored = dataset.read([tmp_path / "data"])
     np.testing.assert_array_equal(np.sort(stored.state_id), np.arange(6 * N))
     assert [seq for _, seq, _ in read_ledger(tmp_path / "data")] == [0, 1, 2, 3, 4, 5]
@@ -79,7 +80,7 @@ def test_a_batch_stored_but_not_in_the_ledger_is_not_stored_again(tmp_path):
     lines = ledger.read_text().splitlines()
     ledger.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:5])  # batch 2's line torn mid-write
     _, totals = _serve(tmp_path, [_labels(2), _labels(3)], resume_run=True)
-    assert totals[m.STORED] == N and totals[m.DUPLICATES_IGNORED] == N
+    assert totals[m.STORED] == 4 * N and totals[m.DUPLICATES_IGNORED] == N
     stored = dataset.read([tmp_path / "data"])
     assert len(stored) == 4 * N and len(np.unique(stored.state_id)) == 4 * N
 
@@ -96,4 +97,4 @@ def test_the_ledger_catches_repeats_older_than_the_rows_remembered(tmp_path, mon
     _serve(tmp_path, [_labels(s) for s in range(5)], resume_run=False)
     monkeypatch.setattr(learner.resume, "RECENT_ROWS", N)  # only batch 4's state ids are remembered
     _, totals = _serve(tmp_path, [_labels(1), _labels(5)], resume_run=True)
-    assert totals[m.STORED] == N and totals[m.DUPLICATES_IGNORED] == N
+    assert totals[m.STORED] == 6 * N and totals[m.DUPLICATES_IGNORED] == N
