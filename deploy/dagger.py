@@ -37,7 +37,7 @@ from common.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunSeal
 from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy import delivery, net, supervision
 from deploy.errors import UsageError
-from deploy.drill import FaultDrill
+from deploy.drill import FaultDrill, Outsider
 from deploy.launch import Launcher
 from deploy.options import write_settings
 from deploy.recovery import RestartPolicy, Restarts, RoleFailed
@@ -218,8 +218,11 @@ class DaggerRun:
         self.restarts = Restarts(self.launcher, RestartPolicy(tries=options.restarts, backoff_s=options.restart_backoff_s,
                                                               max_backoff_s=max(30.0, options.restart_backoff_s)),
                                  extra=self._restart_args)
-        self.drill = FaultDrill(tuple(options.faults), self.launcher, self.watch, gap_s=options.fault_gap_s) \
-            if options.faults else None
+        self._weights_decoder = wire.Decoder(Weights, where="dagger weights")
+        outsider = Outsider(endpoint=options.connect[0] if options.connect else options.listen, run_id=self.keys.run,
+                            layout=options.layout, run_dir=self.run_dir, refused=self._weights_refusals)
+        self.drill = FaultDrill(tuple(options.faults), self.launcher, self.watch, gap_s=options.fault_gap_s,
+                                outsider=outsider) if options.faults else None
         self.rss: list[dict] = []
         """Resident memory (MB) of each role's process group, sampled every ``rss_every_s``."""
         self.process = f"dagger-{uuid.uuid4().hex[:6]}"
@@ -284,6 +287,11 @@ class DaggerRun:
             self.watch.weights.append(row)
         self._write(dict(row, type="weights"))
 
+    def _weights_refusals(self) -> int:
+        """Payloads on the weights key this supervisor did not count: refused by the seal or the decoder, or by
+        its own checks."""
+        return self._weights_decoder.rejected_total + sum(self.weights_refused.values())
+
     def _refusal(self, msg: Weights) -> tuple[str, str] | None:
         """Why ``msg`` is not an increment of this run's learner, or None."""
         if msg.version <= self._newest_version:
@@ -344,7 +352,11 @@ class DaggerRun:
         handlers = self._catch_signals()
         try:
             bus.subscribe(self.keys.all_metrics, wire.Decoder(Metrics, where="dagger metrics"), self._on_metrics)
-            bus.subscribe(self.keys.weights, wire.Decoder(Weights, where="dagger weights"), self._on_weights)
+            bus.subscribe(self.keys.weights, self._weights_decoder, self._on_weights)
+            if self.drill is not None and "forged-weights" in o.faults:
+                from deploy.attacks import Forger
+
+                self.drill.outsider.forger = Forger(self.drill.outsider.endpoint, self.keys)
             bus.subscribe(self.keys.eval, wire.Decoder(EvalResult, where="dagger eval"), self._on_eval)
             control = bus.publisher(self.keys.control)
             self._start_roles(connect)
@@ -360,6 +372,8 @@ class DaggerRun:
             for sig, handler in handlers.items():
                 signal.signal(sig, handler)
             self.launcher.stop_all()
+            if self.drill is not None and self.drill.outsider.forger is not None:
+                self.drill.outsider.forger.close()
             bus.close()
             self._jsonl.close()
             self._lock_file.close()  # the run directory is free again
@@ -579,7 +593,9 @@ def reconcile(counts: dict, checked: dict, *, totals_hold: bool = True) -> list[
     stored rows come from its shards, the labeller's from its journal), so they must add up whatever was
     restarted, but for a killed actor: its last second of counts died with it (``totals_hold`` False), and then
     the ledger alone speaks for its batches. The ledger must always hold: every batch a rig numbered stored
-    once, every state id once, and nothing written off as lost in transit.
+    once, every state id once. A batch the actor wrote off (``expired``: unanswered for its label timeout, on a
+    machine too loaded for its labellers) is no loss when the ledger holds it: its labels came late, and were
+    stored (a run on a loaded machine failed to reconcile on 217 such states, every one of them stored).
     """
     c = counts
     out = []
@@ -595,9 +611,8 @@ def reconcile(counts: dict, checked: dict, *, totals_hold: bool = True) -> list[
             out.append(f"stored {c['stored']} != {checked['rows_in_shards']} rows in the shards")
     for name in ("batches_lost", "batches_stored_twice", "states_stored_twice"):
         if checked[name]:
-            out.append(f"{name} {checked[name]} (the ledger and the shards, batch by batch)")
-    if c["expired"]:
-        out.append(f"expired {c['expired']}: states the actor wrote off as lost in transit")
+            out.append(f"{name} {checked[name]} (the ledger and the shards, batch by batch)"
+                       + (f"; the actor wrote off {c['expired']} states as lost in transit" if c["expired"] else ""))
     return out
 
 

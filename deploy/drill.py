@@ -29,8 +29,27 @@ log = logging.getLogger(__name__)
 
 RAY_QUIET_S = 5.0
 """A killed Ray worker with no call in flight leaves nothing to resubmit: after this it counts as back."""
-FAULTS = ("actor", "labeler", "learner", "router", "ray-worker")
+KILLS = ("actor", "labeler", "learner", "router", "ray-worker")
 """What a drill can kill: a role's process (the supervisor restarts it), the router, or one Ray worker."""
+ATTACKS = ("forged-weights", "twin-run")
+"""What an outsider can do (deploy.attacks): forge the run's weights, start a second dagger of the run's id."""
+FAULTS = KILLS + ATTACKS
+DEFAULT_FAULTS = KILLS
+"""The faults of a drill unless told otherwise."""
+
+
+@dataclass
+class Outsider:
+    """What the outsider faults need of the run: its router, its id and board, and the supervisor's own count of
+    the weights it refused (the seal's refusals and its own checks)."""
+
+    endpoint: str
+    run_id: str
+    layout: str
+    run_dir: Path
+    refused: Callable[[], int]
+    forger: object = None
+    """The deploy.attacks.Forger, opened when the run's session is (it records the run's first weights)."""
 
 
 @dataclass
@@ -46,6 +65,9 @@ class Fault:
     after: dict = field(default_factory=dict)
     known: set = field(default_factory=set)
     error: str | None = None
+    twins: dict = field(default_factory=dict)
+    """The twin daggers of a twin-run fault (name -> process)."""
+    after_note: dict = field(default_factory=dict)
 
     def row(self, started: float, version_later: int) -> dict:
         rel = (lambda t: None if t is None else round(t - started, 2))
@@ -74,7 +96,8 @@ class FaultDrill:
     """Injects the faults of a drill one after another into a launcher's processes, and notes their recovery."""
 
     def __init__(self, faults: tuple[str, ...], launcher, watch, *, gap_s: float = 15.0, first_after_s: float = 5.0,
-                 recover_timeout_s: float = 180.0, clock: Callable[[], float] = time.time):
+                 recover_timeout_s: float = 180.0, clock: Callable[[], float] = time.time,
+                 outsider: Outsider | None = None):
         unknown = [f for f in faults if f not in FAULTS]
         if unknown:
             raise ValueError(f"drill: unknown fault {unknown[0]!r}; choose from {', '.join(FAULTS)}")
@@ -84,6 +107,9 @@ class FaultDrill:
         self.done: list[Fault] = []
         self.current: Fault | None = None
         self._next_at: float | None = None
+        self.outsider = outsider
+        if any(f in ATTACKS for f in faults) and outsider is None:
+            raise ValueError(f"drill: {', '.join(f for f in faults if f in ATTACKS)} need the run's router (an outsider)")
 
     @property
     def finished(self) -> bool:
@@ -124,7 +150,9 @@ class FaultDrill:
         role = "labeler" if target == "ray-worker" else target
         fault.known = self._processes(role)
         try:
-            if target == "ray-worker":
+            if target in ATTACKS:
+                self._attack(fault)
+            elif target == "ray-worker":
                 labeler = next(c for c in self.launcher.children if c.role == "labeler" and c.alive)
                 workers = ray_workers(labeler.process.pid)
                 if not workers:
@@ -138,12 +166,56 @@ class FaultDrill:
             self._next_at = now + self.gap_s
             log.error("drill: %s", fault.error)
             return
-        log.warning("drill: killed the %s (SIGKILL)", target)
+        log.warning("drill: %s", "an outsider: " + target if target in ATTACKS else f"killed the {target} (SIGKILL)")
         self.current = fault
+
+    def _attack(self, fault: Fault) -> None:
+        """Start an outsider's fault: what it sent, and what the run must show for it, go into ``fault.before``."""
+        from deploy import attacks
+
+        o = self.outsider
+        fault.before["refused"] = o.refused()
+        with self.watch.lock:
+            fault.before["increments"] = [r["version"] for r in self.watch.weights]
+        if fault.target == "forged-weights":
+            fault.before["forged"] = o.forger.forge()
+        else:
+            fault.twins = attacks.start_twins(o.run_id, o.layout, o.endpoint, o.run_dir)
+
+    def _follow_attack(self, fault: Fault, now: float) -> None:
+        """An outsider's fault is over when the run refused all of it; it has recovered when, besides, the run went
+        on storing labels and counted no new increment but its own learner's."""
+        if fault.back is None:
+            if fault.target == "forged-weights":
+                sent = sum(fault.before["forged"].values())
+                done = self.outsider.refused() - fault.before["refused"] >= sent
+            else:
+                done = all(p.poll() is not None for p in fault.twins.values())
+                if done:
+                    for name, proc in fault.twins.items():
+                        err = (self.outsider.run_dir / "twins" / f"{name}.txt").read_text(errors="replace").strip()
+                        fault.after_note[name] = {"exit": proc.returncode, "said": err.splitlines()[-1] if err else ""}
+                        if proc.returncode != 2:
+                            fault.error = f"the twin dagger ({name}) was not refused: exit {proc.returncode}: {err[-300:]}"
+            if done:
+                fault.back = now
+                fault.stored_back = self.counts()["stored"]
+        if fault.back is not None and fault.error is None and self.counts()["stored"] > fault.stored_back:
+            with self.watch.lock:
+                versions = [r["version"] for r in self.watch.weights]
+            if versions != sorted(set(versions)):
+                fault.error = f"the increments are no longer one rising version each: {versions}"
+            fault.recovered = now
+            fault.after = dict(self.counts(), refused=self.outsider.refused())
+            if fault.target == "twin-run":
+                fault.after["twins"] = fault.after_note
+            log.warning("drill: the run went on through the %s fault (%.1f s)", fault.target, now - fault.killed)
 
     def _follow(self, fault: Fault, restarts, now: float) -> None:
         role = "labeler" if fault.target == "ray-worker" else fault.target
-        if fault.back is None and fault.target == "ray-worker":
+        if fault.target in ATTACKS:
+            self._follow_attack(fault, now)
+        elif fault.back is None and fault.target == "ray-worker":
             resubmitted = self.watch.latest("labeler").get(m.RESUBMITTED, 0)
             if resubmitted > fault.before["resubmitted"] or now - fault.killed > RAY_QUIET_S:
                 fault.back = now  # the lost calls are submitted again (none were in flight: none to resubmit)
@@ -154,7 +226,7 @@ class FaultDrill:
             if restarted:
                 fault.back = restarted[-1].restarted
                 fault.stored_back = self.counts()["stored"]
-        if fault.back is not None:
+        if fault.back is not None and fault.target not in ATTACKS:
             new_process = fault.target in ("router", "ray-worker") or bool(self._processes(role) - fault.known)
             if new_process and self.counts()["stored"] > fault.stored_back:
                 fault.recovered = now
@@ -164,6 +236,10 @@ class FaultDrill:
             fault.error = f"not recovered within {self.recover_timeout_s:.0f} s"
             fault.after = self.counts()
             log.error("drill: the %s fault: %s", fault.target, fault.error)
+        if fault.error is not None:
+            for twin in fault.twins.values():  # a twin that was let in must not go on
+                if twin.poll() is None:
+                    os.killpg(twin.pid, signal.SIGKILL)
         if fault.recovered is not None or fault.error is not None:
             self.done.append(fault)
             self.current = None

@@ -18,7 +18,7 @@ import sys
 
 from deploy import options
 from deploy.commands.dagger import add_dagger_options, dagger_options
-from deploy.drill import FAULTS
+from deploy.drill import ATTACKS, DEFAULT_FAULTS, FAULTS
 from deploy.errors import UsageError
 
 
@@ -27,8 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__)
     add_dagger_options(p)
     g = p.add_argument_group("drill")
-    g.add_argument("--faults", default=",".join(FAULTS), metavar="LIST",
-                   help=f"what to kill, in order, comma-separated (default: {','.join(FAULTS)})")
+    g.add_argument("--faults", default=",".join(DEFAULT_FAULTS), metavar="LIST",
+                   help=f"what to do to the run, in order, comma-separated: kill one of its parts "
+                        f"({', '.join(f for f in FAULTS if f not in ATTACKS)}) or be an outsider "
+                        f"({', '.join(ATTACKS)}: forge its weights, start a second dagger of its run id) "
+                        f"(default: {','.join(DEFAULT_FAULTS)})")
     g.add_argument("--gap-s", type=options.positive_float, default=15.0, metavar="S",
                    help="seconds between one fault's recovery and the next fault (default: 15)")
     g.add_argument("--settle-s", type=options.positive_float, default=20.0, metavar="S",
@@ -51,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
 
     summary = DaggerRun(o).execute()
     out = {k: summary.get(k) for k in ("run_id", "run_dir", "end", "failure", "wall_s", "drill", "restarts",
-                                       "delivery", "reconciled", "counts", "rss_mb")}
+                                       "delivery", "reconciled", "disagree", "counts", "weights_refused", "rss_mb")}
     out["versions"] = [row["version"] for row in summary.get("increments", [])]
     drill = summary.get("drill") or []
     out["all_recovered"] = bool(drill) and all(row["recovered_at_s"] is not None for row in drill) \

@@ -107,3 +107,7 @@ def test_the_summary_names_what_does_not_add_up():
     assert reconcile(counts, dict(checked, batches_lost=1)) == [
         "batches_lost 1 (the ledger and the shards, batch by batch)"]
     assert reconcile(dict(counts, stored=50), checked, totals_hold=False) == []
+    # states the actor wrote off that the ledger holds were late, not lost
+    assert reconcile(dict(counts, expired=24), checked) == []
+    assert reconcile(dict(counts, expired=24), dict(checked, batches_lost=3)) == [
+        "batches_lost 3 (the ledger and the shards, batch by batch); the actor wrote off 24 states as lost in transit"]

@@ -37,9 +37,10 @@ def test_dagger_on_the_fake_rig_over_ros_reconciles(tmp_path, keys):
     c = summary["counts"]
     assert summary["failure"] is None, summary["failure"]
     assert len(summary["increments"]) >= 3
-    assert summary["reconciled"], c
+    assert summary["reconciled"], summary["disagree"]  # which count disagreed, in words
     assert c["stored"] == c["labelled"] + c["failed"] > 0
-    assert c["expired"] == 0 and c["gaps"] == 0 and c["rejected"] == 0, c
+    assert c["gaps"] == 0 and c["rejected"] == 0, c
+    assert summary["delivery"]["batches_lost"] == 0, summary["delivery"]  # written off (expired) is not lost
     versions = summary["actor_versions"]
     assert versions == sorted(versions) and versions[-1] >= 3  # swapped in without stopping
     actor_log = (run_dir / "logs" / "actor.log").read_text()

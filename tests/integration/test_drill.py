@@ -10,19 +10,17 @@ import sys
 
 import pytest
 
-from deploy.drill import FAULTS
+from deploy.drill import DEFAULT_FAULTS as FAULTS
 from deploy.launch import recorded_pids
 from tests.processes import end_processes
 
 pytestmark = pytest.mark.integration
 
 
-@pytest.fixture(scope="module")
-def drill(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("drill") / "run"
-    run_id = f"drill-{os.getpid()}"
+def _drill(run_dir, run_id: str, *extra: str):
     argv = [sys.executable, "-m", "deploy.cli", "drill", "--layout", "test", "--labelers", "1", "--run-id", run_id,
-            "--run-dir", str(run_dir), "--gap-s", "5", "--settle-s", "8", "--increment", "200", "--json", "--quiet"]
+            "--run-dir", str(run_dir), "--gap-s", "5", "--settle-s", "8", "--increment", "200", "--json", "--quiet",
+            *extra]
     try:
         done = subprocess.run(argv, capture_output=True, text=True, timeout=600,
                               env={**os.environ, "RAY_AUTH_MODE": "disabled"})
@@ -30,6 +28,18 @@ def drill(tmp_path_factory):
         end_processes(f"--run-id {run_id}( |$)", groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
     assert done.stdout.strip(), f"the drill printed nothing (exit {done.returncode}):\n{done.stderr[-3000:]}"
     return done.returncode, json.loads(done.stdout.strip().splitlines()[-1]), done.stderr
+
+
+@pytest.fixture(scope="module")
+def drill(tmp_path_factory):
+    return _drill(tmp_path_factory.mktemp("drill") / "run", f"drill-{os.getpid()}")
+
+
+@pytest.fixture(scope="module")
+def outsider_drill(tmp_path_factory):
+    """Issue 32: forged weights, second daggers of the run's id, and the learner and the labeller killed."""
+    return _drill(tmp_path_factory.mktemp("outsider") / "run", f"outsider-{os.getpid()}",
+                  "--faults", "forged-weights,learner,twin-run,labeler")
 
 
 def test_every_fault_is_injected_and_recovered(drill):
@@ -63,3 +73,28 @@ def test_versions_keep_rising_past_the_learners_restart(drill):
 def test_every_role_s_memory_is_sampled(drill):
     _, out, _ = drill
     assert out["rss_mb"] and {"learner", "labeler", "actor", "router"} <= set(out["rss_mb"][0])
+
+
+def test_an_outsider_neither_steers_the_run_nor_shows_in_its_counts(outsider_drill):
+    code, out, err = outsider_drill
+    rows = {r["fault"]: r for r in out["drill"]}
+    assert set(rows) == {"forged-weights", "learner", "twin-run", "labeler"}, err[-3000:]
+    assert all(r["error"] is None and r["recover_s"] is not None for r in rows.values()), out["drill"]
+    assert out["all_recovered"] and code == 0, err[-3000:]
+    forged = rows["forged-weights"]
+    sent = sum(forged["before"]["forged"].values())
+    assert sent >= 5 and forged["after"]["refused"] - forged["before"]["refused"] >= sent
+    assert out["versions"] == list(range(1, len(out["versions"]) + 1))  # its own learner's versions only, each once
+    twins = rows["twin-run"]["after"]["twins"]
+    assert {name: t["exit"] for name, t in twins.items()} == {"connect": 2, "same-dir": 2, "listen": 2}
+    assert "is already live" in twins["connect"]["said"] and "is held by another labyrinth dagger" in twins["same-dir"]["said"]
+
+
+def test_after_the_learner_and_the_labeller_were_killed_the_counts_equal_the_ledger_and_the_shards(outsider_drill):
+    _, out, _ = outsider_drill
+    c, d = out["counts"], out["delivery"]
+    assert {r["role"] for r in out["restarts"]} == {"learner", "labeler"}
+    assert out["reconciled"], out.get("disagree")
+    assert c["stored"] == d["rows_in_shards"] == d["rows_in_ledger"] == c["labelled"] + c["failed"] > 0
+    assert c["states_sent"] == c["labelled"] + c["failed"] + c["dropped"] + c["undelivered"]
+    assert c["gaps"] == 0 and d["batches_lost"] == 0 and d["states_stored_twice"] == 0, (c, d)
