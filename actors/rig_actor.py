@@ -1,33 +1,46 @@
-"""The rig actor of online DAgger: drive the rig with the current network, stream what it visits.
+"""The rig actor of online DAgger: drive one rig, or a fleet of them, with the current network; stream what they visit.
 
 ::
 
-    actor = RigActor(bus, rig, policy, config, reporter, run="r1", name="rig-0")
-    actor.start()      # subscribe to labels (its own), weights and control
+    actor = RigActor(bus, [rig_a, rig_b], slot, config, reporter, run="r1", name="rig")   # rigs rig-0, rig-1
+    actor.start()      # subscribe to each rig's labels, the weights and control
     actor.run()        # episodes until a Control(stop); then drain and report
 
-Each control step:
+Each rig of the fleet (a *lane*) is a rig of its own on the wire: its name
+(``rig-0``, ``rig-1``, ...; ``NAME-k.K`` after a restart), its state and label
+keys, its batch numbers and state ids from 0, its episodes and seeds, its
+own draws of the expert's turns. They all drive with the slot's network: new
+weights are swapped in once a round, so every rig takes them between two of
+its own control steps. One thread runs the lanes in turn, each to its next
+wait (cooperatively: a lane is a generator that yields what it waits for),
+so that while one rig waits for its expert's label the others drive on, and
+a pool of labellers sees as many states at once as there are rigs. A
+physical rig (paced by its camera) is a fleet of one.
 
-1. swap in new weights if a newer version has arrived (decoded and checked
-   on Zenoh's thread, so the swap itself is one assignment between two steps);
-2. the network computes the command for the state estimate;
-3. with probability ``beta`` (the expert's share, decaying with the policy
+Each control step of a lane:
+
+1. the network computes the command for the state estimate;
+2. with probability ``beta`` (the expert's share, decaying with the policy
    version) the expert drives instead: the state is sent as an urgent batch
-   and the actor waits up to ``deadline_ms`` for its label, using the
+   and the lane waits up to ``deadline_ms`` for its label, using the
    network's command when the label is late (counted);
-4. otherwise the state joins the outbox, sent in batches of ``batch`` states
-   of one episode, each with its state id, step, waypoint and policy version
-   (every ``label_every``-th step's state: consecutive states at 55 Hz are
-   nearly the same, so labelling fewer covers more of the board per label);
-5. flow control: at most ``max_outstanding`` states are sent and not yet
-   answered. On the simulated rig the actor waits for answers (nothing is
+3. otherwise the state joins the lane's outbox, sent in batches of ``batch``
+   states of one episode, each with its state id, step, waypoint and policy
+   version (every ``label_every``-th step's state: consecutive states at 55
+   Hz are nearly the same, so labelling fewer covers more of the board per
+   label);
+4. flow control: at most ``max_outstanding`` states per rig are sent and not
+   yet answered. On the simulated rig the lane waits for answers (nothing is
    dropped, the sim runs as fast as the labellers allow); with ``realtime``
    it holds the control rate and drops the oldest unsent states instead
    (counted). A batch whose labels have not come back within
    ``label_timeout_s`` is written off as lost in transit (counted as
-   ``actor/expired``), so that lost messages cannot stall the actor on its
+   ``actor/expired``), so that lost messages cannot stall a lane on its
    bound; labels that come later still reach the learner;
-6. the rig steps; an episode that ends (goal, fell, timeout) restarts at the start.
+5. the rig steps; an episode that ends (goal, fell, timeout) restarts at the start.
+
+What each lane waits for is counted (``actor/rig/NAME/wait_s``, and in all
+``actor/label_wait_s``): the run's summary shows where the time goes.
 """
 from __future__ import annotations
 
@@ -37,6 +50,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -59,6 +73,8 @@ HURRY_DRAIN_S = 3.0
 an actor draining for up to its 60 s)."""
 INCARNATION_SEEDS = 1_000_000
 """Episode seeds each restart of a rig moves on by: a restarted actor never repeats the dead one's episode ids."""
+LANE_SEEDS = 10_000
+"""Episode seeds of rig k of a fleet start this many times k later: the rigs never share an episode id."""
 REFUSAL_LOG_S = 60.0
 """Refused weights are logged at most this often (each is counted)."""
 PACED_DEADLINE_PERIODS = 0.25
@@ -200,51 +216,97 @@ class PolicySlot:
         return self.version, time.time() - published
 
 
-class RigActor:
-    """Drives a single-ball rig with the slot's network and streams the visited states."""
+@dataclass
+class _Wait:
+    """What a lane waits for: ``ready()`` to hold, or the ``deadline`` (time.monotonic) to pass."""
 
-    def __init__(self, bus: MessageBus, rig: Rig, slot: PolicySlot, config: ActorConfig, reporter: m.Reporter, *,
-                 run: str, name: str, incarnation: int = 0):
-        if rig.n != 1:
-            raise ValueError("actor: drives a single-ball rig; build SimRig(..., n=1) or a RosRig")
-        self.bus, self.rig, self.slot, self.config, self.report = bus, rig, slot, config, reporter
-        self.run_id, self.name, self.incarnation = run, name, incarnation
-        self.stopping = threading.Event()
-        self.rng = np.random.default_rng(config.seed + INCARNATION_SEEDS * incarnation + 7919)
-        self.versions: list[int] = [slot.version]
-        """Policy versions driven, in the order they were swapped in."""
-        self._answered = threading.Condition()
-        self._pending: dict[int, tuple[int, float]] = {}
+    ready: Callable[[], bool]
+    deadline: float | None = None
+    counted: bool = True
+    """Whether the time counts as waiting for labels (not a real-time rig's pacing)."""
+
+
+class Lane:
+    """One rig of a fleet: its name on the wire, its episodes and batch numbers, what it has sent."""
+
+    def __init__(self, actor: "RigActor", rig: Rig, name: str, index: int):
+        c, bus = actor.config, actor.bus
+        self.rig, self.name, self.index = rig, name, index
+        self.seeds = itertools.count(c.seed + INCARNATION_SEEDS * actor.incarnation + LANE_SEEDS * index)
+        self.rng = np.random.default_rng(c.seed + INCARNATION_SEEDS * actor.incarnation + 7919 + LANE_SEEDS * index)
+        self.seq = itertools.count()
+        self.state_ids = itertools.count()
+        self.outbox: deque = deque()
+        self.pending: dict[int, tuple[int, float]] = {}
         """Batches sent and neither answered nor written off: seq -> (states, monotonic time sent)."""
-        self._urgent: dict[int, LabelledBatch] = {}
-        self._seq = itertools.count()
-        self._state_ids = itertools.count()
-        self._outbox: deque = deque()
-        self._warned_alone = False
-        self._drain_s = config.drain_timeout_s
+        self.urgent: dict[int, LabelledBatch] = {}
+        self.episodes = 0
         # Recovering publishers: a labeller service that joins late, restarts, or misses a batch, fetches it from
         # their cache. Batches sent and unanswered are at most max_outstanding (one state each, at the least), and
         # the newest ones: a cache that size holds them, and a restarted service labels no more than that again
         # (with 256 it labelled up to 256 answered batches first, and an unanswered one waited past label_timeout_s).
-        cache = max(16, config.max_outstanding)
-        self._states = bus.publisher(bus.keys.states(name), priority=NORMAL, recover=True, cache=cache)
-        self._urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH, recover=True, cache=cache)
-        self.period = rig.config.dt
+        cache = max(16, c.max_outstanding)
+        self.states = bus.publisher(bus.keys.states(name), priority=NORMAL, recover=True, cache=cache)
+        self.urgent_states = bus.publisher(bus.keys.states(name), priority=HIGH, recover=True, cache=cache)
+        self.metric = lambda what: m.rig_metric(name, what)
+
+    @property
+    def outstanding(self) -> int:
+        return sum(n for n, _ in self.pending.values())
+
+
+class RigActor:
+    """Drives a fleet of single-ball rigs with the slot's network and streams the states they visit."""
+
+    def __init__(self, bus: MessageBus, rig: Rig | Sequence[Rig], slot: PolicySlot, config: ActorConfig,
+                 reporter: m.Reporter, *, run: str, name: str, incarnation: int = 0):
+        rigs = list(rig) if isinstance(rig, (list, tuple)) else [rig]
+        if not rigs or any(r.n != 1 for r in rigs):
+            raise ValueError("actor: drives single-ball rigs; build SimRig(..., n=1) for each rig, or a RosRig")
+        if len(rigs) > 1 and any(r.paced for r in rigs):
+            raise ValueError("actor: a physical rig is a fleet of one: run one actor for it")
+        self.bus, self.slot, self.config, self.report = bus, slot, config, reporter
+        self.run_id, self.name, self.incarnation = run, name, incarnation
+        self.stopping = threading.Event()
+        self.versions: list[int] = [slot.version]
+        """Policy versions driven, in the order they were swapped in."""
+        self._answered = threading.Condition()
+        self._warned_alone = False
+        self._drain_s = config.drain_timeout_s
+        self.lanes = [Lane(self, r, lane_name(name, k, len(rigs), incarnation), k) for k, r in enumerate(rigs)]
+        self._by_name = {lane.name: lane for lane in self.lanes}
+        first = rigs[0]
+        self.period = first.config.dt
         if config.deadline_ms is not None:
             self.deadline_s = config.deadline_ms / 1e3
-        elif rig.paced:  # a board's camera does not wait: a quarter period, so that the command still beats the next frame
+        elif first.paced:  # a board's camera does not wait: a quarter period, so that the command still beats the next frame
             self.deadline_s = PACED_DEADLINE_PERIODS * self.period
         else:  # the simulated rig in real time waits a period; otherwise for the expert (sim time stands still)
             self.deadline_s = self.period if config.realtime else config.label_timeout_s
         reporter.rate(m.STATES_PER_S, m.STATES_VISITED)
-        reporter.extra = lambda: {m.POLICY_LAG_VERSIONS: self.slot.latest_seen - self.slot.version,
-                                  m.POLICY_VERSION: self.slot.version}
+        for lane in self.lanes:
+            reporter.rate(lane.metric("states_per_s"), lane.metric("states_visited"))
+        reporter.gauge(m.RIGS, len(self.lanes))
+        self._started: float | None = None
+        reporter.extra = self._figures
+
+    def _figures(self) -> dict:
+        out = {m.POLICY_LAG_VERSIONS: self.slot.latest_seen - self.slot.version, m.POLICY_VERSION: self.slot.version}
+        if self._started is not None:
+            out[m.DRIVING_S] = time.monotonic() - self._started
+        return out
+
+    @property
+    def rig(self) -> Rig:
+        """The rig of a fleet of one."""
+        return self.lanes[0].rig
 
     # -- subscriptions (Zenoh's thread) ----------------------------------------
     def start(self) -> None:
         keys = self.bus.keys
-        self.bus.subscribe(keys.labels(self.name), wire.Decoder(LabelledBatch, where="actor labels"), self._on_labels,
-                           recover=True)
+        for lane in self.lanes:
+            self.bus.subscribe(keys.labels(lane.name), wire.Decoder(LabelledBatch, where="actor labels"),
+                               self._on_labels, recover=True)
         self.bus.subscribe(keys.weights, wire.Decoder(Weights, where="actor weights"), self._on_weights)
         self.bus.subscribe(keys.control, wire.Decoder(Control, where="actor control"), self._on_control)
         latest = self.bus.query(keys.weights_latest, wire.Decoder(Weights, where="actor weights query"), timeout_s=2.0)
@@ -252,11 +314,15 @@ class RigActor:
             self._on_weights(latest)
 
     def _on_labels(self, labels: LabelledBatch) -> None:
+        lane = self._by_name.get(labels.rig)
+        if lane is None:  # sealed by the run, on this lane's key, but naming another rig: not this one's
+            self.report.count(m.REJECTED)
+            return
         with self._answered:
-            if self._pending.pop(labels.seq, None) is None:  # written off before it came, or a repeat: the learner has it
+            if lane.pending.pop(labels.seq, None) is None:  # written off before it came, or a repeat: the learner has it
                 self.report.count(m.LABELS_LATE, len(labels.states))
             if labels.urgent:
-                self._urgent[labels.seq] = labels
+                lane.urgent[labels.seq] = labels
             self._answered.notify_all()
         self.report.count(m.LABELS_RECEIVED, len(labels.states))
 
@@ -271,74 +337,111 @@ class RigActor:
     # -- the loop ---------------------------------------------------------------
     @property
     def outstanding(self) -> int:
-        """States sent and neither answered nor written off."""
+        """States sent and neither answered nor written off, over every rig."""
         with self._answered:
-            return sum(n for n, _ in self._pending.values())
+            return sum(lane.outstanding for lane in self.lanes)
 
-    def _room(self) -> int:
-        """States that may still be sent under the bound, once lost batches are written off."""
-        with self._answered:
-            self._expire()
-            return self.config.max_outstanding - self.outstanding
-
-    def _expire(self) -> None:
-        """Write off the batches older than ``label_timeout_s`` (call with ``_answered`` held)."""
+    def _expire(self, lane: Lane) -> None:
+        """Write off the lane's batches older than ``label_timeout_s`` (call with ``_answered`` held)."""
         cutoff = time.monotonic() - self.config.label_timeout_s
-        old = [seq for seq, (_, sent) in self._pending.items() if sent < cutoff]
+        old = [seq for seq, (_, sent) in lane.pending.items() if sent < cutoff]
         for seq in old:
-            self.report.count(m.EXPIRED, self._pending.pop(seq)[0])
+            self.report.count(m.EXPIRED, lane.pending.pop(seq)[0])
         if old:
             log.warning("actor %s: %d batches unanswered after %.0f s, written off as lost in transit "
                         "(counted as %s; the labeller counts lost state batches as gaps)",
-                        self.name, len(old), self.config.label_timeout_s, m.EXPIRED)
+                        lane.name, len(old), self.config.label_timeout_s, m.EXPIRED)
+
+    def _room(self, lane: Lane) -> int:
+        """States the lane may still send under the bound, once lost batches are written off."""
+        with self._answered:
+            self._expire(lane)
+            return self.config.max_outstanding - lane.outstanding
 
     def run(self, *, max_episodes: int | None = None) -> dict:
-        """Episodes until stopped (or ``max_episodes``); then send what is left, wait for its labels, report."""
-        seeds = itertools.count(self.config.seed + INCARNATION_SEEDS * self.incarnation)
-        episodes = 0
-        while not self.stopping.is_set() and (max_episodes is None or episodes < max_episodes):
-            self._episode(next(seeds))
-            episodes += 1
-            if not self.stopping.is_set():
-                release_free_memory()  # between episodes: never inside a control step
+        """Episodes on every rig until stopped (or ``max_episodes`` each); then send what is left, wait for its
+        labels, report."""
+        self._started = time.monotonic()
+        runners = {lane.name: self._lane(lane, max_episodes) for lane in self.lanes}
+        waits: dict[str, _Wait | None] = dict.fromkeys(runners)
+        since: dict[str, float] = {}
+        while runners:
+            self._swap()
+            progressed = False
+            for name, runner in list(runners.items()):
+                wait = waits[name]
+                if wait is not None and not (wait.ready() or (wait.deadline is not None and time.monotonic() >= wait.deadline)):
+                    continue
+                if wait is not None and wait.counted:
+                    self._count_wait(self._by_name[name], time.monotonic() - since.pop(name))
+                try:
+                    waits[name] = next(runner)
+                except StopIteration:
+                    del runners[name]
+                    continue
+                progressed = True
+                if waits[name] is not None:
+                    since[name] = time.monotonic()
+            if not progressed:
+                self._idle([w for n, w in waits.items() if n in runners and w is not None])
         self._drain()
         return self.report.snapshot()
 
-    def _episode(self, seed: int) -> None:
-        rig, report = self.rig, self.report
+    def _count_wait(self, lane: Lane, waited_s: float) -> None:
+        self.report.count(m.LABEL_WAIT_S, waited_s)
+        self.report.count(lane.metric("wait_s"), waited_s)
+
+    def _idle(self, waits: list[_Wait]) -> None:
+        """Every lane waits: sleep until a label comes (it notifies) or the nearest deadline."""
+        deadlines = [w.deadline for w in waits if w.deadline is not None]
+        timeout = max(0.0, min(deadlines) - time.monotonic()) if deadlines else 1.0
+        with self._answered:
+            if not any(w.ready() for w in waits):
+                self._answered.wait(timeout=min(timeout, 1.0))
+
+    def _lane(self, lane: Lane, max_episodes: int | None) -> Iterator[_Wait | None]:
+        while not self.stopping.is_set() and (max_episodes is None or lane.episodes < max_episodes):
+            yield from self._episode(lane, next(lane.seeds))
+            lane.episodes += 1
+            if not self.stopping.is_set() and lane.index == 0:
+                release_free_memory()  # between episodes: never inside a control step
+
+    def _episode(self, lane: Lane, seed: int) -> Iterator[_Wait | None]:
+        rig, report, c = lane.rig, self.report, self.config
         episode = episode_id(self.run_id, seed)
         obs = rig.reset(seed)
         self.slot.current.reset(seed)
         next_tick = time.monotonic()
         expert_command = None
         while obs.running[0] and not self.stopping.is_set():
-            self._swap()
+            controller = self.slot.current
             state = obs.estimate[0]
             context = StepContext(step=obs.step, waypoint=int(obs.waypoint[0]), episode=episode)
             t0 = time.perf_counter()
-            command = self.slot.current.act(state, context)
+            command = controller.act(state, context)
             report.sample(m.CONTROL_MS, (time.perf_counter() - t0) * 1e3)
-            if obs.step % self.config.label_every == 0:
+            if obs.step % c.label_every == 0:
                 expert_command = None
                 report.count(m.STATES_VISITED)
-                row = (next(self._state_ids), obs.step, int(obs.waypoint[0]), state.astype(np.float32))
-                if self.rng.uniform() < self.config.beta_at(self.slot.version):
-                    command = expert_command = self._expert_turn(episode, row, command)
+                report.count(lane.metric("states_visited"))
+                row = (next(lane.state_ids), obs.step, int(obs.waypoint[0]), state.astype(np.float32))
+                if lane.rng.uniform() < c.beta_at(self.slot.version):
+                    command = expert_command = yield from self._expert_turn(lane, episode, row, command)
                 else:
-                    self._outbox.append(row)
-                    if len(self._outbox) >= self.config.batch:
-                        self._send_outbox(episode)
+                    lane.outbox.append(row)
+                    if len(lane.outbox) >= c.batch:
+                        yield from self._send_outbox(lane, episode)
             elif expert_command is not None:
                 command = expert_command  # the expert's turn lasts until the next streamed step
-            if self.config.realtime and not self.rig.paced:  # a physical rig's step waits for its camera
+            if c.realtime and not rig.paced:  # a physical rig's step waits for its camera
                 next_tick += self.period
-                delay = next_tick - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                if next_tick > time.monotonic():
+                    yield _Wait(lambda: False, next_tick, counted=False)
                 else:
                     next_tick = time.monotonic()
-            obs = rig.step(command, rehearse=self.slot.current.rehearsal(state, context))
-        self._send_outbox(episode, flush=True)
+            obs = rig.step(command, rehearse=controller.rehearsal(state, context))
+            yield None  # one step done: the other rigs' turn
+        yield from self._send_outbox(lane, episode, flush=True)
         status = str(obs.status[0])
         if status != "running":
             report.count(m.EPISODES)
@@ -356,94 +459,109 @@ class RigActor:
         self.report.gauge(m.BETA, self.config.beta_at(version))
         self.slot.current.reset(0)
 
-    def _expert_turn(self, episode: int, row: tuple, network_command: np.ndarray) -> np.ndarray:
-        """Send one state as urgent and wait up to the deadline for the expert's command.
+    def _expert_turn(self, lane: Lane, episode: int, row: tuple,
+                     network_command: np.ndarray) -> Iterator[_Wait | None]:
+        """Send one state as urgent and wait up to the deadline for the expert's command (the generator's value).
 
-        On the simulated rig (not ``realtime``) the actor first waits until every
-        state already sent is answered, so that the expert's answer is not queued
-        behind them: the deadline then measures the expert alone. A real rig
-        cannot wait; there the urgent state jumps the queue of its worker.
+        On the simulated rig (not ``realtime``) the lane first waits until every state it has already sent is
+        answered, so that the expert's answer is not queued behind them: the deadline then measures the expert
+        alone. A real rig cannot wait; there the urgent state jumps the queue of its worker.
         """
-        self._send_outbox(episode, flush=True)  # keep the episode's states in order for warm starts
+        yield from self._send_outbox(lane, episode, flush=True)  # keep the episode's states in order for warm starts
         if not self.config.realtime:
-            self._wait_for_room(self.config.max_outstanding)
-        elif self._room() < 1:
+            yield from self._wait_for_room(lane, self.config.max_outstanding)
+        elif self._room(lane) < 1:
             self.report.count(m.EXPERT_STEPS)
             self.report.count(m.EXPERT_LATE)
-            self._outbox.append(row)
+            lane.outbox.append(row)
             return network_command
-        seq = self._send([row], episode, urgent=True)
+        seq = self._send(lane, [row], episode, urgent=True)
         self.report.count(m.EXPERT_STEPS)
         if seq < 0:  # no labeller to ask
             self.report.count(m.EXPERT_LATE)
             return network_command
         deadline = time.monotonic() + self.deadline_s
+        if self.deadline_s > 0:
+            if lane.rig.paced:  # a physical rig's loop does not leave its one lane: wait here, briefly
+                t0 = time.monotonic()
+                with self._answered:
+                    while seq not in lane.urgent and not self.stopping.is_set() and time.monotonic() < deadline:
+                        self._answered.wait(max(0.0, deadline - time.monotonic()))
+                self._count_wait(lane, time.monotonic() - t0)
+            else:
+                yield _Wait(lambda: seq in lane.urgent or self.stopping.is_set(), deadline)
         with self._answered:
-            while seq not in self._urgent and not self.stopping.is_set():
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self._answered.wait(left)
-            labels = self._urgent.pop(seq, None)
-            self._urgent.clear()  # answers that came after their turn ended are of no use now
+            labels = lane.urgent.pop(seq, None)
+            lane.urgent.clear()  # answers that came after their turn ended are of no use now
         if labels is None:
             self.report.count(m.EXPERT_LATE)
             return network_command
         commands = labels.commands[0]
         return commands.astype(np.float64) if np.all(np.isfinite(commands)) else network_command
 
-    def _send_outbox(self, episode: int, flush: bool = False) -> None:
+    def _send_outbox(self, lane: Lane, episode: int, flush: bool = False) -> Iterator[_Wait | None]:
         """Send full batches (and with ``flush`` the rest) as the outstanding bound allows."""
         cfg = self.config
-        while self._outbox and (flush or len(self._outbox) >= cfg.batch):
-            rows = [self._outbox.popleft() for _ in range(min(cfg.batch, len(self._outbox)))]
+        while lane.outbox and (flush or len(lane.outbox) >= cfg.batch):
+            rows = [lane.outbox.popleft() for _ in range(min(cfg.batch, len(lane.outbox)))]
             if cfg.realtime:
-                room = self._room()
+                room = self._room(lane)
                 if room < len(rows):
-                    self._outbox.extendleft(reversed(rows))
+                    lane.outbox.extendleft(reversed(rows))
                     # The oldest go first; at an episode's end nothing of it may wait for the next.
-                    self._drop_oldest(len(self._outbox) if flush else len(self._outbox) - max(room, 0))
+                    self._drop_oldest(lane, len(lane.outbox) if flush else len(lane.outbox) - max(room, 0))
                     return
             else:
-                self._wait_for_room(len(rows))
-            self._send(rows, episode, urgent=False)
+                yield from self._wait_for_room(lane, len(rows))
+            self._send(lane, rows, episode, urgent=False)
 
-    def _drop_oldest(self, n: int) -> None:
-        for _ in range(min(n, len(self._outbox))):
-            self._outbox.popleft()
+    def _drop_oldest(self, lane: Lane, n: int) -> None:
+        for _ in range(min(n, len(lane.outbox))):
+            lane.outbox.popleft()
             self.report.count(m.DROPPED)
 
-    def _wait_for_room(self, n: int) -> None:
-        with self._answered:
-            self._expire()
-            while self.outstanding + n > self.config.max_outstanding:
-                if not self._answered.wait(timeout=min(1.0, self.config.label_timeout_s)) and self.stopping.is_set():
-                    return
-                self._expire()
+    def _wait_for_room(self, lane: Lane, n: int) -> Iterator[_Wait | None]:
+        def room() -> bool:
+            with self._answered:
+                self._expire(lane)
+                return lane.outstanding + n <= self.config.max_outstanding or self.stopping.is_set()
 
-    def _send(self, rows: list, episode: int, *, urgent: bool) -> int:
-        publisher = self._urgent_states if urgent else self._states
+        if room():
+            return
+        if lane.rig.paced:  # a fleet of one physical rig: wait here
+            t0 = time.monotonic()
+            with self._answered:
+                while not room():
+                    self._answered.wait(timeout=min(1.0, self.config.label_timeout_s))
+            self._count_wait(lane, time.monotonic() - t0)
+            return
+        yield _Wait(room, time.monotonic() + self.config.label_timeout_s)
+        while not room():  # the write-off frees its room at the timeout
+            yield _Wait(room, time.monotonic() + self.config.label_timeout_s)
+
+    def _send(self, lane: Lane, rows: list, episode: int, *, urgent: bool) -> int:
+        publisher = lane.urgent_states if urgent else lane.states
         if self.config.realtime and not publisher.matching_status.matching:
             # A rig cannot wait for the labellers to come: its states go uncollected (counted), the loop on.
             self.report.count(m.DROPPED, len(rows))
             if not self._warned_alone:
                 self._warned_alone = True
                 log.warning("actor %s: no labeller service listens; states are dropped (counted in %s) until one does",
-                            self.name, m.DROPPED)
+                            lane.name, m.DROPPED)
             return -1
-        seq = next(self._seq)  # numbered only when sent: the labeller counts a missing number as lost
+        seq = next(lane.seq)  # numbered only when sent: the labeller counts a missing number as lost
         ids, steps, waypoints, states = zip(*rows)
         batch = StateBatch(
-            rig=self.name, seq=seq, state_ids=np.asarray(ids, np.int64), episode=episode,
+            rig=lane.name, seq=seq, state_ids=np.asarray(ids, np.int64), episode=episode,
             steps=np.asarray(steps, np.int32), waypoints=np.asarray(waypoints, np.int32),
             states=np.stack(states).astype(np.float32), policy_version=self.slot.version, time=time.time(), urgent=urgent,
         )
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
-            self._pending[seq] = (len(rows), time.monotonic())
+            lane.pending[seq] = (len(rows), time.monotonic())
         self.bus.put(publisher, batch)
         self.report.count(m.STATES_SENT, len(rows))
-        self.report.gauge(m.BATCHES_SENT, seq + 1)
+        self.report.gauge(lane.metric("batches_sent"), seq + 1)
         self.report.gauge(m.OUTSTANDING, self.outstanding)
         return seq
 
@@ -459,14 +577,23 @@ class RigActor:
     def _drain(self) -> None:
         deadline = time.monotonic() + self._drain_s
         with self._answered:
-            self._expire()
+            for lane in self.lanes:
+                self._expire(lane)
             while self.outstanding > 0 and time.monotonic() < deadline:
                 self._answered.wait(timeout=0.5)
-                self._expire()  # a lost batch among the last ones costs label_timeout_s, not the whole drain
+                for lane in self.lanes:
+                    self._expire(lane)  # a lost batch among the last ones costs label_timeout_s, not the whole drain
         if self.outstanding:
             log.warning("actor %s: %d states sent were not labelled within %.0f s", self.name, self.outstanding,
                         self.config.drain_timeout_s)
         self.report.gauge(m.OUTSTANDING, self.outstanding)
+
+
+def lane_name(name: str, index: int, rigs: int, incarnation: int) -> str:
+    """The wire name of rig ``index`` of a fleet of ``rigs`` called ``name``: ``name`` itself for a fleet of one
+    (``rig-0``), else ``name-index``; ``.K`` after its K-th restart."""
+    base = name if rigs == 1 else f"{name}-{index}"
+    return f"{base}.{incarnation}" if incarnation else base
 
 
 def initial_policy(board: str, *, half_extent: np.ndarray, tilt_max: np.ndarray, seed: int) -> PolicyWeights:

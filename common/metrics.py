@@ -42,8 +42,6 @@ GAPS = "gaps"
 STATES_PER_S = "actor/states_per_s"
 STATES_VISITED = "actor/states_visited"
 STATES_SENT = "actor/states_sent"
-BATCHES_SENT = "actor/batches_sent"
-"""Batches this rig numbered and sent: numbers 0 to this minus one (what the learner's ledger is checked against)."""
 LABELS_RECEIVED = "actor/labels_received"
 OUTSTANDING = "actor/outstanding"
 EXPIRED = "actor/expired"
@@ -61,6 +59,12 @@ POLICY_LAG_S = "actor/policy_lag_s"
 SWAPS = "actor/swaps"
 WEIGHTS_STALE = "actor/weights_stale"
 """Weights no newer than the newest it was offered (a repeat, or a replayed old version), ignored."""
+RIGS = "actor/rigs"
+"""Rigs the actor drives (a fleet; per rig: actor/rig/NAME/...)."""
+DRIVING_S = "actor/driving_s"
+"""Seconds since this actor process began driving (its rigs' wait_s over this is the share they waited)."""
+LABEL_WAIT_S = "actor/label_wait_s"
+"""Seconds the rigs spent waiting for labels (their expert's turns, their bound on states outstanding), summed."""
 EXPERT_STEPS = "actor/expert_steps"
 EXPERT_LATE = "actor/expert_late"
 BETA = "actor/beta"
@@ -102,6 +106,9 @@ RELABELLED = "labeler/relabelled"
 a learner that may have missed them, but not counted as labelled twice."""
 BUSY_S = "labeler/busy_s"
 """Seconds the workers spent labelling (summed over workers)."""
+BUSY_WORKERS = "labeler/busy_workers"
+"""Workers busy on average since the last report (the growth of busy_s per second); over labeler/workers, the
+pool's busy fraction."""
 
 # Learner.
 DATASET_SIZE = "learner/dataset_size"
@@ -113,11 +120,20 @@ LOSS = "learner/loss"
 VAL_LOSS = "learner/val_loss"
 TRAIN_S = "learner/train_s"
 SINCE_TRAINING = "learner/since_training"
+BACKLOG = "learner/backlog"
+"""Pairs a training took in when it began: the increment, or more when the learner falls behind its intake."""
 
 # Evaluator.
 EVAL_DISTANCE = "evaluator/distance"
 EVAL_SUCCESS = "evaluator/success_rate"
 EVAL_VERSION = "evaluator/version"
+
+
+def rig_metric(rig: str, name: str) -> str:
+    """A per-rig metric of a fleet such as ``actor/rig/rig-3/states_per_s``; ``batches_sent`` is the batches the rig
+    numbered and sent, 0 to it minus one (what the learner's ledger is checked against); ``wait_s`` the time it
+    waited for labels."""
+    return f"actor/rig/{rig}/{name}"
 
 
 def worker_metric(worker: str, name: str) -> str:

@@ -61,6 +61,10 @@ class DaggerOptions:
     """MPC expert workers of the labeller service, one CPU each (labyrinth dagger: this machine's cores minus one)."""
     max_in_flight: int = 2
     """Labeller calls in flight per worker."""
+    rigs: int | None = None
+    """Simulated rigs the actor drives at once, a fleet (default: enough that the labellers never wait, two more
+    than their calls in flight: while the expert drives, each rig waits for one label at a time; a physical rig
+    is one rig)."""
     threads: int | None = None
     """Torch CPU threads of the learner (default: the cores the labellers leave, at least one)."""
     increments: int | None = None
@@ -123,7 +127,7 @@ class DaggerOptions:
     def __post_init__(self) -> None:
         if self.until_distance == 0:
             object.__setattr__(self, "until_distance", None)  # 0 on the command line: no such end
-        for name in ("labelers", "max_in_flight", "threads", "increments", "eval_episodes"):
+        for name in ("labelers", "max_in_flight", "rigs", "threads", "increments", "eval_episodes"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"dagger: {name} must be at least 1, got {value}")
@@ -136,11 +140,21 @@ class DaggerOptions:
                 raise ValueError(f"dagger: {name} must be positive, got {getattr(self, name)}")
         if self.fake_rig and self.ros is None:
             raise ValueError("dagger: fake_rig stands in for a physical board: use it with the rig on ROS 2 (--rig ros)")
+        if self.ros is not None and self.rigs not in (None, 1):
+            raise ValueError(f"dagger: --rigs {self.rigs} with the rig on ROS 2: a physical rig is one rig")
 
     @property
     def seed(self) -> int:
         """The first training episode's seed (the actor's; the fake rig's too)."""
         return self.actor.seed
+
+    @property
+    def fleet(self) -> int:
+        """Rigs the actor drives: ``rigs``, or one on a physical board, or two more than the labellers' calls in
+        flight (each rig waits for one label at a time on the expert's turns)."""
+        if self.ros is not None:
+            return 1
+        return self.rigs or self.labelers * self.max_in_flight + 2
 
     @property
     def learner_threads(self) -> int:
@@ -169,6 +183,8 @@ class Watch:
     """One row per version published: version, samples, wall_s, train_s, loss."""
     evals: dict = field(default_factory=dict)
     """version -> EvalResult."""
+    at_first_increment: dict = field(default_factory=dict)
+    """The labeller's figures when the first version came (the pool's busy fraction is measured from there on too)."""
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def newest(self, role: str) -> dict[str, Metrics]:
@@ -281,6 +297,8 @@ class DaggerRun:
                           "summary's weights_refused", msg.version, reason, detail)
             return
         self._newest_version = msg.version
+        if not self.watch.weights:
+            self.watch.at_first_increment = self.watch.latest("labeler")
         row = {"version": msg.version, "samples": msg.samples, "wall_s": round(msg.time - self.watch.started, 2),
                "train_s": round(msg.train_s, 2), "loss": msg.loss}
         with self.watch.lock:
@@ -447,7 +465,7 @@ class DaggerRun:
             self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed),
                                 *handed("fake-rig", rig=o.rig, **physical))
         self.launcher.start("actor", *common, *kept, *init, *(["--rig", "ros"] if physical else []),
-                            *handed("actor", actor=o.actor, rig=o.rig, **physical))
+                            "--rigs", str(o.fleet), *handed("actor", actor=o.actor, rig=o.rig, **physical))
         self.launcher.start("actor", *common, *kept, "--evaluate", str(o.eval_episodes), *init,
                             *handed("evaluator", rig=o.rig), name="evaluator")
 
@@ -499,9 +517,10 @@ class DaggerRun:
     def progress_line(self, elapsed: float, newest: EvalResult | None) -> str:
         a, lab, lrn = self.watch.latest("actor"), self.watch.latest("labeler"), self.watch.latest("learner")
         ev = f"{newest.distance:.2f} (v{newest.version})" if newest else "-"
+        busy = lab.get(m.BUSY_WORKERS, 0) / max(1.0, lab.get(m.WORKERS, 1))
         return (f"[{elapsed:6.0f} s] v{int(a.get(m.POLICY_VERSION, 0))} samples {int(lrn.get(m.DATASET_SIZE, 0))} "
-                f"labels/s {lab.get(m.LABELS_PER_S, 0):.0f} eval distance {ev} "
-                f"actor {a.get(m.STATES_PER_S, 0):.0f} st/s, outstanding {int(a.get(m.OUTSTANDING, 0))}, "
+                f"labels/s {lab.get(m.LABELS_PER_S, 0):.0f} (pool busy {busy:.0%}) eval distance {ev} "
+                f"{int(a.get(m.RIGS, 1))} rigs {a.get(m.STATES_PER_S, 0):.0f} st/s, outstanding {int(a.get(m.OUTSTANDING, 0))}, "
                 f"expert late {int(a.get(m.EXPERT_LATE, 0))}/{int(a.get(m.EXPERT_STEPS, 0))}, "
                 f"dropped {int(a.get(m.DROPPED, 0))}, rejected {int(sum(v.get(m.REJECTED, 0) for v in (a, lab, lrn)))}")
 
@@ -518,6 +537,49 @@ class DaggerRun:
             time.sleep(0.3)  # the final metrics travel after the process's last word
 
     # -- results ----------------------------------------------------------------
+    def batches_sent(self) -> dict[str, int]:
+        """Rig -> the batches it numbered and sent, as its actor last reported (``actor/rig/NAME/batches_sent``)."""
+        sent: dict[str, int] = {}
+        with self.watch.lock:
+            reports = [msg.values for msg in self.watch.metrics.values() if msg.role == "actor"]
+        for values in reports:
+            for key, value in values.items():
+                parts = key.split("/")
+                if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] == "batches_sent":
+                    sent[parts[2]] = max(sent.get(parts[2], 0), int(value))
+        return sent
+
+    def where_time_goes(self, actor: dict, labeller: dict) -> dict:
+        """The fleet's rigs (states, waits for labels), the pool (busy fraction, overall and from the first
+        increment on) and the learner (time per increment, the pairs each took in)."""
+        active = labeller.get(m.ACTIVE_S, 0.0)
+        workers = max(1.0, labeller.get(m.WORKERS, self.o.labelers))
+
+        def busy(since: dict) -> float | None:
+            span = active - since.get(m.ACTIVE_S, 0.0)
+            return round((labeller.get(m.BUSY_S, 0.0) - since.get(m.BUSY_S, 0.0)) / (span * workers), 3) if span > 0 else None
+
+        rigs: dict[str, dict] = {}
+        for key, value in actor.items():
+            parts = key.split("/")
+            if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] != "states_per_s":
+                rigs.setdefault(parts[2], {})[parts[3]] = round(value, 3)
+        driving = actor.get(m.DRIVING_S, 0.0)
+        for figures in rigs.values():
+            if driving > 0:
+                figures["states_per_s"] = round(figures.get("states_visited", 0) / driving, 2)
+                figures["wait_fraction"] = round(figures.get("wait_s", 0) / driving, 3)
+        with self.watch.lock:
+            rows = list(self.watch.weights)
+            first = dict(self.watch.at_first_increment)
+        return {
+            "rigs": len(rigs), "per_rig": rigs, "driving_s": round(driving, 1),
+            "label_wait_s": round(actor.get(m.LABEL_WAIT_S, 0.0), 1),
+            "pool": {"workers": int(workers), "busy_fraction": busy({}),
+                     "busy_fraction_after_first_increment": busy(first) if first else None},
+            "learner": {"train_s": [r["train_s"] for r in rows]},
+        }
+
     def summary(self) -> dict:
         w = self.watch
         finals = {role: w.latest(role) for role in ("actor", "labeler", "learner", "evaluator")}
@@ -536,12 +598,7 @@ class DaggerRun:
         }
         rejected_by_role = {role: int(f.get(m.REJECTED, 0)) for role, f in finals.items()}
         rejected_by_role["dagger"] = self._bus.rejected
-        sent: dict[str, int] = {}
-        with w.lock:
-            reports = {p: msg.values for p, msg in w.metrics.items() if msg.role == "actor"}
-        for process, values in reports.items():
-            sent[process] = int(values.get(m.BATCHES_SENT, 0))
-        checked = delivery.account(self.run_dir, sent)
+        checked = delivery.account(self.run_dir, self.batches_sent())
         actor_killed = any(e.role == "actor" for e in self.restarts.events)
         disagree = reconcile(counts, checked, totals_hold=not actor_killed)
         increments = []
@@ -579,6 +636,7 @@ class DaggerRun:
             "episodes": {"total": int(a.get(m.EPISODES, 0)), "goals": int(a.get(m.GOALS, 0)),
                          "falls": int(a.get(m.FALLS, 0)), "timeouts": int(a.get(m.TIMEOUTS, 0))},
             "recipe": dict(self.o.recipe),
+            "time": self.where_time_goes(a, lab),
             "delivery": checked,
             "restarts": [e.row() for e in self.restarts.events],
             "drill": self.drill.rows(w.started) if self.drill is not None else None,

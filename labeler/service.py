@@ -85,6 +85,7 @@ class LabelService:
         for name in dispatcher.workers:
             reporter.rate(m.worker_metric(name, "labels_per_s"), m.worker_metric(name, "labelled"))
         reporter.rate(m.LABELS_PER_S, m.LABELLED)
+        reporter.rate(m.BUSY_WORKERS, m.BUSY_S)
         reporter.extra = self.rates
 
     def rates(self) -> dict:

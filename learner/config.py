@@ -79,12 +79,20 @@ class DaggerConfig:
     drove brio to the goal 4 times in 5, docs/learning.md; 80 made the learner the run's bottleneck)."""
     min_steps: int = 300
     """At least this many optimiser steps per training (small datasets get more epochs)."""
+    steps: int | None = 400
+    """Optimiser steps of each later training, on batches drawn from everything gathered: an increment costs the
+    same at 40,000 pairs as at 2,000, so a fleet's increments, seconds apart, do not pile up behind the learner
+    (None: ``epochs`` passes over everything, the textbook's cost, which grows with the data)."""
+    validation_rows: int = 4096
+    """The validation loss of a training is scored on at most this many held-out rows."""
     renormalise: bool = True
     """Refit the input statistics to all the data at each increment (the network's function is refolded, not lost)."""
     train: TrainConfig = TrainConfig(batch_size=128, validation_fraction=0.05, lr_schedule="cosine", lr_final_fraction=0.05)
     """Optimiser, batch size, device and seed of every training (its ``epochs`` is set per training)."""
 
     def __post_init__(self) -> None:
-        for name in ("increment_samples", "first_epochs", "epochs", "min_steps"):
+        for name in ("increment_samples", "first_epochs", "epochs", "min_steps", "validation_rows"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"dagger: {name} must be positive, got {getattr(self, name)}")
+        if self.steps is not None and self.steps <= 0:
+            raise ValueError(f"dagger: steps must be positive (or null: epochs over everything), got {self.steps}")

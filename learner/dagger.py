@@ -1,5 +1,9 @@
 """The online learner: aggregate every labelled pair, retrain on all of it every increment.
 
+Each later training is a bounded number of optimiser steps (``DaggerConfig.steps``) on batches drawn from
+everything gathered, so that an increment costs the same however much has been gathered; ``steps: null``
+trains ``epochs`` passes over everything instead, whose cost grows with the data.
+
 ``DaggerLearner`` is a :class:`common.roles.Learner`::
 
     learner = DaggerLearner(DaggerConfig(), board="brio")
@@ -77,10 +81,12 @@ class DaggerLearner(Learner):
         epochs = c.first_epochs if self._latest is None else c.epochs
         steps_per_epoch = max(1, math.ceil(len(data) * (1 - c.train.validation_fraction) / c.train.batch_size))
         epochs = max(epochs, math.ceil(c.min_steps / steps_per_epoch))
+        bounded = c.steps if self._latest is not None and c.steps is not None else None
         cfg = replace(c.train, epochs=epochs, seed=c.train.seed + self.version)
         t0 = time.perf_counter()
         result = fit(data, cfg, board=self.board, init=self._latest, policy_version=self.version + 1,
-                     progress=False, renormalise=c.renormalise, stop=stop, layout=self.layout)
+                     progress=False, renormalise=c.renormalise, stop=stop, layout=self.layout, steps=bounded,
+                     validation_rows=c.validation_rows)
         self.last_train_s = time.perf_counter() - t0
         policy = result.policy
         training = dict(policy.meta.training, train_s=self.last_train_s)
@@ -88,8 +94,9 @@ class DaggerLearner(Learner):
         self.last_result = result
         self._latest = policy
         self.version = policy.meta.policy_version
-        log.info("learner: v%d on %d samples, %d epochs in %.1f s, loss %.4g, val %.4g", self.version, len(data),
-                 epochs, self.last_train_s, result.train_loss, result.val_loss)
+        log.info("learner: v%d on %d samples, %s in %.1f s, loss %.4g, val %.4g", self.version, len(data),
+                 f"{bounded} steps" if bounded else f"{epochs} epochs", self.last_train_s, result.train_loss,
+                 result.val_loss)
         return policy
 
     def latest(self) -> PolicyWeights | None:

@@ -145,6 +145,8 @@ class LearnerService:
             if not self.learner.due():
                 time.sleep(0.05)
                 continue
+            backlog = self.learner.since_training  # the pairs this training takes in: an increment, or more if behind
+            self.report.gauge(m.BACKLOG, backlog)
             try:
                 policy = self.learner.train(stop=self.stopping.is_set)
             except Exception:  # noqa: BLE001 - a failed training must not lose the data being stored
@@ -153,7 +155,7 @@ class LearnerService:
                 continue
             if self.stopping.is_set():
                 break  # cut short by the stop: not a full increment, not published
-            self._publish(policy)
+            self._publish(policy, backlog)
             release_free_memory()  # an increment's batches and gradients
 
     def _message(self, policy: PolicyWeights) -> Weights:
@@ -163,7 +165,7 @@ class LearnerService:
                        board=policy.meta.board, samples=policy.meta.dataset_size, time=time.time(),
                        train_s=_figure(training, "train_s"), loss=_figure(training, "train_loss"))
 
-    def _publish(self, policy: PolicyWeights) -> None:
+    def _publish(self, policy: PolicyWeights, backlog: int = 0) -> None:
         version = policy.meta.policy_version
         path = modelfile.save(self.run_dir / "weights" / f"v{version:04d}.safetensors", policy)
         message = self._message(policy)
@@ -173,7 +175,7 @@ class LearnerService:
         training = policy.meta.training
         row = {"version": version, "samples": policy.meta.dataset_size, "train_s": round(training["train_s"], 3),
                "loss": training["train_loss"], "val_loss": training["val_loss"], "epochs": training["epochs"],
-               "published": message.time, "path": str(path)}
+               "steps": training.get("steps"), "backlog": backlog, "published": message.time, "path": str(path)}
         self.increments.append(row)
         r = self.report
         r.gauge(m.INCREMENTS, len(self.increments))

@@ -88,6 +88,18 @@ class Trainer:
         self.optimizer.step()
         return loss.detach()
 
+    def sampled(self, states: torch.Tensor, commands: torch.Tensor, steps: int, lr: Callable[[int], float]) -> float:
+        """``steps`` optimiser steps on batches drawn uniformly from the whole set (with replacement), the learning
+        rate ``lr(step)``; the mean training loss. Its cost does not grow with the set."""
+        self.net.train()
+        n, size = len(states), min(self.config.batch_size, len(states))
+        total = torch.zeros((), device=self.device)
+        for step in range(steps):
+            self.set_lr(lr(step))
+            index = torch.randint(n, (size,), device=self.device, generator=self.generator)
+            total += self.step(states.index_select(0, index), commands.index_select(0, index))
+        return float(total) / max(steps, 1)
+
     def epoch(self, states: torch.Tensor, commands: torch.Tensor) -> float:
         """One pass over a fresh shuffle in batches of ``batch_size``; the mean training loss."""
         self.net.train()
@@ -112,12 +124,14 @@ class Trainer:
         return float(total) / len(states)
 
 
-def learning_rate(config: TrainConfig, epoch: int) -> float:
-    """The learning rate of ``epoch`` under the config's schedule."""
-    if config.lr_schedule == "constant" or config.epochs <= 1:
+def learning_rate(config: TrainConfig, epoch: int, of: int | None = None) -> float:
+    """The learning rate of ``epoch`` (of ``of``, default the config's epochs; or of a training's steps) under the
+    config's schedule."""
+    last = (config.epochs if of is None else of) - 1
+    if config.lr_schedule == "constant" or last <= 0:
         return config.lr
     low = config.lr * config.lr_final_fraction
-    return low + (config.lr - low) * 0.5 * (1.0 + math.cos(math.pi * epoch / (config.epochs - 1)))
+    return low + (config.lr - low) * 0.5 * (1.0 + math.cos(math.pi * epoch / last))
 
 
 @dataclass(frozen=True)
@@ -159,8 +173,14 @@ def fit(
     renormalise: bool = False,
     stop: Callable[[], bool] | None = None,
     layout: Layout | None = None,
+    steps: int | None = None,
+    validation_rows: int | None = None,
 ) -> TrainResult:
     """Train from scratch (statistics from the training split) or fine-tune ``init``.
+
+    ``steps`` trains that many optimiser steps on batches drawn from the whole training split instead of
+    ``config.epochs`` passes over it (the online learner's bounded increment: its cost stays flat as the data
+    grow), and ``validation_rows`` scores the validation loss on at most that many rows.
 
     A fine-tuned network keeps ``init``'s input statistics, or with
     ``renormalise`` takes the training split's, its first layer refolded so
@@ -201,9 +221,22 @@ def fit(
         net = PolicyNet.from_weights(init)
     trainer = Trainer(net, config, device=device, generator=generator)
     on_device = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    if validation_rows is not None and len(val_idx) > validation_rows:
+        val_idx = np.sort(rng.choice(val_idx, size=validation_rows, replace=False))
     x_train, y_train = on_device(states[train_idx]), on_device(commands[train_idx])
     x_val, y_val = on_device(states[val_idx]), on_device(commands[val_idx])
     history = []
+    if steps is not None:  # one bounded pass of sampled batches
+        t0 = time.perf_counter()
+        train_loss = trainer.sampled(x_train, y_train, steps, lambda step: learning_rate(config, step, of=steps))
+        t1 = time.perf_counter()
+        val_loss = trainer.evaluate(x_val, y_val)
+        t2 = time.perf_counter()
+        _check_finite(0, train_loss, val_loss, len(x_val), config)
+        history.append(dict(zip(LOG_FIELDS, (0, train_loss, val_loss, steps * config.batch_size / (t2 - t0), t2 - t0,
+                                             t1 - t0, t2 - t1))))
+        return _result(trainer, config, samples, init, policy_version, train_loss, val_loss, train_idx, val_idx, history,
+                       device, board, steps=steps)
     writer, log_file = _csv_log(log_path)
     bar = tqdm(range(config.epochs), desc=f"train {board}", unit="epoch", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()))
@@ -230,14 +263,18 @@ def fit(
     finally:
         if log_file:
             log_file.close()
+    return _result(trainer, config, samples, init, policy_version, train_loss, val_loss, train_idx, val_idx, history,
+                   device, board)
+
+
+def _result(trainer, config, samples, init, policy_version, train_loss, val_loss, train_idx, val_idx, history, device,
+            board, steps: int | None = None) -> TrainResult:
     version = policy_version if policy_version is not None else (init.meta.policy_version + 1 if init else 0)
-    meta = ModelMeta(
-        board=board,
-        dataset_size=len(samples),
-        policy_version=version,
-        training=dict(asdict(config), train_loss=train_loss, val_loss=val_loss, train_samples=len(train_idx),
-                      val_samples=len(val_idx), device=str(device), fine_tuned=init is not None),
-    )
+    training = dict(asdict(config), train_loss=train_loss, val_loss=val_loss, train_samples=len(train_idx),
+                    val_samples=len(val_idx), device=str(device), fine_tuned=init is not None)
+    if steps is not None:
+        training["steps"] = steps
+    meta = ModelMeta(board=board, dataset_size=len(samples), policy_version=version, training=training)
     return TrainResult(trainer.net.to_weights(meta), train_loss, val_loss, tuple(history), str(device))
 
 

@@ -28,6 +28,7 @@ from common import layout as layouts, metrics as m, mixture
 from common.keys import Keys
 from common.transport import Bus, TransportConfig
 from deploy import net, options, supervision
+from deploy.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +53,10 @@ class ActorOptions:
     """How to reach the router."""
     ros: RosRigConfig | None = None
     """The physical rig's ROS 2 settings with ``--rig ros`` (None: the simulated rig)."""
-    name: str = "rig-0"
-    """The rig's name, unique in the run."""
+    name: str | None = None
+    """The rig's name, unique in the run (default: rig-0; for a fleet, the prefix of its rigs' names, default rig)."""
+    rigs: int = 1
+    """Simulated rigs this actor drives, each a rig of its own (NAME-0, NAME-1, ...): a fleet."""
     incarnation: int = 0
     """This rig's restart count: the process is NAME.K, with its own batch numbers and episode seeds."""
     init: str | None = None
@@ -76,7 +79,7 @@ class ActorOptions:
             actor = dataclasses.replace(actor, realtime=True)  # a board cannot wait
         return cls(run_id=net.run_id(args.run_id), layout=args.layout, actor=actor,
                    rig=options.RigOptions.from_args(args).config(), transport=net.transport_config(args), ros=ros,
-                   name=args.name, incarnation=args.incarnation, init=args.init, inference=args.inference,
+                   name=args.name, rigs=args.rigs, incarnation=args.incarnation, init=args.init, inference=args.inference,
                    evaluate=args.evaluate, run_dir=args.run_dir, supervisor=args.supervisor)
 
 
@@ -84,7 +87,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("actor", help="run the rig actor (or, with --evaluate, the evaluator)", description=__doc__)
     net.add_run(p)
     options.add_layout(p)
-    p.add_argument("--name", default="rig-0", help="the rig's name, unique in the run (default: rig-0)")
+    p.add_argument("--name", help="the rig's name, unique in the run (default: rig-0; with --rigs K, the prefix of the "
+                                  "rigs' names: NAME-0 ... NAME-(K-1), default rig)")
+    p.add_argument("--rigs", type=options.positive_int, default=1, metavar="K",
+                   help="drive K simulated rigs at once, each with its own episodes, seeds and expert's turns, so that "
+                        "while one waits for its label the others drive on (default: 1)")
     p.add_argument("--incarnation", type=options.non_negative_int, default=0, metavar="K",
                    help="this rig's K-th restart (labyrinth dagger sets it when it restarts a dead actor): the "
                         "process is NAME.K, with its own batch numbers and episode seeds, so nothing it sends is "
@@ -124,7 +131,11 @@ def main(o: ActorOptions) -> int:
     else:
         policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=o.rig.model.tilt_max, seed=o.actor.seed)
     role = EVAL_ROLE if o.evaluate else ROLE
-    given = o.name if not o.evaluate else f"eval-{o.name}"
+    if o.rigs > 1 and (o.ros is not None or o.evaluate):
+        raise UsageError("actor: --rigs is for simulated rigs: a physical rig is one rig, and the evaluator drives one")
+    base = o.name or ("rig-0" if o.rigs == 1 else "rig")
+    given = (base if o.rigs == 1 else f"{base}s") if not o.evaluate else f"eval-{base}"
+    """What the process goes on as across restarts: the rig's name, a fleet's NAMEs, the evaluator's."""
     name = net.process_name(role, f"{given}.{o.incarnation}" if o.incarnation else given)
     slot = PolicySlot(policy, board=board.name, inference=o.inference, layout=board)
     carry = net.carried_counters(o.run_dir, given, restarted=o.incarnation > 0)
@@ -139,7 +150,8 @@ def main(o: ActorOptions) -> int:
         if o.evaluate:
             worker = HeldOutEvaluator(bus, rig, slot, seeds=eval_seeds(o.evaluate), reporter=report)
         else:
-            worker = RigActor(bus, rig, slot, o.actor, report, run=keys.run, name=name, incarnation=o.incarnation)
+            fleet = [rig] + [SimRig(board, o.rig) for _ in range(o.rigs - 1)]
+            worker = RigActor(bus, fleet, slot, o.actor, report, run=keys.run, name=base, incarnation=o.incarnation)
         net.on_signals(lambda _: worker.stop(hurry=True))  # a signal: the labels of a few seconds, no more
         worker.start()
         log.info("%s %s: run %s, board %s, inference %s", role, name, keys.run, board.name, slot.inference)

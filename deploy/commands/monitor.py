@@ -26,7 +26,7 @@ from deploy import net
 from deploy.errors import UsageError
 
 COLUMNS = {
-    "actor": [(m.STATES_PER_S, "states/s", "{:.0f}"), (m.CONTROL_MS + "_median", "control ms", "{:.3f}"),
+    "actor": [(m.RIGS, "rigs", "{:.0f}"), (m.STATES_PER_S, "states/s", "{:.0f}"), (m.LABEL_WAIT_S, "label wait s", "{:.0f}"), (m.CONTROL_MS + "_median", "control ms", "{:.3f}"),
               (m.CONTROL_MS + "_p99", "p99", "{:.3f}"), (m.EPISODES, "episodes", "{:.0f}"), (m.GOALS, "goals", "{:.0f}"),
               (m.FALLS, "falls", "{:.0f}"), (m.POLICY_VERSION, "version", "{:.0f}"),
               (m.POLICY_LAG_S, "lag s", "{:.2f}"), (m.OUTSTANDING, "outstanding", "{:.0f}"),
@@ -36,11 +36,12 @@ COLUMNS = {
               (m.STATES_REFUSED, "refused", "{:.0f}"), (m.WATCHDOG_STOPS, "watchdog stops", "{:.0f}")],
     "evaluator": [(m.EVAL_VERSION, "version", "{:.0f}"), (m.EVAL_DISTANCE, "distance", "{:.3f}"),
                   (m.EVAL_SUCCESS, "success", "{:.0%}")],
-    "labeler": [(m.LABELS_PER_S, "labels/s", "{:.0f}"), (m.SOLVE_MS + "_median", "solve ms", "{:.1f}"),
+    "labeler": [(m.LABELS_PER_S, "labels/s", "{:.0f}"), (m.BUSY_WORKERS, "busy workers", "{:.1f}"), (m.SOLVE_MS + "_median", "solve ms", "{:.1f}"),
                 (m.SOLVE_MS + "_p90", "p90", "{:.1f}"), (m.FALLBACK, "fallback", "{:.0f}"), (m.FAILED, "failed", "{:.0f}"),
                 (m.IN_FLIGHT, "in flight", "{:.0f}"), (m.QUEUE, "queue", "{:.0f}"), (m.WORKERS, "workers", "{:.0f}")],
     "learner": [(m.DATASET_SIZE, "dataset", "{:.0f}"), (m.INCREMENTS, "increments", "{:.0f}"), (m.LOSS, "loss", "{:.4g}"),
-                (m.TRAIN_S, "train s", "{:.1f}"), (m.SINCE_TRAINING, "since training", "{:.0f}")],
+                (m.TRAIN_S, "train s", "{:.1f}"), (m.SINCE_TRAINING, "since training", "{:.0f}"),
+                (m.BACKLOG, "backlog", "{:.0f}")],
 }
 
 

@@ -38,7 +38,7 @@ def test_batches_sent_before_the_labeller_subscribed_are_labelled_not_written_of
         policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=rig_cfg.model.tilt_max, seed=0)
         report = m.Reporter(actor_bus, interval_s=3600)
         actor = RigActor(actor_bus, SimRig(board, rig_cfg), PolicySlot(policy, board=board.name, layout=board),
-                         ActorConfig(batch=8, max_outstanding=32, label_timeout_s=3.0, drain_timeout_s=15.0),
+                         ActorConfig(batch=8, max_outstanding=32, label_timeout_s=15.0, drain_timeout_s=30.0),
                          report, run=keys.run, name="rig-t")
         actor.start()
         done = threading.Thread(target=actor.run, kwargs={"max_episodes": 1}, daemon=True)

@@ -102,8 +102,8 @@ def test_on_the_sim_the_actor_waits_for_labels_and_never_exceeds_the_bound(net, 
     outstanding = []
     original = actor._send
 
-    def watched(rows, episode, *, urgent):
-        seq = original(rows, episode, urgent=urgent)
+    def watched(lane, rows, episode, *, urgent):
+        seq = original(lane, rows, episode, urgent=urgent)
         outstanding.append(actor.outstanding)
         return seq
 
