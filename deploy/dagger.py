@@ -61,6 +61,9 @@ class DaggerOptions:
     """MPC expert workers of the labeller service, one CPU each (labyrinth dagger: this machine's cores minus one)."""
     max_in_flight: int = 2
     """Labeller calls in flight per worker."""
+    stand_in_ms: float | None = None
+    """Benchmarks of the pipeline only (labyrinth bench fleet): stand-in labellers that answer each state after this
+    many ms asleep, instead of the MPC (their labels are no expert's)."""
     rigs: int | None = None
     """Simulated rigs the actor drives at once, a fleet (default: enough that the labellers never wait, two more
     than their calls in flight: while the expert drives, each rig waits for one label at a time; a physical rig
@@ -458,8 +461,9 @@ class DaggerRun:
         self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, "--threads", str(o.learner_threads),
                             *handed("learner", learner=o.learner))
         kept = ["--run-dir", str(self.run_dir)]  # where each role keeps what its restart goes on from
+        stand_in = ["--stand-in-ms", str(o.stand_in_ms)] if o.stand_in_ms else []
         self.launcher.start("labeler", *common, *kept, "--labelers", str(o.labelers), "--max-in-flight",
-                            str(o.max_in_flight), *handed("labeler", rig=o.rig))
+                            str(o.max_in_flight), *stand_in, *handed("labeler", rig=o.rig))
         physical = {"ros": o.ros} if o.ros is not None else {}
         if o.fake_rig:
             self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed),

@@ -9,7 +9,10 @@
 
 ``label`` warm-starts the nonlinear MPC from its previous solution when the
 context names the next state(s) of the same episode, and starts cold
-otherwise. The previous plan is shifted by the steps elapsed, or reused as it
+otherwise. Its memory (the warm start and the recent plans) is kept per
+episode, for the :data:`EPISODE_MEMORY` episodes labelled last: a worker
+that labels several rigs' episodes interleaved (a fleet) gives each the
+labels it would give it alone. The previous plan is shifted by the steps elapsed, or reused as it
 is with ``ExpertConfig.warm_shift`` off (neighbouring states that are not
 time successors, as in the offline tube). When the nonlinear MPC fails (not converged, infeasible, non-finite,
 over its iteration or CPU time limit) a warm start is retried cold once, then the linear MPC
@@ -19,7 +22,7 @@ skips the state rather than learn a made-up command.
 from __future__ import annotations
 
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import replace
 
 import numpy as np
@@ -35,7 +38,20 @@ from labeler.nmpc import NonlinearMpc, Plan
 from labeler.tracker import Tracker
 
 PLAN_MEMORY = 16
-"""Plans of the latest labelled states kept for the tracked labels (in any order of arrival)."""
+"""Plans of the latest labelled states of an episode kept for its tracked labels (in any order of arrival)."""
+EPISODE_MEMORY = 256
+"""Episodes whose warm start and plans are kept (the least recently labelled goes first): more than the rigs a
+worker serves at once. With one memory for all, four interleaved rigs warm-started 0.6 % of their labels."""
+
+
+class _Memory:
+    """What the expert remembers of one episode: its last solution (to warm-start from) and its recent plans."""
+
+    __slots__ = ("last", "plans")
+
+    def __init__(self) -> None:
+        self.last: tuple[int, Plan] | None = None
+        self.plans: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=PLAN_MEMORY)
 
 
 class StateError(StateRefused):
@@ -56,14 +72,20 @@ class Expert:
         self.geometry = BoardGeometry(layout)
         self.nmpc = NonlinearMpc(layout, self.model, self.config.nmpc, dt=dt, geometry=self.geometry)
         self.lmpc = LinearMpc(self.nmpc.scenes, self.model, self.config.lmpc, dt=dt)
-        self._last: tuple[int, int, Plan] | None = None
         self.tracker = Tracker(self.model, self.config.tracker, dt=dt)
-        self._plans: deque[tuple[int, int, np.ndarray, np.ndarray]] = deque(maxlen=PLAN_MEMORY)
+        self._episodes: OrderedDict[int, _Memory] = OrderedDict()
+        """Episode -> its warm start and recent plans, the most recently labelled last."""
 
     def forget(self) -> None:
         """Drop the warm-start and plan memory (the next label starts cold, from its own plan)."""
-        self._last = None
-        self._plans.clear()
+        self._episodes.clear()
+
+    def _memory(self, episode: int) -> "_Memory":
+        memory = self._episodes.pop(episode, None) or _Memory()
+        self._episodes[episode] = memory
+        while len(self._episodes) > EPISODE_MEMORY:
+            self._episodes.popitem(last=False)
+        return memory
 
     def label(self, state: np.ndarray, context: StepContext) -> Label:
         """Commands for ``state``: the tracker along an earlier plan of the episode (``plan_delay_steps``),
@@ -74,7 +96,7 @@ class Expert:
         planned = self.plan(state, context)
         if delay == 0 or not planned.ok:
             return planned
-        self._plans.append((context.episode, context.step, planned.plan_states, planned.plan_commands))
+        self._memory(context.episode).plans.append((context.step, planned.plan_states, planned.plan_commands))
         older = self._older_plan(context, delay)
         if older is None:
             return planned
@@ -108,9 +130,9 @@ class Expert:
     def _older_plan(self, context: StepContext, delay: int) -> tuple[int, np.ndarray, np.ndarray] | None:
         """The newest plan of this episode made at least ``delay`` and at most ``delay + warm_max_gap`` steps ago."""
         best = None
-        for episode, step, states, commands in self._plans:
+        for step, states, commands in self._memory(context.episode).plans:
             age = context.step - step
-            if episode == context.episode and delay <= age <= delay + self.config.warm_max_gap:
+            if delay <= age <= delay + self.config.warm_max_gap:
                 if best is None or step > best[0]:
                     best = (step, states, commands)
         return best
@@ -127,12 +149,13 @@ class Expert:
             tries.append(plan)
         nmpc_ms = (time.perf_counter() - t0) * 1e3
         iterations = sum(p.iterations for p in tries)
+        memory = self._memory(context.episode)
         if plan.success:
-            self._last = (context.episode, context.step, plan)
+            memory.last = (context.step, plan)
             return Label(commands=plan.commands[0].copy(), solver=NMPC, status="ok", solve_ms=nmpc_ms,
                          iterations=plan.iterations, warm=tries[0].warm, nmpc_ms=nmpc_ms,
                          plan_states=plan.states, plan_commands=plan.commands)
-        self._last = None
+        memory.last = None
         nmpc_status = "; ".join(f"nmpc {'warm' if p.warm else 'cold'}: {p.status}" for p in tries)
         t1 = time.perf_counter()
         qp = self.lmpc.solve(state, context.waypoint)
@@ -146,11 +169,12 @@ class Expert:
                      iterations=iterations, warm=tries[0].warm, nmpc_ms=nmpc_ms, lmpc_ms=lmpc_ms)
 
     def _warm_start(self, context: StepContext) -> tuple[Plan | None, int]:
-        if self._last is None:
+        last = self._memory(context.episode).last
+        if last is None:
             return None, 0
-        episode, step, plan = self._last
+        step, plan = last
         shift = context.step - step
-        if episode != context.episode or not 0 < shift <= self.config.warm_max_gap:
+        if not 0 < shift <= self.config.warm_max_gap:
             return None, 0
         return plan, shift if self.config.warm_shift else 0
 

@@ -45,13 +45,16 @@ class WorkerSpec:
     """PlateModel fields that differ from the defaults (the nominal model the expert plans with)."""
     expert: dict = field(default_factory=dict)
     """ExpertConfig fields that differ from the defaults."""
+    stand_in_ms: float | None = None
+    """Benchmarks of the pipeline only: a stand-in expert that answers each state after this many ms asleep
+    (:mod:`labeler.standin`), instead of the MPC."""
 
     @classmethod
     def for_board(cls, layout_source: str, dt: float, model: PlateModel | None = None,
-                  expert: ExpertConfig | None = None) -> "WorkerSpec":
+                  expert: ExpertConfig | None = None, stand_in_ms: float | None = None) -> "WorkerSpec":
         board = layouts.load(layout_source)
         return cls(layout=layouts.to_dict(board), dt=dt, model=configs.to_dict(model or PlateModel()),
-                   expert=configs.to_dict(expert or ExpertConfig()))
+                   expert=configs.to_dict(expert or ExpertConfig()), stand_in_ms=stand_in_ms)
 
 
 class LabelWorker:
@@ -63,7 +66,12 @@ class LabelWorker:
         model = configs.from_dict(PlateModel, spec.model, "worker model")
         expert = configs.from_dict(ExpertConfig, spec.expert, "worker expert config")
         t0 = time.perf_counter()
-        self.expert = Expert(board, model, expert, dt=spec.dt)
+        if spec.stand_in_ms is not None:
+            from labeler.standin import StandInExpert
+
+            self.expert = StandInExpert(spec.stand_in_ms / 1e3)
+        else:
+            self.expert = Expert(board, model, expert, dt=spec.dt)
         log.info("worker %s: expert for %s built in %.1f s", name, board.name, time.perf_counter() - t0)
         self.decoder = wire.Decoder(StateBatch, where=f"worker {name}")
         self.busy_s = 0.0
@@ -120,4 +128,4 @@ class LabelWorker:
 
     def stats(self) -> dict:
         return {"busy_s": self.busy_s, "cpu_s": self.cpu_s, "labelled": self.labelled,
-                "compiled": self.expert.nmpc.library is not None}
+                "compiled": self.expert.nmpc is not None and self.expert.nmpc.library is not None}

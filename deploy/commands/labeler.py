@@ -51,6 +51,8 @@ class LabelerOptions:
     """The process name (None: labeler-HOST-PID)."""
     run_dir: str | None = None
     """Where its journal and counters are kept, so that its totals span its restarts (None: not kept)."""
+    stand_in_ms: float | None = None
+    """Benchmarks only: stand-in experts that answer each state after this many ms asleep (labeler/standin.py)."""
     incarnation: int = 0
     """Its restart count (0: a first start, which begins a new journal)."""
     supervisor: str | None = None
@@ -61,6 +63,7 @@ class LabelerOptions:
         return cls(run_id=net.run_id(args.run_id), layout=args.layout, rig=options.RigOptions.from_args(args).config(),
                    transport=net.transport_config(args), labelers=args.labelers, max_in_flight=args.max_in_flight,
                    ray_address=args.ray_address, local=args.local, name=args.name, run_dir=args.run_dir,
+                   stand_in_ms=args.stand_in_ms,
                    incarnation=args.incarnation, supervisor=args.supervisor)
 
 
@@ -74,6 +77,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-in-flight", type=options.positive_int, default=2,
                    help="calls in flight per worker (default: 2)")
     p.add_argument("--local", action="store_true", help="label in this process, without Ray (debugging)")
+    p.add_argument("--stand-in-ms", type=options.positive_float, metavar="MS",
+                   help="benchmarks of the pipeline only (labyrinth bench fleet): stand-in experts that answer each "
+                        "state after MS asleep with a zero command, instead of the MPC")
     p.add_argument("--name", help="process name (default: labeler-HOST-PID)")
     p.add_argument("--run-dir", metavar="DIR", help="keep a journal of the batches labelled and the counters in DIR, so "
                                                     "that a restarted service counts each batch once (labyrinth dagger "
@@ -108,7 +114,7 @@ def main(o: LabelerOptions) -> int:
     from labeler.worker import WorkerSpec
 
     keys = Keys(o.run_id)
-    spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model)
+    spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model, stand_in_ms=o.stand_in_ms)
     name = net.process_name(ROLE, o.name)
     journal = None
     if o.run_dir is not None:

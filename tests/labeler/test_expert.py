@@ -164,3 +164,26 @@ def test_plan_ahead_labels_with_the_plan_from_the_state_the_model_predicts(test_
     expert.forget()  # the plan from there, cold, as a fresh expert would make it
     np.testing.assert_allclose(label.commands, expert.plan(ahead, _at(2, episode=9, step=0)).commands, atol=1e-9)
     np.testing.assert_allclose(label.plan_states[0], ahead, atol=1e-9)  # the plan starts where the model says
+
+
+def test_interleaved_episodes_get_the_labels_each_would_get_alone(test_expert, test_board):
+    """A worker that serves a fleet labels several rigs' episodes interleaved: each keeps its own warm start and
+    plans, so its labels are those of the episode labelled alone (with one memory for all, four interleaved
+    rigs warm-started 0.6 % of their labels and lost their tracked labels)."""
+    rng = np.random.default_rng(3)
+    walks = {e: [_state(test_board, 2) + np.r_[rng.normal(0, 0.002, 2), rng.normal(0, 0.02, 2), 0, 0] for _ in range(5)]
+             for e in (11, 12, 13)}
+    alone = {}
+    for episode, states in walks.items():
+        test_expert.forget()
+        alone[episode] = [test_expert.label(s, _at(2, episode=episode, step=k)) for k, s in enumerate(states)]
+    test_expert.forget()
+    mixed = {e: [] for e in walks}
+    for k in range(5):
+        for episode, states in walks.items():
+            mixed[episode].append(test_expert.label(states[k], _at(2, episode=episode, step=k)))
+    for episode in walks:
+        assert [l.status for l in mixed[episode]] == [l.status for l in alone[episode]]
+        assert [l.warm for l in mixed[episode]] == [False, True, True, True, True]
+        for a, b in zip(alone[episode], mixed[episode]):
+            np.testing.assert_allclose(b.commands, a.commands, atol=1e-6)
