@@ -122,10 +122,20 @@ class RayBackend:
         self._refs[ref] = worker
         return ref
 
+    def submit_many(self, worker: str, payloads: list[bytes]):
+        """Several batches in one Ray call (its result: their labels' payloads, in order)."""
+        ref = self.actors[worker].label_payloads.remote(payloads)
+        self._refs[ref] = worker
+        return ref
+
     def wait(self, handles, timeout):
-        ready, _ = self.ray.wait(list(handles), num_returns=len(handles), timeout=timeout, fetch_local=True)
-        if not ready:
-            ready, _ = self.ray.wait(list(handles), num_returns=1, timeout=0)
+        """The calls done within ``timeout``: back as soon as one is (waiting for all of them, or for the whole
+        timeout, held a finished worker's next call back by up to ``timeout``), with every other one done by then."""
+        handles = list(handles)
+        ready, rest = self.ray.wait(handles, num_returns=1, timeout=timeout, fetch_local=True)
+        if ready and rest:
+            more, _ = self.ray.wait(rest, num_returns=len(rest), timeout=0, fetch_local=True)
+            ready += more
         out = []
         for ref in ready:
             self._refs.pop(ref, None)

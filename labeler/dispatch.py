@@ -14,6 +14,12 @@ deployment, an in-process worker in tests)::
 * **Bounded**: at most ``max_in_flight`` calls per worker; the rest waits in
   the worker's queue. Urgent batches (the actor waits on them to drive) jump
   to the front of their queue.
+* **Coalesced when behind**: with a backend that takes several batches in one
+  call (``submit_many``), the batches waiting for a worker beyond its free
+  calls go together, up to ``coalesce_states`` states a call, so that a pool
+  of many small calls (a fleet's single urgent states) pays a call's overhead
+  (Ray's, on a loaded host several times the expert's own time) once for
+  several; with nothing waiting beyond the free calls, each batch goes alone.
 * **Nothing lost**: a call whose worker died is submitted again, at the front
   of that worker's queue (the pool restarts the worker), after
   ``retry_backoff_s`` doubled per loss in a row (0: at once), so that a
@@ -50,8 +56,11 @@ class Backend(Protocol):
     def submit(self, worker: str, payload: bytes) -> Hashable:
         """Start labelling ``payload`` on ``worker``; a handle for :meth:`wait`."""
 
-    def wait(self, handles: list[Hashable], timeout: float) -> list[tuple[Hashable, bytes | WorkerLost]]:
-        """The calls among ``handles`` that finished within ``timeout`` seconds, with their results."""
+    def wait(self, handles: list[Hashable], timeout: float) -> list[tuple[Hashable, bytes | list[bytes] | WorkerLost]]:
+        """The calls among ``handles`` that finished within ``timeout`` seconds, with their results (a list of
+        payloads for a call of ``submit_many``)."""
+
+    # Optional: ``submit_many(worker, payloads) -> handle``, several batches labelled in one call, in order.
 
 
 @dataclass
@@ -85,11 +94,13 @@ class Dispatcher:
     """Sticky, bounded, loss-free dispatch of state batches (see the module docstring)."""
 
     def __init__(self, backend: Backend, *, max_in_flight: int = 2, give_up_after: int = 5,
-                 retry_backoff_s: float = 0.0, clock: Callable[[], float] = time.monotonic):
+                 retry_backoff_s: float = 0.0, clock: Callable[[], float] = time.monotonic, coalesce_states: int = 16):
         if max_in_flight < 1:
             raise ValueError("dispatcher: max_in_flight must be at least 1")
         self.backend = backend
         self.max_in_flight = max_in_flight
+        self.coalesce_states = coalesce_states if hasattr(backend, "submit_many") else 1
+        """States one call may carry when batches wait beyond a worker's free calls (1: a batch a call)."""
         self.give_up_after = give_up_after
         self.retry_backoff_s = retry_backoff_s
         self.clock = clock
@@ -142,37 +153,39 @@ class Dispatcher:
         for handle, result in self.backend.wait(handles, timeout):
             with self._lock:
                 owner = self._owner(handle)
-                if owner is None:  # a call of a worker given up meanwhile: its job went to another worker
+                if owner is None:  # a call of a worker given up meanwhile: its jobs went to another worker
                     log.info("labeller: dropped a late result of a given-up worker (its job was handed on)")
                     continue
-                worker, job = owner
+                worker, jobs = owner
                 if isinstance(result, WorkerLost):
-                    self._lost(worker, job, result)
+                    self._lost(worker, jobs, result)
                 else:
                     worker.losses = 0
-                    done.append((job, result))
+                    results = result if isinstance(result, list) else [result]
+                    done.extend(zip(jobs, results))
         self._submit()
         return done
 
-    def _owner(self, handle) -> tuple[_Worker, Job] | None:
+    def _owner(self, handle) -> tuple[_Worker, list[Job]] | None:
         for worker in self.workers.values():
             if handle in worker.in_flight:
                 return worker, worker.in_flight.pop(handle)
         return None
 
-    def _lost(self, worker: _Worker, job: Job, error: WorkerLost) -> None:
+    def _lost(self, worker: _Worker, jobs: list[Job], error: WorkerLost) -> None:
+        """One call lost (of one batch, or of several coalesced): its batches go back to the front, in order."""
         worker.losses += 1
-        self.resubmitted += 1
+        self.resubmitted += len(jobs)
         if self.retry_backoff_s > 0:
             worker.resume_at = self.clock() + self.retry_backoff_s * 2 ** (worker.losses - 1)
-        log.warning("labeller worker %s lost a call (%s); submitting batch %s/%d again",
-                    worker.name, error, job.batch.rig, job.batch.seq)
-        worker.queue.appendleft(job)
+        log.warning("labeller worker %s lost a call (%s); submitting %s again", worker.name, error,
+                    ", ".join(f"batch {job.batch.rig}/{job.batch.seq}" for job in jobs))
+        worker.queue.extendleft(reversed(jobs))
         if worker.losses >= self.give_up_after:
             worker.dead = True
             log.error("labeller worker %s failed %d calls in a row; giving it up and moving its queue",
                       worker.name, worker.losses)
-            orphans = list(worker.queue) + list(worker.in_flight.values())
+            orphans = list(worker.queue) + [job for jobs in worker.in_flight.values() for job in jobs]
             worker.queue.clear()
             worker.in_flight.clear()
             for key, name in list(self._sticky.items()):
@@ -190,10 +203,20 @@ class Dispatcher:
                 if worker.resume_at > now:
                     continue
                 while not worker.dead and worker.queue and len(worker.in_flight) < self.max_in_flight:
-                    job = worker.queue.popleft()
-                    job.attempts += 1
-                    handle = self.backend.submit(worker.name, job.payload)
-                    worker.in_flight[handle] = job
+                    jobs = [worker.queue.popleft()]
+                    free = self.max_in_flight - len(worker.in_flight)  # calls this one is among
+                    states = len(jobs[0].batch.states)
+                    while worker.queue and len(worker.queue) >= free \
+                            and states + len(worker.queue[0].batch.states) <= self.coalesce_states:
+                        states += len(worker.queue[0].batch.states)
+                        jobs.append(worker.queue.popleft())
+                    for job in jobs:
+                        job.attempts += 1
+                    if len(jobs) == 1:
+                        handle = self.backend.submit(worker.name, jobs[0].payload)
+                    else:
+                        handle = self.backend.submit_many(worker.name, [job.payload for job in jobs])
+                    worker.in_flight[handle] = jobs
 
     # -- figures ------------------------------------------------------------
     @property
@@ -210,7 +233,8 @@ class Dispatcher:
     def pending_states(self) -> int:
         """States queued or in flight."""
         with self._lock:
-            return sum(len(j.batch.states) for w in self.workers.values() for j in (*w.queue, *w.in_flight.values()))
+            return sum(len(j.batch.states) for w in self.workers.values()
+                       for j in (*w.queue, *(job for jobs in w.in_flight.values() for job in jobs)))
 
     @property
     def live_workers(self) -> int:

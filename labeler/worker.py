@@ -122,6 +122,10 @@ class LabelWorker:
             raise ValueError(f"worker {self.name}: the job is not a valid StateBatch payload")
         return wire.encode(self.label(batch))
 
+    def label_payloads(self, payloads: list[bytes]) -> list[bytes]:
+        """:meth:`label_payload` of several batches in one call, in order (a dispatcher's coalesced call)."""
+        return [self.label_payload(payload) for payload in payloads]
+
     def pid(self) -> int:
         """The worker's process id (tests kill it)."""
         return os.getpid()

@@ -2,7 +2,7 @@
 
 For each pool size N (``--labelers``), a Ray cluster of several nodes on this machine
 (``ray.cluster_utils.Cluster``: a head and ``--nodes`` worker nodes, N logical CPUs between them) runs N stand-in
-labellers, each answering a state after ``--stand-in-ms`` asleep (:mod:`labeler.standin`; no CPU). The pool's
+labellers (Ray's token authentication on, as on a shared network), each answering a state after ``--stand-in-ms`` asleep (:mod:`labeler.standin`; no CPU). The pool's
 capacity is then N / service time. ``labyrinth dagger`` runs against it as a user starts it (its router, learner,
 labeller service, a fleet of ``--rigs`` rigs and the evaluator, every part a process), for ``--seconds``; from its
 ``metrics.jsonl`` the bench reads, over the second half of the run (the pool warm):
@@ -45,6 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--nodes", type=options.positive_int, default=4, help="Ray worker nodes (default: 4)")
     p.add_argument("--seconds", type=options.positive_float, default=90.0, help="each run's budget (default: 90)")
     p.add_argument("--layout", default="test", help="the board (default: test)")
+    p.add_argument("--keep", metavar="DIR", help="keep each run's directory under DIR (default: a temporary one)")
     p.add_argument("--json", action="store_true", help="print JSON only")
     p.set_defaults(handler=main)
 
@@ -85,8 +86,7 @@ def main(args: argparse.Namespace) -> int:
 
 def measure(n: int, rigs: int, args: argparse.Namespace) -> dict:
     """One run of ``labyrinth dagger`` with ``n`` stand-ins on a fresh cluster and ``rigs`` rigs."""
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-    from ray.cluster_utils import Cluster
+    from ray.cluster_utils import Cluster  # with Ray's token authentication on, as a cluster should run
 
     per_node = math.ceil(n / args.nodes)
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
@@ -95,8 +95,8 @@ def measure(n: int, rigs: int, args: argparse.Namespace) -> dict:
             cluster.add_node(num_cpus=per_node)
         cluster.wait_for_nodes()
         with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-            run_dir = Path(tmp) / "run"
-            env = {**os.environ, "RAY_ADDRESS": cluster.address, "RAY_AUTH_MODE": "disabled"}
+            run_dir = Path(args.keep) / f"n{n}-k{rigs}" if args.keep else Path(tmp) / "run"
+            env = {**os.environ, "RAY_ADDRESS": cluster.address}  # the cluster's RAY_AUTH_MODE=token, its token file
             argv = [sys.executable, "-m", "deploy.cli", "dagger", "--layout", args.layout, "--labelers", str(n),
                     "--rigs", str(rigs), "--stand-in-ms", str(args.stand_in_ms), "--until-distance", "0",
                     "--budget-s", str(args.seconds), "--final-episodes", "0", "--eval-episodes", "1",
@@ -204,4 +204,5 @@ class CpuSampler:
         if len(inside) < 2:
             return {}
         (ta, a), (tb, b) = inside[0], inside[-1]
-        return {role: round((b[role] - a.get(role, 0.0)) / (tb - ta), 2) for role in b if role in a}
+        return {role: round((b[role] - a[role]) / (tb - ta), 2) for role in b
+                if role in a and b[role] >= a[role]}  # a role restarted in the window has no figure

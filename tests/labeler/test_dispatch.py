@@ -170,3 +170,55 @@ def test_a_lost_call_waits_for_the_backoff_before_it_is_submitted_again():
     now[0] = 3.0
     d.pump(0)
     assert len(backend.submitted) == 3
+
+
+class ManyBackend(FakeBackend):
+    """A backend that also takes several batches in one call."""
+
+    def submit_many(self, worker, payloads):
+        handle = next(self.ids)
+        self.calls[handle] = (worker, list(payloads))
+        for payload in payloads:
+            self.submitted.append((worker, wire.Decoder(StateBatch).decode(payload).seq))
+        return handle
+
+
+def test_batches_waiting_beyond_a_workers_free_calls_go_together_and_come_back_each_once():
+    backend = ManyBackend(["w0"])
+    d = Dispatcher(backend, max_in_flight=2, coalesce_states=6)
+    for seq in range(7):  # 2 states each
+        d.add(*batch(seq))
+    d.pump(0)
+    calls = [payload for _, payload in backend.calls.values()]
+    assert [len(c) if isinstance(c, list) else 1 for c in calls] == [3, 3]  # two calls of three batches each
+    assert d.queued == 1
+    backend.finish()
+    done = d.pump(0)
+    assert [j.batch.seq for j, _ in done] == [0, 1, 2, 3, 4, 5]
+    assert all(wire.Decoder(StateBatch).decode(p).seq == j.batch.seq for j, p in done)  # each its own labels
+    assert len(backend.calls) == 1 and d.queued == 0  # the last one alone: nothing waits behind it
+
+
+def test_a_lost_coalesced_call_is_one_loss_and_its_batches_go_back_in_order():
+    backend = ManyBackend(["w0"])
+    d = Dispatcher(backend, max_in_flight=1, coalesce_states=8, give_up_after=2)
+    for seq in range(5):
+        d.add(*batch(seq))
+    d.pump(0)
+    backend.finish(lost=True)
+    assert d.pump(0) == [] and d.resubmitted == 4
+    assert d.live_workers == 1  # one lost call, not four
+    backend.finish()
+    done = d.pump(0)
+    backend.finish()
+    done += d.pump(0)
+    assert [j.batch.seq for j, _ in done] == [0, 1, 2, 3, 4]
+
+
+def test_a_single_batch_goes_alone_when_a_call_is_free():
+    backend = ManyBackend(["w0"])
+    d = Dispatcher(backend, max_in_flight=2, coalesce_states=16)
+    d.add(*batch(0))
+    d.add(*batch(1))
+    d.pump(0)
+    assert [p for _, p in backend.calls.values() if isinstance(p, list)] == []  # two free calls: one batch each
