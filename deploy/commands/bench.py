@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import argparse
 
-from deploy.bench import fleet, label, mpc, pipeline, policy, rig, sim, train
+from deploy.bench import fleet, label, learner, mpc, pipeline, policy, rig, sim, train
 
-BENCHES = [sim, mpc, policy, train, pipeline, fleet, label, rig]
+BENCHES = [sim, mpc, policy, train, learner, pipeline, fleet, label, rig]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
