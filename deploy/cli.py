@@ -17,6 +17,7 @@ from common.transport import TransportError
 from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, drill, eval, fake_rig, label, labeler,
                              layout, learner, moe, monitor, record, replay, router, run, show, sim, train)
 from deploy.errors import UsageError
+from deploy.stopping import Terminated, unwinding
 
 SUBCOMMANDS = (run, dagger, router, certs, actor, labeler, learner, monitor, sim, eval, layout, show, collect, augment,
                label, data, train, moe, bench, fake_rig, record, replay, drill)
@@ -43,7 +44,11 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
     )
     try:
-        return int(args.handler(args) or 0)
+        with unwinding():  # SIGTERM and SIGHUP unwind the command as Ctrl-C does: a rig it drives gets zero velocity
+            return int(args.handler(args) or 0)
+    except Terminated as exc:
+        print(f"labyrinth {args.command}: stopped by {exc.name}", file=sys.stderr)
+        return 128 + exc.signum
     except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError,
             TransportError, RigError, Unavailable) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)

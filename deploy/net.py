@@ -85,8 +85,9 @@ def process_name(role: str, given: str | None = None) -> str:
 
 
 def on_signals(first: Callable[[str], None], *, again_raises: tuple[int, ...] = (signal.SIGINT,)) -> dict:
-    """SIGTERM and SIGINT call ``first`` with the signal's name once; a later signal of ``again_raises``
-    raises KeyboardInterrupt (stop at once). Returns the handlers it replaced, to restore."""
+    """SIGTERM, SIGINT and SIGHUP (a closed terminal, or a supervisor's) call ``first`` with the signal's name
+    once; a later signal of ``again_raises`` raises KeyboardInterrupt (stop at once). Returns the handlers it
+    replaced, to restore."""
     seen = []
 
     def handler(signum, frame):  # noqa: ARG001
@@ -96,11 +97,11 @@ def on_signals(first: Callable[[str], None], *, again_raises: tuple[int, ...] = 
             seen.append(signum)
             first(signal.Signals(signum).name)
 
-    return {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
 
 
 def stop_on_signals(event: threading.Event) -> None:
-    """SIGTERM (and SIGINT) set ``event``: the process finishes what is in flight and reports; a second
+    """SIGTERM (and SIGINT, SIGHUP) set ``event``: the process finishes what is in flight and reports; a second
     Ctrl-C stops it at once."""
     on_signals(lambda name: event.set())
 
