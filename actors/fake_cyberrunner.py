@@ -1,9 +1,10 @@
 """A CyberRunner without a board: the simulated rig behind the real rig's ROS 2 interface.
 
 It speaks what a CyberRunner graph speaks over Zenoh, in either key format
-(:mod:`common.ros_keys`): StateEstimate CDR on the estimator's topic, in the
-rig's frame, with NaN for ``x_b`` once the ball has fallen (the estimator's
-"not seen"); DynamixelVel on the driver's topic, mapped back to tilt rates;
+(:mod:`common.ros_keys`): the estimator's message (StateEstimateSub with a
+blank ball image, or StateEstimate) on its topic, in the rig's frame, with
+NaN for ``x_b`` once the ball has fallen (the estimator's "not seen");
+DynamixelVel on the driver's topic, mapped back to tilt rates;
 the DynamixelReset service, which starts the next episode (seed ``seed``,
 then ``seed + 1``, ...). Two clocks:
 
@@ -13,6 +14,8 @@ then ``seed + 1``, ...). Two clocks:
 - ``realtime``: the simulator steps at the camera's rate with the latest
   command held, as a board would, and keeps publishing while nobody drives.
 
+With rmw_zenoh's keys it is a node of the ROS graph (``cyberrunner_fake``:
+its publisher, subscription and service server, :mod:`common.ros_graph`).
 ``pause()`` stops the state stream (the estimator stalls) for the watchdog's
 tests; ``commands`` keeps what arrived, with its arrival time.
 """
@@ -29,8 +32,10 @@ from actors.sim.rig import FELL_CODE, RUN_CODE, SimRig
 from actors.sim.config import RigConfig
 from actors.ros_config import RosRigConfig
 from common.layout import Layout
+from common.ros_graph import RosNode
 from common.ros_keys import AttachmentSource
-from common.ros_messages import RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_command, encode, encode_state
+from common.ros_messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_command, encode, \
+    encode_state
 
 log = logging.getLogger(__name__)
 
@@ -60,12 +65,17 @@ class FakeCyberRunner:
         self._stopped = threading.Event()
         self._started = False
         names = ros.names
+        self._kind = names.state_kind
         self._attach = AttachmentSource() if names.attached else None
-        self._states = session.declare_publisher(names.state_publish_key, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.node = RosNode(session, names, "cyberrunner_fake")
+        self.node.publisher(names.state_topic, self._kind, depth=10)
+        self.node.subscription(names.command_topic, COMMAND, depth=1)
+        self.node.server(names.reset_service, RESET)
+        self._states = session.declare_publisher(names.state_key, congestion_control=zenoh.CongestionControl.BLOCK)
         self._entities = [
             self._states,
-            session.declare_subscriber(names.command_subscribe_key, self._on_command),
-            session.declare_queryable(names.reset_serve_key, self._on_reset),
+            session.declare_subscriber(names.command_key, self._on_command),
+            session.declare_queryable(names.reset_key, self._on_reset),
         ]
         self._ticker = threading.Thread(target=self._tick, name="fake-rig-camera", daemon=True)
         if clock == "realtime":
@@ -135,7 +145,7 @@ class FakeCyberRunner:
                 state = self.ros.to_rig(self._estimate)
         attachment = self._attach.next() if self._attach is not None else None
         try:
-            self._states.put(encode_state(state), attachment=attachment)
+            self._states.put(encode_state(state, self._kind), attachment=attachment)
             self.published += 1
         except Exception:  # noqa: BLE001 - the session closed under the camera thread
             pass
@@ -157,6 +167,7 @@ class FakeCyberRunner:
                 entity.undeclare()
             except Exception:  # noqa: BLE001
                 pass
+        self.node.close()
 
     def __enter__(self) -> "FakeCyberRunner":
         return self

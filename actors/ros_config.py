@@ -1,15 +1,25 @@
 """How the rig actor meets a physical CyberRunner board over ROS 2 (see :mod:`actors.ros_rig`).
 
-The rig's estimator reports in its own frame (origin at a board corner, its
-own axis and tilt signs) and its servo driver takes moving speeds in the
-Dynamixel's units. This config says how both map to the project's frame
-(board centre at the origin, x and y as in the layout, tilts alpha and beta
-in radians) and to the network's two tilt-rate commands (rad/s):
+The rig's estimator reports in its own frame and its servo driver takes
+moving speeds in the Dynamixel's units. This config says how both map to the
+project's frame (board centre at the origin, x and y as in the layout, tilts
+alpha and beta in radians) and to the network's two tilt-rate commands
+(rad/s):
 
     position (m)     = sign_xy * (rig position - origin)
     velocity (m/s)   = sign_xy * rig velocity
     tilts (rad)      = sign_tilt * (alpha, beta)
     vel_i (servo)    = clip(command_scale * gain_i * command_i, +-vel_limit)
+
+The defaults are a stock CyberRunner's: upstream's estimator
+(``cyberrunner_state_estimation``, ``core/plate_pose.py``) measures the ball
+in the maze frame, whose origin is the board's centre (its corner markers sit
+at +-C2C/2), with the layout's axes (upstream's training env adds (0.276,
+0.231)/2 to reach its corner-origin layout; the project's ``cyberrunner_*``
+boards are that layout moved to the centre), so the origin is (0, 0) and the position
+signs +1. The tilts' signs are each rig's own (upstream's node publishes
+alpha = -angle_y, beta = angle_x of its plate pose): check them in the dry
+run.
 
 ``command_scale = 0`` is a dry run: the loop, the estimator and the watchdog
 run, and the motors are sent zero.
@@ -46,10 +56,11 @@ class RosRigConfig(RosNames):
     """How long a reset may take, service reply and ball seen at rest included (s)."""
     settle_frames: int = 30
     """Consecutive frames with the ball seen before an episode starts."""
-    origin_x_m: float = 0.138
-    """x of the board's centre in the rig's frame (half the board's 0.276 m)."""
-    origin_y_m: float = 0.1155
-    """y of the board's centre in the rig's frame (half the board's 0.231 m)."""
+    origin_x_m: float = 0.0
+    """x of the board's centre in the rig's frame (0: the stock estimator measures from the centre; 0.138, half
+    the board's 0.276 m, for an estimator that measures from a corner)."""
+    origin_y_m: float = 0.0
+    """y of the board's centre in the rig's frame (0 for the stock estimator; 0.1155 from a corner)."""
     sign_x: float = 1.0
     """+1 or -1: the project's x axis along (+1) or against (-1) the rig's."""
     sign_y: float = 1.0
@@ -74,6 +85,9 @@ class RosRigConfig(RosNames):
     """A state older than this when it arrives is refused (its age from the sample's source timestamp)."""
     board_margin_m: float = 0.01
     """A state further than this outside the board is refused."""
+    start_tolerance_m: float = 0.03
+    """An episode starts only with the ball this near the board's start after the reset; further, the rig
+    refuses to drive (the frame is wrong, or the ball is elsewhere)."""
     warm_ms: float = 1.5
     """How long before each frame is due the actor wakes and rehearses its control step on the last state,
     polling for the frame, until it comes or as long past its time, so that the frame's step runs warm
@@ -97,8 +111,8 @@ class RosRigConfig(RosNames):
                 raise ValueError(f"ros rig: {name} must be at least 1, got {getattr(self, name)}")
         if not 0.0 <= self.warm_ms < 15.0:
             raise ValueError(f"ros rig: warm_ms {self.warm_ms} must lie in [0, 15) ms (0: sleep until each frame)")
-        if self.stale_ms <= 0 or self.reset_timeout_s <= 0:
-            raise ValueError("ros rig: stale_ms and reset_timeout_s must be > 0")
+        if self.stale_ms <= 0 or self.reset_timeout_s <= 0 or self.start_tolerance_m <= 0:
+            raise ValueError("ros rig: stale_ms, reset_timeout_s and start_tolerance_m must be > 0")
 
     @property
     def names(self) -> RosNames:

@@ -14,14 +14,25 @@ the next valid state the estimator publishes: the rig sets the pace
 (``paced``), so the actor does not sleep as well. Safety comes first:
 
 - a state that is malformed, stale, non-finite or off the board is refused
-  and counted (``refused`` by reason, ``actor/states_refused``);
+  and counted (``refused`` by reason, ``actor/states_refused``), and zero
+  velocity goes out at once, as for any state the step cannot use;
 - a NaN position is the estimator's "ball not seen"; ``lost_frames`` of them
   in a row (or no state at all for as long) end the episode as a fall;
+- an episode starts only with the ball within ``start_tolerance_m`` of the
+  board's start (a wrong frame would drive from the wrong place);
 - a watchdog thread sends zero velocity when no valid state, or no command,
   has come for ``watchdog_frames`` periods (a stalled estimator, a hung
   actor); a non-finite command is replaced by zero and counted;
 - at every episode's end, and on :meth:`close` (which the ``with`` block
-  calls on Ctrl-C, SIGTERM or an error), zero velocity is sent, reliably.
+  calls on Ctrl-C, SIGTERM, SIGHUP or an error: ``labyrinth`` turns those
+  signals into an exception, :mod:`deploy.stopping`), zero velocity is sent,
+  reliably, first thing.
+
+With rmw_zenoh's keys the rig is a ROS node (``labyrinth_rig``,
+:mod:`common.ros_graph`): its subscription, publisher and client are in the
+graph, and a publisher, driver or service of the same names with other
+message definitions (another type hash) is said in one line, and named in
+the error when no ball comes.
 
 While it waits, the step sleeps until ``warm_ms`` before the next frame is
 due (a period after the last one), then rehearses the controller's step on
@@ -50,12 +61,16 @@ from actors.ros_config import RigError, RosRigConfig
 from common import metrics as m
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
+from common.ros_graph import RosNode
 from common.ros_keys import AttachmentSource, Attachment
-from common.ros_messages import RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_state, encode, encode_command
+from common.ros_messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_state, encode, \
+    encode_command
 
 log = logging.getLogger(__name__)
 
 ZERO = np.zeros(2)
+NODE_NAME = "labyrinth_rig"
+"""The rig's node in the ROS graph (rmw_zenoh's keys)."""
 POLL_S = 1e-4
 """Between two rehearsals, the poll for the frame lasts this long (a rehearsal of the network takes about half)."""
 
@@ -112,6 +127,13 @@ class RosRig:
         self._frames = FrameCounter() if ros.warm_ms > 0 else None
         """The arrivals, for a step that polls for the next one (with ``warm_ms``)."""
         self._rehearsal_failed = False
+        self._state_kind = self.names.state_kind
+        self.node = RosNode(session, self.names, NODE_NAME)
+        self.node.subscription(self.names.state_topic, self._state_kind, depth=1)
+        self.node.publisher(self.names.command_topic, COMMAND, depth=1)
+        if ros.reset == "service":
+            self.node.client(self.names.reset_service, RESET)
+        self.node.probe(self.names.state_topic, self._state_kind)
         self._commands = session.declare_publisher(self.names.command_key, congestion_control=zenoh.CongestionControl.DROP,
                                                    priority=zenoh.Priority.REAL_TIME, express=True)
         self._states = session.declare_subscriber(self.names.state_key, self._on_state)
@@ -124,7 +146,7 @@ class RosRig:
     def _on_state(self, sample: zenoh.Sample) -> None:
         received = time.monotonic()
         try:
-            raw = decode_state(sample.payload.to_bytes())
+            raw = decode_state(sample.payload.to_bytes(), self._state_kind)
         except RosPayloadError as exc:
             self._refuse("malformed", str(exc))
             return
@@ -223,8 +245,12 @@ class RosRig:
                 return "lost", None
             after = arrival.seq
             verdict, state = self._verdict(arrival)
+            if verdict != "ok" and self._engaged:
+                self.stop_motors()  # a state the step cannot use: hold the tilt now, not after the watchdog's frames
             if verdict == "ok":
                 self._count_missed(arrival)
+                if self._used is None:
+                    self.node.unprobe(self.names.state_topic)  # the publisher's type matches: no need to listen twice
                 self._used = arrival
                 self._last_valid = time.monotonic()
                 if self.report is not None:
@@ -253,6 +279,8 @@ class RosRig:
 
     # -- commands -------------------------------------------------------------------
     def _put(self, velocities: np.ndarray, *, reliable: bool = False) -> None:
+        if self._closed.is_set():
+            velocities = ZERO  # a step on another thread after close() began: the motors stay stopped
         payload = encode_command(*velocities)
         attachment = self._attach.next() if self._attach is not None else None
         if reliable:  # a stop must arrive, even over a congested link
@@ -320,15 +348,10 @@ class RosRig:
             if verdict != "ok":
                 settled = 0
                 if time.monotonic() >= deadline:
-                    raise RigError(
-                        f"rig: no ball seen on {self.names.state_key} for {self.ros.reset_timeout_s:.0f} s after the reset; "
-                        "is the estimator publishing (and the bridge or rmw_zenoh running)? `labyrinth record` shows "
-                        "what arrives; --ros-keys and --ros-namespace must match the rig")
+                    raise RigError(self._nothing_seen())
                 continue
             settled += 1
-        if np.linalg.norm(state[:2] - self.layout.start) > 0.03:
-            log.warning("rig: the ball is %.0f mm from the start of %s; is the frame right (--ros-origin-*, --ros-sign-*)?",
-                        1e3 * np.linalg.norm(state[:2] - self.layout.start), self.layout.name)
+        self._check_start(state)
         self.tracker.reset(state[None, :2])
         self.steps = 0
         self.codes = np.array([RUN_CODE])
@@ -337,6 +360,26 @@ class RosRig:
         self._engaged = True
         log.info("rig: episode (seed %d) starts at %s", seed, np.round(state[:2], 4).tolist())
         return RigStep(self._estimate.copy(), self.waypoint, self.codes.copy(), 0)
+
+    def _nothing_seen(self) -> str:
+        why = (self.node.mismatches[0] if self.node.mismatches else
+               "is the estimator publishing (and the bridge or rmw_zenoh running)? `labyrinth record` shows what "
+               "arrives; --ros-keys, --ros-namespace, --ros-state-topic and --ros-state-type must match the rig")
+        return (f"rig: no ball seen on {self.names.state_key} for {self.ros.reset_timeout_s:.0f} s after the reset; "
+                f"{why}")
+
+    def _check_start(self, state: np.ndarray) -> None:
+        """Refuse an episode whose ball is not at the start: the frame (or the ball) is wrong."""
+        off = float(np.linalg.norm(state[:2] - self.layout.start))
+        if off <= self.ros.start_tolerance_m:
+            return
+        seen = np.round(state[:2], 4).tolist()
+        raw = np.round(self.ros.to_rig(state)[:2], 4).tolist()
+        raise RigError(f"rig: the ball is {1e3 * off:.0f} mm from the start of {self.layout.name} (seen at {seen} m "
+                       f"from the board's centre, {raw} as the rig sent it), more than --ros-start-tolerance-m "
+                       f"{self.ros.start_tolerance_m}; no episode starts. The stock estimator measures from the board's "
+                       "centre (--ros-origin-x-m 0 --ros-origin-y-m 0, the defaults; docs/rig.md, 'The rig's frame'): "
+                       "fix the frame (--ros-origin-*, --ros-sign-*) or put the ball at the start")
 
     def _call_reset(self) -> None:
         """Call the reset service, again until it answers or ``reset_timeout_s`` is up (a service that is not
@@ -351,9 +394,10 @@ class RosRig:
                 self._check_reset_reply(reply)
                 return
             if time.monotonic() >= deadline:
+                why = next((line for line in self.node.mismatches if self.names.topic(self.names.reset_service) in line),
+                           "is cyberrunner_dynamixel running and bridged? Without a reload mechanism use --ros-reset key")
                 raise RigError(f"rig: no reply from the reset service on {self.names.reset_key} within "
-                               f"{self.ros.reset_timeout_s:.0f} s; is cyberrunner_dynamixel running and bridged? "
-                               "Without a reload mechanism use --ros-reset key")
+                               f"{self.ros.reset_timeout_s:.0f} s; {why}")
             time.sleep(0.05)
 
     def _check_reset_reply(self, reply) -> None:
@@ -413,20 +457,22 @@ class RosRig:
 
     # -- closing ----------------------------------------------------------------------
     def close(self) -> None:
-        """Zero velocity (the last command sent), then the watchdog and the subscriptions go."""
+        """Zero velocity first (from then on every command sent is zero), then the watchdog, the subscriptions
+        and the node go."""
         if self._closed.is_set():
             return
         self._engaged = False
         self._closed.set()
-        self._watchdog.join(timeout=1.0)
         try:
             self.stop_motors()
+            self._watchdog.join(timeout=1.0)
         finally:
             for entity in (self._states, self._commands):
                 try:
                     entity.undeclare()
                 except Exception:  # noqa: BLE001 - closing anyway
                     pass
+            self.node.close()
 
     def __enter__(self) -> "RosRig":
         return self

@@ -13,10 +13,12 @@ Two ways bring a ROS 2 graph onto Zenoh, and they name things differently:
   timestamp (ns since the epoch) and the 16-byte GID of the publisher,
   serialised with Zenoh's own serializer.
 
-Subscribers and service calls here match any type hash (``*``), so that a rig
-built with another version of ``cyberrunner_interfaces`` is still heard (its
-payloads are checked field by field all the same); commands are published on
-the exact hash, as rmw_zenoh's subscriptions declare it.
+Every key carries the exact type hash, as rmw_zenoh's own subscriptions and
+queries do: a publisher whose ``cyberrunner_interfaces`` differs from the
+project's (another hash) is not heard, and :mod:`common.ros_graph` says so
+from its liveliness token or its key. With rmw_zenoh's keys the rig also
+declares the liveliness tokens that make it a node of the ROS graph
+(``ros2 node list``, ``ros2 topic info``).
 """
 from __future__ import annotations
 
@@ -28,7 +30,7 @@ from dataclasses import dataclass
 from zenoh import ZBytes
 from zenoh.ext import Int64, z_deserialize, z_serialize
 
-from common.ros_messages import COMMAND, RESET_SERVICE, STATE
+from common.ros_messages import COMMAND, RESET, STATE_TYPES, RosType
 
 BRIDGE, RMW_ZENOH = "bridge", "rmw_zenoh"
 KEY_FORMATS = (BRIDGE, RMW_ZENOH)
@@ -45,8 +47,12 @@ class RosNames:
     """ROS domain id (rmw_zenoh's first key chunk)."""
     namespace: str = ""
     """ROS namespace before every name (``/rig1``), or none."""
-    state_topic: str = "cyberrunner_state_estimation/estimate"
-    """The estimator's topic (cyberrunner_interfaces/msg/StateEstimate)."""
+    state_topic: str = "cyberrunner_state_estimation/estimate_subimg"
+    """The estimator's topic: upstream's ``estimator_sub`` publishes StateEstimateSub on
+    cyberrunner_state_estimation/estimate_subimg (the default), its ``estimator`` StateEstimate on stateEstimation."""
+    state_type: str = "StateEstimateSub"
+    """The estimator's message: StateEstimateSub (a StateEstimate and the ball's image, upstream's
+    ``estimator_sub``) or StateEstimate (upstream's ``estimator``)."""
     command_topic: str = "cyberrunner_dynamixel/cmd"
     """The servo driver's topic (cyberrunner_interfaces/msg/DynamixelVel)."""
     reset_service: str = "cyberrunner_dynamixel/reset"
@@ -55,6 +61,9 @@ class RosNames:
     def __post_init__(self) -> None:
         if self.keys not in KEY_FORMATS:
             raise ValueError(f"ros: keys {self.keys!r} must be one of {KEY_FORMATS}")
+        if self.state_type not in STATE_TYPES:
+            raise ValueError(f"ros: state_type {self.state_type!r} must be one of {tuple(STATE_TYPES)} (what the "
+                             "estimator publishes: StateEstimateSub from estimator_sub, StateEstimate from estimator)")
         if self.domain < 0:
             raise ValueError(f"ros: domain {self.domain} must be >= 0")
         for name in (self.state_topic, self.command_topic, self.reset_service):
@@ -70,33 +79,28 @@ class RosNames:
         return path if self.keys == BRIDGE else f"{self.domain}/{path}/{dds_type}/{type_hash}"
 
     @property
-    def state_key(self) -> str:
-        """Where the estimator's states arrive (any type hash)."""
-        return self._key(self.state_topic, STATE.dds_name, "*")
+    def state_kind(self) -> RosType:
+        """The estimator's message type."""
+        return STATE_TYPES[self.state_type]
 
     @property
-    def state_publish_key(self) -> str:
-        """Where a rig (the fake one) publishes its states: the exact key."""
-        return self._key(self.state_topic, STATE.dds_name, STATE.type_hash)
+    def state_key(self) -> str:
+        """Where the estimator's states go (the exact key)."""
+        return self._key(self.state_topic, self.state_kind.dds_name, self.state_kind.type_hash)
 
     @property
     def command_key(self) -> str:
         return self._key(self.command_topic, COMMAND.dds_name, COMMAND.type_hash)
 
     @property
-    def command_subscribe_key(self) -> str:
-        """Where a rig (the fake one, or a recorder) hears commands (any type hash)."""
-        return self._key(self.command_topic, COMMAND.dds_name, "*")
-
-    @property
     def reset_key(self) -> str:
-        """The reset service's queryable (any type hash, for calls)."""
-        return self._key(self.reset_service, RESET_SERVICE, "*")
+        """The reset service's queryable."""
+        return self._key(self.reset_service, RESET.dds_name, RESET.type_hash)
 
-    @property
-    def reset_serve_key(self) -> str:
-        """The key a rig (the fake one) serves the reset on."""
-        return self._key(self.reset_service, RESET_SERVICE, "RIHS01_" + "0" * 64)
+    def any_type_key(self, name: str) -> str:
+        """The keys of topic or service ``name`` whatever its type and hash (rmw_zenoh's keys), to tell which other
+        type a publisher or a service has."""
+        return self._key(name, "*", "*")
 
     @property
     def attached(self) -> bool:

@@ -6,13 +6,15 @@
         out.write(topic, payload)                          # log time: now (ns since the epoch)
     for topic, log_time_ns, payload in read(path, rig_topics(names)):
         ...                                                # what `labyrinth replay` publishes
-    states = rig_states(path, names)                       # (T, 6) StateEstimates, rig frame, NaN kept
+    states = rig_states(path, names)                       # (T, 6) the states, rig frame, NaN kept
 
 The file follows MCAP's ``ros2`` profile, as ``ros2 bag record -s mcap``
 writes it, so that ROS's own tools read it:
 
 - one schema per message type: name ``package/msg/Type``, encoding
-  ``ros2msg``, data the type's ``.msg`` text (:mod:`common.ros_messages`);
+  ``ros2msg``, data the type's ``.msg`` text and those of the types it uses
+  (:attr:`common.ros_messages.RosType.schema`): a StateEstimateSub keeps its
+  ball image;
 - one channel per topic: the fully qualified ROS name
   (``/cyberrunner_state_estimation/estimate``), message encoding ``cdr``;
 - every message holds the payload's bytes exactly as they arrived (CDR
@@ -39,7 +41,7 @@ from typing import IO, Iterator, Mapping, NamedTuple
 import numpy as np
 
 from common.ros_keys import RosNames
-from common.ros_messages import COMMAND, STATE, RosPayloadError, RosType, decode_state
+from common.ros_messages import COMMAND, RosPayloadError, RosType, decode_state
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +70,7 @@ class RosMessage(NamedTuple):
 
 def rig_topics(names: RosNames) -> dict[str, RosType]:
     """The rig's two topics (fully qualified) and their message types: the state first, then the command."""
-    return {names.topic(names.state_topic): STATE, names.topic(names.command_topic): COMMAND}
+    return {names.topic(names.state_topic): names.state_kind, names.topic(names.command_topic): COMMAND}
 
 
 # -- writing -------------------------------------------------------------------------
@@ -91,7 +93,7 @@ class McapWriter:
         self._channels: dict[str, int] = {}
         for topic, kind in topics.items():
             if kind.name not in schemas:
-                schemas[kind.name] = self._writer.register_schema(kind.name, SCHEMA_ENCODING, kind.definition.encode())
+                schemas[kind.name] = self._writer.register_schema(kind.name, SCHEMA_ENCODING, kind.schema.encode())
             self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, schemas[kind.name])
         self.counts = {topic: 0 for topic in topics}
         """Messages written, per topic."""
@@ -149,20 +151,21 @@ def read(path: str | Path, topics: Mapping[str, RosType]) -> Iterator[RosMessage
 
 
 def rig_states(path: str | Path, names: RosNames) -> np.ndarray:
-    """(T, 6) the StateEstimates on the rig's state topic, in the rig's frame, NaN rows (ball not seen) kept;
-    payloads that are not StateEstimate CDR are left out, with a warning."""
-    topic = names.topic(names.state_topic)
+    """(T, 6) the states on the rig's state topic (StateEstimate or StateEstimateSub, as ``names`` say), in the
+    rig's frame, NaN rows (ball not seen) kept; payloads that are not that type's CDR are left out, with a warning."""
+    topic, kind = names.topic(names.state_topic), names.state_kind
+    short = kind.name.rsplit("/", 1)[-1]
     rows, bad = [], 0
-    for message in read(path, {topic: STATE}):
+    for message in read(path, {topic: kind}):
         try:
-            rows.append(decode_state(message.payload))
+            rows.append(decode_state(message.payload, kind))
         except RosPayloadError as exc:
             bad += 1
             if bad == 1:
-                log.warning("mcap %s: a message on %s is not a StateEstimate (%s); such messages are left out", path,
-                            topic, exc)
+                log.warning("mcap %s: a message on %s is not a %s (%s); such messages are left out", path, topic,
+                            short, exc)
     if bad:
-        log.warning("mcap %s: %d of %d messages on %s left out (not StateEstimate CDR)", path, bad, bad + len(rows), topic)
+        log.warning("mcap %s: %d of %d messages on %s left out (not %s CDR)", path, bad, bad + len(rows), topic, short)
     return np.array(rows, dtype=float).reshape(-1, 6)
 
 
@@ -230,7 +233,7 @@ def _check(path: Path, channels: list[tuple[str, str, str | None]], topics: Mapp
                                    "only ROS 2 recordings (the ros2 profile) can be read")
             if schema is not None and schema != kind.name:
                 raise RosMcapError(f"{path}: topic {topic} carries {schema}, not {kind.name}; is it the rig's "
-                                   f"topic? The file holds {held}")
+                                   f"topic (--ros-state-type names the estimator's message)? The file holds {held}")
 
 
 def _messages(path: Path, topics: tuple[str, ...], complete: bool) -> Iterator[RosMessage]:

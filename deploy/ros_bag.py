@@ -7,11 +7,13 @@
     counts = replay(session, "run.mcap", names, topics="state", rate=1.0, stop=stop)
 
 - The recorder listens on :attr:`RosNames.state_key` and
-  :attr:`RosNames.command_subscribe_key` (any type hash) and writes each
-  sample's payload untouched, with its arrival time (:mod:`common.ros_mcap`).
-- The replayer publishes each message's bytes on the exact key a rig
-  publishes on (:attr:`RosNames.state_publish_key`,
-  :attr:`RosNames.command_key`), ``log_time`` deltas divided by ``rate``
+  :attr:`RosNames.command_key` and writes each sample's payload untouched,
+  with its arrival time (:mod:`common.ros_mcap`): a StateEstimateSub's ball
+  image goes into the file as it came. Under rmw_zenoh's keys it is a node
+  (``labyrinth_record``) with a subscription to each.
+- The replayer publishes each message's bytes on the key a rig publishes on
+  (:attr:`RosNames.state_key`, :attr:`RosNames.command_key`; a node
+  ``labyrinth_replay`` under rmw_zenoh's keys), ``log_time`` deltas divided by ``rate``
   apart, in file order, reliably (``CongestionControl.BLOCK``) and at one
   priority, so the two topics keep their order. With rmw_zenoh keys each
   sample carries a fresh attachment (a GID per topic, sequence numbers from
@@ -31,6 +33,7 @@ from pathlib import Path
 import zenoh
 
 from common import ros_mcap
+from common.ros_graph import RosNode
 from common.ros_keys import Attachment, AttachmentSource, RosNames
 from common.transport import Bus
 
@@ -49,14 +52,18 @@ class Recorder:
         self.writer = ros_mcap.McapWriter(path, topics)
         self._arrived = threading.Condition()
         self._subscribers = []
+        self.node = RosNode(session, names, "labyrinth_record")
         try:
-            for key, topic in ((names.state_key, self.state_topic), (names.command_subscribe_key, self.command_topic)):
+            for key, topic, name in ((names.state_key, self.state_topic, names.state_topic),
+                                     (names.command_key, self.command_topic, names.command_topic)):
+                self.node.subscription(name, topics[topic], depth=10)
                 self._subscribers.append(session.declare_subscriber(key, partial(self._on_sample, topic)))
+            self.node.probe(names.state_topic, names.state_kind)
         except Exception:
             self.close()
             raise
         log.info("record: %s from %s and %s from %s into %s", self.state_topic, names.state_key, self.command_topic,
-                 names.command_subscribe_key, path)
+                 names.command_key, path)
 
     def _on_sample(self, topic: str, sample: zenoh.Sample) -> None:
         attachment = Attachment.parse(sample.attachment)
@@ -90,6 +97,7 @@ class Recorder:
             except Exception:  # noqa: BLE001 - closing anyway
                 pass
         self._subscribers.clear()
+        self.node.close()
         self.writer.close()
 
     def __enter__(self) -> "Recorder":
@@ -112,7 +120,11 @@ def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics:
     state_topic, command_topic = every
     wanted = {t: k for t, k in every.items() if topics == "all" or t == state_topic}
     messages = ros_mcap.read(path, wanted)  # checks the file before anything is declared
-    keys = {state_topic: names.state_publish_key, command_topic: names.command_key}
+    keys = {state_topic: names.state_key, command_topic: names.command_key}
+    node = RosNode(session, names, "labyrinth_replay")
+    for topic, name in ((state_topic, names.state_topic), (command_topic, names.command_topic)):
+        if topic in wanted:
+            node.publisher(name, wanted[topic], depth=10)
     publishers = {t: session.declare_publisher(keys[t], congestion_control=zenoh.CongestionControl.BLOCK) for t in wanted}
     attach = {t: AttachmentSource() for t in wanted} if names.attached else {}
     counts = {t: 0 for t in wanted}
@@ -123,7 +135,7 @@ def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics:
                                                        give_up=lambda: time.monotonic() >= until):
             if stop.is_set():
                 return counts
-            raise ros_mcap.RosMcapError(f"replay {path}: nobody subscribes to {names.state_publish_key} after "
+            raise ros_mcap.RosMcapError(f"replay {path}: nobody subscribes to {names.state_key} after "
                                         f"{wait_s:g} s; start the actor first (its --ros-* names must match), "
                                         "or pass --wait 0 to replay regardless")
         first_ns = start = None
@@ -139,4 +151,5 @@ def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics:
     finally:
         for publisher in publishers.values():
             publisher.undeclare()
+        node.close()
     return counts

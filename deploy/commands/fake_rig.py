@@ -1,9 +1,10 @@
 """``labyrinth fake-rig``: a CyberRunner without a board, for trying ``--rig ros`` with no hardware.
 
 It runs the simulated rig behind exactly the real rig's ROS 2 interface over
-Zenoh (``actors/fake_cyberrunner.py``): StateEstimate on the estimator's
-topic at the camera's rate, DynamixelVel heard on the driver's, the
-DynamixelReset service, in the key format ``--ros-keys`` names. It runs until
+Zenoh (``actors/fake_cyberrunner.py``): StateEstimateSub (or the type
+``--ros-state-type`` names) on the estimator's topic at the camera's rate,
+DynamixelVel heard on the driver's, the DynamixelReset service, in the key
+format ``--ros-keys`` names. It runs until
 Ctrl-C or SIGTERM and prints what it served as JSON.
 """
 from __future__ import annotations
@@ -73,7 +74,7 @@ def main(o: FakeRigOptions) -> int:
     session = open_session(o.transport)
     try:
         with FakeCyberRunner(session, board, o.rig, o.ros, seed=o.seed, clock=o.clock) as rig:
-            print(json.dumps({"fake_rig": board.name, "keys": o.ros.keys, "states": o.ros.names.state_publish_key,
+            print(json.dumps({"fake_rig": board.name, "keys": o.ros.keys, "states": o.ros.names.state_key,
                               "commands": o.ros.names.command_key, "clock": o.clock}), flush=True)
             with supervision.watch(session, o.supervisor, stop):
                 while not stop.wait(0.5):

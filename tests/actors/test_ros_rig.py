@@ -223,10 +223,10 @@ def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessio
     now_ns = time.time_ns()
     sent = [
         (b"\x00\x01\x00\x00garbage", now_ns),                                          # malformed
-        (encode_state(np.where(np.arange(6) == 2, np.nan, good)), now_ns),              # NaN velocity
-        (encode_state(good + np.array([1.0, 0, 0, 0, 0, 0])), now_ns),                 # 1 m off the board
-        (encode_state(good), now_ns - 2_000_000_000),                                  # 2 s old
-        (encode_state(good), None),                                                    # good: what the reset keeps
+        (encode_state(np.where(np.arange(6) == 2, np.nan, good), names.state_kind), now_ns),  # NaN velocity
+        (encode_state(good + np.array([1.0, 0, 0, 0, 0, 0]), names.state_kind), now_ns),  # 1 m off the board
+        (encode_state(good, names.state_kind), now_ns - 2_000_000_000),  # 2 s old
+        (encode_state(good, names.state_kind), None),  # good: what the reset keeps
     ]
     with RosRig(sessions[0], board, RIG, ros) as rig:
         # The reset takes the newest state after its start, one at a time: each state goes once the reset has
@@ -239,7 +239,7 @@ def test_stale_nan_off_board_and_malformed_states_are_refused_and_counted(sessio
             return arrivals_now()
 
         rig._arrivals_now = mark
-        publisher = sessions[2].declare_publisher(names.state_publish_key)
+        publisher = sessions[2].declare_publisher(names.state_key)
         try:
             wait_for(lambda: publisher.matching_status.matching, what="the rig's subscription")
             def publish():

@@ -12,9 +12,10 @@ from mcap_ros2.decoder import DecoderFactory
 from common import ros_mcap
 from common.ros_keys import RosNames
 from common.ros_mcap import McapWriter, RosMcapError
-from common.ros_messages import COMMAND, STATE, decode_command, decode_state, encode_command, encode_state
+from common.ros_messages import COMMAND, decode_command, decode_state, encode_command, encode_state
 
 NAMES = RosNames(namespace="/rig1")
+STATE = NAMES.state_kind  # StateEstimateSub, upstream's estimator_sub
 STATE_TOPIC, COMMAND_TOPIC = ros_mcap.rig_topics(NAMES)
 T0 = 1_760_000_000_000_000_000
 
@@ -26,7 +27,7 @@ def sample_messages(n: int = 40) -> list[ros_mcap.RosMessage]:
         state = np.array([0.1 + i * 1e-3, 0.05, 0.01 * i, -0.02, 0.001 * i, -0.003])
         if i == 7:
             state[0] = np.nan  # the estimator's "not seen"
-        out.append(ros_mcap.RosMessage(STATE_TOPIC, T0 + i * 18_000_000, encode_state(state)))
+        out.append(ros_mcap.RosMessage(STATE_TOPIC, T0 + i * 18_000_000, encode_state(state, STATE)))
         payload = b"\x07garbage" if i == 11 else encode_command(3.5 * i, -1.25 * i)
         out.append(ros_mcap.RosMessage(COMMAND_TOPIC, T0 + i * 18_000_000 + 2_000_000, payload))
     return out
@@ -59,18 +60,20 @@ def test_the_file_is_a_ros2_recording_that_the_ros_reader_decodes(tmp_path):
     assert len(decoded) == len(messages)
     for (schema, channel, message, ros), sent in zip(decoded, messages):
         kind = STATE if sent.topic == STATE_TOPIC else COMMAND
-        assert (schema.name, schema.encoding, schema.data.decode()) == (kind.name, "ros2msg", kind.definition)
+        assert (schema.name, schema.encoding, schema.data.decode()) == (kind.name, "ros2msg", kind.schema)
         assert (channel.topic, channel.message_encoding) == (sent.topic, "cdr")
         assert message.log_time == sent.log_time_ns and message.data == sent.payload
-        values = [getattr(ros, f) for f in kind.fields]
-        ours = decode_state(sent.payload) if kind is STATE else decode_command(sent.payload)
+        fields = ros.state if kind is STATE else ros
+        values = [getattr(fields, f) for f in (STATE.uses[0] if kind is STATE else kind).fields]
+        ours = decode_state(sent.payload, STATE) if kind is STATE else decode_command(sent.payload)
         np.testing.assert_array_equal(values, ours)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         from mcap_ros2.reader import read_ros2_messages
     states = list(read_ros2_messages(str(path), topics=[STATE_TOPIC]))
     assert [m.log_time_ns for m in states] == [m.log_time_ns for m in messages if m.topic == STATE_TOPIC]
-    state = states[3].ros_msg
+    state = states[3].ros_msg.state
+    assert (states[3].ros_msg.subimg.width, states[3].ros_msg.subimg.encoding) == (64, "8UC3")  # the image kept
     assert (state.x_b, state.y_b, state.x_b_dot, state.y_b_dot, state.alpha, state.beta) == pytest.approx(
         (0.103, 0.05, 0.03, -0.02, 0.003, -0.003))
 
@@ -84,7 +87,7 @@ def test_rig_states_keeps_the_unseen_frames_and_leaves_out_what_is_not_a_state(t
     assert states.shape == (12, 6)
     assert np.isnan(states[7, 0]) and np.isfinite(np.delete(states, 7, axis=0)).all()
     assert states[3, 0] == pytest.approx(0.103)
-    assert "1 of 13 messages on /rig1/cyberrunner_state_estimation/estimate left out" in caplog.text
+    assert "1 of 13 messages on /rig1/cyberrunner_state_estimation/estimate_subimg left out" in caplog.text
 
 
 def test_a_file_that_is_not_mcap_is_refused_saying_what_it_is(tmp_path):
@@ -101,11 +104,11 @@ def test_a_file_that_is_not_mcap_is_refused_saying_what_it_is(tmp_path):
 
 def test_a_file_without_the_rigs_topics_names_what_it_holds_and_the_flags_to_pass(tmp_path):
     path = write(tmp_path / "run.mcap", sample_messages(3))
-    other = RosNames()  # no namespace: /cyberrunner_state_estimation/estimate is not in the file
+    other = RosNames()  # no namespace: /cyberrunner_state_estimation/estimate_subimg is not in the file
     with pytest.raises(RosMcapError) as caught:
         ros_mcap.read(path, ros_mcap.rig_topics(other))
     text = str(caught.value)
-    assert "no channel of topic /cyberrunner_state_estimation/estimate" in text
+    assert "no channel of topic /cyberrunner_state_estimation/estimate_subimg" in text
     assert f"{STATE_TOPIC} ({STATE.name})" in text and f"{COMMAND_TOPIC} ({COMMAND.name})" in text
     assert "--ros-state-topic" in text and "--ros-namespace" in text
 

@@ -1,5 +1,7 @@
-"""The rig's ROS 2 messages on the wire: CDR checked against bytes derived by hand from the standard, the two
-key formats, rmw_zenoh's attachment.
+"""The rig's ROS 2 messages on the wire: CDR checked against bytes derived by hand from the standard (here and in
+tests/cyberrunner_wire.py, which knows nothing of the project's code), the encapsulation's padding, the type
+hashes against an independent REP-2011 implementation and ROS's own hashes, the two key formats, rmw_zenoh's
+attachment.
 
 CDR (OMG DDS-XTypes, plain CDR as ROS 2 sends it): a 4-byte encapsulation header (0x00 0x01 for little endian,
 0x00 0x00 for big endian, then two option bytes), then the fields in order, each aligned to its own size counted
@@ -14,6 +16,7 @@ import pytest
 
 from common import ros_messages as rm
 from common.ros_keys import Attachment, AttachmentSource, RosNames
+from tests import cyberrunner_wire as wire
 
 
 def test_a_state_estimate_is_the_header_and_six_little_endian_doubles():
@@ -41,7 +44,9 @@ def test_the_ball_not_seen_keeps_its_nan():
 
 @pytest.mark.parametrize("payload, says", [
     (b"", "not CDR"),
-    (b"\x07\x07\x00\x00" + bytes(48), "not CDR"),
+    (b"\x07\x07\x00\x00" + bytes(48), "not plain CDR"),
+    (b"\x00\x07\x00\x00" + bytes(48), "not plain CDR.*CDR2_LE"),
+    (b"\x00\x01\x00\x03" + bytes(2), "counts 3 bytes of padding"),
     (b"\x00\x01\x00\x00" + bytes(30), "do not decode"),
     (b"\x00\x01\x00\x00" + bytes(56), "do not decode"),  # a longer message: another type on this topic
 ])
@@ -50,37 +55,74 @@ def test_a_payload_that_is_not_a_state_says_so(payload, says):
         rm.decode_state(payload)
 
 
-def test_type_hashes_follow_rep_2011():
-    # std_msgs/msg/String's hash as rmw_zenoh's documentation shows it in a key: the hashing we rely on.
-    from rosbags.typesys import Stores, get_typestore
+def test_a_padded_reply_decodes_as_the_options_count_its_padding():
+    """XTypes 7.6.3.1.2: the options' two lowest bits count the padding after the data; CycloneDDS sends a 1-byte
+    response so (``00 01 00 03 01 00 00 00``). Unpadded, or padded to the alignment with options 0, it decodes
+    too; padding beyond what the options count and the alignment allows does not."""
+    assert wire.PADDED_RESET_REPLY == bytes.fromhex("0001000301000000")
+    assert rm.decode(rm.RESET_RESPONSE, wire.PADDED_RESET_REPLY) == (1,)
+    assert rm.decode(rm.RESET_RESPONSE, bytes.fromhex("0001000001")) == (1,)
+    assert rm.decode(rm.RESET_RESPONSE, bytes.fromhex("0001000001000000")) == (1,)
+    assert rm.decode(rm.RESET_REQUEST, bytes.fromhex("000100023200") + bytes(2)) == (50,)
+    np.testing.assert_array_equal(rm.decode_state(b"\x00\x01\x00\x00" + struct.pack("<6d", *range(6))), range(6))
+    with pytest.raises(rm.RosPayloadError, match="do not decode"):
+        rm.decode(rm.RESET_RESPONSE, bytes.fromhex("000100000100000000000000"))
 
-    assert get_typestore(Stores.ROS2_JAZZY).hash_rihs01("std_msgs/msg/String") == \
-        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
-    assert rm.STATE.type_hash.startswith("RIHS01_") and len(rm.STATE.type_hash) == 7 + 64
-    assert rm.STATE.type_hash != rm.COMMAND.type_hash
-    assert rm.COMMAND.dds_name == "cyberrunner_interfaces::msg::dds_::DynamixelVel_"
+
+def test_a_state_estimate_sub_is_the_state_then_the_ball_image():
+    """StateEstimateSub as upstream's estimator_sub sends it, packed by hand (tests/cyberrunner_wire.py): the
+    state, then cv_bridge's 64x64 8UC3 image with a default header; 12,384 bytes with the CDR header."""
+    state = np.array([0.01, -0.02, 0.3, -0.4, 0.05, -0.06])
+    pixels = bytes(range(256)) * 48
+    by_hand = wire.state_estimate_sub(state, pixels)
+    assert len(by_hand) == 12_384
+    np.testing.assert_array_equal(rm.decode_state(by_hand, rm.STATE_SUB), state)
+    image = rm.decode_message(rm.STATE_SUB, by_hand).subimg
+    assert (image.height, image.width, image.encoding, image.step) == (64, 64, "8UC3", 192)
+    assert bytes(image.data) == pixels
+    assert rm.encode_state(state, rm.STATE_SUB) == wire.state_estimate_sub(state)
+    with pytest.raises(rm.RosPayloadError, match="do not decode"):  # a StateEstimate where a StateEstimateSub goes
+        rm.decode_state(wire.state_estimate(state), rm.STATE_SUB)
+
+
+@pytest.mark.parametrize("name", sorted(wire.KNOWN_HASHES))
+def test_the_independent_hashing_gives_ros_own_hashes(name):
+    """The test's REP-2011 implementation (tests/cyberrunner_wire.py) is checked against ROS 2's hashes of two
+    messages and two services, so that its agreement with the project's below means something."""
+    assert wire.rihs01(name) == wire.KNOWN_HASHES[name]
+
+
+@pytest.mark.parametrize("ours, theirs", [(rm.STATE, wire.STATE), (rm.STATE_SUB, wire.STATE_SUB),
+                                          (rm.COMMAND, wire.COMMAND), (rm.RESET, wire.RESET), (rm.IMAGE, wire.IMAGE)])
+def test_type_hashes_follow_rep_2011(ours, theirs):
+    assert ours.name == theirs
+    assert ours.type_hash == wire.rihs01(theirs)
+    assert ours.dds_name == wire.dds_name(theirs)
 
 
 def test_the_bridge_maps_a_topic_to_its_path():
     names = RosNames()
-    assert names.state_key == "cyberrunner_state_estimation/estimate"
+    assert names.state_key == wire.data_key("bridge", 0, "/cyberrunner_state_estimation/estimate_subimg", wire.STATE_SUB)
     assert names.command_key == "cyberrunner_dynamixel/cmd"
     assert names.reset_key == "cyberrunner_dynamixel/reset"
     assert RosNames(namespace="/rig1/").command_key == "rig1/cyberrunner_dynamixel/cmd"
     assert not names.attached
 
 
-def test_rmw_zenoh_keys_carry_domain_type_and_hash():
+def test_rmw_zenoh_keys_carry_domain_type_and_the_exact_hash():
     names = RosNames(keys="rmw_zenoh", domain=7)
-    assert names.command_key == f"7/cyberrunner_dynamixel/cmd/cyberrunner_interfaces::msg::dds_::DynamixelVel_/{rm.COMMAND.type_hash}"
-    assert names.state_key == "7/cyberrunner_state_estimation/estimate/cyberrunner_interfaces::msg::dds_::StateEstimate_/*"
-    assert names.reset_key.startswith("7/cyberrunner_dynamixel/reset/cyberrunner_interfaces::srv::dds_::DynamixelReset_/")
+    assert names.command_key == wire.data_key("rmw_zenoh", 7, "/cyberrunner_dynamixel/cmd", wire.COMMAND)
+    assert names.state_key == wire.data_key("rmw_zenoh", 7, "/cyberrunner_state_estimation/estimate_subimg",
+                                            wire.STATE_SUB)
+    assert names.reset_key == wire.data_key("rmw_zenoh", 7, "/cyberrunner_dynamixel/reset", wire.RESET)
+    old = RosNames(keys="rmw_zenoh", state_topic="stateEstimation", state_type="StateEstimate")
+    assert old.state_key == wire.data_key("rmw_zenoh", 0, "/stateEstimation", wire.STATE)
     assert names.attached
 
 
 def test_the_attachment_is_two_int64_and_the_gid_with_its_length():
     raw = Attachment(3, 1_700_000_000_123_456_789, bytes(range(16))).to_bytes()
-    assert raw == struct.pack("<qq", 3, 1_700_000_000_123_456_789) + b"\x10" + bytes(range(16))
+    assert raw == wire.attachment(3, 1_700_000_000_123_456_789, bytes(range(16)))
     assert Attachment.parse(raw) == Attachment(3, 1_700_000_000_123_456_789, bytes(range(16)))
     assert Attachment.parse(b"\x01\x02") is None and Attachment.parse(None) is None
     source = AttachmentSource()
@@ -88,7 +130,7 @@ def test_the_attachment_is_two_int64_and_the_gid_with_its_length():
     assert (first.sequence, second.sequence) == (1, 2) and first.gid == second.gid
 
 
-@pytest.mark.parametrize("bad", [{"keys": "dds"}, {"state_topic": "a/*"}, {"domain": -1}])
+@pytest.mark.parametrize("bad", [{"keys": "dds"}, {"state_topic": "a/*"}, {"domain": -1}, {"state_type": "Image"}])
 def test_bad_names_are_refused(bad):
     with pytest.raises(ValueError, match="ros"):
         RosNames(**bad)

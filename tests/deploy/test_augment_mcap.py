@@ -26,8 +26,8 @@ def write_mcap(path, run: np.ndarray) -> None:
     with ros_mcap.McapWriter(path, ros_mcap.rig_topics(names)) as out:
         for i, state in enumerate(run):
             if i % 25 == 3:
-                out.write(state_topic, encode_state(np.full(6, np.nan)))
-            out.write(state_topic, encode_state(ROS.to_rig(state)))
+                out.write(state_topic, encode_state(np.full(6, np.nan), ROS.state_kind))
+            out.write(state_topic, encode_state(ROS.to_rig(state), ROS.state_kind))
             out.write(command_topic, encode_command(1.0, -1.0))
 
 
@@ -63,7 +63,7 @@ def test_an_mcap_run_needs_its_board_and_its_frame(capsys, caplog, tmp_path, run
     assert "does not name its board; pass --layout" in capsys.readouterr().err
     assert main(["augment", "--run", str(mcap), "--layout", "test", "--out", out, *METHOD]) == 2
     err = capsys.readouterr().err
-    assert "no channel of topic /cyberrunner_state_estimation/estimate" in err and "--ros-namespace" in err
+    assert "no channel of topic /cyberrunner_state_estimation/estimate_subimg" in err and "--ros-namespace" in err
     assert main(["augment", "--run", str(mcap), "--layout", "test", "--out", out, *METHOD, *ROS_FLAGS]) == 0  # wrong frame
     assert "from the start of test; is the rig's frame right (--ros-origin-x-m" in caplog.text
     wrong = statefile.open_states(out)

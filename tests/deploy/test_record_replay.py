@@ -22,7 +22,7 @@ from actors.ros_rig import RosRig
 from common import ros_mcap
 from common.roles import StepContext
 from common.ros_keys import Attachment
-from common.ros_messages import COMMAND, STATE, decode_command, decode_state, encode_command, encode_state
+from common.ros_messages import COMMAND, STATE_SUB as STATE, decode_command, decode_state, encode_command, encode_state
 from common.transport import Bus, TransportConfig, open_session, router_config
 from deploy.cli import main
 from deploy.net import free_port
@@ -86,7 +86,7 @@ class ReplayedActor:
         self.subscriber = session.declare_subscriber(ros.names.state_key, self._on_state)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        rig_state = decode_state(sample.payload.to_bytes())
+        rig_state = decode_state(sample.payload.to_bytes(), self.ros.state_kind)
         if np.isnan(rig_state[:2]).any():
             return
         command = self.controller.act(self.ros.to_project(rig_state), StepContext(0, 0))
@@ -117,7 +117,7 @@ def test_a_replayed_run_makes_the_actor_send_the_recorded_commands_in_order(net,
     with contextlib.ExitStack() as stack:
         recorder = stack.enter_context(Recorder(client(stack, net), names, first))
         probe = client(stack, net)
-        matched(probe.declare_publisher(names.state_publish_key), "the recorder's states")
+        matched(probe.declare_publisher(names.state_key), "the recorder's states")
         matched(probe.declare_publisher(names.command_key), "the recorder's commands")
         fake = stack.enter_context(FakeCyberRunner(client(stack, net), test_board, rig_config, ros, seed=4,
                                                    clock="lockstep"))
@@ -133,7 +133,7 @@ def test_a_replayed_run_makes_the_actor_send_the_recorded_commands_in_order(net,
     assert len(recorded) == steps + 2 and not recorded[[-2, -1]].any()  # the rig's stops after the steps
     assert np.abs(recorded[:steps]).max() > 1.0  # the network drives: not all zero
 
-    states = [decode_state(m.payload) for m in ros_mcap.read(first, {state_topic: STATE})]
+    states = [decode_state(m.payload, STATE) for m in ros_mcap.read(first, {state_topic: STATE})]
     seen = np.array([ros.to_project(s) for s in states if np.isfinite(s[:2]).all()])
     k = int(np.argmin(np.abs(seen[:2] - result.estimates[0]).sum(axis=1)))  # the first state the rig acted on
     np.testing.assert_array_equal(seen[k:k + steps], result.estimates)  # and the next ones, as recorded
@@ -159,10 +159,10 @@ def test_record_and_replay_on_the_command_line_with_rmw_zenoh_keys(net, tmp_path
     names = ros.names
     flags = [*net.flags, "--ros-keys", "rmw_zenoh", "--ros-domain", "3", "--ros-namespace", "/rig1"]
     path = tmp_path / "rig.mcap"
-    sent = [encode_state([0.14 + 0.001 * i, 0.1, 0.0, 0.0, 0.0, 0.0]) for i in range(5)]
+    sent = [encode_state([0.14 + 0.001 * i, 0.1, 0.0, 0.0, 0.0, 0.0], STATE) for i in range(5)]
     with contextlib.ExitStack() as stack:
         session = client(stack, net)
-        states = session.declare_publisher(names.state_publish_key)
+        states = session.declare_publisher(names.state_key)
         cmds = session.declare_publisher(names.command_key)
 
         def rig():  # publishes once the recorder listens
@@ -176,7 +176,7 @@ def test_record_and_replay_on_the_command_line_with_rmw_zenoh_keys(net, tmp_path
         code = main(["record", "--out", str(path), "--duration", "2", *flags])
         thread.join(TIMEOUT_S)
     out = json.loads(capsys.readouterr().out)
-    state_topic, command_topic = "/rig1/cyberrunner_state_estimation/estimate", "/rig1/cyberrunner_dynamixel/cmd"
+    state_topic, command_topic = "/rig1/cyberrunner_state_estimation/estimate_subimg", "/rig1/cyberrunner_dynamixel/cmd"
     assert code == 0 and out == {"out": str(path), "messages": {state_topic: 5, command_topic: 5}}
 
     heard: dict[str, list] = {"state": [], "command": []}
@@ -189,7 +189,7 @@ def test_record_and_replay_on_the_command_line_with_rmw_zenoh_keys(net, tmp_path
 
     with contextlib.ExitStack() as stack:
         session = client(stack, net)
-        for kind, key in (("state", names.state_key), ("command", names.command_subscribe_key)):
+        for kind, key in (("state", names.state_key), ("command", names.command_key)):
             stack.callback(session.declare_subscriber(key, lambda s, kind=kind: hear(kind, s)).undeclare)
         matched(client(stack, net).declare_publisher(names.command_key), "the listener's commands")
         code = main(["replay", str(path), "--topics", "all", "--rate", "50", "--wait", str(TIMEOUT_S), *flags])
@@ -209,7 +209,7 @@ def test_replay_keeps_the_recorded_spacing_divided_by_the_rate(net, tmp_path):
     path = tmp_path / "spaced.mcap"
     with ros_mcap.McapWriter(path, ros_mcap.rig_topics(names)) as out:
         for i in range(5):  # 100 ms apart: 400 ms from the first to the last
-            out.write(names.topic(names.state_topic), encode_state(np.full(6, i)), log_time_ns=10**18 + i * 10**8)
+            out.write(names.topic(names.state_topic), encode_state(np.full(6, i), STATE), log_time_ns=10**18 + i * 10**8)
     arrivals, all_in = [], threading.Event()
 
     def on_state(sample):
@@ -233,10 +233,10 @@ def test_replay_refuses_a_file_that_is_not_a_recording_and_a_missing_subscriber(
     good = tmp_path / "good.mcap"
     names = RosRigConfig().names
     with ros_mcap.McapWriter(good, ros_mcap.rig_topics(names)) as out:
-        out.write(names.topic(names.state_topic), encode_state(np.zeros(6)))
+        out.write(names.topic(names.state_topic), encode_state(np.zeros(6), STATE))
     assert main(["replay", str(good), *net.flags, "--wait", "0.3"]) == 2
     err = capsys.readouterr().err
-    assert "nobody subscribes to cyberrunner_state_estimation/estimate after 0.3 s" in err and "--wait 0" in err
+    assert "nobody subscribes to cyberrunner_state_estimation/estimate_subimg after 0.3 s" in err and "--wait 0" in err
     assert main(["replay", str(good), *net.flags, "--wait", "0", "--topics", "all",
                  "--ros-command-topic", "other/cmd"]) == 2
     assert "no channel of topic /other/cmd" in capsys.readouterr().err
