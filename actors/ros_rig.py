@@ -69,6 +69,8 @@ from common.ros_messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, R
 log = logging.getLogger(__name__)
 
 ZERO = np.zeros(2)
+FRAME_FIX = ("is the frame right? The stock estimator measures from the board's centre (--ros-origin-x-m 0 "
+             "--ros-origin-y-m 0, the defaults; docs/rig.md, 'The rig's frame'): fix --ros-origin-* and --ros-sign-*")
 NODE_NAME = "labyrinth_rig"
 """The rig's node in the ROS graph (rmw_zenoh's keys)."""
 POLL_S = 1e-4
@@ -106,6 +108,7 @@ class RosRig:
         self.names = ros.names
         self.refused: Counter = Counter()
         """States refused, by reason: malformed, stale, non-finite, off-board."""
+        self._last_refused: tuple[str, np.ndarray | None] | None = None
         self.bad_commands = 0
         self.watchdog_stops = 0
         self.frames_missed = 0
@@ -149,6 +152,8 @@ class RosRig:
             raw = decode_state(sample.payload.to_bytes(), self._state_kind)
         except RosPayloadError as exc:
             self._refuse("malformed", str(exc))
+            if self._engaged:
+                self.stop_motors()  # nothing the step can use came: hold the tilt now
             return
         transit = self._transit_s(sample)
         with self._cond:
@@ -171,8 +176,9 @@ class RosRig:
                 return 0.0
         return 0.0
 
-    def _refuse(self, reason: str, why: str) -> None:
+    def _refuse(self, reason: str, why: str, state: np.ndarray | None = None) -> None:
         self.refused[reason] += 1
+        self._last_refused = (reason, state)
         if self.refused[reason] == 1:
             log.warning("ros rig: refused a state (%s): %s; further ones are counted in actor/states_refused", reason, why)
         if self.report is not None:
@@ -262,7 +268,7 @@ class RosRig:
                 if unseen >= self.ros.lost_frames:
                     return "lost", None
             else:
-                self._refuse(verdict, f"state {np.round(state, 4).tolist()} in the project's frame")
+                self._refuse(verdict, f"state {np.round(state, 4).tolist()} in the project's frame", state)
 
     def _arrivals_now(self) -> int:
         with self._cond:
@@ -362,9 +368,16 @@ class RosRig:
         return RigStep(self._estimate.copy(), self.waypoint, self.codes.copy(), 0)
 
     def _nothing_seen(self) -> str:
-        why = (self.node.mismatches[0] if self.node.mismatches else
-               "is the estimator publishing (and the bridge or rmw_zenoh running)? `labyrinth record` shows what "
-               "arrives; --ros-keys, --ros-namespace, --ros-state-topic and --ros-state-type must match the rig")
+        refused = self._last_refused
+        if self.node.mismatches:
+            why = self.node.mismatches[0]
+        elif refused is not None and refused[0] == "off-board" and refused[1] is not None:
+            seen, raw = np.round(refused[1][:2], 4).tolist(), np.round(self.ros.to_rig(refused[1])[:2], 4).tolist()
+            why = (f"the ball was seen off the board, at {seen} m from its centre ({raw} as the rig sent it): "
+                   f"{FRAME_FIX}")
+        else:
+            why = ("is the estimator publishing (and the bridge or rmw_zenoh running)? `labyrinth record` shows what "
+                   "arrives; --ros-keys, --ros-namespace, --ros-state-topic and --ros-state-type must match the rig")
         return (f"rig: no ball seen on {self.names.state_key} for {self.ros.reset_timeout_s:.0f} s after the reset; "
                 f"{why}")
 
@@ -377,9 +390,7 @@ class RosRig:
         raw = np.round(self.ros.to_rig(state)[:2], 4).tolist()
         raise RigError(f"rig: the ball is {1e3 * off:.0f} mm from the start of {self.layout.name} (seen at {seen} m "
                        f"from the board's centre, {raw} as the rig sent it), more than --ros-start-tolerance-m "
-                       f"{self.ros.start_tolerance_m}; no episode starts. The stock estimator measures from the board's "
-                       "centre (--ros-origin-x-m 0 --ros-origin-y-m 0, the defaults; docs/rig.md, 'The rig's frame'): "
-                       "fix the frame (--ros-origin-*, --ros-sign-*) or put the ball at the start")
+                       f"{self.ros.start_tolerance_m}; no episode starts. {FRAME_FIX}, or put the ball at the start")
 
     def _call_reset(self) -> None:
         """Call the reset service, again until it answers or ``reset_timeout_s`` is up (a service that is not

@@ -141,13 +141,14 @@ class RosNode:
         self.session, self.names, self.node = session, names, node
         self.enabled = names.attached
         """Only rmw_zenoh has a graph: with the bridge's keys the node declares nothing."""
-        self.mismatches: list[str] = []
-        """What the other nodes' tokens (or keys) showed that does not match this node's types, one line each."""
         self.tokens: list[Token] = []
         self._on_mismatch = on_mismatch
         self._declared: list = []
         self._mine: dict[tuple[str, str], Token] = {}
-        self._seen: set[tuple] = set()
+        self._others: dict[str, Token] = {}
+        """The other entities' tokens, by key (they may come before this node's entities are declared)."""
+        self._seen: dict[tuple, tuple[str, str]] = {}
+        """(name, type, hash) seen -> (who, line): what was reported, once each."""
         self._lock = threading.Lock()
         self._probes: dict[str, object] = {}
         if not self.enabled:
@@ -157,6 +158,12 @@ class RosNode:
         self._declare(Token(names.domain, self._session_id, self._node_id, self._node_id, NODE, self._namespace, node))
         self._watch = session.liveliness().declare_subscriber(f"{ADMIN_SPACE}/{names.domain}/**", self._on_token,
                                                               history=True)
+
+    @property
+    def mismatches(self) -> list[str]:
+        """What the other nodes' tokens (or keys) showed that does not match this node's types, one line each."""
+        with self._lock:
+            return [line for _, line in self._seen.values()]
 
     @property
     def _namespace(self) -> str:
@@ -175,6 +182,9 @@ class RosNode:
                       qos_text(depth))
         with self._lock:
             self._mine[(COUNTERPART[kind], token.name)] = token
+            others = list(self._others.values())
+        for other in others:
+            self._judge(other)
         return self._declare(token)
 
     def publisher(self, topic: str, rostype, *, depth: int = DEFAULT_DEPTH) -> Token | None:
@@ -191,12 +201,20 @@ class RosNode:
 
     # -- what the others declare ------------------------------------------------------
     def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
         if sample.kind != zenoh.SampleKind.PUT:
+            with self._lock:
+                self._others.pop(key, None)
             return
         try:
-            other = Token.parse(str(sample.key_expr))
+            other = Token.parse(key)
         except ValueError:
             return  # another tool's token in the admin space: not ours to judge
+        with self._lock:
+            self._others[key] = other
+        self._judge(other)
+
+    def _judge(self, other: Token) -> None:
         with self._lock:
             mine = self._mine.get((other.kind, other.name))
         if mine is None or (other.type_name, other.type_hash) == (mine.type_name, mine.type_hash):
@@ -229,16 +247,16 @@ class RosNode:
                 pass
 
     def _mismatch(self, seen: tuple, mine: Token, theirs: str, who: str) -> None:
+        """Report ``seen`` once (again only to name the node, where its key alone told of it first)."""
         with self._lock:
-            if seen in self._seen:
+            if seen in self._seen and (self._seen[seen][0] != "a publisher" or who == "a publisher"):
                 return
-            self._seen.add(seen)
             side = {SUBSCRIPTION: "publishes", PUBLISHER: "subscribes to", CLIENT: "serves"}.get(mine.kind, "uses")
             line = (f"ros: {who} {side} {mine.name} as {theirs}, not {mine.type_name} {mine.type_hash} as this "
                     "side's definitions (common/ros_messages.py, from upstream cyberrunner_interfaces) give: the two "
                     "sides' message definitions differ, so nothing passes; build both from the same "
                     "cyberrunner_interfaces" + (", and check --ros-state-type" if mine.kind == SUBSCRIPTION else ""))
-            self.mismatches.append(line)
+            self._seen[seen] = (who, line)
         log.warning("%s", line)
         if self._on_mismatch is not None:
             self._on_mismatch(line)
