@@ -127,6 +127,8 @@ class RosRig:
         self._last_command = self._last_valid = time.monotonic()
         self._attach = AttachmentSource() if self.names.attached else None
         self._closed = threading.Event()
+        self._halted = threading.Event()
+        """Set by :meth:`halt`: every command from then on is zero."""
         self._frames = FrameCounter() if ros.warm_ms > 0 else None
         """The arrivals, for a step that polls for the next one (with ``warm_ms``)."""
         self._rehearsal_failed = False
@@ -285,8 +287,8 @@ class RosRig:
 
     # -- commands -------------------------------------------------------------------
     def _put(self, velocities: np.ndarray, *, reliable: bool = False) -> None:
-        if self._closed.is_set():
-            velocities = ZERO  # a step on another thread after close() began: the motors stay stopped
+        if self._closed.is_set() or self._halted.is_set():
+            velocities = ZERO  # a step on another thread after halt() or close() began: the motors stay stopped
         payload = encode_command(*velocities)
         attachment = self._attach.next() if self._attach is not None else None
         if reliable:  # a stop must arrive, even over a congested link
@@ -313,6 +315,13 @@ class RosRig:
     def stop_motors(self) -> None:
         """Send zero velocity, reliably."""
         self._put(ZERO, reliable=True)
+
+    def halt(self) -> None:
+        """Zero velocity now, from any thread, and for every command after it: the run is stopping (an actor that
+        still waits for its last labels before :meth:`close` must not hold the last command until the watchdog)."""
+        self._halted.set()
+        if not self._closed.is_set():  # closed: its zero went already
+            self.stop_motors()
 
     def _watch(self) -> None:
         limit = self.ros.watchdog_frames * self.config.dt

@@ -155,9 +155,7 @@ class IndependentCyberRunner:
             due += FRAME_S
             self._stop.wait(max(0.0, due - time.monotonic()))
             with self._lock:
-                if self._estimate is None:
-                    continue
-                if self.sim.codes[0] == FELL_CODE:
+                if self._estimate is None or self.sim.codes[0] == FELL_CODE:  # no ball on the board (yet)
                     state = np.full(6, np.nan)
                 else:
                     self._estimate = self.sim.step(self._held).estimate[0].copy()
@@ -171,6 +169,10 @@ class IndependentCyberRunner:
                 return
 
     # -- what the tests read ----------------------------------------------------------------------------------------
+    def listened_to(self) -> bool:
+        """Whether something subscribes to the states."""
+        return self._states.matching_status.matching
+
     def first_zero_after(self, t: float) -> Command | None:
         return next((c for c in list(self.commands) if c.at > t and c.zero), None)
 

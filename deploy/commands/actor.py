@@ -9,7 +9,8 @@ it drives each new version for N held-out episodes without streaming.
 ``--rig ros`` drives a physical CyberRunner board over its ROS 2 topics
 (``actors/ros_rig.py``) instead of the simulator, in real time: the board's
 camera sets the rate, and whatever ends the actor (the run's stop, Ctrl-C,
-SIGTERM, an error) sends the motors zero velocity last.
+SIGTERM, SIGHUP, its supervisor gone, an error) sends the motors zero
+velocity as it begins to stop, and last.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import dataclasses
 import json
 import logging
 import sys
+import threading
 from dataclasses import dataclass
 
 from actors.rig_actor import ActorConfig
@@ -135,6 +137,8 @@ def main(o: ActorOptions) -> int:
         else:
             worker = RigActor(bus, rig, slot, o.actor, report, run=keys.run, name=name, incarnation=o.incarnation)
         net.on_signals(lambda _: worker.stop(hurry=True))  # a signal: the labels of a few seconds, no more
+        if o.ros is not None:  # however it is told to stop (a signal, dagger's STOP, its supervisor gone), the board
+            threading.Thread(target=lambda: worker.stopping.wait() and rig.halt(), name="rig-halt", daemon=True).start()
         worker.start()
         log.info("%s %s: run %s, board %s, inference %s", role, name, keys.run, board.name, slot.inference)
         with supervision.watch(bus.session, o.supervisor, worker.stopping, on_gone=lambda: worker.stop(hurry=True)):

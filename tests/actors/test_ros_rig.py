@@ -22,29 +22,9 @@ from common import layout as layouts
 from common.roles import Controller
 from common.ros_keys import Attachment
 from common.ros_messages import encode_state
-from common.transport import TransportConfig, open_session, router_config
-from deploy.net import free_port
 from tests.waiting import wait_until
 
 RIG = preset("real")
-
-
-@pytest.fixture(scope="module")
-def board():
-    return layouts.load("test")
-
-
-@pytest.fixture(scope="module")
-def sessions():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
-    opened = [open_session(TransportConfig(connect=(endpoint,))) for _ in range(3)]
-    try:
-        yield opened  # the rig actor's, the fake rig's, a bystander's
-    finally:
-        for s in opened:
-            s.close()
-        router.close()
 
 
 def wait_for(condition, timeout_s: float = 5.0, what: str = "the condition") -> None:

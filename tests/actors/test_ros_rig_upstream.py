@@ -16,8 +16,6 @@ from actors.ros_config import RigError, RosRigConfig
 from actors.ros_rig import RosRig
 from actors.sim.presets import preset
 from common import layout as layouts
-from common.transport import TransportConfig, open_session, router_config
-from deploy.net import free_port
 from tests import cyberrunner_wire as wire
 from tests.independent_rig import VEL_LIMIT, IndependentCyberRunner
 from tests.waiting import wait_until
@@ -25,29 +23,13 @@ from tests.waiting import wait_until
 RIG = preset("real")
 
 
-@pytest.fixture(scope="module")
-def board():
-    return layouts.load("test")
-
-
-@pytest.fixture(scope="module")
-def sessions():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(router_config(endpoint))
-    opened = [open_session(TransportConfig(connect=(endpoint,))) for _ in range(2)]
-    try:
-        yield opened  # the rig's, the stock rig's
-    finally:
-        for s in opened:
-            s.close()
-        router.close()
-
-
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
 def test_the_ball_is_found_at_the_start_with_the_default_frame(sessions, board, keys):
     """The defaults read upstream's estimator as it measures (from the board's centre); the reset service's
     padded reply is taken; a few steps drive with commands in range."""
-    ros = RosRigConfig(keys=keys, settle_frames=5, reset_timeout_s=10.0)
+    # a loaded machine must not end the episode (or stop it) while the ten steps run: no watchdog, no fall
+    ros = RosRigConfig(keys=keys, settle_frames=5, reset_timeout_s=10.0, lost_frames=1000, watchdog_frames=1000,
+                       stale_ms=60_000.0)
     with IndependentCyberRunner(sessions[1], board, RIG, keys=keys, seed=3) as stock, \
             RosRig(sessions[0], board, RIG, ros) as rig:
         obs = rig.reset(3)
@@ -137,7 +119,8 @@ def test_a_state_that_cannot_be_used_sends_zero_at_once(sessions, board):
 def test_the_rigs_liveliness_tokens_are_rmw_zenohs(sessions, board):
     """The node, its subscription, publisher and service client, each as design.md's token format has it
     (tests/cyberrunner_wire.py's TOKEN and token(), built from the design, not from the project's code)."""
-    ros = RosRigConfig(keys="rmw_zenoh", domain=5, settle_frames=2, reset_timeout_s=10.0)
+    ros = RosRigConfig(keys="rmw_zenoh", domain=5, settle_frames=2, reset_timeout_s=10.0, lost_frames=1000,
+                       stale_ms=60_000.0)
     with IndependentCyberRunner(sessions[1], board, RIG, keys="rmw_zenoh", domain=5, seed=6) as stock:
         zid = str(sessions[0].info.zid())
         mine = lambda: {t for t in stock.seen_tokens if f"/{zid}/" in t}  # noqa: E731

@@ -1,4 +1,4 @@
-"""``labyrinth actor --rig ros`` as a process against the fake rig: Ctrl-C and SIGTERM end it within seconds,
+"""``labyrinth actor --rig ros`` as a process against the fake rig: Ctrl-C, SIGTERM and SIGHUP end it within seconds,
 and the last command the rig hears is zero velocity."""
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from tests.waiting import wait_until
 
 
 @pytest.mark.slow  # the second lane: keeps the default run near 3 minutes
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_the_last_command_after_a_signal_is_zero_velocity(sig):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(router_config(endpoint))
