@@ -180,3 +180,22 @@ def test_the_other_upstream_estimator_is_read_when_named(sessions, board):
             RosRig(sessions[0], board, dataclasses.replace(RIG), ros) as rig:
         obs = rig.reset(8)
     np.testing.assert_allclose(obs.estimate[0, :2], stock.starts[-1], atol=0.005)
+
+
+def test_halt_stops_the_board_at_once_and_keeps_it_stopped(sessions, board):
+    """What the actor calls as soon as it is told to stop, before its last labels are in: zero now, from another
+    thread, and every command after it zero (the watchdog out of reach, so only the halt can do it)."""
+    ros = RosRigConfig(settle_frames=3, reset_timeout_s=10.0, watchdog_frames=100_000, lost_frames=1000,
+                       stale_ms=60_000.0)
+    with IndependentCyberRunner(sessions[1], board, RIG, seed=9) as stock, RosRig(sessions[0], board, RIG, ros) as rig:
+        rig.reset(9)
+        for _ in range(3):
+            rig.step(np.array([1.0, 1.0]))
+        wait_until(lambda: len(stock.commands) >= 3 and not stock.commands[-1].zero, "the commands", timeout_s=5)
+        halted = time.monotonic()
+        threading.Thread(target=rig.halt).start()
+        wait_until(lambda: stock.first_zero_after(halted) is not None, "the halt's zero", timeout_s=5)
+        rig.step(np.array([1.0, 1.0]))
+        rig.step(np.array([-1.0, 1.0]))
+        wait_until(lambda: len([c for c in stock.commands if c.at > halted]) >= 3, "the steps' commands", timeout_s=5)
+        assert all(c.zero for c in stock.commands if c.at > halted)
