@@ -16,7 +16,7 @@ writes it, so that ROS's own tools read it:
   (:attr:`common.ros_messages.RosType.schema`): a StateEstimateSub keeps its
   ball image;
 - one channel per topic: the fully qualified ROS name
-  (``/cyberrunner_state_estimation/estimate``), message encoding ``cdr``;
+  (``/cyberrunner_state_estimation/estimate_subimg``), message encoding ``cdr``;
 - every message holds the payload's bytes exactly as they arrived (CDR
   with its encapsulation header; nothing is decoded or encoded again), its
   log time (the arrival, ns since the epoch), its publish time (the

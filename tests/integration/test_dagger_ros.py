@@ -43,4 +43,5 @@ def test_dagger_on_the_fake_rig_over_ros_reconciles(tmp_path, keys):
     versions = summary["actor_versions"]
     assert versions == sorted(versions) and versions[-1] >= 3  # swapped in without stopping
     actor_log = (run_dir / "logs" / "actor.log").read_text()
-    assert "ros rig: states on 0/cyberrunner_state_estimation/estimate/" in actor_log
+    assert ("ros rig: states on 0/cyberrunner_state_estimation/estimate_subimg/"
+            "cyberrunner_interfaces::msg::dds_::StateEstimateSub_/RIHS01_") in actor_log
