@@ -28,12 +28,19 @@ class NmpcConfig:
 
     horizon: int = 100
     """Stages of the plan."""
+    coarse: tuple[tuple[int, int], ...] = ()
+    """The far part of the plan (replanned long before it is reached) on coarser grids: ``(stages, periods)``
+    blocks of stages lasting ``periods`` control periods each, after the first ``horizon`` minus their stages,
+    which last one period; empty: every stage lasts one period."""
     integrator: str = "midpoint"
     """Discretisation of the shared model per stage: ``midpoint`` (one evaluation) or ``rk4``."""
     lookahead_waypoints: int = 3
     """The plan heads for the waypoint this many ahead of the last one reached."""
     reference_speed: float = 0.06
     """Pace (m/s) at which the reference advances along the path towards that waypoint."""
+    obstacles_along_reference: bool = False
+    """Keep out of the obstacles nearest to the ball or to any point of the plan's reference path (True), or
+    nearest to the ball alone (False): along the path, fewer obstacles cover the ground the plan crosses."""
     n_holes: int = 5
     """Nearest holes kept out of."""
     n_walls_h: int = 4
@@ -100,6 +107,22 @@ class NmpcConfig:
     compile_flags: str = "-O1"
     """C compiler flags (-O1: a few minutes to compile; -O0 compiles in seconds but runs slower than the
     virtual machine)."""
+
+    def __post_init__(self) -> None:
+        if any(n < 1 or m < 1 for n, m in self.coarse) or sum(n for n, _ in self.coarse) > self.horizon:
+            raise ValueError(f"nmpc: coarse blocks (stages, periods) need stages >= 1 and periods >= 1, and at most "
+                             f"horizon ({self.horizon}) stages in all; got {list(self.coarse)}")
+
+    @property
+    def stage_periods(self) -> tuple[int, ...]:
+        """Control periods of each stage."""
+        fine = self.horizon - sum(n for n, _ in self.coarse)
+        return (1,) * fine + tuple(m for n, m in self.coarse for _ in range(n))
+
+    @property
+    def periods(self) -> int:
+        """Control periods the plan spans."""
+        return sum(self.stage_periods)
 
 
 @dataclass(frozen=True)

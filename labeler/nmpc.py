@@ -38,9 +38,9 @@ class Plan(SolveResult):
     warm: bool
     """Whether it started from a previous solution."""
     states: np.ndarray
-    """(N+1, 6) planned states, the first being the given state."""
+    """(P+1, 6) planned states, one per control period of the P the plan spans, the first being the given state."""
     commands: np.ndarray
-    """(N, 2) planned tilt-rate commands."""
+    """(P, 2) planned tilt-rate commands, one per control period."""
     scene: Scene
     primal: np.ndarray
     lam_x: np.ndarray
@@ -66,12 +66,15 @@ class NonlinearMpc:
         if self.library is not None:
             self._cold = _build(self.problem, c, warm=False, source=self.library)
             self._warm = _build(self.problem, c, warm=True, source=self.library)
+        self._calls = {False: _Call(self._cold, self.problem), True: _Call(self._warm, self.problem)}
         log.info("nmpc: built %s solvers for %s in %.1f s (%s)", c.solver, layout.name, time.perf_counter() - t0,
                  "compiled" if self.library else "virtual machine")
 
     def scene(self, state: np.ndarray, waypoint: int) -> Scene:
         c = self.config
-        return self.scenes.scene(state[:2], waypoint, lookahead=c.lookahead_waypoints, speed=c.reference_speed, dt=self.dt, stages=c.horizon)
+        return self.scenes.scene(state[:2], waypoint, lookahead=c.lookahead_waypoints, speed=c.reference_speed, dt=self.dt,
+                                 stages=c.horizon, periods=self.problem.boundaries,
+                                 along_reference=c.obstacles_along_reference)
 
     def solve(self, state: np.ndarray, waypoint: int, *, previous: Plan | None = None, shift: int = 1) -> Plan:
         """Plan from ``state``; warm-started from ``previous`` (``shift`` stages ago) if given."""
@@ -82,15 +85,14 @@ class NonlinearMpc:
             w0, lam_x0, lam_g0 = pb.shift(previous.primal, previous.lam_x, previous.lam_g, shift)
             w0 = w0.copy()
             w0[: len(state)] = state
-            solver, args = self._warm, {"x0": w0, "lam_x0": lam_x0, "lam_g0": lam_g0}
+            call = self._calls[True]
         else:
-            solver, args = self._cold, {"x0": pb.cold_guess(state, scene)}
+            w0, lam_x0, lam_g0 = pb.cold_guess(state, scene), None, None
+            call = self._calls[False]
         t0, c0 = time.perf_counter(), time.thread_time()
-        out = solver(p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg, **args)
+        w, lam_x, lam_g, stats = call(p, w0, lam_x0, lam_g0)
         solve_ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
-        stats = solver.stats()
-        w = np.asarray(out["x"]).reshape(-1)
-        states, commands, _ = pb.unpack(w)
+        states, commands = pb.on_periods(*pb.unpack(w)[:2])
         success, status = judge(stats, w, cpu_ms, c.time_limit_s)
         return Plan(
             success=success,
@@ -102,9 +104,37 @@ class NonlinearMpc:
             commands=commands,
             scene=scene,
             primal=w,
-            lam_x=np.asarray(out["lam_x"]).reshape(-1),
-            lam_g=np.asarray(out["lam_g"]).reshape(-1),
+            lam_x=lam_x,
+            lam_g=lam_g,
         )
+
+
+class _Call:
+    """One solver of the plan, called through CasADi's function buffer: the inputs and outputs are numpy
+    arrays that the solver reads and writes in place (the keyword call converts each to a CasADi matrix and
+    back, about 1 ms a solve for this problem's 10 vectors); the bounds are set once."""
+
+    def __init__(self, solver: ca.Function, problem: PlanProblem):
+        self.solver = solver
+        self._in = {name: np.zeros(solver.sparsity_in(i).nnz()) for i, name in enumerate(solver.name_in())}
+        self._out = {name: np.zeros(solver.sparsity_out(i).nnz()) for i, name in enumerate(solver.name_out())}
+        for name, value in (("lbx", problem.lbx), ("ubx", problem.ubx), ("lbg", problem.lbg), ("ubg", problem.ubg)):
+            self._in[name][:] = value
+        self._buffer, self._eval = solver.buffer()
+        for i, name in enumerate(solver.name_in()):
+            self._buffer.set_arg(i, memoryview(self._in[name]))
+        for i, name in enumerate(solver.name_out()):
+            self._buffer.set_res(i, memoryview(self._out[name]))
+
+    def __call__(self, p: np.ndarray, x0: np.ndarray, lam_x0: np.ndarray | None, lam_g0: np.ndarray | None):
+        """(primal, lam_x, lam_g, stats) of one solve from ``x0`` (and the multipliers; None: zeros)."""
+        self._in["p"][:] = p
+        self._in["x0"][:] = x0
+        self._in["lam_x0"][:] = 0.0 if lam_x0 is None else lam_x0
+        self._in["lam_g0"][:] = 0.0 if lam_g0 is None else lam_g0
+        self._eval()
+        out = self._out
+        return out["x"].copy(), out["lam_x"].copy(), out["lam_g"].copy(), self._buffer.stats()
 
 
 def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool, source: Path | None = None) -> ca.Function:

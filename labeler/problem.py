@@ -3,8 +3,12 @@
 Multiple shooting over ``N`` stages of the shared ball model
 (:mod:`common.dynamics`), each stage one step of :func:`discrete_step`: by
 default one midpoint evaluation of the model (``integrator = "midpoint"``),
-or RK4 (:func:`common.dynamics.casadi_step`). The decision variables are
-ordered stage by stage as a structure-exploiting solver wants them::
+or RK4 (:func:`common.dynamics.casadi_step`). A stage lasts one control period
+``dt``, or ``m = coarse_periods`` of them from stage ``coarse_after`` on (a
+coarse tail: the same span in fewer stages; the command is held over the
+stage, and its running cost counts ``m`` times, as ``m`` periods would). The
+decision variables are ordered stage by stage as a structure-exploiting solver
+wants them::
 
     w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]
     u_k = (u_alpha, u_beta, hole_slack_k, wall_slack_k)
@@ -134,12 +138,15 @@ class PlanProblem:
         xs = [w[k * self.stage_width : k * self.stage_width + NX] for k in range(N + 1)]
         us = [w[k * self.stage_width + NX : k * self.stage_width + NX + NU] for k in range(N)]
         ss = [w[k * self.stage_width + NX + NU : (k + 1) * self.stage_width] for k in range(N)]
-        step = discrete_step(model, dt, c.integrator)
+        self.stage_periods = np.array(c.stage_periods)
+        self.boundaries = np.concatenate([[0], np.cumsum(self.stage_periods)])
+        """Control periods from the plan's start to each stage boundary (N + 1 of them)."""
+        steps = {m: discrete_step(model, dt * m, c.integrator) for m in set(c.stage_periods)}
         g, lbg, ubg, eq = [], [], [], []
         obstacle = self._obstacle_rows(holes, walls_h, walls_v)
         self.guarded = [self._guards(k) for k in range(N)]
         for k in range(N):
-            g.append(xs[k + 1] - step(xs[k], us[k]))
+            g.append(xs[k + 1] - steps[c.stage_periods[k]](xs[k], us[k]))
             _extend(lbg, ubg, eq, NX, 0.0, 0.0, True)
             if k == 0:
                 g.append(xs[0] - x0)
@@ -159,6 +166,7 @@ class PlanProblem:
         self.rows = [NX + ng for ng in self.structure.ng[:N]]
         """Constraint rows of each stage below N (dynamics, initial state at stage 0, obstacles)."""
         self._constraints = ca.Function("plan_g", [w, p], [self.nlp["g"]])
+        self._shifts: dict[int, tuple] = {}
 
     # -- formulation --------------------------------------------------------
     def _guards(self, k: int) -> bool:
@@ -205,13 +213,17 @@ class PlanProblem:
         c = self.config
         f = 0
         for k in range(self.N):
-            f += c.weight_position * ca.sumsqr(xs[k][:2] - ref[:, k]) / c.position_scale_m**2
-            v_ref = (ref[:, k + 1] - ref[:, k]) / self.dt
-            f += c.weight_velocity * ca.sumsqr(xs[k][2:4] - v_ref) / c.speed_scale**2
-            f += c.weight_tilt * ca.sumsqr(xs[k][4:6]) / c.tilt_scale_rad**2
-            f += c.weight_rate * ca.sumsqr(us[k]) / c.rate_scale**2
-            f += c.weight_hole_slack * ss[k][0] + c.weight_hole_slack_sq * ss[k][0] ** 2
-            f += c.weight_wall_slack * ss[k][1] + c.weight_wall_slack_sq * ss[k][1] ** 2
+            m = c.stage_periods[k]
+            v_ref = (ref[:, k + 1] - ref[:, k]) / (self.dt * m)
+            for term in (
+                c.weight_position * ca.sumsqr(xs[k][:2] - ref[:, k]) / c.position_scale_m**2,
+                c.weight_velocity * ca.sumsqr(xs[k][2:4] - v_ref) / c.speed_scale**2,
+                c.weight_tilt * ca.sumsqr(xs[k][4:6]) / c.tilt_scale_rad**2,
+                c.weight_rate * ca.sumsqr(us[k]) / c.rate_scale**2,
+                c.weight_hole_slack * ss[k][0] + c.weight_hole_slack_sq * ss[k][0] ** 2,
+                c.weight_wall_slack * ss[k][1] + c.weight_wall_slack_sq * ss[k][1] ** 2,
+            ):
+                f += term if m == 1 else m * term
         xn = xs[self.N]
         f += c.weight_terminal * (
             ca.sumsqr(xn[:2] - ref[:, self.N]) / c.position_scale_m**2 + ca.sumsqr(xn[2:4]) / c.speed_scale**2
@@ -246,36 +258,63 @@ class PlanProblem:
         full = np.concatenate([w, np.zeros(self.stage_width - NX)]).reshape(self.N + 1, self.stage_width)
         return full[:, :NX].copy(), full[:-1, NX : NX + NU].copy(), full[:-1, NX + NU :].copy()
 
+    def on_periods(self, states: np.ndarray, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A plan's (N+1, 6) states and (N, 2) commands at every control period it spans: the states
+        interpolated linearly within a coarse stage (its tilts exactly), each stage's command held over it."""
+        if self.boundaries[-1] == self.N:
+            return states, commands
+        lo, weight = self._at(np.arange(self.boundaries[-1] + 1))
+        blend = weight[:, None]
+        return (1 - blend) * states[lo] + blend * states[lo + 1], commands[lo[:-1]]
+
     def shift(self, w: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, steps: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Primal and dual solution moved ``steps`` stages earlier, the tail repeated."""
+        """Primal and dual solution moved ``steps`` control periods earlier, the tail repeated: each stage
+        takes the states of the solution at its boundary's time ``steps`` periods on (interpolated within a
+        coarse stage) and the commands, slacks and multipliers of the stage that time falls in."""
         if steps <= 0:
             return w, lam_x, lam_g
-        return self._shift_stages(w, steps), self._shift_stages(lam_x, steps), self._shift_g(lam_g, steps)
+        if steps not in self._shifts:
+            self._shifts[steps] = self._shift_map(steps)
+        lo, hi, weight, g_index = self._shifts[steps]
+        moved = [(1 - weight) * v[lo] + weight * v[hi] for v in (w, lam_x)]
+        return moved[0], moved[1], np.append(lam_g, 0.0)[g_index]
 
-    def _shift_stages(self, v: np.ndarray, steps: int) -> np.ndarray:
+    def _at(self, periods: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each time (in periods from the plan's start, past the end clamped to it): the stage it falls in
+        (the last one at the end) and how far into it it lies (0 to 1)."""
+        b = self.boundaries
+        t = np.minimum(periods, b[-1])
+        lo = np.minimum(np.searchsorted(b, t, side="right") - 1, self.N - 1)
+        return lo, (t - b[lo]) / (b[lo + 1] - b[lo])
+
+    def _shift_map(self, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Where :meth:`shift` takes each entry from: two stage-layout indices and the weight between them,
+        and the index of each constraint multiplier (``len(lam_g)``: none, a zero)."""
+        stage, weight = self._at(self.boundaries + steps)
         width = self.stage_width
-        full = np.concatenate([v, np.zeros(width - NX)]).reshape(self.N + 1, width)
-        steps = min(steps, self.N)
-        out = np.concatenate([full[steps:], np.repeat(full[-1:], steps, axis=0)])
-        out[self.N - steps :, NX:] = full[self.N - 1, NX:]
-        return out.reshape(-1)[: self.n_w]
+        column = np.arange(width)
+        lo = stage[:, None] * width + column
+        hi = np.where(column < NX, lo + width, lo)
+        share = np.where(column < NX, weight[:, None], 0.0)
+        return lo.reshape(-1)[: self.n_w], hi.reshape(-1)[: self.n_w], share.reshape(-1)[: self.n_w], self._g_index(stage)
 
-    def _shift_g(self, lam_g: np.ndarray, steps: int) -> np.ndarray:
+    def _g_index(self, stage: np.ndarray) -> np.ndarray:
         N, n_obs = self.N, self.n_obstacles
         bounds = np.cumsum([0] + self.rows)
-        stages = [lam_g[bounds[k] : bounds[k + 1]] for k in range(N)]
-        initial = stages[0][NX : 2 * NX]
-        dyn = [s[:NX] for s in stages]
-        obs = [s[-n_obs:] if self.guarded[k] else None for k, s in enumerate(stages)]
+        rows = [np.arange(bounds[k], bounds[k + 1]) for k in range(N)]
+        initial = rows[0][NX : 2 * NX]
+        obs = [r[-n_obs:] if self.guarded[k] else None for k, r in enumerate(rows)]
+        none = np.full(n_obs, bounds[-1])
         out = []
         for k in range(N):
-            src = min(k + steps, N - 1)
-            part = [dyn[src]] + ([initial] if k == 0 else [])
+            src = int(stage[k])
+            out.append(rows[src][:NX])
+            if k == 0:
+                out.append(initial)
             if self.guarded[k]:
                 # The nearest stage to src that has obstacle rows (src itself when strides line up).
                 near = next((obs[j] for j in (src, src - 1, src + 1, k) if 0 <= j < N and obs[j] is not None), None)
-                part.append(near if near is not None else np.zeros(n_obs))
-            out.extend(part)
+                out.append(near if near is not None else none)
         return np.concatenate(out)
 
     def constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:

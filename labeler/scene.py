@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common import segments
 from common.geometry import BoardGeometry
 
 BEHIND = 2
@@ -31,7 +32,7 @@ class Scene:
     walls_v: np.ndarray
     """(n_walls_v, 3) vertical walls ``[y_start, y_end, x]``."""
     reference: np.ndarray
-    """(stages + 1, 2) reference positions along the path, one per stage."""
+    """(stages + 1, 2) reference positions along the path, one per stage boundary."""
     target_waypoint: int
     """Index of the waypoint the plan heads for."""
 
@@ -43,17 +44,30 @@ class SceneBuilder:
         self.geometry = geometry
         self.n_holes, self.n_walls_h, self.n_walls_v = n_holes, n_walls_h, n_walls_v
 
-    def obstacles(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The nearest holes, horizontal and vertical walls to ``position``, in board order."""
+    def obstacles(self, position: np.ndarray, along: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The nearest holes, horizontal and vertical walls to ``position``, in board order; with ``along``
+        ((n, 2) points, the reference path), nearest to ``position`` or to any of those points."""
         g, lay = self.geometry, self.geometry.layout
-        holes = _padded(lay.holes, np.sort(g.nearest_holes(position, self.n_holes)), self.n_holes, [FAR, FAR])
-        walls_h = _padded(lay.walls_h, np.sort(g.nearest_walls_h(position, self.n_walls_h)), self.n_walls_h, [FAR, FAR + 0.01, FAR])
-        walls_v = _padded(lay.walls_v, np.sort(g.nearest_walls_v(position, self.n_walls_v)), self.n_walls_v, [FAR, FAR + 0.01, FAR])
+        if along is None:
+            picks = (g.nearest_holes(position, self.n_holes), g.nearest_walls_h(position, self.n_walls_h),
+                     g.nearest_walls_v(position, self.n_walls_v))
+        else:
+            points = np.vstack([np.reshape(position, (1, 2)), along])
+            holes_d = np.sqrt(((lay.holes[:, None] - points[None]) ** 2).sum(axis=2)).min(axis=1)
+            walls_d = segments.point_box_distance(points, g.boxes).min(axis=0)
+            picks = (_nearest(holes_d, self.n_holes), _nearest(walls_d[: g.n_h], self.n_walls_h),
+                     _nearest(walls_d[g.n_h :], self.n_walls_v))
+        holes = _padded(lay.holes, np.sort(picks[0]), self.n_holes, [FAR, FAR])
+        walls_h = _padded(lay.walls_h, np.sort(picks[1]), self.n_walls_h, [FAR, FAR + 0.01, FAR])
+        walls_v = _padded(lay.walls_v, np.sort(picks[2]), self.n_walls_v, [FAR, FAR + 0.01, FAR])
         return holes, walls_h, walls_v
 
-    def reference(self, position: np.ndarray, waypoint: int, lookahead: int, speed: float, dt: float, stages: int) -> tuple[np.ndarray, int]:
+    def reference(self, position: np.ndarray, waypoint: int, lookahead: int, speed: float, dt: float, stages: int,
+                  periods: np.ndarray | None = None) -> tuple[np.ndarray, int]:
         """Points along the path from the ball's projection, advancing ``speed * dt``
-        per stage and stopping ``lookahead`` waypoints past the ball's segment.
+        per control period and stopping ``lookahead`` waypoints past the ball's segment: one per
+        stage boundary, ``stages + 1`` of them, ``periods`` (the control periods from the start to
+        each, default ``0 .. stages``) apart.
 
         The ball is projected on the segments from ``BEHIND`` before the last
         waypoint reached to ``lookahead`` after it, and the nearest projection
@@ -70,13 +84,21 @@ class SceneBuilder:
         target = min(first + nearest + lookahead, last)
         s_end = g.cumulative[target]
         s0 = min(float(s[nearest]), s_end)
-        arcs = np.minimum(s0 + speed * dt * np.arange(stages + 1), s_end)
+        steps = np.arange(stages + 1) if periods is None else np.asarray(periods)
+        arcs = np.minimum(s0 + speed * dt * steps, s_end)
         return g.point_at(arcs), target
 
-    def scene(self, position: np.ndarray, waypoint: int, *, lookahead: int, speed: float, dt: float, stages: int) -> Scene:
-        holes, walls_h, walls_v = self.obstacles(position)
-        ref, target = self.reference(position, waypoint, lookahead, speed, dt, stages)
+    def scene(self, position: np.ndarray, waypoint: int, *, lookahead: int, speed: float, dt: float, stages: int,
+              periods: np.ndarray | None = None, along_reference: bool = False) -> Scene:
+        """The reference and the obstacles nearest to ``position`` (and to the reference, with ``along_reference``)."""
+        ref, target = self.reference(position, waypoint, lookahead, speed, dt, stages, periods)
+        holes, walls_h, walls_v = self.obstacles(position, ref if along_reference else None)
         return Scene(holes, walls_h, walls_v, ref, target)
+
+
+def _nearest(d: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the ``k`` smallest of ``d`` (all of them when there are fewer)."""
+    return np.argsort(d, kind="stable")[:k]
 
 
 def _padded(rows: np.ndarray, idx: np.ndarray, k: int, pad: list[float]) -> np.ndarray:
