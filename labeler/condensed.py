@@ -18,6 +18,7 @@ import numpy as np
 
 from common import dynamics
 from common.dynamics import NU, NX, PlateModel
+from labeler.buffered import Buffered
 from labeler.config import QP_SOLVERS, QpConfig
 from labeler.result import SolveResult, iterations, judge
 
@@ -70,6 +71,8 @@ class CondensedMpc:
         if c.solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
         self.solver = ca.conic("condensed_mpc", c.solver, {"h": self._h.sparsity(), "a": self._a.sparsity()}, opts)
+        self._call = Buffered(self.solver, h=np.array(self._h.nonzeros()), a=np.array(self._a.nonzeros()),
+                              lbx=-self._ubx, ubx=self._ubx)
 
     def solve(self, state: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray | None = None) -> QpResult:
         """Commands from ``state`` tracking (N, 6) ``x_ref`` (and (N, 2) ``u_ref``) over stages 1..N."""
@@ -82,14 +85,10 @@ class CondensedMpc:
             grad -= self.r * np.asarray(u_ref, dtype=float).reshape(-1)
         tilt_free = free[self.tilt_rows]
         t0, c0 = time.perf_counter(), time.thread_time()
-        out = self.solver(
-            h=self._h, g=grad, a=self._a,
-            lba=-self.tilt_max - tilt_free, uba=self.tilt_max - tilt_free,
-            lbx=-self._ubx, ubx=self._ubx,
-        )
+        out = self._call(g=grad, lba=-self.tilt_max - tilt_free, uba=self.tilt_max - tilt_free)
         solve_ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
-        stats = self.solver.stats()
-        u = np.asarray(out["x"]).reshape(-1)
+        stats = self._call.stats()
+        u = out["x"].copy()
         success, status = judge(stats, u, cpu_ms, self.config.time_limit_s)
         states = np.concatenate([x0[None], (free + self.gamma @ u).reshape(N, NX)])
         return QpResult(success=success, status=status, iterations=iterations(stats), solve_ms=solve_ms,

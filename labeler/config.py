@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 NLP_SOLVERS = ("fatrop", "ipopt")
 """NLP solvers the nonlinear MPC can be built with."""
+WARM_SOLVERS = NLP_SOLVERS + ("sqp",)
+"""NLP solvers of the warm-started solves: also ``sqp``, CasADi's sqpmethod with a Gauss-Newton Hessian and hpipm."""
 QP_SOLVERS = ("daqp", "qpoases")
 """CasADi conic solvers of the condensed linear MPCs."""
 TIMING_MODES = ("realistic", "ideal")
@@ -87,7 +89,22 @@ class NmpcConfig:
     weight_wall_slack_sq: float = 100.0
     """Quadratic weight of the wall and border slack."""
     solver: str = "fatrop"
-    """NLP solver: ``fatrop`` or ``ipopt``."""
+    """NLP solver of cold starts (and of warm starts with ``warm_solver`` the same): ``fatrop`` or ``ipopt``."""
+    warm_solver: str = "fatrop"
+    """NLP solver of warm starts: ``fatrop``, ``ipopt``, or ``sqp`` (sequential quadratic programming: CasADi's
+    sqpmethod, each step a QP of the structured problem solved by hpipm, with the cost's own Hessian (Gauss-Newton:
+    the constraints' curvature left out), which from a nearby solution takes two or three steps where an
+    interior point method takes five to ten)."""
+    sqp_step_tol: float = 1e-3
+    """A warm ``sqp`` solve has converged when its last step moved no variable by more than this (m, m/s, rad,
+    rad/s and the dimensionless slacks) and its point satisfies the constraints within ``sqp_feasibility_tol``."""
+    sqp_feasibility_tol: float = 1e-6
+    """Largest constraint violation of a converged ``sqp`` solve (the rows are metres, m/s, radians and
+    dimensionless obstacle distances)."""
+    sqp_max_iter: int = 10
+    """Steps of a warm ``sqp`` solve before it counts as failed (and the expert retries cold)."""
+    sqp_line_search: int = 3
+    """Backtracking trials of each ``sqp`` step on sqpmethod's merit function (0: every step taken whole)."""
     max_iter: int = 60
     """Iteration limit of one solve."""
     tol: float = 1e-3

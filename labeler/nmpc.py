@@ -23,7 +23,8 @@ from common.dynamics import PlateModel
 from common.geometry import BoardGeometry
 from common.layout import Layout
 from labeler import compiled
-from labeler.config import NLP_SOLVERS, NmpcConfig
+from labeler.buffered import Buffered
+from labeler.config import NLP_SOLVERS, WARM_SOLVERS, NmpcConfig
 from labeler.problem import PlanProblem
 from labeler.result import SolveResult, iterations, judge
 from labeler.scene import Scene, SceneBuilder
@@ -55,17 +56,24 @@ class NonlinearMpc:
         self.config = c = config or NmpcConfig()
         if c.solver not in NLP_SOLVERS:
             raise ValueError(f"nmpc: unknown solver {c.solver!r}; choose one of {NLP_SOLVERS}")
+        if c.warm_solver not in WARM_SOLVERS:
+            raise ValueError(f"nmpc: unknown warm_solver {c.warm_solver!r}; choose one of {WARM_SOLVERS}")
         self.dt = dt
         self.problem = PlanProblem(layout, model, c, dt=dt)
         self.scenes = SceneBuilder(geometry or BoardGeometry(layout), n_holes=c.n_holes, n_walls_h=c.n_walls_h, n_walls_v=c.n_walls_v)
         t0 = time.perf_counter()
         self._cold = _build(self.problem, c, warm=False)
         self._warm = _build(self.problem, c, warm=True)
-        self.library = compiled.library(self._cold, flags=tuple(c.compile_flags.split())) if c.compiled else None
+        flags = tuple(c.compile_flags.split())
+        self.library = compiled.library(self._cold, flags=flags) if c.compiled else None
         """The compiled library of the plan's functions, or None (CasADi's virtual machine evaluates them)."""
-        if self.library is not None:
+        sqp = c.warm_solver == "sqp"
+        warm_library = compiled.library(self._warm, flags=flags) if self.library is not None and sqp else self.library
+        if self.library is not None and warm_library is not None:
             self._cold = _build(self.problem, c, warm=False, source=self.library)
-            self._warm = _build(self.problem, c, warm=True, source=self.library)
+            self._warm = _build(self.problem, c, warm=True, source=warm_library)
+        else:
+            self.library = None
         self._calls = {False: _Call(self._cold, self.problem), True: _Call(self._warm, self.problem)}
         log.info("nmpc: built %s solvers for %s in %.1f s (%s)", c.solver, layout.name, time.perf_counter() - t0,
                  "compiled" if self.library else "virtual machine")
@@ -93,6 +101,8 @@ class NonlinearMpc:
         w, lam_x, lam_g, stats = call(p, w0, lam_x0, lam_g0)
         solve_ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
         states, commands = pb.on_periods(*pb.unpack(w)[:2])
+        if previous is not None and c.warm_solver == "sqp":
+            stats = _sqp_verdict(stats, call.violation(), c)
         success, status = judge(stats, w, cpu_ms, c.time_limit_s)
         return Plan(
             success=success,
@@ -110,40 +120,50 @@ class NonlinearMpc:
 
 
 class _Call:
-    """One solver of the plan, called through CasADi's function buffer: the inputs and outputs are numpy
-    arrays that the solver reads and writes in place (the keyword call converts each to a CasADi matrix and
-    back, about 1 ms a solve for this problem's 10 vectors); the bounds are set once."""
+    """One solver of the plan, called through its function buffer (:mod:`labeler.buffered`), the bounds set once."""
 
     def __init__(self, solver: ca.Function, problem: PlanProblem):
         self.solver = solver
-        self._in = {name: np.zeros(solver.sparsity_in(i).nnz()) for i, name in enumerate(solver.name_in())}
-        self._out = {name: np.zeros(solver.sparsity_out(i).nnz()) for i, name in enumerate(solver.name_out())}
-        for name, value in (("lbx", problem.lbx), ("ubx", problem.ubx), ("lbg", problem.lbg), ("ubg", problem.ubg)):
-            self._in[name][:] = value
-        self._buffer, self._eval = solver.buffer()
-        for i, name in enumerate(solver.name_in()):
-            self._buffer.set_arg(i, memoryview(self._in[name]))
-        for i, name in enumerate(solver.name_out()):
-            self._buffer.set_res(i, memoryview(self._out[name]))
+        self._call = Buffered(solver, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
 
     def __call__(self, p: np.ndarray, x0: np.ndarray, lam_x0: np.ndarray | None, lam_g0: np.ndarray | None):
         """(primal, lam_x, lam_g, stats) of one solve from ``x0`` (and the multipliers; None: zeros)."""
-        self._in["p"][:] = p
-        self._in["x0"][:] = x0
-        self._in["lam_x0"][:] = 0.0 if lam_x0 is None else lam_x0
-        self._in["lam_g0"][:] = 0.0 if lam_g0 is None else lam_g0
-        self._eval()
-        out = self._out
-        return out["x"].copy(), out["lam_x"].copy(), out["lam_g"].copy(), self._buffer.stats()
+        out = self._call(p=p, x0=x0, lam_x0=0.0 if lam_x0 is None else lam_x0, lam_g0=0.0 if lam_g0 is None else lam_g0)
+        return out["x"].copy(), out["lam_x"].copy(), out["lam_g"].copy(), self._call.stats()
+
+    def violation(self) -> float:
+        """The largest bound or constraint violation of the last solve's point."""
+        x, g, i = self._call.outputs["x"], self._call.outputs["g"], self._call.inputs
+        worst = max(np.max(i["lbx"] - x), np.max(x - i["ubx"]), np.max(i["lbg"] - g), np.max(g - i["ubg"]))
+        return max(float(worst), 0.0) if np.isfinite(worst) else float("inf")
+
+
+SQP_CONVERGED = "Search_Direction_Becomes_Too_Small"
+"""sqpmethod's status when its last step was within ``min_step_size`` (its own KKT test is off: see :func:`_sqp`)."""
+
+
+def _sqp_verdict(stats: dict, violation: float, c: NmpcConfig) -> dict:
+    """``stats`` of an ``sqp`` solve with success as this module defines it: the last step within
+    ``sqp_step_tol`` (sqpmethod reports that as not converged) and the point feasible within
+    ``sqp_feasibility_tol`` (sqpmethod carries on past a QP that failed)."""
+    status = str(stats.get("return_status", "unknown"))
+    if status != SQP_CONVERGED:
+        return dict(stats, success=False)
+    if not violation <= c.sqp_feasibility_tol:
+        return dict(stats, success=False, return_status=f"infeasible after the last step (violation {violation:.2g})")
+    return dict(stats, success=True, return_status="converged")
 
 
 def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool, source: Path | None = None) -> ca.Function:
-    """The solver of ``problem``, its functions from the compiled library ``source`` if given."""
+    """The solver of ``problem`` (cold or warm), its functions from the compiled library ``source`` if given."""
     nlp = str(source) if source is not None else problem.nlp
     common = {"print_time": False, "error_on_fail": False, "calc_lam_p": False}
     if source is None:
         common["expand"] = True
-    if c.solver == "fatrop":
+    name = c.warm_solver if warm else c.solver
+    if name == "sqp":
+        return _sqp(problem, c, nlp, common, source)
+    if name == "fatrop":
         s = problem.structure
         inner = {"print_level": c.print_level, "max_iter": c.max_iter, "tol": c.tol}
         if warm:
@@ -160,3 +180,17 @@ def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool, source: Path | No
             warm_start_mult_bound_push=c.warm_bound_push,
         )
     return ca.nlpsol("nmpc", "ipopt", nlp, dict(common, ipopt=inner))
+
+
+def _sqp(problem: PlanProblem, c: NmpcConfig, nlp, common: dict, source: Path | None) -> ca.Function:
+    """CasADi's sqpmethod on the structured problem: a Gauss-Newton Hessian (:attr:`PlanProblem.gauss_newton`),
+    each QP solved by hpipm, ending when a step moves no variable by more than ``sqp_step_tol``. Its KKT test
+    is off (``tol_pr`` and ``tol_du`` 0): that test would end at once at a start that is already feasible, and
+    hpipm's bound multipliers leave its dual residual far from 0 at the solution."""
+    s = problem.structure
+    qp = {"N": s.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "error_on_fail": False, "hpipm": {"mode": "speed_abs"}}
+    hess = ca.external("nlp_hess_l", str(source)) if source is not None else problem.gauss_newton
+    opts = dict(common, qpsol="hpipm", qpsol_options=qp, hess_lag=hess, max_iter=c.sqp_max_iter,
+                min_step_size=c.sqp_step_tol, tol_pr=0.0, tol_du=0.0, max_iter_ls=c.sqp_line_search,
+                print_header=False, print_iteration=c.print_level > 0, print_status=c.print_level > 0)
+    return ca.nlpsol("nmpc_sqp", "sqpmethod", nlp, opts)

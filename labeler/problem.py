@@ -155,6 +155,11 @@ class PlanProblem:
                 g.append(obstacle(xs[k][:2]) + ca.vertcat(ca.repmat(ss[k][0], c.n_holes, 1), ca.repmat(ss[k][1], self.n_obstacles - c.n_holes, 1)))
                 _extend(lbg, ubg, eq, self.n_obstacles, 0.0, np.inf, False)
         self.nlp = {"x": w, "p": p, "f": self._cost(xs, us, ss, ref), "g": ca.vertcat(*g)}
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.nlp["g"].shape[0])
+        self.gauss_newton = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [ca.triu(lam_f * ca.hessian(self.nlp["f"], w)[0])],
+                                        ["x", "p", "lam_f", "lam_g"], ["hess"])
+        """The Lagrangian's Hessian without the constraints' curvature: the cost's own, constant (the cost is
+        quadratic), as sqpmethod's ``hess_lag``."""
         self.lbg, self.ubg, self.equality = np.array(lbg), np.array(ubg), eq
         self.structure = Structure(
             N=N,

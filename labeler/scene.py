@@ -12,13 +12,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common import segments
 from common.geometry import BoardGeometry
 
 BEHIND = 2
 """Path segments before the last waypoint reached on which the ball may be projected."""
 FAR = 10.0
 """Coordinate of the padding obstacles (m): far outside any board."""
+ALONG_STRIDE = 4
+"""Every this many-th reference point (and the last) is one the obstacles along the reference are measured from:
+a few millimetres apart, the plan's fine stages 1 mm."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,6 +45,8 @@ class SceneBuilder:
     def __init__(self, geometry: BoardGeometry, *, n_holes: int, n_walls_h: int, n_walls_v: int):
         self.geometry = geometry
         self.n_holes, self.n_walls_h, self.n_walls_v = n_holes, n_walls_h, n_walls_v
+        self._hole_x, self._hole_y = (geometry.layout.holes[:, i : i + 1] for i in range(2))
+        self._box_x0, self._box_y0, self._box_x1, self._box_y1 = (geometry.boxes[:, i : i + 1] for i in range(4))
 
     def obstacles(self, position: np.ndarray, along: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The nearest holes, horizontal and vertical walls to ``position``, in board order; with ``along``
@@ -52,10 +56,13 @@ class SceneBuilder:
             picks = (g.nearest_holes(position, self.n_holes), g.nearest_walls_h(position, self.n_walls_h),
                      g.nearest_walls_v(position, self.n_walls_v))
         else:
-            points = np.vstack([np.reshape(position, (1, 2)), along])
-            holes_d = np.sqrt(((lay.holes[:, None] - points[None]) ** 2).sum(axis=2)).min(axis=1)
-            walls_d = segments.point_box_distance(points, g.boxes).min(axis=0)
-            picks = (_nearest(holes_d, self.n_holes), _nearest(walls_d[: g.n_h], self.n_walls_h),
+            points = np.vstack([np.reshape(position, (1, 2)), along[::ALONG_STRIDE], along[-1:]])
+            x, y = points[:, 0], points[:, 1]
+            holes_d = (self._hole_x - x) ** 2 + (self._hole_y - y) ** 2  # squared: the same order
+            gap_x = np.maximum(np.maximum(self._box_x0 - x, x - self._box_x1), 0.0)
+            gap_y = np.maximum(np.maximum(self._box_y0 - y, y - self._box_y1), 0.0)
+            walls_d = (gap_x * gap_x + gap_y * gap_y).min(axis=1)
+            picks = (_nearest(holes_d.min(axis=1), self.n_holes), _nearest(walls_d[: g.n_h], self.n_walls_h),
                      _nearest(walls_d[g.n_h :], self.n_walls_v))
         holes = _padded(lay.holes, np.sort(picks[0]), self.n_holes, [FAR, FAR])
         walls_h = _padded(lay.walls_h, np.sort(picks[1]), self.n_walls_h, [FAR, FAR + 0.01, FAR])

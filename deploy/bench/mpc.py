@@ -1,4 +1,4 @@
-"""``labyrinth bench mpc``: speed and reliability of the MPC expert.
+"""``labyrinth bench mpc``: speed and reliability of the MPC expert, and its labels against a reference.
 
 Labels ``--states`` states sampled on and around the reference path the way
 online DAgger visits them (``labeler.offline.sampling.PerturbedStates``): short
@@ -8,18 +8,29 @@ each state seen through estimation noise. The first state of a rollout is
 labelled cold, the following ones warm (consecutive states of one episode).
 The linear MPC is timed on every state as well.
 
-Prints JSON: ``nmpc_warm_ms``, ``nmpc_cold_ms``, ``lmpc_ms`` (each median and
-p90, and for the NMPC the number of labels and their median iterations),
-``rollouts``, ``nmpc_fraction``, ``fallback_fraction``, ``failed_fraction``
-and ``labels_per_s_per_core`` (labels per second of labelling wall time, one
-process). Pin it to one core (``taskset -c 1``) for the per-core figure.
+The expert is the online one (``labeler.config.ExpertConfig``) with the fields
+of ``--expert-config FILE``. With ``--reference FILE`` (another such file, as
+``deploy/experts/reference.json``, the expert before issue 34) every state is
+labelled by both, one after the other, so that both are timed in one sitting
+on the same core; the rollouts then move on under the reference's labels (the
+states are those the reference alone would see with this seed).
+
+Prints JSON: ``label_ms`` (the whole label call, wall time: median, p90 and
+p99), ``nmpc_warm_ms`` and ``nmpc_cold_ms`` (the nonlinear MPC's part,
+retries included, with the number of labels and their median iterations),
+``lmpc_ms``, ``rollouts``, ``nmpc_fraction``, ``fallback_fraction``,
+``failed_fraction`` and ``labels_per_s_per_core`` (labels per second of
+labelling wall time, one process); with ``--reference`` the same figures of
+the reference under ``reference``, and ``labels``: the difference of the two
+experts' commands (rad/s, the larger axis) over the states both labelled,
+median, p99 and max. Pin it to one core (``--core``) for the per-core figures.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -35,67 +46,120 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_layout(p)
     p.add_argument("--states", type=positive_int, default=300, help="states to label (default: 300)")
     p.add_argument("--rollout", type=positive_int, default=6, help="consecutive states per rollout (default: 6)")
-    p.add_argument("--solver", choices=NLP_SOLVERS, default=NLP_SOLVERS[0],
-                   help=f"NLP solver of the nonlinear MPC (default: {NLP_SOLVERS[0]})")
+    p.add_argument("--solver", choices=NLP_SOLVERS,
+                   help="NLP solver of the nonlinear MPC's cold starts (default: the expert's own)")
+    p.add_argument("--expert-config", metavar="FILE", help="JSON file overriding ExpertConfig fields of the expert")
+    p.add_argument("--reference", metavar="FILE",
+                   help="also label every state with this expert (an --expert-config file, e.g. deploy/experts/reference.json)")
+    p.add_argument("--core", type=non_negative_int, help="CPU to pin to (default: as started)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the sampled states (default: 0)")
-    p.set_defaults(handler=lambda args: main(args.layout, args.states, args.rollout, args.solver, args.seed))
+    p.set_defaults(handler=main)
 
 
-def main(layout_name: str, states: int, rollout: int, solver: str, seed: int) -> int:
-    from labeler.config import ExpertConfig
-    from labeler.expert import Expert
+def main(args: argparse.Namespace) -> int:
     from labeler.offline.sampling import Perturbation, PerturbedStates
 
-    layout = layouts.load(layout_name)
+    if args.core is not None:
+        os.sched_setaffinity(0, {args.core})
+    layout = layouts.load(args.layout)
     rig = RigConfig()
-    base = ExpertConfig()
-    expert = Expert(layout, rig.model, replace(base, nmpc=replace(base.nmpc, solver=solver)), dt=rig.dt)
-    sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(seed), dt=rig.dt)
-    times = {True: [], False: []}
-    iterations = {True: [], False: []}
-    lmpc, solvers = [], []
-    busy = 0.0
-    episode = 0
-    while len(solvers) < states:
+    experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver))}
+    if args.reference:
+        experts["reference"] = _Timed(_expert(layout, rig, args.reference, None))
+    driver = experts["reference" if args.reference else "expert"]
+    sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(args.seed), dt=rig.dt)
+    episode = labelled = 0
+    while labelled < args.states:
         state, waypoint = sampler.start()
-        for step in range(min(rollout, states - len(solvers))):
+        for step in range(min(args.rollout, args.states - labelled)):
             seen = sampler.observe(state)
-            t0 = time.perf_counter()
-            label = expert.label(seen, StepContext(step=step, waypoint=waypoint, episode=episode))
-            busy += time.perf_counter() - t0
-            times[label.warm].append(label.nmpc_ms)
-            if label.solver == NMPC:
-                iterations[label.warm].append(label.iterations)
-            solvers.append(label.solver)
-            lmpc.append(expert.lmpc.solve(seen, waypoint).solve_ms)
-            state = sampler.advance(state, label.commands if label.ok else np.zeros(2))
+            context = StepContext(step=step, waypoint=waypoint, episode=episode)
+            for timed in experts.values():
+                timed.label(seen, context)
+            labelled += 1
+            command = driver.commands[-1]
+            state = sampler.advance(state, command if np.all(np.isfinite(command)) else np.zeros(2))
             if not sampler.on_board(state):
                 break
         episode += 1
-    n = len(solvers)
-    result = {
-        "layout": layout.name,
-        "states": n,
-        "rollouts": episode,
-        "solver": expert.config.nmpc.solver,
-        "qp_solver": expert.config.lmpc.solver,
-        "nmpc_warm_ms": _stats(times[True], iterations[True]),
-        "nmpc_cold_ms": _stats(times[False], iterations[False]),
-        "lmpc_ms": _stats(lmpc),
-        "nmpc_fraction": round(solvers.count(NMPC) / n, 4),
-        "fallback_fraction": round(solvers.count(LMPC) / n, 4),
-        "failed_fraction": round(solvers.count(NONE) / n, 4),
-        "labels_per_s_per_core": round(n / busy, 1),
-    }
+    result = {"layout": layout.name, "states": labelled, "rollouts": episode, **experts["expert"].figures()}
+    if args.reference:
+        result["reference"] = experts["reference"].figures()
+        result["labels"] = _differences(experts["expert"].commands, experts["reference"].commands)
     print(json.dumps(result))
     return 0
 
 
+def _expert(layout, rig: RigConfig, path: str | None, solver: str | None):
+    from dataclasses import replace
+
+    from common import config
+    from labeler.config import ExpertConfig
+    from labeler.expert import Expert
+
+    cfg = config.load(ExpertConfig, path)
+    if solver:
+        cfg = replace(cfg, nmpc=replace(cfg.nmpc, solver=solver))
+    return Expert(layout, rig.model, cfg, dt=rig.dt)
+
+
+class _Timed:
+    """One expert labelling the bench's states, with what each label cost."""
+
+    def __init__(self, expert):
+        self.expert = expert
+        self.label_ms: list[float] = []
+        self.nmpc_ms = {True: [], False: []}
+        self.iterations = {True: [], False: []}
+        self.lmpc_ms: list[float] = []
+        self.solvers: list[str] = []
+        self.commands: list[np.ndarray] = []
+
+    def label(self, state: np.ndarray, context: StepContext) -> None:
+        t0 = time.perf_counter()
+        label = self.expert.label(state, context)
+        self.label_ms.append((time.perf_counter() - t0) * 1e3)
+        self.nmpc_ms[label.warm].append(label.nmpc_ms)
+        if label.solver == NMPC:
+            self.iterations[label.warm].append(label.iterations)
+        self.solvers.append(label.solver)
+        self.commands.append(label.commands if label.ok else np.full(2, np.nan))
+        self.lmpc_ms.append(self.expert.lmpc.solve(state, context.waypoint).solve_ms)
+
+    def figures(self) -> dict:
+        n, c = len(self.solvers), self.expert.config
+        return {
+            "solver": c.nmpc.solver,
+            "warm_solver": c.nmpc.warm_solver,
+            "horizon": c.nmpc.horizon,
+            "compiled": self.expert.nmpc.library is not None,
+            "qp_solver": c.lmpc.solver,
+            "label_ms": _stats(self.label_ms),
+            "nmpc_warm_ms": _stats(self.nmpc_ms[True], self.iterations[True]),
+            "nmpc_cold_ms": _stats(self.nmpc_ms[False], self.iterations[False]),
+            "lmpc_ms": _stats(self.lmpc_ms),
+            "nmpc_fraction": round(self.solvers.count(NMPC) / n, 4),
+            "fallback_fraction": round(self.solvers.count(LMPC) / n, 4),
+            "failed_fraction": round(self.solvers.count(NONE) / n, 4),
+            "labels_per_s_per_core": round(n / (sum(self.label_ms) * 1e-3), 1),
+        }
+
+
+def _differences(commands: list[np.ndarray], reference: list[np.ndarray]) -> dict:
+    """The larger axis's |command - reference command| over the states both experts labelled (rad/s)."""
+    d = np.abs(np.asarray(commands) - np.asarray(reference)).max(axis=1)
+    d = d[np.isfinite(d)]
+    if not len(d):
+        return {"compared": 0}
+    return {"compared": int(len(d)), "median": float(np.median(d)), "p99": float(np.percentile(d, 99)),
+            "max": float(d.max())}
+
+
 def _stats(values: list[float], iterations: list[int] | None = None) -> dict:
-    out = {"median": None, "p90": None}
+    out = {"median": None, "p90": None, "p99": None}
     if values:
         v = np.asarray(values)
-        out = {"median": round(float(np.median(v)), 3), "p90": round(float(np.percentile(v, 90)), 3)}
+        out = {key: round(float(np.percentile(v, q)), 3) for key, q in (("median", 50), ("p90", 90), ("p99", 99))}
     if iterations is not None:
         out["labels"] = len(values)
         out["median_iterations"] = float(np.median(iterations)) if iterations else None

@@ -21,3 +21,18 @@ def test_bench_mpc_labels_each_rollout_cold_then_warm(capsys):
     assert abs(out["nmpc_fraction"] + out["fallback_fraction"] + out["failed_fraction"] - 1.0) < 1e-3
     # Labels per second of labelling time: at most one per fastest label, at least one per slowest p90.
     assert 1e3 / max(cold["p90"], warm["p90"]) / 2 < out["labels_per_s_per_core"] < 1e3 / min(cold["median"], warm["median"]) * 2
+
+
+def test_bench_mpc_labels_the_same_states_with_a_reference(capsys, tmp_path):
+    short = tmp_path / "short.json"
+    short.write_text('{"nmpc": {"horizon": 20}}')
+    args = ["bench", "mpc", "--layout", "test", "--states", "12", "--rollout", "4", "--expert-config", str(short),
+            "--reference", "deploy/experts/reference.json"]
+    assert cli.main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["horizon"] == 20 and out["reference"]["horizon"] == 100  # each expert its own file's
+    assert out["labels"]["compared"] == out["states"] == 12  # every state labelled by both
+    assert 0 < out["labels"]["median"] <= out["labels"]["p99"] <= out["labels"]["max"]  # other plans, other labels
+    for part in (out, out["reference"]):
+        assert part["label_ms"]["median"] <= part["label_ms"]["p90"] <= part["label_ms"]["p99"]
+        assert part["nmpc_cold_ms"]["labels"] == out["rollouts"]

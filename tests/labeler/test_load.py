@@ -21,6 +21,7 @@ import pytest
 from actors.sim import presets
 from actors.baseline import BaselineController
 from actors.sim.rig import SimRig
+from common import config
 from common.roles import StepContext
 from labeler.config import ExpertConfig
 from labeler.expert import Expert
@@ -63,10 +64,22 @@ def one_core():
         os.sched_setaffinity(0, before)
 
 
+FAST = "deploy/experts/fast.json"
+"""The fast expert (issue 34), on CasADi's virtual machine here (compiling takes a minute on a clean machine)."""
+
+
+def _config(name: str) -> ExpertConfig:
+    if name == "default":
+        return ExpertConfig()
+    fast = config.load(ExpertConfig, FAST)
+    return dataclasses.replace(fast, nmpc=dataclasses.replace(fast.nmpc, compiled=False))
+
+
 @pytest.mark.slow
-def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core):
+@pytest.mark.parametrize("expert_name", ["default", "fast"])
+def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, expert_name):
     states = _visited(test_board, 40)
-    base = ExpertConfig()
+    base = _config(expert_name)
     probe = _label_all(Expert(test_board, presets.REAL.model, base, dt=presets.REAL.dt), states)
     slowest_ms = max(row[5] for row in probe)
     # just above the idle core's slowest solve: a wall-clock limit would now fail solves on a shared core
