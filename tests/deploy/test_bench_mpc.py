@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from deploy import cli
+
+REFERENCE = Path(__file__).resolve().parents[2] / "deploy" / "experts" / "reference.json"
 
 
 def test_bench_mpc_labels_each_rollout_cold_then_warm(capsys):
@@ -27,7 +30,7 @@ def test_bench_mpc_labels_the_same_states_with_a_reference(capsys, tmp_path):
     short = tmp_path / "short.json"
     short.write_text('{"nmpc": {"horizon": 20}}')
     args = ["bench", "mpc", "--layout", "test", "--states", "12", "--rollout", "4", "--expert-config", str(short),
-            "--reference", "deploy/experts/reference.json"]
+            "--reference", str(REFERENCE)]
     assert cli.main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["horizon"] == 20 and out["reference"]["horizon"] == 100  # each expert its own file's

@@ -14,6 +14,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,7 +65,7 @@ def one_core():
         os.sched_setaffinity(0, before)
 
 
-FAST = "deploy/experts/fast.json"
+FAST = Path(__file__).resolve().parents[2] / "deploy" / "experts" / "fast.json"
 """The fast expert (issue 34), on CasADi's virtual machine here (compiling takes a minute on a clean machine)."""
 
 
