@@ -1,7 +1,9 @@
-"""The nonlinear MPC: the plan problem, solved by fatrop or IPOPT.
+"""The nonlinear MPC: the plan problem, solved by fatrop or IPOPT, warm starts also by SQP.
 
-The solver is built once per board (two instances of it: one tuned for cold
-starts, one for warm starts with a small initial barrier parameter); every
+The solver is built once per board (two instances: one for cold starts, one
+for warm starts: the same interior-point solver with a small initial barrier
+parameter, or with ``NmpcConfig.warm_solver = "sqp"`` CasADi's sqpmethod with
+a Gauss-Newton Hessian and hpipm, see :func:`_sqp`); every
 solve passes the state, the obstacles and the reference as parameters. With
 ``NmpcConfig.compiled`` the problem's functions run as compiled C
 (:mod:`labeler.compiled`), else on CasADi's virtual machine; the numbers are
