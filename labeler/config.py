@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 NLP_SOLVERS = ("fatrop", "ipopt")
 """NLP solvers the nonlinear MPC can be built with."""
+WARM_SOLVERS = NLP_SOLVERS + ("sqp",)
+"""NLP solvers of the warm-started solves: also ``sqp``, CasADi's sqpmethod with a Gauss-Newton Hessian and hpipm."""
 QP_SOLVERS = ("daqp", "qpoases")
 """CasADi conic solvers of the condensed linear MPCs."""
 TIMING_MODES = ("realistic", "ideal")
@@ -28,12 +30,19 @@ class NmpcConfig:
 
     horizon: int = 100
     """Stages of the plan."""
+    coarse: tuple[tuple[int, int], ...] = ()
+    """The far part of the plan (replanned long before it is reached) on coarser grids: ``(stages, periods)``
+    blocks of stages lasting ``periods`` control periods each, after the first ``horizon`` minus their stages,
+    which last one period; empty: every stage lasts one period."""
     integrator: str = "midpoint"
     """Discretisation of the shared model per stage: ``midpoint`` (one evaluation) or ``rk4``."""
     lookahead_waypoints: int = 3
     """The plan heads for the waypoint this many ahead of the last one reached."""
     reference_speed: float = 0.06
     """Pace (m/s) at which the reference advances along the path towards that waypoint."""
+    obstacles_along_reference: bool = False
+    """Keep out of the obstacles nearest to the ball or to any point of the plan's reference path (True), or
+    nearest to the ball alone (False): along the path, fewer obstacles cover the ground the plan crosses."""
     n_holes: int = 5
     """Nearest holes kept out of."""
     n_walls_h: int = 4
@@ -80,7 +89,22 @@ class NmpcConfig:
     weight_wall_slack_sq: float = 100.0
     """Quadratic weight of the wall and border slack."""
     solver: str = "fatrop"
-    """NLP solver: ``fatrop`` or ``ipopt``."""
+    """NLP solver of cold starts (and of warm starts with ``warm_solver`` the same): ``fatrop`` or ``ipopt``."""
+    warm_solver: str = "fatrop"
+    """NLP solver of warm starts: ``fatrop``, ``ipopt``, or ``sqp`` (sequential quadratic programming: CasADi's
+    sqpmethod, each step a QP of the structured problem solved by hpipm, with the cost's own Hessian (Gauss-Newton:
+    the constraints' curvature left out), which from a nearby solution takes two or three steps where an
+    interior point method takes five to ten)."""
+    sqp_step_tol: float = 1e-3
+    """A warm ``sqp`` solve has converged when its last step moved no variable by more than this (m, m/s, rad,
+    rad/s and the dimensionless slacks) and its point satisfies the constraints within ``sqp_feasibility_tol``."""
+    sqp_feasibility_tol: float = 1e-6
+    """Largest constraint violation of a converged ``sqp`` solve (the rows are metres, m/s, radians and
+    dimensionless obstacle distances)."""
+    sqp_max_iter: int = 10
+    """Steps of a warm ``sqp`` solve before it counts as failed (and the expert retries cold)."""
+    sqp_line_search: int = 3
+    """Backtracking trials of each ``sqp`` step on sqpmethod's merit function (0: every step taken whole)."""
     max_iter: int = 60
     """Iteration limit of one solve."""
     tol: float = 1e-3
@@ -100,6 +124,22 @@ class NmpcConfig:
     compile_flags: str = "-O1"
     """C compiler flags (-O1: a few minutes to compile; -O0 compiles in seconds but runs slower than the
     virtual machine)."""
+
+    def __post_init__(self) -> None:
+        if any(n < 1 or m < 1 for n, m in self.coarse) or sum(n for n, _ in self.coarse) > self.horizon:
+            raise ValueError(f"nmpc: coarse blocks (stages, periods) need stages >= 1 and periods >= 1, and at most "
+                             f"horizon ({self.horizon}) stages in all; got {list(self.coarse)}")
+
+    @property
+    def stage_periods(self) -> tuple[int, ...]:
+        """Control periods of each stage."""
+        fine = self.horizon - sum(n for n, _ in self.coarse)
+        return (1,) * fine + tuple(m for n, m in self.coarse for _ in range(n))
+
+    @property
+    def periods(self) -> int:
+        """Control periods the plan spans."""
+        return sum(self.stage_periods)
 
 
 @dataclass(frozen=True)
