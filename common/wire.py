@@ -33,7 +33,7 @@ MAX_PAYLOAD_BYTES: dict[str, int] = {
     StateBatch.KIND: 1 << 20,
     LabelledBatch.KIND: 1 << 24,
     Weights.KIND: _MODEL_BYTES + (1 << 20),
-    Metrics.KIND: 1 << 20,
+    Metrics.KIND: 1 << 21,  # a fleet of 512 rigs: 4 figures each
     EvalResult.KIND: 1 << 20,
     Control.KIND: 1 << 16,
 }

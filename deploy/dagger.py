@@ -143,6 +143,8 @@ class DaggerOptions:
                 raise ValueError(f"dagger: {name} must be positive, got {getattr(self, name)}")
         if self.fake_rig and self.ros is None:
             raise ValueError("dagger: fake_rig stands in for a physical board: use it with the rig on ROS 2 (--rig ros)")
+        if self.rigs is not None and self.rigs > 512:
+            raise ValueError(f"dagger: --rigs {self.rigs}: one actor process drives at most 512 rigs")
         if self.ros is not None and self.rigs not in (None, 1):
             raise ValueError(f"dagger: --rigs {self.rigs} with the rig on ROS 2: a physical rig is one rig")
 

@@ -35,6 +35,8 @@ from deploy.errors import UsageError
 log = logging.getLogger(__name__)
 
 SWITCH_INTERVAL_S = 0.0005
+MAX_RIGS = 512
+"""Rigs one actor process drives at most: four figures each go in its metrics report (common.schema.Numbers)."""
 FLAGS = options.ConfigFlags(ActorConfig)
 """A flag per ActorConfig field: ``--batch``, ``--beta``, ``--label-every``, ``--realtime``, ``--deadline-ms`` ..."""
 
@@ -133,6 +135,9 @@ def main(o: ActorOptions) -> int:
     else:
         policy = initial_policy(board.name, half_extent=board.half_extent, tilt_max=o.rig.model.tilt_max, seed=o.actor.seed)
     role = EVAL_ROLE if o.evaluate else ROLE
+    if o.rigs > MAX_RIGS:
+        raise UsageError(f"actor: --rigs {o.rigs}: one actor process drives at most {MAX_RIGS} rigs (their figures "
+                         "travel in its one metrics report); start more actor processes with their own --name")
     if o.rigs > 1 and (o.ros is not None or o.evaluate):
         raise UsageError("actor: --rigs is for simulated rigs: a physical rig is one rig, and the evaluator drives one")
     base = o.name or ("rig-0" if o.rigs == 1 else "rig")

@@ -277,7 +277,7 @@ def _largest(kind: str):
         model = modelfile.dumps(policy)
         return example(kind, model=model, sha256=hashlib.sha256(model).hexdigest())
     if kind == Metrics.KIND:
-        values = {f"labeler/worker/{name}/m{i:03d}": 1.5 for i in range(512)}
+        values = {f"labeler/worker/{name}/m{i:04d}": 1.5 for i in range(4096)}  # a fleet of 512 rigs: 4 figures each
         return example(kind, role=name, process=name, values=values)
     if kind == EvalResult.KIND:
         return example(kind, seeds=np.arange(1000), distances=np.zeros(1000), statuses=("timeout",) * 1000)
