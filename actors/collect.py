@@ -24,8 +24,8 @@ from typing import Iterable
 
 import numpy as np
 
-from actors.sim.rig import SimRig
-from common.dataset import NO_POLICY, UNLABELLED, Samples, ShardWriter, episode_id
+from common.rig import Rig
+from common.files.dataset import NO_POLICY, UNLABELLED, Samples, ShardWriter, episode_id
 from common.roles import Controller, Label, Labeller, StateRefused, StepContext
 
 log = logging.getLogger(__name__)
@@ -65,7 +65,7 @@ class CollectStats:
 
 
 def collect(
-    rig: SimRig,
+    rig: Rig,
     *,
     driver: Controller,
     labeller: Labeller,
@@ -79,20 +79,20 @@ def collect(
 ) -> CollectStats:
     """Run one episode per seed; label every state the driver visits and append it to ``writer``.
 
-    ``run`` names this collection run: episode ids are :func:`common.dataset.episode_id`
+    ``run`` names this collection run: episode ids are :func:`common.files.dataset.episode_id`
     of it and the seed, so that runs writing into one dataset never share one.
     ``noise`` (rad/s) is the standard deviation of Gaussian noise added to the
     executed command, never to the label: it widens the visited states around
     the driver's path (DART-style) so that the learner sees how to recover.
     """
     if rig.n != 1:
-        raise ValueError("collect drives a single-ball rig; build SimRig(..., n=1)")
+        raise ValueError("collect drives a single-ball rig; build the rig with one ball (n=1)")
     if not noise >= 0:
         raise ValueError(f"collect: noise {noise} must be >= 0 (the std of the noise on the executed command, rad/s)")
     rng = rng if rng is not None else np.random.default_rng(0)
     # A labeller that wraps the driver answers with the driver's command: drive with it.
     same = isinstance(labeller, ControllerLabeller) and labeller.controller is driver
-    limit = rig.config.model.rate_max
+    limit = rig.rate_max
     statuses: dict[str, int] = {}
     labels: dict[str, int] = {}
     episodes = samples = 0

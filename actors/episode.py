@@ -7,8 +7,8 @@ from typing import Sequence
 
 import numpy as np
 
-from actors.sim.rig import GOAL, SimRig
-from common.recording import RecordedEpisode
+from common.files.recording import RecordedEpisode
+from common.rig import GOAL, Rig
 from common.roles import Controller, StepContext
 
 
@@ -49,10 +49,10 @@ class EpisodeResult:
                                trajectory=self.trajectory, estimates=self.estimates)
 
 
-def run_episode(rig: SimRig, controller: Controller, seed: int, *, record: bool = False) -> EpisodeResult:
+def run_episode(rig: Rig, controller: Controller, seed: int, *, record: bool = False) -> EpisodeResult:
     """Run one ball from the start until goal, fall or timeout."""
     if rig.n != 1:
-        raise ValueError("run_episode drives a single-ball rig; build SimRig(..., n=1)")
+        raise ValueError("run_episode drives a single-ball rig; build the rig with one ball (n=1)")
     obs = rig.reset(seed)
     controller.reset(seed)
     path = [rig.true_state[0, :2].copy()] if record else None
@@ -65,7 +65,7 @@ def run_episode(rig: SimRig, controller: Controller, seed: int, *, record: bool 
         t0 = time.perf_counter()
         u = controller.act(obs.estimate[0], context)
         control_ms.append((time.perf_counter() - t0) * 1e3)
-        obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))
+        obs = rig.step(u)
         if record:
             path.append(rig.true_state[0, :2].copy())
     progress = rig.true_progress(0)
@@ -74,7 +74,7 @@ def run_episode(rig: SimRig, controller: Controller, seed: int, *, record: bool 
         seed=seed,
         status=status,
         steps=obs.step,
-        time_s=obs.step * rig.config.dt,
+        time_s=obs.step * rig.dt,
         last_waypoint=len(rig.layout.waypoints) - 1 if status == GOAL else progress.last_waypoint,
         distance=1.0 if status == GOAL else progress.fraction,
         control_ms=tuple(control_ms),

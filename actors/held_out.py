@@ -18,13 +18,13 @@ from typing import Sequence
 import numpy as np
 
 from actors.episode import run_episode
-from actors.sim.rig import SimRig
+from common.rig import Rig
 from actors.rig_actor import PolicySlot
-from common import metrics as m
+from common.wire import metrics as m
 from common import wire
-from common.bus import MessageBus
+from common.wire.bus import MessageBus
 from common.heap import release_free_memory
-from common.messages import STOP, Control, EvalResult, Weights
+from common.wire.messages import STOP, Control, EvalResult, Weights
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,7 @@ def eval_seeds(n: int) -> list[int]:
 class HeldOutEvaluator:
     """Evaluates each new network version on fixed held-out seeds."""
 
-    def __init__(self, bus: MessageBus, rig: SimRig, slot: PolicySlot, *, seeds: Sequence[int], reporter: m.Reporter,
+    def __init__(self, bus: MessageBus, rig: Rig, slot: PolicySlot, *, seeds: Sequence[int], reporter: m.Reporter,
                  evaluate_initial: bool = True):
         self.bus, self.rig, self.slot, self.seeds, self.report = bus, rig, slot, list(seeds), reporter
         self.stopping = threading.Event()

@@ -20,7 +20,7 @@ import numpy as np
 from actors.policy import NetworkController
 from common.geometry import BoardGeometry
 from common.layout import Layout
-from common.mixture import MixtureWeights
+from common.files.mixture import MixtureWeights
 from common.roles import Controller, StepContext
 
 

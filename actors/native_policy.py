@@ -19,7 +19,8 @@ import logging
 
 import numpy as np
 
-from common.modelfile import PolicyWeights
+from actors.folded import folded_layers
+from common.files.modelfile import PolicyWeights
 from common.native import c_function
 
 SOURCE = r"""
@@ -83,7 +84,6 @@ class CEvaluator:
     keeps_state = False
 
     def __init__(self, policy: PolicyWeights):
-        from actors.policy import folded_layers
 
         kernel = _kernel()
         if kernel is None:

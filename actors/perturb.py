@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from actors.baseline import BaselineController
-from actors.sim.rig import RigStep
+from common.rig import RigStep
 from common.dynamics import PlateModel
 from common.layout import Layout
 

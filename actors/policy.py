@@ -1,6 +1,6 @@
 """The network policy in the actor: batch-size-1 inference as fast as the hardware allows.
 
-The model file (``common/modelfile.py``) is read without torch. The input
+The model file (``common/files/modelfile.py``) is read without torch. The input
 normalisation is folded into the first layer once, at load time, so a control
 is only matrix-vector products. Four float32 evaluators compute the same
 function (within float32 rounding of the trained torch model):
@@ -29,12 +29,13 @@ import numpy as np
 
 from common.roles import Controller, StepContext
 from actors.native_features import CompiledPathInputs, compiled_inputs
+from actors.folded import folded_layers
 from actors.native_policy import CEvaluator, Unavailable
 from actors.threads import limit_blas_threads
 from common.features import Features
 from common.geometry import BoardGeometry
 from common.layout import Layout
-from common.modelfile import PolicyWeights
+from common.files.modelfile import PolicyWeights
 
 log = logging.getLogger(__name__)
 
@@ -51,20 +52,6 @@ class InferencePath(Protocol):
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         """(2,) commands for one (6,) state."""
-
-
-def folded_layers(policy: PolicyWeights) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(W (out, in), b) float32 per layer, with ``(s - mean) / std`` folded into the first.
-
-    Only the first layer changes (folded in float64); the others are the stored
-    float32 arrays themselves, so a new network is ready in a few milliseconds.
-    """
-    w0 = np.asarray(policy.weights[0], np.float64) / np.asarray(policy.std, np.float64)
-    b0 = np.asarray(policy.biases[0], np.float64) - w0 @ np.asarray(policy.mean, np.float64)
-    first = (np.ascontiguousarray(w0, np.float32), np.ascontiguousarray(b0, np.float32))
-    rest = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
-            for w, b in zip(policy.weights[1:], policy.biases[1:])]
-    return [first, *rest]
 
 
 def forward_batch(policy: PolicyWeights, states: np.ndarray) -> np.ndarray:

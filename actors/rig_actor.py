@@ -55,15 +55,17 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from actors.policy import NetworkController
-from common import metrics as m
-from common import modelfile, wire
-from common.dataset import episode_id
+from common.wire import metrics as m
+from common.files import modelfile
+from common import wire
+from common.files.dataset import episode_id
 from common.heap import release_free_memory
 from common.layout import Layout
-from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
-from common.modelfile import ModelFileError, PolicyWeights
-from common.roles import Controller, Rig, StepContext
-from common.bus import HIGH, NORMAL, MessageBus
+from common.wire.messages import STOP, Control, LabelledBatch, StateBatch, Weights
+from common.files.modelfile import ModelFileError, PolicyWeights
+from common.rig import Rig
+from common.roles import Controller, StepContext
+from common.wire.bus import HIGH, NORMAL, MessageBus
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +264,7 @@ class RigActor:
                  reporter: m.Reporter, *, run: str, name: str, incarnation: int = 0):
         rigs = list(rig) if isinstance(rig, (list, tuple)) else [rig]
         if not rigs or any(r.n != 1 for r in rigs):
-            raise ValueError("actor: drives single-ball rigs; build SimRig(..., n=1) for each rig, or a RosRig")
+            raise ValueError("actor: drives single-ball rigs; build each rig with one ball (n=1)")
         if len(rigs) > 1 and any(r.paced for r in rigs):
             raise ValueError("actor: a physical rig is a fleet of one: run one actor for it")
         self.bus, self.slot, self.config, self.report = bus, slot, config, reporter
@@ -276,7 +278,7 @@ class RigActor:
         self.lanes = [Lane(self, r, lane_name(name, k, len(rigs), incarnation), k) for k, r in enumerate(rigs)]
         self._by_name = {lane.name: lane for lane in self.lanes}
         first = rigs[0]
-        self.period = first.config.dt
+        self.period = first.dt
         if config.deadline_ms is not None:
             self.deadline_s = config.deadline_ms / 1e3
         elif first.paced:  # a board's camera does not wait: a quarter period, so that the command still beats the next frame
@@ -439,7 +441,7 @@ class RigActor:
                     yield _Wait(lambda: False, next_tick, counted=False)
                 else:
                     next_tick = time.monotonic()
-            obs = rig.step(command, rehearse=controller.rehearsal(state, context))
+            obs = rig.step(command)
             yield None  # one step done: the other rigs' turn
         yield from self._send_outbox(lane, episode, flush=True)
         status = str(obs.status[0])

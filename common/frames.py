@@ -1,8 +1,8 @@
 """The checksummed frame of the project's files, and their atomic save.
 
 A frame is ``u32 length, u32 crc32`` (little-endian) followed by ``length``
-payload bytes; dataset shards (:mod:`common.dataset`) are a sequence of them,
-a states file (:mod:`common.statefile`) starts with one. A file is saved
+payload bytes; dataset shards (:mod:`common.files.dataset`) are a sequence of them,
+a states file (:mod:`common.files.statefile`) starts with one. A file is saved
 through a temporary file beside it, synced and renamed into place, so a
 reader sees the old file or the new one, never half of one (model files,
 mixture files, states files).

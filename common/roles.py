@@ -2,7 +2,7 @@
 
 Every part of labyrinth-dagger plays one of three roles, and the roles meet
 only through these interfaces (and, across processes, through the messages of
-:mod:`common.messages`):
+:mod:`common.wire.messages`):
 
 * a :class:`Controller` maps a state estimate to two tilt-rate commands; an
   episode on the rig runs one in its loop (``actors.episode.run_episode``)::
@@ -12,7 +12,7 @@ only through these interfaces (and, across processes, through the messages of
       while obs.running[0]:
           context = StepContext(step=obs.step, waypoint=int(obs.waypoint[0]), episode=seed)
           u = controller.act(obs.estimate[0], context)   # (6,) -> (2,)
-          obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))  # a board's wait warms the next
+          obs = rig.step(u)
 
 * a :class:`Labeller` answers a visited state with the expert's command and
   its provenance (a :class:`Label`)::
@@ -27,8 +27,8 @@ only through these interfaces (and, across processes, through the messages of
       if learner.due():
           publish(learner.train())
 
-The rig they drive is a :class:`Rig`: the simulated one (``actors.sim.rig.SimRig``)
-or a physical board over ROS 2 (``actors.ros_rig.RosRig``); the loop above is
+The rig they drive is a :class:`common.rig.Rig`: the simulated one (``actors.sim.rig.SimRig``)
+or a physical board over ROS 2 (``actors.ros.rig.RosRig``); the loop above is
 the same for both. None of them knows whether it runs in one process or spread
 over a cluster.
 """
@@ -45,7 +45,7 @@ from common.solvers import LABEL_SOLVERS, LMPC, NMPC, NONE  # noqa: F401  (the n
 
 if TYPE_CHECKING:  # a Learner's weights; the model file module (I/O) is not imported by the roles
     from common.geometry import Progress
-    from common.modelfile import PolicyWeights
+    from common.files.modelfile import PolicyWeights
 
 
 @dataclass(frozen=True)
@@ -71,12 +71,6 @@ class Controller(ABC):
     @abstractmethod
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
         """Two tilt-rate commands (rad/s) for the (6,) state estimate."""
-
-    def rehearsal(self, state: np.ndarray, context: StepContext) -> Callable[[], object] | None:
-        """What a real-time loop may call while it waits for the next frame, so that the frame's ``act`` runs on
-        warm caches: ``act``'s computation for this state, its result dropped, changing nothing. None (the
-        default) where the step is not worth rehearsing or would change the controller's state."""
-        return None
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
         """(n, 2) commands for (n, 6) states; controllers override this when they can vectorise."""
@@ -149,29 +143,3 @@ class Learner(ABC):
     @abstractmethod
     def latest(self) -> PolicyWeights | None:
         """The newest trained policy (None before the first training)."""
-
-
-class Rig(Protocol):
-    """A labyrinth with ``n`` balls that a controller drives, one control period a step.
-
-    ``reset`` and ``step`` return the rig's report (``actors.sim.rig.RigStep``):
-    the (n, 6) estimates, the waypoints reached, the status codes, the step.
-    """
-
-    n: int
-    paced: bool
-    """Whether ``step`` returns at the rig's own rate (a physical rig's camera) so that a real-time loop need not sleep."""
-
-    def reset(self, seed: int):
-        """Start an episode (the simulator's seed; a physical rig resets its board) and report the first state."""
-
-    def step(self, commands: np.ndarray, *, rehearse: Callable[[], object] | None = None):
-        """Apply the tilt-rate commands for one control period and report the next state; a paced rig calls
-        ``rehearse`` (the controller's :meth:`Controller.rehearsal` of the last state) while it waits for it."""
-
-    @property
-    def true_state(self) -> np.ndarray:
-        """(n, 6) what the evaluation scores on (the physical rig's estimate; the simulator's truth)."""
-
-    def true_progress(self, i: int = 0) -> Progress:
-        """Progress of ball ``i`` along the path, on that state."""

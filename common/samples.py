@@ -1,7 +1,7 @@
 """Labelled (state, command) pairs as columns, with each row's provenance: values only, no I/O.
 
 ``Samples`` is what every role hands on (the actor's collection, the labeller's
-answers, the learner's aggregate); :mod:`common.dataset` writes and reads them
+answers, the learner's aggregate); :mod:`common.files.dataset` writes and reads them
 as shards. A state no solver could label is kept with NaN commands and solver
 ``none`` (:data:`common.solvers.NONE`), and never trained on
 (:attr:`Samples.trainable`).

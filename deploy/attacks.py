@@ -20,10 +20,10 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from common.keys import Keys
+from common.wire.keys import Keys
 
 WEIGHTS_SCHEMA = 2
-"""The Weights schema the forgeries claim (common.messages.Weights.VERSION, written down independently)."""
+"""The Weights schema the forgeries claim (common.wire.messages.Weights.VERSION, written down independently)."""
 
 
 def _weights_payload(version: int, model: bytes, *, sha256: str | None = None, samples: int = 424242) -> bytes:
@@ -33,7 +33,7 @@ def _weights_payload(version: int, model: bytes, *, sha256: str | None = None, s
 
 
 def _foreign_seal(key: str, payload: bytes) -> bytes:
-    """Sealed as common.seal does, but with a secret of another run (a second session that made its own key)."""
+    """Sealed as common.wire.seal does, but with a secret of another run (a second session that made its own key)."""
     import hmac
 
     secret = secrets.token_bytes(32)

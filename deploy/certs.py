@@ -8,7 +8,7 @@ the same on every machine). Keys are ECDSA P-256, which Zenoh's TLS
   The CA's private key is not kept: to add a host or an identity, make a
   new folder (``--force``) and copy it again.
 - ``IDENTITY.pem`` / ``IDENTITY.key`` for each of
-  :data:`common.access.IDENTITIES`, the identity as the common name (the
+  :data:`common.wire.access.IDENTITIES`, the identity as the common name (the
   router's ACL reads it). Every certificate serves as a TLS client; the
   router's also as a server, for the hosts given (its subject alternative
   names: localhost and 127.0.0.1 always, then each ``--host``).
@@ -28,7 +28,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from common.access import CA_FILE, IDENTITIES, CertFiles
+from common.wire.access import CA_FILE, IDENTITIES, CertFiles
 
 LOCAL_HOSTS = ("localhost", "127.0.0.1")
 CA_NAME = "labyrinth cluster CA"

@@ -6,14 +6,14 @@ import logging
 import sys
 
 from common.config import ConfigError
-from common.dataset import DatasetError
+from common.files.dataset import DatasetError
 from common.layout import LayoutError
-from common.modelfile import ModelFileError
-from common.recording import RecordingError
-from common.statefile import StateFileError
+from common.files.modelfile import ModelFileError
+from common.files.recording import RecordingError
+from common.files.statefile import StateFileError
 from actors.native_policy import Unavailable
-from actors.ros_config import RigError
-from common.transport import TransportError
+from actors.ros.config import RigError
+from common.wire.transport import TransportError
 from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, drill, eval, fake_rig, label, labeler,
                              layout, learner, moe, monitor, record, replay, router, run, show, sim, train)
 from deploy.errors import UsageError

@@ -15,7 +15,7 @@ from actors.mixture import MixtureController
 from actors.collect import ControllerLabeller
 from actors.policy import EVALUATORS, NetworkController
 from actors.sim.config import RigConfig
-from common import mixture
+from common.files import mixture
 from common.layout import Layout
 from common.roles import Controller, Labeller
 from deploy.errors import UsageError

@@ -26,15 +26,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from actors.rig_actor import ActorConfig
-from actors.ros_config import RosRigConfig
+from actors.ros.config import RosRigConfig
 from actors.sim import presets
 from actors.sim.config import RigConfig
-from common import metrics as m
-from common import modelfile, wire
-from common.keys import Keys
-from common.messages import STOP, Control, EvalResult, Metrics, Weights
-from common.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunSeal
-from common.transport import Bus, TransportConfig, open_session, router_config
+from common.wire import metrics as m
+from common.files import modelfile
+from common import wire
+from common.wire.keys import Keys
+from common.wire.messages import STOP, Control, EvalResult, Metrics, Weights
+from common.wire.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunSeal
+from common.wire.transport import Bus, TransportConfig, open_session, router_config
 from deploy import delivery, net, supervision
 from deploy.errors import UsageError
 from deploy.drill import FaultDrill, Outsider
@@ -100,7 +101,7 @@ class DaggerOptions:
     init: str | None = None
     """The model every role starts from (None: a random network)."""
     run_key: str | None = None
-    """The run's key file (common.seal), for roles started elsewhere by hand with the same one (None: a new secret
+    """The run's key file (common.wire.seal), for roles started elsewhere by hand with the same one (None: a new secret
     per run, in RUN_DIR/run.key)."""
     verbose: int = 0
     """The roles' log level (-v count)."""
@@ -183,7 +184,7 @@ class Watch:
 
     started: float = field(default_factory=time.time)
     metrics: dict = field(default_factory=dict)
-    """process -> its newest report (:class:`common.messages.Metrics`)."""
+    """process -> its newest report (:class:`common.wire.messages.Metrics`)."""
     weights: list = field(default_factory=list)
     """One row per version published: version, samples, wall_s, train_s, loss."""
     evals: dict = field(default_factory=dict)
@@ -290,7 +291,7 @@ class DaggerRun:
 
     def _on_weights(self, msg: Weights) -> None:
         """One row per version the run's own learner published. Only weights sealed by this run's processes get
-        here (common.seal); of those, a version no newer than the newest counted, a model that does not match its
+        here (common.wire.seal); of those, a version no newer than the newest counted, a model that does not match its
         checksum, is not a network for the board, or claims more samples than the learner's ledger holds is not an
         increment: counted by reason, logged once per reason."""
         why = self._refusal(msg)
@@ -417,7 +418,7 @@ class DaggerRun:
         self._lock_file.flush()
 
     def _run_seal(self) -> RunSeal:
-        """The run's seal (common.seal): the key file given, or a new secret in RUN_DIR/run.key; the roles it
+        """The run's seal (common.wire.seal): the key file given, or a new secret in RUN_DIR/run.key; the roles it
         starts find it in their environment."""
         if self.o.run_key:
             seal, path = RunSeal.load(self.o.run_key), Path(self.o.run_key).resolve()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import dataset
+from common.files import dataset
 from learner.resume import read_ledger
 
 

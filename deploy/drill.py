@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from common import metrics as m
+from common.wire import metrics as m
 from deploy.launch import process_tree
 
 log = logging.getLogger(__name__)

@@ -11,12 +11,15 @@ import time
 import uuid
 from typing import Callable
 
-from common.access import IDENTITIES
-from common.keys import check_name
-from common.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunKeyError, RunSeal
-from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, PASSWORDS_ENV, TransportConfig
+from common.wire.access import IDENTITIES
+from common.wire.keys import check_name
+from common.wire.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunKeyError, RunSeal
+from common.wire.transport import CERTS_ENV, DEFAULT_ENDPOINT, PASSWORDS_ENV, TransportConfig
 from deploy.errors import UsageError
 
+SWITCH_INTERVAL_S = 0.0005
+"""The GIL switch interval of a process that drives a rig: new weights are decoded on Zenoh's thread, and a short
+interval keeps the control loop from waiting behind it for long (Python's default is 5 ms)."""
 COMMAND_IDENTITY = {"monitor": "monitor", "record": "monitor", "replay": "monitor", "fake-rig": "rig"}
 """The certificate a command without a role shows by default (the roles show their role's)."""
 
@@ -116,7 +119,7 @@ def stop_on_signals(event: threading.Event) -> None:
 
 
 def carried_counters(run_dir: str | os.PathLike | None, lineage: str, *, restarted: bool) -> "Path | None":
-    """Where a role keeps its counters across restarts (RUN_DIR/counters/LINEAGE.json; common.metrics.Reporter), or
+    """Where a role keeps its counters across restarts (RUN_DIR/counters/LINEAGE.json; common.wire.metrics.Reporter), or
     None without a run directory. A first start (not ``restarted``) begins from zero: what an earlier run left
     there goes."""
     from pathlib import Path

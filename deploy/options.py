@@ -26,9 +26,10 @@ from typing import Any, Generic, TypeVar
 
 from actors.sim import presets
 from actors.sim.config import RigConfig
-from actors.ros_config import RosRigConfig
+from actors.ros.config import RosRigConfig
 from common import config, layout
 from common.layout import Layout
+from deploy.errors import UsageError
 
 T = TypeVar("T")
 
@@ -280,8 +281,8 @@ class RosOptions:
     def add(parser: argparse.ArgumentParser, *, with_rig: bool = True) -> None:
         """The ``--ros-*`` flags and ``--ros-config``; ``--rig`` too, unless the command drives no rig (``record``,
         ``replay`` and ``augment --run FILE.mcap`` read or write the rig's topics)."""
-        group = parser.add_argument_group("physical rig over ROS 2 (actors/ros_config.py; with --rig ros)" if with_rig
-                                          else "the rig's ROS 2 names and frame (actors/ros_config.py)")
+        group = parser.add_argument_group("physical rig over ROS 2 (actors/ros/config.py; with --rig ros)" if with_rig
+                                          else "the rig's ROS 2 names and frame (actors/ros/config.py)")
         if with_rig:
             group.add_argument("--rig", choices=RIGS, default="sim",
                                help="the rig to drive: sim (the simulated rig) or ros (a CyberRunner board's ROS 2 "
@@ -343,3 +344,19 @@ def write_settings(path: Path, **configs: Any) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({name: config.to_dict(c) for name, c in configs.items()}, indent=1) + "\n")
     return path
+
+
+def expert_config(path: str | None):
+    """The offline expert (labeler.config.offline), overridden by the JSON file at ``path``."""
+    from labeler.config import offline
+
+    base = offline()
+    if not path:
+        return base
+    try:
+        raw = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"--expert-config {path}: no such file") from None
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"--expert-config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
+    return config.merge(base, raw, path)

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from common.layout import Layout  # noqa: E402
-from common.recording import RecordedEpisode  # noqa: E402
+from common.files.recording import RecordedEpisode  # noqa: E402
 
 STATUS_COLOURS = {"goal": "tab:green", "fell": "tab:red", "timeout": "tab:orange", "running": "tab:gray"}
 

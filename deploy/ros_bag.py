@@ -8,7 +8,7 @@
 
 - The recorder listens on :attr:`RosNames.state_key` and
   :attr:`RosNames.command_key` and writes each sample's payload untouched,
-  with its arrival time (:mod:`common.ros_mcap`): a StateEstimateSub's ball
+  with its arrival time (:mod:`common.ros.mcap`): a StateEstimateSub's ball
   image goes into the file as it came. Under rmw_zenoh's keys it is a node
   (``labyrinth_record``) with a subscription to each.
 - The replayer publishes each message's bytes on the key a rig publishes on
@@ -32,10 +32,10 @@ from pathlib import Path
 
 import zenoh
 
-from common import ros_mcap
-from common.ros_graph import RosNode
-from common.ros_keys import Attachment, AttachmentSource, RosNames
-from common.transport import Bus
+from common.ros import mcap as ros_mcap
+from common.ros.graph import RosNode
+from common.ros.keys import Attachment, AttachmentSource, RosNames
+from common.wire.transport import Bus
 
 log = logging.getLogger(__name__)
 

@@ -38,7 +38,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Hashable, Protocol
 
-from common.messages import StateBatch
+from common.wire.messages import StateBatch
 
 log = logging.getLogger(__name__)
 

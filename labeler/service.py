@@ -28,12 +28,12 @@ import logging
 import threading
 import time
 
-from common import metrics as m
+from common.wire import metrics as m
 from common import wire
-from common.bus import HIGH, MessageBus
-from common.messages import STOP, Control, LabelledBatch, StateBatch
+from common.wire.bus import HIGH, MessageBus
+from common.wire.messages import STOP, Control, LabelledBatch, StateBatch
 from common.roles import LMPC, NONE
-from common.sequence import BatchNumbers
+from common.wire.sequence import BatchNumbers
 from labeler.dispatch import Dispatcher
 from labeler.journal import Entry, Journal
 

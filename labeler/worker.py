@@ -25,7 +25,7 @@ from common import config as configs
 from common import layout as layouts
 from common import wire
 from common.dynamics import PlateModel
-from common.messages import LabelledBatch, StateBatch
+from common.wire.messages import LabelledBatch, StateBatch
 from common.roles import NONE, StepContext
 from labeler.config import ExpertConfig
 from labeler.expert import Expert, StateError

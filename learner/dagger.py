@@ -24,9 +24,9 @@ import threading
 import time
 from dataclasses import replace
 
-from common.dataset import Samples, concat
+from common.files.dataset import Samples, concat
 from common.layout import Layout
-from common.modelfile import PolicyWeights
+from common.files.modelfile import PolicyWeights
 from common.roles import Learner
 from learner.config import DaggerConfig
 from learner.train import TrainResult, fit

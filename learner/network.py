@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.modelfile import Architecture, ModelMeta, PolicyWeights
+from common.files.modelfile import Architecture, ModelMeta, PolicyWeights
 
 
 class PolicyNet(nn.Module):

@@ -1,6 +1,6 @@
 """What a learner needs to go on after its process died: its shards, its batch ledger and its last weights.
 
-The learner stores each labelled batch as one flushed shard frame (:class:`common.dataset.ShardWriter`) and then
+The learner stores each labelled batch as one flushed shard frame (:class:`common.files.dataset.ShardWriter`) and then
 appends the batch's number to the ledger, ``RUN_DIR/data/batches.jsonl`` (one line: rig, seq, rows). A learner
 started with ``--resume`` (the supervisor restarts it so) reads them back::
 
@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common import dataset, modelfile
-from common.dataset import Samples
-from common.modelfile import PolicyWeights
-from common.sequence import BatchNumbers
+from common.files import dataset, modelfile
+from common.files.dataset import Samples
+from common.files.modelfile import PolicyWeights
+from common.wire.sequence import BatchNumbers
 
 log = logging.getLogger(__name__)
 

@@ -31,14 +31,15 @@ import threading
 import time
 from pathlib import Path
 
-from common import metrics as m
-from common import modelfile, wire
-from common.dataset import SOURCES, Samples, ShardWriter
+from common.wire import metrics as m
+from common.files import modelfile
+from common import wire
+from common.files.dataset import SOURCES, Samples, ShardWriter
 from common.heap import release_free_memory
-from common.messages import STOP, Control, LabelledBatch, Weights
-from common.modelfile import PolicyWeights
-from common.sequence import BatchNumbers
-from common.bus import LOW, MessageBus
+from common.wire.messages import STOP, Control, LabelledBatch, Weights
+from common.files.modelfile import PolicyWeights
+from common.wire.sequence import BatchNumbers
+from common.wire.bus import LOW, MessageBus
 from learner.dagger import DaggerLearner
 from learner.resume import Ledger, Resumed, resume
 

@@ -25,10 +25,10 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from common.dataset import Samples
+from common.files.dataset import Samples
 from common.features import Features
 from common.layout import Layout
-from common.modelfile import Architecture, ModelMeta, PolicyWeights
+from common.files.modelfile import Architecture, ModelMeta, PolicyWeights
 from learner.config import TrainConfig
 from learner.network import PolicyNet, renormalised, state_statistics
 

@@ -1,11 +1,11 @@
-"""Buses for the services' tests: in-process (common.loopback, the default) or Zenoh sessions on a router on
+"""Buses for the services' tests: in-process (common.wire.loopback, the default) or Zenoh sessions on a router on
 loopback TCP (for the test of each service that checks the real transport)."""
 from __future__ import annotations
 
-from common.bus import MessageBus
-from common.keys import Keys
-from common.loopback import Loopback
-from common.transport import Bus, TransportConfig, open_session, router_config
+from common.wire.bus import MessageBus
+from common.wire.keys import Keys
+from common.wire.loopback import Loopback
+from common.wire.transport import Bus, TransportConfig, open_session, router_config
 from deploy.net import free_port
 
 KINDS = ("loopback", "zenoh")

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from actors.sim.rig import FELL_CODE, SimRig
+from actors.sim.rig import SimRig
+from common.rig import FELL_CODE
 from tests import cyberrunner_wire as wire
 
 RAD_S_PER_UNIT = 0.229 * 2 * math.pi / 60

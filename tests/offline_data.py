@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import recording, statefile
+from common.files import recording, statefile
 from common.geometry import BoardGeometry
 from common.layout import Layout
 from labeler.offline.augment import AugmentConfig, augment

@@ -51,12 +51,12 @@ def test_the_scan_sees_imports_inside_functions(tmp_path):
     assert imported_packages(module) == {("common", 2), ("labeler", 5), ("actors", 6), ("deploy", 6)}
 
 
-IO_MODULES = ("common.dataset", "common.modelfile", "common.statefile", "common.recording", "common.mixture",
-              "common.transport", "common.ros_mcap", "common.ros_keys", "deploy.plotting")
+IO_MODULES = ("common.files.dataset", "common.files.modelfile", "common.files.statefile", "common.files.recording", "common.files.mixture",
+              "common.wire.transport", "common.ros.mcap", "common.ros.keys", "deploy.plotting")
 """The ground floor's modules that read or write files or the network."""
 
 
-@pytest.mark.parametrize("module", ["common.roles", "common.messages", "common.samples", "common.solvers"])
+@pytest.mark.parametrize("module", ["common.roles", "common.wire.messages", "common.samples", "common.solvers"])
 def test_the_ground_floors_value_modules_load_no_io_module(module):
     """Importing a value module alone, in a fresh interpreter, imports none of the I/O modules."""
     import subprocess
@@ -68,7 +68,7 @@ def test_the_ground_floors_value_modules_load_no_io_module(module):
 
 
 SERVICES = ("actors/rig_actor.py", "actors/held_out.py", "labeler/service.py", "learner/service.py")
-"""The roles' services: they take a common.bus.MessageBus and do not know how it travels."""
+"""The roles' services: they take a common.wire.bus.MessageBus and do not know how it travels."""
 
 
 @pytest.mark.parametrize("path", SERVICES)
@@ -79,5 +79,175 @@ def test_a_service_knows_the_bus_interface_not_zenoh(path):
             modules |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
             modules |= {node.module}
-    assert "common.bus" in modules
-    assert not modules & {"zenoh", "zenoh.ext", "common.transport"}, f"{path} imports {modules & {'zenoh', 'common.transport'}}"
+    assert "common.wire.bus" in modules
+    assert not modules & {"zenoh", "zenoh.ext", "common.wire.transport"}, f"{path} imports {modules & {'zenoh', 'common.wire.transport'}}"
+
+
+# -- issue 35: each contract in the core, each room holding one thing -------------------------------------------
+
+PACKAGES = ("common", "actors", "labeler", "learner", "deploy")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for package in PACKAGES for p in sorted((ROOT / package).rglob("*.py"))}
+
+
+def _type_checking_lines(tree: ast.AST) -> set[int]:
+    """Lines of the imports under ``if TYPE_CHECKING:`` (for annotations only: no arrow at run time)."""
+    lines = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            for inner in node.body:
+                for sub in ast.walk(inner):
+                    if isinstance(sub, (ast.Import, ast.ImportFrom)):
+                        lines.add(sub.lineno)
+    return lines
+
+
+def _imports(path: Path, modules: dict[str, Path]) -> set[str]:
+    """The project's modules that ``path`` imports at run time (function-level imports included)."""
+    tree = ast.parse(path.read_text(), str(path))
+    skip = _type_checking_lines(tree)
+    found = set()
+    for node in ast.walk(tree):
+        if getattr(node, "lineno", None) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        found |= {name for name in names if name in modules}
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {name: _imports(path, modules) - {name} for name, path in modules.items()}
+
+
+def test_the_rig_contract_lives_in_the_core():
+    """Rig, RigStep and the status codes are common/rig.py's; no other module declares them, and every user of a
+    rig (episodes, the rig actor, the held-out evaluator) is typed on the protocol, not on a rig of its own."""
+    declared = {name for name, path in _modules().items()
+                for node in ast.walk(ast.parse(path.read_text()))
+                if isinstance(node, ast.ClassDef) and node.name in ("Rig", "RigStep")}
+    assert declared == {"common.rig"}
+    for path in ("actors/episode.py", "actors/held_out.py", "actors/rig_actor.py"):
+        source = (ROOT / path).read_text()
+        assert "from common.rig import" in source and "SimRig" not in source, path
+    graph = _graph()
+    users = [name for name, deps in graph.items() if {"actors.sim.rig", "actors.ros.rig"} & deps
+             and not name.startswith(("actors.sim", "actors.ros", "deploy"))]
+    assert users == [], f"{users} reach into a rig's implementation"
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_circle():
+    assert _cycles(_graph()) == []
+
+
+def test_the_cycle_finder_finds_a_circle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def _package(module: str) -> str:
+    path = ROOT / Path(*module.split("."))
+    return module if path.is_dir() else module.rpartition(".")[0]
+
+
+LAYERS = {
+    "deploy": (("deploy.cli",), ("deploy.commands",), ("deploy.bench",), ("deploy",)),
+    "actors": (("actors",), ("actors.ros",), ("actors.sim",)),
+    "labeler": (("labeler.offline",), ("labeler",)),
+}
+"""Inside a folder, its layers from the top down; the folders (or modules) of one layer are peers. The command
+line is the top, its commands next (``labyrinth bench`` registers the benches), the benches, deploy/'s wiring
+below them; the rig's services sit above the physical rig's adapter, which sits
+above the simulator (the fake rig is the simulator behind the ROS 2 interface); the offline pipeline above the
+labeller's parts."""
+
+
+def _layer(module: str) -> tuple[int, str] | None:
+    """(level, the folder or module of LAYERS) of ``module``: the most specific entry that holds it."""
+    top = module.split(".")[0]
+    found = None
+    for level, peers in enumerate(LAYERS.get(top, ())):
+        for entry in peers:
+            holds = module == entry or module.startswith(entry + ".")
+            if holds and (found is None or len(entry) > len(found[1])):
+                found = (level, entry)
+    return found
+
+
+def test_no_arrow_back_up_inside_a_folder():
+    """Inside actors/, labeler/ and deploy/ an import goes down the folder's layers (or stays in its own folder),
+    never up, nor across to a peer (a bench that imports a command reached up into it)."""
+    bad = []
+    for name, deps in _graph().items():
+        here = _layer(name)
+        for dep in deps:
+            there = _layer(dep)
+            if here is None or there is None or name.split(".")[0] != dep.split(".")[0]:
+                continue
+            if there[0] < here[0] or (there[0] == here[0] and there[1] != here[1]):
+                bad.append(f"{name} imports {dep}")
+    assert bad == []
+
+
+ROOMS = ("common.files", "common.wire", "common.ros")
+"""common/'s rooms, above its ground floor (the values every role shares): files on disk, the wire and its
+transport, the real rig's ROS 2 interface."""
+
+
+def test_commons_rooms_import_downwards_only():
+    """The ground floor imports no room; a room imports the ground floor and itself, no other room."""
+    bad = []
+    for name, deps in _graph().items():
+        if not name.startswith("common"):
+            continue
+        room = next((r for r in ROOMS if name == r or name.startswith(r + ".")), None)
+        for dep in deps:
+            dep_room = next((r for r in ROOMS if dep == r or dep.startswith(r + ".")), None)
+            if dep_room is not None and dep_room != room:
+                bad.append(f"{name} ({room or 'ground floor'}) imports {dep}")
+    assert bad == []

@@ -15,11 +15,12 @@ import pytest
 
 from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor
-from common import metrics as m
-from common import modelfile, wire
-from common.keys import Keys
-from common.messages import Weights
-from common.transport import Bus, TransportConfig, open_session, router_config
+from common.wire import metrics as m
+from common.files import modelfile
+from common import wire
+from common.wire.keys import Keys
+from common.wire.messages import Weights
+from common.wire.transport import Bus, TransportConfig, open_session, router_config
 from deploy.net import free_port
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService

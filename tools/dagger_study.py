@@ -40,7 +40,7 @@ from actors.policy import NetworkController  # noqa: E402
 from actors.sim.rig import SimRig  # noqa: E402
 from actors.threads import limit_blas_threads  # noqa: E402
 from common import layout as layouts, modelfile  # noqa: E402
-from common.dataset import Samples, concat, episode_id  # noqa: E402
+from common.files.dataset import Samples, concat, episode_id  # noqa: E402
 from common.roles import StepContext  # noqa: E402
 from actors.sim import presets  # noqa: E402
 from learner.config import TrainConfig  # noqa: E402

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -28,39 +27,12 @@ from actors.sim.physics import BallPhysics
 from actors.sim.config import RigConfig
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
+from common.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
 
 logger = logging.getLogger(__name__)
 
 SENSING_STREAM = 0x5E45
 """Tag mixed with the episode seed for the camera's jitter and lost frames."""
-
-RUNNING, GOAL, FELL, TIMEOUT = "running", "goal", "fell", "timeout"
-STATUS_NAMES = np.array([RUNNING, GOAL, FELL, TIMEOUT])
-RUN_CODE, GOAL_CODE, FELL_CODE, TIMEOUT_CODE = range(4)
-"""Status codes: indices into STATUS_NAMES (every rig reports them, the simulated and the physical)."""
-
-
-@dataclass(frozen=True)
-class RigStep:
-    """What the rig reports after a control step, for ``n`` balls."""
-
-    estimate: np.ndarray
-    """(n, 6) filtered state (x, y, vx, vy, alpha, beta)."""
-    waypoint: np.ndarray
-    """(n,) last waypoint reached, tracked on the estimate."""
-    codes: np.ndarray
-    """(n,) status codes, indices into STATUS_NAMES."""
-    step: int
-
-    @property
-    def status(self) -> np.ndarray:
-        """(n,) one of running, goal, fell, timeout."""
-        return STATUS_NAMES[self.codes]
-
-    @property
-    def running(self) -> np.ndarray:
-        return self.codes == RUN_CODE
-
 
 class SimRig:
     """``n`` simulated balls on one board, measured and filtered like the real rig."""
@@ -147,10 +119,18 @@ class SimRig:
         last = self._last_pos
         return last + np.maximum(1.0 - frames, 0.0) * (self.physics.pos - last) + np.maximum(frames - 1.0, 0.0) * (self._prev_pos - last)
 
-    def step(self, commands: np.ndarray, *, rehearse: Callable[[], object] | None = None) -> RigStep:
-        """Apply (n, 2) commands (or (2,) for one ball) for one control period.
+    @property
+    def dt(self) -> float:
+        """The control period (s)."""
+        return self.config.dt
 
-        The simulator keeps no camera's pace, so it has no wait to ``rehearse`` in and ignores it.
+    @property
+    def rate_max(self) -> float:
+        """The largest tilt-rate command (rad/s)."""
+        return self.config.model.rate_max
+
+    def step(self, commands: np.ndarray) -> RigStep:
+        """Apply (n, 2) commands (or (2,) for one ball) for one control period.
 
         A non-finite command (a controller's NaN) is replaced by zero, which
         holds the board's tilt, and counted in ``bad_commands`` with a warning:

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import config, statefile
+from common import config
+from common.files import statefile
 from common.solvers import LMPC, NONE
 from deploy import options
 from deploy.errors import UsageError
@@ -65,7 +66,7 @@ def _counts(text: str) -> list[int]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.commands.label import expert_config
+    from deploy.options import expert_config
     from deploy.ray_pool import init_ray
     from labeler.config import ExpertConfig
 
@@ -107,8 +108,9 @@ def _source(args: argparse.Namespace, tmp: Path, rig) -> statefile.StateFile:
     """The augmented set: --states, else the tube of --run, else of an expert run recorded now."""
     if args.states:
         return statefile.open_states(args.states)
-    from common import layout as layouts, recording
-    from deploy.commands.augment import pick_episode
+    from common import layout as layouts
+    from common.files import recording
+    from common.files.recording import pick_episode
     from labeler.offline.augment import AugmentConfig, augment
 
     if args.run:
@@ -129,7 +131,7 @@ def _source(args: argparse.Namespace, tmp: Path, rig) -> statefile.StateFile:
 def _record_expert_run(board, rig_cfg):
     from actors.episode import run_episode
     from actors.sim.rig import SimRig
-    from common import recording
+    from common.files import recording
     from labeler.expert import Expert
     from labeler.policy import MpcPolicy
 
@@ -154,7 +156,7 @@ def _sample(source: statefile.StateFile, path: Path, chunk: int, chunks: int) ->
 
 def _measure(states: statefile.StateFile, expert, rig, workers: int, out: Path, chunk: int, order: str) -> dict:
     """Label ``states`` with ``workers`` fresh Ray workers; figures of the labelling alone (workers built first)."""
-    from common import dataset
+    from common.files import dataset
     from deploy.ray_pool import RayBackend
     from labeler.offline.labeling import OfflineConfig, label_states
     from labeler.worker import WorkerSpec

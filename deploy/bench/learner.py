@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _drawn(board, n: int, rng: np.random.Generator):
-    from common.dataset import Samples
+    from common.files.dataset import Samples
     from common.geometry import BoardGeometry
 
     geometry = BoardGeometry(board)
@@ -53,8 +53,8 @@ def _drawn(board, n: int, rng: np.random.Generator):
 def main(args: argparse.Namespace) -> int:
     import torch
 
-    from common import dataset
-    from common.dataset import concat
+    from common.files import dataset
+    from common.files.dataset import concat
     from learner.config import DaggerConfig
     from learner.dagger import DaggerLearner
 

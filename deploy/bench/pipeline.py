@@ -66,8 +66,8 @@ def _stats(values, *keys) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.keys import Keys
-    from common.transport import Bus, TransportConfig, open_session, router_config
+    from common.wire.keys import Keys
+    from common.wire.transport import Bus, TransportConfig, open_session, router_config
     from deploy.net import free_port
 
     counts = _counts(args.labelers)
@@ -123,7 +123,7 @@ def _episodes(board, rig_cfg, states: int) -> list[list]:
 
 
 def _batches(episodes, rig: str, batch: int = 8):
-    from common.messages import StateBatch
+    from common.wire.messages import StateBatch
 
     seq, sid = 0, 0
     for e, rows in enumerate(episodes):
@@ -141,7 +141,7 @@ def _codec_us(episodes) -> float:
     from dataclasses import replace
 
     from common import wire
-    from common.messages import StateBatch
+    from common.wire.messages import StateBatch
 
     batch = next(_batches(episodes, "rig-0", batch=64))
     batch = replace(batch, time=time.time())
@@ -157,9 +157,9 @@ def _label_throughput(n, states, episodes, board, rig_cfg, keys, client, Bus, *,
     """Stream ``states`` through a labeller service with ``n`` Ray workers; labels/s and latencies."""
     from dataclasses import replace
 
-    from common import metrics as m
+    from common.wire import metrics as m
     from common import wire
-    from common.messages import LabelledBatch
+    from common.wire.messages import LabelledBatch
     from deploy.ray_pool import RayBackend
     from labeler.dispatch import Dispatcher
     from labeler.service import LabelService
@@ -236,10 +236,10 @@ def _spec(board, rig_cfg):
 
 def _weight_push(board_name: str, endpoint: str, pushes: int, layout_arg: str) -> dict:
     """Publish ``pushes`` 2x1024 networks to a rig actor in another process; its swap and control figures."""
-    from common import modelfile
-    from common.keys import Keys
-    from common.messages import Weights
-    from common.transport import LOW, Bus, TransportConfig
+    from common.files import modelfile
+    from common.wire.keys import Keys
+    from common.wire.messages import Weights
+    from common.wire.transport import LOW, Bus, TransportConfig
 
     keys = Keys("bench-weights")
     probe = subprocess.Popen([sys.executable, "-m", "deploy.bench.swap_probe", endpoint, keys.run, layout_arg, str(pushes)],

@@ -44,9 +44,10 @@ from actors.native_policy import Unavailable
 from actors.policy import EVALUATORS, IncrementalEvaluator, control_cost_us, time_evaluator
 from actors.sim.rig import SimRig
 from actors.threads import limit_blas_threads
-from common import dataset, layout as layouts, modelfile, recording
+from common.files import dataset, modelfile, recording
+from common import layout as layouts
 from common.features import Features
-from common.modelfile import Architecture, ModelMeta
+from common.files.modelfile import Architecture, ModelMeta
 from labeler.offline.augment import path_waypoints
 from learner.config import TrainConfig
 from deploy.errors import UsageError

@@ -4,7 +4,7 @@ As on a rig, three processes meet: a Zenoh router (``labyrinth router``, in
 the place of the rig computer's ``zenohd`` or bridge), ``labyrinth fake-rig
 --clock realtime`` (the board: StateEstimate at 55 Hz, the last command
 held) and this one, the actor, a client of the router. This process drives
-the board through :class:`~actors.ros_rig.RosRig` with a network for
+the board through :class:`~actors.ros.rig.RosRig` with a network for
 ``--seconds``, episodes one after another (the reset service between them),
 and prints per control step:
 
@@ -27,7 +27,7 @@ and prints per control step:
 
 With ``--warm-ms`` (RosRigConfig's ``warm_ms``) the loop wakes that long
 before each frame is due and rehearses its step until the frame comes
-(:mod:`actors.frame_wait`); ``--warm-ms 0`` sleeps until each frame.
+(:mod:`actors.ros.frame_wait`); ``--warm-ms 0`` sleeps until each frame.
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actors.ros_config import RosRigConfig
+from actors.ros.config import RosRigConfig
 from deploy.errors import UsageError
 from deploy.options import RigOptions, add_layout, non_negative_float, positive_float, write_settings
 
@@ -111,11 +111,13 @@ def _stop(process: subprocess.Popen) -> None:
 def main(args: argparse.Namespace) -> int:
     from actors.policy import NetworkController
     from actors.rig_actor import initial_policy
-    from actors.ros_rig import RosRig
+    from actors.ros.rig import RosRig
     from actors.threads import limit_blas_threads
-    from common import layout as layouts, metrics as m, modelfile
+    from common import layout as layouts
+    from common.wire import metrics as m
+    from common.files import modelfile
     from common.roles import StepContext
-    from common.transport import TransportConfig, open_session
+    from common.wire.transport import TransportConfig, open_session
     from deploy.net import free_port
 
     limit_blas_threads(1)

@@ -19,16 +19,16 @@ from actors.sim.rig import SimRig
 from actors.rig_actor import PolicySlot, initial_policy
 from common import layout as layouts
 from common import wire
-from common.keys import Keys
-from common.messages import Weights
+from common.wire.keys import Keys
+from common.wire.messages import Weights
 from common.roles import StepContext
-from common.transport import Bus, TransportConfig
+from common.wire.transport import Bus, TransportConfig
 
 WINDOW_S = 0.1
 
 
 def main(argv: list[str]) -> int:
-    from deploy.commands.actor import SWITCH_INTERVAL_S
+    from deploy.net import SWITCH_INTERVAL_S
 
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the actor runs
     endpoint, run, layout_name, pushes = argv[0], argv[1], argv[2], int(argv[3])

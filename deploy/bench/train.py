@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from common import dataset
-from common.modelfile import Architecture
+from common.files import dataset
+from common.files.modelfile import Architecture
 from deploy.errors import UsageError
 from deploy.options import non_negative_int, positive_int
 from learner.config import TrainConfig

@@ -7,7 +7,7 @@ between two control steps. With ``--evaluate N`` it is the evaluator instead:
 it drives each new version for N held-out episodes without streaming.
 
 ``--rig ros`` drives a physical CyberRunner board over its ROS 2 topics
-(``actors/ros_rig.py``) instead of the simulator, in real time: the board's
+(``actors/ros/rig.py``) instead of the simulator, in real time: the board's
 camera sets the rate, and whatever ends the actor (the run's stop, Ctrl-C,
 SIGTERM, SIGHUP, its supervisor gone, an error) sends the motors zero
 velocity as it begins to stop, and last.
@@ -24,19 +24,20 @@ import threading
 from dataclasses import dataclass
 
 from actors.rig_actor import ActorConfig
-from actors.ros_config import RosRigConfig
+from actors.ros.config import RosRigConfig
 from actors.sim.config import RigConfig
-from common import layout as layouts, metrics as m, mixture
-from common.keys import Keys
-from common.transport import Bus, TransportConfig
+from common import layout as layouts
+from common.wire import metrics as m
+from common.files import mixture
+from common.wire.keys import Keys
+from common.wire.transport import Bus, TransportConfig
 from deploy import net, options, supervision
 from deploy.errors import UsageError
 
 log = logging.getLogger(__name__)
 
-SWITCH_INTERVAL_S = 0.0005
 MAX_RIGS = 512
-"""Rigs one actor process drives at most: four figures each go in its metrics report (common.schema.Numbers)."""
+"""Rigs one actor process drives at most: four figures each go in its metrics report (common.wire.schema.Numbers)."""
 FLAGS = options.ConfigFlags(ActorConfig)
 """A flag per ActorConfig field: ``--batch``, ``--beta``, ``--label-every``, ``--realtime``, ``--deadline-ms`` ..."""
 
@@ -123,7 +124,7 @@ def main(o: ActorOptions) -> int:
 
     # New weights are decoded on Zenoh's thread; a short GIL switch interval keeps
     # the control loop from waiting behind it for long (Python's default is 5 ms).
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    sys.setswitchinterval(net.SWITCH_INTERVAL_S)
     keys = Keys(o.run_id)
     board = layouts.load(o.layout)
     if o.init:  # a network, or a mixture of experts (`labyrinth moe`)
@@ -149,9 +150,10 @@ def main(o: ActorOptions) -> int:
     with Bus.open(o.transport, keys, role=role, process=name) as bus, \
             m.Reporter(bus, lineage=given, carry=carry) as report, contextlib.ExitStack() as rigs:
         if o.ros is not None:
-            from actors.ros_rig import RosRig
+            from actors.ros.rig import RosRig
 
             rig = rigs.enter_context(RosRig(bus.session, board, o.rig, o.ros, reporter=report))
+            rig.rehearse_with(lambda: slot.current)  # the network driving now, swapped in or not
         else:
             rig = SimRig(board, o.rig)
         if o.evaluate:

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common import config, layout as layouts, recording, statefile
+from common import config, layout as layouts
+from common.files import recording, statefile
 from common.geometry import BoardGeometry
 from deploy import options
 from deploy.errors import UsageError
@@ -73,29 +74,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=lambda args: main(AugmentOptions.from_args(args)))
 
 
-def pick_episode(run: recording.Recording, index: int | None, where: str) -> recording.RecordedEpisode:
-    """The episode to augment: ``index``, or the first that reached the goal."""
-    if index is not None:
-        if index >= len(run.episodes):
-            raise UsageError(f"{where} holds {len(run.episodes)} episodes; --episode must be below that")
-        episode = run.episodes[index]
-        if episode.status != "goal":
-            raise UsageError(f"{where}: episode {index} ended {episode.status!r}; the method needs a successful run")
-    else:
-        goals = [e for e in run.episodes if e.status == "goal"]
-        if not goals:
-            raise UsageError(f"{where}: no episode reached the goal; record a successful expert run "
-                             "(`labyrinth sim --controller mpc --record RUN`)")
-        episode = goals[0]
-    if episode.estimates is None:
-        raise UsageError(f"{where}: the recording holds positions only (an older `sim --record`); "
-                         "record the run again so that it holds the state estimates")
-    return episode
-
-
 def mcap_run(o: AugmentOptions, board: layouts.Layout) -> np.ndarray:
     """(T, 6) the states of ``--run FILE.mcap`` in the project's frame, those with the ball not seen left out."""
-    from common.ros_mcap import RosMcapError, rig_states
+    from common.ros.mcap import RosMcapError, rig_states
 
     ros = o.ros.config()
     try:
@@ -125,7 +106,7 @@ def main(o: AugmentOptions) -> int:
         board = layouts.load(o.layout or run.layout)
         if board.name != run.layout:
             raise UsageError(f"{o.run} was recorded on board {run.layout!r}, not {board.name!r}; pass the right --layout")
-        episode = pick_episode(run, o.episode, o.run)
+        episode = recording.pick_episode(run, o.episode, o.run)
         run_states, seed = episode.estimates, episode.seed
     try:
         tube = augment(run_states, board, cfg)

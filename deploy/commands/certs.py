@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.access import IDENTITIES
+from common.wire.access import IDENTITIES
 from deploy.errors import UsageError
 
 

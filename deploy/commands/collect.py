@@ -8,7 +8,7 @@ and warm start; a state neither could label is kept with NaN commands), and
 ``--driver mpc`` lets the closed-loop MPC drive. Behaviour cloning lets the
 expert drive and label; DAgger lets the network drive (``--driver nn --model
 M``) and the expert label. Samples go to append-only shards in ``--out`` (see
-common/dataset.py); ``--run`` names the run, so that the episode ids of runs
+common/files/dataset.py); ``--run`` names the run, so that the episode ids of runs
 that write into one dataset never collide.
 """
 from __future__ import annotations
@@ -23,14 +23,14 @@ import numpy as np
 from actors.collect import ControllerLabeller, collect
 from actors.sim.rig import SimRig
 from common import config, layout as layouts
-from common.dataset import NO_POLICY, SOURCES, ShardWriter
+from common.files.dataset import NO_POLICY, SOURCES, ShardWriter
 from deploy import controllers
 from deploy.controllers import ControllerOptions
 from deploy.errors import UsageError
 from deploy.options import Episodes, RigOptions, add_layout, non_negative_float
 
 MAX_SEED = 1 << 32
-"""Episode seeds are 32-bit (see common.dataset.episode_id)."""
+"""Episode seeds are 32-bit (see common.files.dataset.episode_id)."""
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class CollectOptions:
     noise: float = 0.0
     """Std of the Gaussian noise on the executed command, never on the label (rad/s)."""
     source: str = "offline"
-    """Provenance recorded with each sample: one of common.dataset.SOURCES."""
+    """Provenance recorded with each sample: one of common.files.dataset.SOURCES."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "CollectOptions":

@@ -21,7 +21,8 @@ import sys
 from pathlib import Path
 
 from actors.rig_actor import ActorConfig
-from common import layout as layouts, mixture
+from common import layout as layouts
+from common.files import mixture
 from deploy import net, options
 from deploy.commands.labeler import default_labelers
 from deploy.commands.learner import add_learner_flags, learner_config

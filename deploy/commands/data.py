@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from common import dataset
+from common.files import dataset
 
 
 def register(sub: argparse._SubParsersAction) -> None:

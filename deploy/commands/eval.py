@@ -10,7 +10,7 @@ beside it, every run below), ``report.json`` (keyed by controller),
 ``last_waypoints_<controller>.png`` (figure 3.2) and ``trajectories.png``.
 
 ``--rig ros`` runs the same table on a physical CyberRunner board over ROS 2
-(``actors/ros_rig.py``; connect with ``--connect`` to the router the rig's
+(``actors/ros/rig.py``; connect with ``--connect`` to the router the rig's
 bridge or rmw_zenoh reaches): the runs follow one another with a reset
 between them, and each is scored on the estimate, as the method's table was.
 """
@@ -27,7 +27,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from common.transport import DEFAULT_ENDPOINT
+from common.wire.transport import DEFAULT_ENDPOINT
 from deploy import controllers
 from deploy.controllers import ControllerOptions
 from deploy.errors import UsageError
@@ -137,8 +137,8 @@ def main(options: EvalOptions) -> int:
     built = [(s, controllers.make(s.controller, board, rig_cfg)) for s in options.specs]  # every model checked first
     with contextlib.ExitStack() as stack:
         if options.physical.rig == "ros":
-            from actors.ros_rig import RosRig
-            from common.transport import TransportConfig, open_session
+            from actors.ros.rig import RosRig
+            from common.wire.transport import TransportConfig, open_session
 
             session = open_session(TransportConfig(connect=options.connect or (DEFAULT_ENDPOINT,), identity="actor"))
             stack.callback(session.close)
@@ -159,6 +159,8 @@ def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
                disable=not sys.stderr.isatty())
     for spec, controller in built:
         results = []
+        if hasattr(rig, "rehearse_with"):  # a physical rig's wait for each frame warms this controller's step
+            rig.rehearse_with(lambda controller=controller: controller)
         for seed in seeds:
             results.append(run_episode(rig, controller, seed, record=True))
             bar.update(1)

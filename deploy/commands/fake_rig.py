@@ -1,7 +1,7 @@
 """``labyrinth fake-rig``: a CyberRunner without a board, for trying ``--rig ros`` with no hardware.
 
 It runs the simulated rig behind exactly the real rig's ROS 2 interface over
-Zenoh (``actors/fake_cyberrunner.py``): StateEstimateSub (or the type
+Zenoh (``actors/ros/fake_cyberrunner.py``): StateEstimateSub (or the type
 ``--ros-state-type`` names) on the estimator's topic at the camera's rate,
 DynamixelVel heard on the driver's, the DynamixelReset service, in the key
 format ``--ros-keys`` names. It runs until
@@ -14,10 +14,10 @@ import json
 import threading
 from dataclasses import dataclass
 
-from actors.fake_cyberrunner import CLOCKS
-from actors.ros_config import RosRigConfig
+from actors.ros.fake_cyberrunner import CLOCKS
+from actors.ros.config import RosRigConfig
 from actors.sim.config import RigConfig
-from common.transport import TransportConfig
+from common.wire.transport import TransportConfig
 from deploy import net, options, supervision
 
 
@@ -64,9 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(o: FakeRigOptions) -> int:
-    from actors.fake_cyberrunner import FakeCyberRunner
+    from actors.ros.fake_cyberrunner import FakeCyberRunner
     from common import layout as layouts
-    from common.transport import open_session
+    from common.wire.transport import open_session
 
     board = layouts.load(o.layout)
     stop = threading.Event()

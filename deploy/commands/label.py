@@ -19,9 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from actors.sim.config import RigConfig
-from common import config, layout as layouts, statefile
+from common import config, layout as layouts
+from common.files import statefile
 from common.solvers import LMPC, NMPC, NONE
-from common.transport import TransportConfig
+from common.wire.transport import TransportConfig
 from deploy import net, options
 from deploy.errors import UsageError
 from labeler.config import ExpertConfig
@@ -66,7 +67,7 @@ class LabelOptions:
     def from_args(cls, args: argparse.Namespace) -> "LabelOptions":
         return cls(states=args.states, out=Path(args.out),
                    offline=FLAGS.apply(FLAGS.overrides(args), path=args.offline_config),
-                   expert=expert_config(args.expert_config), rig=options.RigOptions.from_args(args).config(),
+                   expert=options.expert_config(args.expert_config), rig=options.RigOptions.from_args(args).config(),
                    labelers=args.labelers, ray_address=args.ray_address, layout=args.layout, local=args.local,
                    run_id=net.run_id(args.run_id) if args.run_id else None,
                    transport=net.transport_config(args) if args.run_id else None, json=args.json)
@@ -93,22 +94,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     net.add_transport(p)
     options.add_rig(p)
     p.set_defaults(handler=lambda args: main(LabelOptions.from_args(args)))
-
-
-def expert_config(path: str | None):
-    """The offline expert (labeler.config.offline), overridden by the JSON file at ``path``."""
-    from labeler.config import offline
-
-    base = offline()
-    if not path:
-        return base
-    try:
-        raw = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UsageError(f"--expert-config {path}: no such file") from None
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"--expert-config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
-    return config.merge(base, raw, path)
 
 
 def main(o: LabelOptions) -> int:
@@ -249,9 +234,9 @@ def _metrics(o: LabelOptions):
 
     if not o.run_id:
         return contextlib.nullcontext(None)
-    from common import metrics as m
-    from common.keys import Keys
-    from common.transport import Bus
+    from common.wire import metrics as m
+    from common.wire.keys import Keys
+    from common.wire.transport import Bus
 
     @contextlib.contextmanager
     def watch():
@@ -272,7 +257,7 @@ class _Watch:
         self.last = (0, 0, 0)
 
     def update(self, p) -> None:
-        from common import metrics as m
+        from common.wire import metrics as m
 
         labelled, fallback, failed = p.done - p.failed, p.fallback, p.failed
         for name, now, before in zip((m.LABELLED, m.FALLBACK, m.FAILED), (labelled, fallback, failed), self.last):

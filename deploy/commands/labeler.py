@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from actors.sim.config import RigConfig
-from common import metrics as m
-from common.keys import Keys
-from common.transport import Bus, TransportConfig
+from common.wire import metrics as m
+from common.wire.keys import Keys
+from common.wire.transport import Bus, TransportConfig
 from deploy import net, options, supervision
 
 log = logging.getLogger(__name__)

@@ -12,9 +12,11 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from common import config, layout as layouts, metrics as m, mixture
-from common.keys import Keys
-from common.transport import Bus, TransportConfig
+from common import config, layout as layouts
+from common.wire import metrics as m
+from common.files import mixture
+from common.wire.keys import Keys
+from common.wire.transport import Bus, TransportConfig
 from deploy import net, options, supervision
 from deploy.errors import UsageError
 from learner.config import DaggerConfig

@@ -1,6 +1,6 @@
 """``labyrinth moe``: build a mixture-of-experts policy from a region map.
 
-The map (JSON, see ``common/regions.py``) names waypoint ranges along the
+The map (JSON, see ``common/files/regions.py``) names waypoint ranges along the
 path, optionally with polygons, and a model file for each; they must cover the
 path once, and every model must be for the map's board. The result is one
 checksummed policy file that ``sim``, ``dagger`` and ``eval`` take wherever
@@ -9,7 +9,7 @@ they take a model.
 ``--from-eval REPORT.json`` plans the map instead from where each network
 failed in a ``labyrinth eval`` report (its ``nn:MODEL`` columns): borders in
 the widest gaps between the failure points, each stretch to the network that
-most often got past it (``common.regions.plan_from_failures``); the planned
+most often got past it (``common.files.regions.plan_from_failures``); the planned
 map, with every network's pass rate per stretch, is written next to the
 policy (``--regions-out``). Plan on evaluation seeds you then do not report.
 """
@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 
 from common import layout as layouts
-from common import mixture, regions
+from common.files import mixture, regions
 from deploy.errors import UsageError
 from deploy.options import positive_int
 

@@ -16,12 +16,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from common import metrics as m
+from common.wire import metrics as m
 from common import wire
-from common.keys import ROOT, check_name
-from common.messages import Metrics
-from common.seal import RunSeal, SealError, unverified
-from common.transport import open_session
+from common.wire.keys import ROOT, check_name
+from common.wire.messages import Metrics
+from common.wire.seal import RunSeal, SealError, unverified
+from common.wire.transport import open_session
 from deploy import net
 from deploy.errors import UsageError
 

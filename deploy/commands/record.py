@@ -2,7 +2,7 @@
 
 It listens to the estimator's states and the servo commands on the keys the
 ``--ros-*`` names give (bridge or rmw_zenoh), and writes every sample's CDR
-as it arrived, with its arrival time (the format: common/ros_mcap.py),
+as it arrived, with its arrival time (the format: common/ros/mcap.py),
 until Ctrl-C, SIGTERM or ``--duration``. Then it prints one JSON line: the
 messages written per topic. ``labyrinth replay`` plays the file back;
 ``labyrinth augment --run FILE.mcap`` makes the offline tube from it.
@@ -30,8 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.ros_mcap import RosMcapError
-    from common.transport import open_session
+    from common.ros.mcap import RosMcapError
+    from common.wire.transport import open_session
     from deploy.ros_bag import Recorder
 
     names = options.RosOptions.from_args(args).config().names

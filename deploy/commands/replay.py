@@ -36,8 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.ros_mcap import RosMcapError
-    from common.transport import open_session
+    from common.ros.mcap import RosMcapError
+    from common.wire.transport import open_session
     from deploy.ros_bag import replay
 
     names = options.RosOptions.from_args(args).config().names

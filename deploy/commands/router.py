@@ -8,7 +8,7 @@ admits only its roles: it listens on ``tls/`` with the certificates of
 ``labyrinth certs`` (``--certs DIR``), refuses a session without a
 certificate of the cluster's CA, and lets only the learner publish weights,
 only the labeller service labels and only the actor states
-(:mod:`common.access`; ``--acl FILE`` for other rules). Where TLS cannot
+(:mod:`common.wire.access`; ``--acl FILE`` for other rules). Where TLS cannot
 be had, ``--passwords`` admits by user name and password from the same
 folder instead, on ``tcp/`` (every session then needs ``--passwords``). It
 will not listen off loopback without either unless told ``--insecure``.
@@ -23,8 +23,8 @@ import threading
 from dataclasses import replace
 from pathlib import Path
 
-from common.access import roles_acl
-from common.transport import CERTS_ENV, DEFAULT_ENDPOINT, SECURE_PROTOCOLS, TransportConfig, open_session
+from common.wire.access import roles_acl
+from common.wire.transport import CERTS_ENV, DEFAULT_ENDPOINT, SECURE_PROTOCOLS, TransportConfig, open_session
 from deploy import net, supervision
 from deploy.errors import UsageError
 

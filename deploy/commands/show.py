@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common import layout as layouts, recording
+from common import layout as layouts
+from common.files import recording
 from deploy.errors import UsageError
 from deploy.options import RigOptions, add_layout
 
@@ -54,7 +55,7 @@ def tube(layout: str, path: str, out: Path) -> int:
     """The tube of a states file over its board, as the method's figure shows it."""
     import numpy as np
 
-    from common import statefile
+    from common.files import statefile
     from deploy import plotting
 
     states = statefile.open_states(path)

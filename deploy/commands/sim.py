@@ -10,7 +10,8 @@ from tqdm import tqdm
 
 from actors.episode import EpisodeResult, Summary, run_episode
 from actors.sim.rig import SimRig
-from common import layout as layouts, recording
+from common import layout as layouts
+from common.files import recording
 from deploy import controllers
 from deploy.controllers import ControllerOptions
 from deploy.options import Episodes, RigOptions, add_layout

@@ -11,7 +11,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from common import dataset, features, layout as layouts, modelfile
+from common.files import dataset, modelfile
+from common import features, layout as layouts
 from deploy.errors import UsageError
 from deploy.options import ConfigFlags, positive_int
 from learner.config import TrainConfig

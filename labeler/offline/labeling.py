@@ -13,7 +13,7 @@ dispatcher and workers as the online labeller service::
   warm-starts from a close neighbour's plan; each chunk is one episode of the
   expert, cold at its first state.
 * **Written as they complete.** Every finished chunk becomes one frame of the
-  dataset shards in ``out`` (:class:`common.dataset.ShardWriter`), with each
+  dataset shards in ``out`` (:class:`common.files.dataset.ShardWriter`), with each
   row's state id. A frame is all or nothing (checksummed), so a chunk is
   either wholly in the shards or not at all.
 * **Resumable.** A rerun reads the state ids already in ``out`` (cutting a
@@ -34,11 +34,12 @@ from typing import Callable
 
 import numpy as np
 
-from common import dataset, wire
-from common.dataset import NO_POLICY, Samples, ShardWriter, episode_id
-from common.messages import LabelledBatch, StateBatch
+from common.files import dataset
+from common import wire
+from common.files.dataset import NO_POLICY, Samples, ShardWriter, episode_id
+from common.wire.messages import LabelledBatch, StateBatch
 from common.roles import LMPC, NONE
-from common.statefile import StateFile
+from common.files.statefile import StateFile
 from labeler.dispatch import Backend, Dispatcher, NoWorkersError
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from common import layout as layouts
-from common.transport import TransportConfig, open_session, router_config
+from common.wire.transport import TransportConfig, open_session, router_config
 from deploy.net import free_port
 
 

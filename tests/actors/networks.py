@@ -2,7 +2,7 @@
 import numpy as np
 import torch
 
-from common.modelfile import Architecture, ModelMeta, PolicyWeights
+from common.files.modelfile import Architecture, ModelMeta, PolicyWeights
 from learner.network import PolicyNet
 
 MEAN = np.array([0.02, -0.01, 0.0, 0.0, 0.0, 0.0], np.float32)

@@ -15,8 +15,8 @@ from actors.episode import run_episode
 from actors.policy import NetworkController
 from actors.sim.rig import SimRig
 from actors.sim.config import RigConfig
-from common import dataset
-from common.modelfile import ModelMeta
+from common.files import dataset
+from common.files.modelfile import ModelMeta
 from learner.config import TrainConfig
 from learner.network import PolicyNet
 from learner.train import fit

@@ -11,8 +11,8 @@ from actors.baseline import BaselineController
 from actors.collect import REFUSED, ControllerLabeller, collect
 from actors.sim.rig import SimRig
 from actors.sim.config import RigConfig
-from common import dataset
-from common.dataset import ShardWriter, episode_id, episode_seed
+from common.files import dataset
+from common.files.dataset import ShardWriter, episode_id, episode_seed
 from common.roles import Controller, StateRefused, StepContext
 from labeler.config import ExpertConfig
 from labeler.expert import Expert

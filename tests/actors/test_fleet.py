@@ -11,11 +11,11 @@ import pytest
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy, lane_name
 from actors.sim.config import RigConfig
 from actors.sim.rig import SimRig
-from common import metrics as m
+from common.wire import metrics as m
 from common import wire
-from common.dataset import episode_id
-from common.keys import Keys
-from common.messages import STOP, Control, LabelledBatch, StateBatch
+from common.files.dataset import episode_id
+from common.wire.keys import Keys
+from common.wire.messages import STOP, Control, LabelledBatch, StateBatch
 from tests.buses import Network
 from tests.waiting import wait_until
 

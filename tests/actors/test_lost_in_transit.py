@@ -16,9 +16,10 @@ import pytest
 from actors.sim.presets import preset
 from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
-from common import layout as layouts, metrics as m, wire
-from common.keys import Keys
-from common.messages import StateBatch
+from common import layout as layouts, wire
+from common.wire import metrics as m
+from common.wire.keys import Keys
+from common.wire.messages import StateBatch
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService
 from tests.buses import KINDS, Network

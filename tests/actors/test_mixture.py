@@ -10,8 +10,8 @@ from actors.mixture import MixtureController
 from actors.policy import NetworkController
 from actors.sim.rig import SimRig
 from actors.rig_actor import initial_policy
-from common import mixture, modelfile, regions
-from common.modelfile import ModelFileError
+from common.files import mixture, modelfile, regions
+from common.files.modelfile import ModelFileError
 from common.roles import StepContext
 
 

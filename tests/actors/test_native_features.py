@@ -15,7 +15,7 @@ import torch
 from actors.policy import NetworkController
 from common import layout as layouts, native
 from common.features import Features
-from common.modelfile import Architecture, ModelMeta
+from common.files.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
 
 pytestmark = pytest.mark.skipif(native.compiler() is None, reason="no C compiler on this machine")

@@ -6,7 +6,7 @@ import torch
 from actors import native_policy
 from actors.policy import NetworkController
 from common import native
-from common.modelfile import Architecture, ModelMeta
+from common.files.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
 from tests.actors.networks import torch_reference, untrained_policy
 

@@ -7,7 +7,7 @@ import torch
 from common.roles import StepContext
 from actors.policy import EVALUATORS, EXACT, IncrementalEvaluator, NetworkController, forward_batch
 from common import native
-from common.modelfile import Architecture, ModelMeta
+from common.files.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
 from tests.actors.networks import torch_reference, untrained_policy
 

@@ -16,10 +16,11 @@ import pytest
 from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
 from actors.sim.config import RigConfig
-from common import metrics as m
-from common import modelfile, wire
-from common.keys import Keys
-from common.messages import STOP, Control, LabelledBatch, StateBatch, Weights
+from common.wire import metrics as m
+from common.files import modelfile
+from common import wire
+from common.wire.keys import Keys
+from common.wire.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from tests.buses import KINDS, Network
 from tests.waiting import wait_until
 

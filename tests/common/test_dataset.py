@@ -3,8 +3,8 @@ import logging
 import numpy as np
 import pytest
 
-from common import dataset
-from common.dataset import Samples, ShardWriter
+from common.files import dataset
+from common.files.dataset import Samples, ShardWriter
 
 
 def _samples(n: int, episode: int, solver: str = "baseline", source: str = "offline") -> Samples:

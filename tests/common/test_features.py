@@ -4,9 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from common import features, layout as layouts, modelfile
+from common import features, layout as layouts
+from common.files import modelfile
 from common.features import Features
-from common.modelfile import Architecture, ModelMeta
+from common.files.modelfile import Architecture, ModelMeta
 
 
 @pytest.fixture(scope="module")

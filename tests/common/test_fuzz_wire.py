@@ -20,9 +20,10 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from common import codec, features, modelfile, wire
-from common.messages import MAX_ROWS, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
-from common.schema import Array, Numbers, Real
+from common import codec, features, wire
+from common.files import modelfile
+from common.wire.messages import MAX_ROWS, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.schema import Array, Numbers, Real
 from tests.common.wire_samples import BY_KIND, KINDS, bad_payloads, body, envelope, example, raw_array
 
 FUZZ = settings(max_examples=100, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])

@@ -1,4 +1,4 @@
-"""The in-process bus (common.loopback): Zenoh's key matching, the codec's rejections, a thread per bus, recovery
+"""The in-process bus (common.wire.loopback): Zenoh's key matching, the codec's rejections, a thread per bus, recovery
 for late joiners, queries, and nothing delivered once closed; and both buses have the interface's methods."""
 from __future__ import annotations
 
@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from common import wire
-from common.bus import HIGH, MessageBus, Publisher
-from common.keys import Keys
-from common.loopback import Loopback, LoopbackBus
-from common.messages import STOP, Control, Metrics, StateBatch
-from common.transport import RECOVER_SAMPLES, Bus
+from common.wire.bus import HIGH, MessageBus, Publisher
+from common.wire.keys import Keys
+from common.wire.loopback import Loopback, LoopbackBus
+from common.wire.messages import STOP, Control, Metrics, StateBatch
+from common.wire.bus import RECOVER_SAMPLES
+from common.wire.transport import Bus
 
 WAIT_S = 5.0
 KEYS = Keys("loop")

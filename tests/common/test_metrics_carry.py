@@ -2,10 +2,10 @@
 (issue 32: after a kill and a restart, the summary's rejected left out what the killed process had counted)."""
 from __future__ import annotations
 
-from common import metrics as m
-from common.keys import Keys
-from common.loopback import Loopback
-from common.messages import Metrics
+from common.wire import metrics as m
+from common.wire.keys import Keys
+from common.wire.loopback import Loopback
+from common.wire.messages import Metrics
 from common import wire
 from tests.waiting import wait_until
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from safetensors.numpy import save as st_save
 
-from common import modelfile
-from common.modelfile import Architecture, ModelFileError, ModelMeta, PolicyWeights
+from common.files import modelfile
+from common.files.modelfile import Architecture, ModelFileError, ModelMeta, PolicyWeights
 
 SMALL = Architecture(hidden=(8, 8))
 

@@ -1,7 +1,7 @@
-"""A region map planned from where each network fails (common.regions.plan_from_failures)."""
+"""A region map planned from where each network fails (common.files.regions.plan_from_failures)."""
 import pytest
 
-from common import regions
+from common.files import regions
 
 
 def test_each_stretch_goes_to_the_network_that_gets_past_it():

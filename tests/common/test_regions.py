@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common import regions
-from common.regions import RegionError
+from common.files import regions
+from common.files.regions import RegionError
 
 
 def _map(*spans, board="test"):

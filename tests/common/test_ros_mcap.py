@@ -9,10 +9,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from common import ros_mcap
-from common.ros_keys import RosNames
-from common.ros_mcap import McapWriter, RosMcapError
-from common.ros_messages import COMMAND, decode_command, decode_state, encode_command, encode_state
+from common.ros import mcap as ros_mcap
+from common.ros.keys import RosNames
+from common.ros.mcap import McapWriter, RosMcapError
+from common.ros.messages import COMMAND, decode_command, decode_state, encode_command, encode_state
 
 NAMES = RosNames(namespace="/rig1")
 STATE = NAMES.state_kind  # StateEstimateSub, upstream's estimator_sub
@@ -82,7 +82,7 @@ def test_rig_states_keeps_the_unseen_frames_and_leaves_out_what_is_not_a_state(t
     messages = sample_messages(12)
     messages.insert(4, ros_mcap.RosMessage(STATE_TOPIC, T0 + 1, b"\x00\x01\x00\x00short"))
     path = write(tmp_path / "run.mcap", messages)
-    with caplog.at_level(logging.WARNING, logger="common.ros_mcap"):
+    with caplog.at_level(logging.WARNING, logger="common.ros.mcap"):
         states = ros_mcap.rig_states(path, NAMES)
     assert states.shape == (12, 6)
     assert np.isnan(states[7, 0]) and np.isfinite(np.delete(states, 7, axis=0)).all()
@@ -126,7 +126,7 @@ def test_a_recording_cut_short_is_read_as_far_as_it_goes(tmp_path, caplog):
     path = write(tmp_path / "run.mcap", messages, chunk_size=512)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with caplog.at_level(logging.WARNING, logger="common.ros_mcap"):
+    with caplog.at_level(logging.WARNING, logger="common.ros.mcap"):
         got = list(ros_mcap.read(cut, ros_mcap.rig_topics(NAMES)))
     assert 100 < len(got) < len(messages) and got == messages[: len(got)]
     assert "the file ends early" in caplog.text

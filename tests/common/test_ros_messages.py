@@ -14,8 +14,8 @@ import struct
 import numpy as np
 import pytest
 
-from common import ros_messages as rm
-from common.ros_keys import Attachment, AttachmentSource, RosNames
+from common.ros import messages as rm
+from common.ros.keys import Attachment, AttachmentSource, RosNames
 from tests import cyberrunner_wire as wire
 
 

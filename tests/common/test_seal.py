@@ -1,4 +1,4 @@
-"""The run's seal (common.seal): only payloads its own processes sealed reach a service of a sealed run.
+"""The run's seal (common.wire.seal): only payloads its own processes sealed reach a service of a sealed run.
 
 The outsider here is a plain Zenoh session that packs its msgpack by hand (the ``msgpack`` package alone, not the
 project's wire code), as an attacker on the machine would; a second run with the same id is a bus with another key.
@@ -17,10 +17,10 @@ import pytest
 import zenoh
 
 from common import wire
-from common.keys import Keys
-from common.messages import Control, Weights
-from common.seal import RunKeyError, RunSeal, SealError, open_plain, unverified
-from common.transport import Bus, TransportConfig, TransportError, open_session, router_config
+from common.wire.keys import Keys
+from common.wire.messages import Control, Weights
+from common.wire.seal import RunKeyError, RunSeal, SealError, open_plain, unverified
+from common.wire.transport import Bus, TransportConfig, TransportError, open_session, router_config
 from deploy.net import free_port
 from tests.waiting import wait_until
 

@@ -1,7 +1,7 @@
 """Batch numbers per rig: each batch taken once, late and overtaken ones taken, the missing counted, memory bounded."""
 from __future__ import annotations
 
-from common.sequence import MAX_MISSING, BatchNumbers
+from common.wire.sequence import MAX_MISSING, BatchNumbers
 
 
 def test_each_number_is_taken_once_in_any_order():

@@ -4,8 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common import layout, statefile
-from common.statefile import StateFileError
+from common import layout
+from common.files import statefile
+from common.files.statefile import StateFileError
 
 
 def _write(path, board, n=50):

@@ -20,12 +20,12 @@ import zenoh
 from actors.sim.rig import SimRig
 from actors.rig_actor import ActorConfig, PolicySlot, RigActor, initial_policy
 from actors.sim.config import RigConfig
-from common import metrics as m
-from common import modelfile
-from common.keys import Keys
-from common.messages import Weights
-from common.modelfile import ModelFileError
-from common.transport import Bus, TransportConfig, TransportError, open_session, router_config, zenoh_config
+from common.wire import metrics as m
+from common.files import modelfile
+from common.wire.keys import Keys
+from common.wire.messages import Weights
+from common.files.modelfile import ModelFileError
+from common.wire.transport import Bus, TransportConfig, TransportError, open_session, router_config, zenoh_config
 from deploy import certs as cluster_certs
 from deploy.net import free_port
 

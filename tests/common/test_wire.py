@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from common import codec, wire
-from common.keys import Keys, check_name, parse_alive
-from common.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.keys import Keys, check_name, parse_alive
+from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
 
 
 def states(n: int = 3, **changes) -> StateBatch:

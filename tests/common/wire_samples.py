@@ -7,7 +7,7 @@ import msgpack
 import numpy as np
 
 from common import codec, wire
-from common.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
 
 N = 3
 """Rows of the examples."""

@@ -12,11 +12,11 @@ import time
 import numpy as np
 import pytest
 
-from actors.fake_cyberrunner import FakeCyberRunner
+from actors.ros.fake_cyberrunner import FakeCyberRunner
 from actors.sim.presets import preset
-from actors.ros_config import RosRigConfig
+from actors.ros.config import RosRigConfig
 from common import layout as layouts
-from common.transport import TransportConfig, open_session, router_config
+from common.wire.transport import TransportConfig, open_session, router_config
 from deploy.net import free_port
 from tests.waiting import wait_until
 

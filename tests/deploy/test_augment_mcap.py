@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from actors.ros_config import RosRigConfig
-from common import ros_mcap, statefile
-from common.ros_messages import encode_command, encode_state
+from actors.ros.config import RosRigConfig
+from common.ros import mcap as ros_mcap
+from common.files import statefile
+from common.ros.messages import encode_command, encode_state
 from deploy.cli import main
 from tests.offline_data import synthetic_run, write_recording
 

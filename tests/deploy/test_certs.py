@@ -8,7 +8,7 @@ import stat
 from cryptography import x509
 from cryptography.x509.oid import NameOID
 
-from common.access import IDENTITIES, CertFiles
+from common.wire.access import IDENTITIES, CertFiles
 from deploy.cli import main
 
 

@@ -29,7 +29,7 @@ def test_collect_train_sim(tmp_path, capsys):
 
 
 def test_train_reports_what_training_refuses_but_lets_bugs_surface(tmp_path, capsys, monkeypatch):
-    from common.dataset import Samples, ShardWriter
+    from common.files.dataset import Samples, ShardWriter
 
     data = tmp_path / "data"
     with ShardWriter(data, meta={"board": "test"}) as w:
@@ -111,7 +111,7 @@ def test_bench_train_prints_its_figures():
 
 
 def test_train_on_one_region_and_on_several_datasets(capsys, tmp_path):
-    from common import dataset
+    from common.files import dataset
     from deploy.cli import main
 
     rng = np.random.default_rng(0)
@@ -132,7 +132,7 @@ def test_train_on_one_region_and_on_several_datasets(capsys, tmp_path):
 def test_train_threads_sets_torch_s_cpu_threads(capsys, tmp_path):
     import torch
 
-    from common import dataset
+    from common.files import dataset
     from deploy.cli import main
 
     rng = np.random.default_rng(1)

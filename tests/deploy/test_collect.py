@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 
-from common import dataset
-from common.dataset import episode_id
+from common.files import dataset
+from common.files.dataset import episode_id
 from deploy.cli import main
 
 

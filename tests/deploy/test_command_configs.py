@@ -129,7 +129,7 @@ class _Recorder:
 
 def test_each_role_reads_back_exactly_the_configs_dagger_hands_it(tmp_path):
     """dagger writes RUN_DIR/config/ROLE.json; the role's own options, parsed from its argv, are those configs."""
-    from actors.ros_config import RosRigConfig
+    from actors.ros.config import RosRigConfig
     from deploy.commands.actor import ActorOptions
     from deploy.commands.dagger import dagger_options
     from deploy.commands.fake_rig import FakeRigOptions

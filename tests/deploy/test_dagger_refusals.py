@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from common.keys import Keys
-from common.transport import TransportConfig, open_session, router_config
+from common.wire.keys import Keys
+from common.wire.transport import TransportConfig, open_session, router_config
 from deploy.dagger import DaggerOptions, DaggerRun
 from deploy.errors import UsageError
 from deploy.net import free_port

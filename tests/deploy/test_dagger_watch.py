@@ -11,10 +11,11 @@ import json
 import numpy as np
 import pytest
 
-from common import modelfile, wire
-from common.keys import Keys
-from common.loopback import Loopback
-from common.messages import Weights
+from common.files import modelfile
+from common import wire
+from common.wire.keys import Keys
+from common.wire.loopback import Loopback
+from common.wire.messages import Weights
 from deploy.dagger import DaggerOptions, DaggerRun
 from learner.resume import Ledger
 from tests.waiting import wait_until

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from actors.rig_actor import initial_policy
-from common import modelfile
+from common.files import modelfile
 from deploy.cli import main
 
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import threading
 
-from common import metrics as m
-from common.keys import Keys
-from common.transport import Bus, TransportConfig, open_session, router_config
+from common.wire import metrics as m
+from common.wire.keys import Keys
+from common.wire.transport import Bus, TransportConfig, open_session, router_config
 from deploy.cli import main
 from deploy.commands.monitor import Board, render
 from deploy.net import free_port
@@ -51,7 +51,7 @@ def test_monitor_lists_processes_and_their_figures_and_marks_the_gone(capsys, tm
 
 
 def test_a_silent_process_counts_as_gone():
-    from common.messages import Metrics
+    from common.wire.messages import Metrics
 
     board = Board()
     board.update("r", Metrics(role="learner", process="l", lineage="learner", time=0.0, values={m.DATASET_SIZE: 5.0}, final=False))

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from common import statefile
+from common.files import statefile
 from deploy.cli import main
 from tests.offline_data import synthetic_run, write_recording
 
@@ -90,7 +90,7 @@ def test_data_info_refuses_a_directory_without_shards(capsys, tmp_path):
 
 
 def test_label_runs_the_expert_of_expert_config_and_records_it(capsys, tmp_path, recorded):
-    from common import dataset
+    from common.files import dataset
 
     states = tmp_path / "s.states"
     assert run(capsys, "augment", "--run", str(recorded), "--out", str(states), "--window", "10", "--across", "2",

@@ -172,7 +172,7 @@ def test_plain_dests_take_the_defaults_a_command_sets():
 
 
 def _handed_parser():
-    from actors.ros_config import RosRigConfig
+    from actors.ros.config import RosRigConfig
     from deploy.options import RosOptions, add_settings
 
     parser = argparse.ArgumentParser(prog="child")
@@ -183,7 +183,7 @@ def _handed_parser():
 
 
 def test_the_settings_file_handed_to_a_child_holds_its_configs_exactly(tmp_path):
-    from actors.ros_config import RosRigConfig
+    from actors.ros.config import RosRigConfig
     from deploy.options import RosOptions, handed, write_settings
 
     rig = dataclasses.replace(presets.NOMINAL, timeout_s=12.5, surface_deg=0.3)

@@ -14,16 +14,16 @@ import zenoh
 
 from actors.sim import presets
 from actors.episode import run_episode
-from actors.fake_cyberrunner import FakeCyberRunner
+from actors.ros.fake_cyberrunner import FakeCyberRunner
 from actors.policy import NetworkController
 from actors.rig_actor import initial_policy
-from actors.ros_config import RosRigConfig
-from actors.ros_rig import RosRig
-from common import ros_mcap
+from actors.ros.config import RosRigConfig
+from actors.ros.rig import RosRig
+from common.ros import mcap as ros_mcap
 from common.roles import StepContext
-from common.ros_keys import Attachment
-from common.ros_messages import COMMAND, STATE_SUB as STATE, decode_command, decode_state, encode_command, encode_state
-from common.transport import Bus, TransportConfig, open_session, router_config
+from common.ros.keys import Attachment
+from common.ros.messages import COMMAND, STATE_SUB as STATE, decode_command, decode_state, encode_command, encode_state
+from common.wire.transport import Bus, TransportConfig, open_session, router_config
 from deploy.cli import main
 from deploy.net import free_port
 from deploy.ros_bag import Recorder, replay

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common.keys import Keys
-from common.transport import Bus, TransportConfig, TransportError, open_session
+from common.wire.keys import Keys
+from common.wire.transport import Bus, TransportConfig, TransportError, open_session
 from deploy import certs as cluster_certs
 from deploy.cli import main
 from deploy.commands.router import check_exposure, is_loopback

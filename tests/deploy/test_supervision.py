@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
-from common.transport import TransportConfig, open_session, router_config
+from common.wire.transport import TransportConfig, open_session, router_config
 from deploy import supervision
 from deploy.net import free_port
 

@@ -21,11 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import codec, dataset, wire
-from common.keys import Keys
-from common.messages import LabelledBatch, Metrics, StateBatch
-from common.seal import unverified
-from common.transport import TransportConfig, open_session
+from common import codec, wire
+from common.files import dataset
+from common.wire.keys import Keys
+from common.wire.messages import LabelledBatch, Metrics, StateBatch
+from common.wire.seal import unverified
+from common.wire.transport import TransportConfig, open_session
 from deploy.launch import recorded_pids
 from deploy.net import free_port
 from tests.processes import end_processes, running, stop_group

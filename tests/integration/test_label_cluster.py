@@ -105,7 +105,7 @@ def test_labelling_spreads_over_two_nodes_and_survives_losing_one(tmp_path):
     assert report["victim_now_on_survivor"] and report["after_on_survivor"], report
     assert report["check_ok"] and report["samples"] == N and report["duplicates"] == 0 and report["missing"] == 0
 
-    from common import dataset
+    from common.files import dataset
 
     ids = np.sort(dataset.read([tmp_path / "labels"]).state_id)
     np.testing.assert_array_equal(ids, np.arange(N))

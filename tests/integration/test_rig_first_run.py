@@ -19,8 +19,9 @@ import pytest
 
 from actors.rig_actor import initial_policy
 from actors.sim.presets import preset
-from common import layout as layouts, modelfile
-from common.transport import TransportConfig, open_session, router_config
+from common import layout as layouts
+from common.files import modelfile
+from common.wire.transport import TransportConfig, open_session, router_config
 from deploy.launch import recorded_pids
 from deploy.net import free_port
 from tests import cyberrunner_wire as wire

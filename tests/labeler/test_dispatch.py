@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common import wire
-from common.messages import StateBatch
+from common.wire.messages import StateBatch
 from labeler.dispatch import Dispatcher, NoWorkersError, WorkerLost
 
 

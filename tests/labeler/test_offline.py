@@ -6,7 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from common import config, dataset, layout as layouts
+from common import config, layout as layouts
+from common.files import dataset
 from labeler.config import offline
 from labeler.dispatch import LocalBackend, WorkerLost
 from labeler.offline.labeling import (DirectoryLock, OfflineConfig, OfflineError, _batch, check, label_states,

@@ -11,9 +11,10 @@ import time
 import numpy as np
 import pytest
 
-from common import codec, metrics as m, wire
-from common.keys import Keys
-from common.messages import STOP, Control, LabelledBatch, StateBatch
+from common import codec, wire
+from common.wire import metrics as m
+from common.wire.keys import Keys
+from common.wire.messages import STOP, Control, LabelledBatch, StateBatch
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService
 from tests.buses import KINDS, Network

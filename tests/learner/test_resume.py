@@ -12,10 +12,11 @@ from dataclasses import replace
 import numpy as np
 
 from actors.rig_actor import initial_policy
-from common import dataset, metrics as m, modelfile
-from common.keys import Keys
-from common.loopback import Loopback
-from common.messages import STOP, Control, LabelledBatch
+from common.files import dataset, modelfile
+from common.wire import metrics as m
+from common.wire.keys import Keys
+from common.wire.loopback import Loopback
+from common.wire.messages import STOP, Control, LabelledBatch
 from learner.config import DaggerConfig, TrainConfig
 from learner.dagger import DaggerLearner
 from learner.resume import LEDGER, read_ledger

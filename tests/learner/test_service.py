@@ -8,9 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from common import dataset, metrics as m, modelfile, wire
-from common.keys import Keys
-from common.messages import STOP, Control, LabelledBatch, Weights
+from common.files import dataset, modelfile
+from common.wire import metrics as m
+from common import wire
+from common.wire.keys import Keys
+from common.wire.messages import STOP, Control, LabelledBatch, Weights
 from learner.config import DaggerConfig, TrainConfig
 from learner.dagger import DaggerLearner
 from learner.service import LearnerService

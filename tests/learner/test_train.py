@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from common import modelfile
-from common.dataset import Samples, concat
+from common.files import modelfile
+from common.files.dataset import Samples, concat
 from learner.config import TrainConfig
 from learner.network import PolicyNet
 from learner.train import TrainingError, fit, split
@@ -128,7 +128,7 @@ def test_renormalised_network_computes_the_same_function():
 
 def test_the_validation_pass_runs_in_bounded_chunks_and_gives_the_whole_set_s_loss():
     """Its activations are chunk x hidden floats: a pass over the whole set at once grows with the data."""
-    from common.modelfile import Architecture
+    from common.files.modelfile import Architecture
     from learner.train import EVAL_CHUNK, Trainer
 
     net = PolicyNet(Architecture(hidden=(32, 32)), np.zeros(6, np.float32), np.ones(6, np.float32))

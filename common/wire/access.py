@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.keys import Keys
+from common.wire.keys import Keys
 
 IDENTITIES = {
     "router": "the Zenoh router (`labyrinth router`); its certificate names the hosts it listens on",

@@ -1,6 +1,6 @@
 """The run's seal: every payload on a run's keys carries an HMAC that only the run's own processes can make.
 
-Mutual TLS and the router's access control (:mod:`common.access`) decide who
+Mutual TLS and the router's access control (:mod:`common.wire.access`) decide who
 may join a cluster's router; on loopback anyone on the machine may publish,
 and on a shared router a second run with the same id reaches the same keys.
 So ``labyrinth dagger`` makes a secret per run (32 random bytes in

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from actors.frame_wait import FrameCounter
+from actors.ros.frame_wait import FrameCounter
 from common import native
 
 KINDS = [pytest.param(True, id="c", marks=pytest.mark.skipif(native.compiler() is None, reason="no C compiler")),

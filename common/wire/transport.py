@@ -17,7 +17,7 @@ subscriber hangs).
 
 On ``tls/`` (or ``quic/``) endpoints a session shows its identity's
 certificate from a folder made by ``labyrinth certs`` and checks the other
-side's against the cluster's CA (mutual TLS; :mod:`common.access` names the
+side's against the cluster's CA (mutual TLS; :mod:`common.wire.access` names the
 files and writes the router's access control). Plain ``tcp/`` endpoints,
 loopback's, take no certificates. Where TLS cannot be had, ``passwords``
 proves the identity by user name and password instead, on every link (the
@@ -36,10 +36,10 @@ from typing import Any, Callable
 import zenoh
 
 from common import wire
-from common.access import IDENTITIES, CertFiles, roles_acl
-from common.bus import HIGH, LOW, NORMAL, Priority, wait_for_match
-from common.keys import Keys
-from common.seal import RUN_KEY_ENV, RunSeal, SealError, open_plain
+from common.wire.access import IDENTITIES, CertFiles, roles_acl
+from common.wire.bus import HIGH, LOW, NORMAL, RECOVER_SAMPLES, Priority, wait_for_match
+from common.wire.keys import Keys
+from common.wire.seal import RUN_KEY_ENV, RunSeal, SealError, open_plain
 from common.wire import Decoder
 
 log = logging.getLogger(__name__)
@@ -50,7 +50,7 @@ SECURE_PROTOCOLS = ("tls", "quic")
 """Endpoints of these protocols authenticate both sides with the cluster's certificates."""
 CERTS_ENV, IDENTITY_ENV, PASSWORDS_ENV = "LABYRINTH_CERTS", "LABYRINTH_IDENTITY", "LABYRINTH_PASSWORDS"
 ZENOH_PRIORITY = {HIGH: zenoh.Priority.DATA_HIGH, NORMAL: zenoh.Priority.DATA, LOW: zenoh.Priority.DATA_LOW}
-"""The Zenoh priority of each of common.bus's publishing priorities (HIGH, NORMAL, LOW, re-exported here)."""
+"""The Zenoh priority of each of common.wire.bus's publishing priorities (HIGH, NORMAL, LOW, re-exported here)."""
 
 
 class TransportError(RuntimeError):
@@ -75,15 +75,15 @@ class TransportConfig:
     """Folder made by ``labyrinth certs`` (ca.pem, IDENTITY.pem, IDENTITY.key), used on tls/ endpoints
     (default: $LABYRINTH_CERTS, which a launcher's children inherit)."""
     identity: str | None = None
-    """Whose certificate the session shows (one of common.access.IDENTITIES); None: the Bus's role, else
+    """Whose certificate the session shows (one of common.wire.access.IDENTITIES); None: the Bus's role, else
     $LABYRINTH_IDENTITY."""
     passwords: bool = field(default_factory=lambda: os.environ.get(PASSWORDS_ENV) == "1")
     """Prove the identity by user name and password (certs' IDENTITY.password; a router checks passwords.txt),
     where TLS cannot be had: the router and all its sessions alike (default: $LABYRINTH_PASSWORDS=1)."""
     access_control: str | None = None
-    """A router's Zenoh ``access_control`` section as JSON or JSON5 (common.access.roles_acl for the roles')."""
+    """A router's Zenoh ``access_control`` section as JSON or JSON5 (common.wire.access.roles_acl for the roles')."""
     run_key: str | None = field(default_factory=lambda: os.environ.get(RUN_KEY_ENV) or None)
-    """The run's key file (RUN_DIR/run.key, common.seal): every payload on the run's keys is sealed with it and
+    """The run's key file (RUN_DIR/run.key, common.wire.seal): every payload on the run's keys is sealed with it and
     only payloads sealed with it are taken (default: $LABYRINTH_RUN_KEY, which a dagger's children inherit;
     None: plain payloads, a run of hand-started roles)."""
 
@@ -205,7 +205,7 @@ def router_config(listen: str, *, certs: str | None = None, passwords: bool = Fa
     """A router listening on ``listen`` (a Python session in router mode is a real Zenoh router).
 
     With ``certs`` it is a cluster's router: identity ``router``, mutual TLS on a tls/ endpoint (user/password with
-    ``passwords``), and the roles' access control (:func:`common.access.roles_acl`).
+    ``passwords``), and the roles' access control (:func:`common.wire.access.roles_acl`).
     """
     if certs is None:
         return TransportConfig(mode="router", connect=(), listen=(listen,), passwords=False)
@@ -216,7 +216,7 @@ def router_config(listen: str, *, certs: str | None = None, passwords: bool = Fa
 class Bus:
     """A Zenoh session of one process: typed publishers, validated subscribers, a liveliness token.
 
-    It is the :class:`common.bus.MessageBus` of a deployment; ``session`` is for deploy/'s own use of Zenoh
+    It is the :class:`common.wire.bus.MessageBus` of a deployment; ``session`` is for deploy/'s own use of Zenoh
     (liveliness of the others, ROS topics), never a role's service.
     """
 
@@ -226,7 +226,7 @@ class Bus:
         self.role = role
         self.process = process
         self.seal = seal
-        """The run's seal (common.seal): what this bus sends is sealed, and only what is sealed with it is taken."""
+        """The run's seal (common.wire.seal): what this bus sends is sealed, and only what is sealed with it is taken."""
         self._subscribers: list[Any] = []
         self._token = session.liveliness().declare_token(keys.alive(role, process))
         self._lock = threading.Lock()
@@ -381,10 +381,6 @@ class Bus:
                 self.session.close()
 
 
-RECOVER_SAMPLES = 256
-"""Samples a recovering publisher keeps by default, per key, for late or lossy subscribers (state batches of a
-few kB: the actor's bound on states outstanding, in batches, four times over; a restarted labeller service
-labels what they hold again, so more costs labels). The labeller keeps more labels (labeler.service)."""
 HISTORY_SAMPLES = 4096
 """Samples a recovering subscriber fetches, at most, from each recovering publisher's cache when it joins."""
 HEARTBEAT_S = 0.5
@@ -392,7 +388,7 @@ HEARTBEAT_S = 0.5
 
 
 class SealedPublisher:
-    """A publisher of a sealed run: each payload put goes out sealed for the publisher's key (common.seal)."""
+    """A publisher of a sealed run: each payload put goes out sealed for the publisher's key (common.wire.seal)."""
 
     def __init__(self, inner, seal: RunSeal):
         self._inner, self._seal = inner, seal

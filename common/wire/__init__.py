@@ -21,8 +21,8 @@ from collections import Counter
 from typing import Any
 
 from common import codec
-from common.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
-from common.schema import SchemaError, check_body
+from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.schema import SchemaError, check_body
 
 log = logging.getLogger(__name__)
 
@@ -45,17 +45,17 @@ legitimate message: 4096 rows of states are 0.17 MB, of labels 0.27 MB (2.4 MB w
 LIMITS = codec.Limits(max_bytes=max(MAX_PAYLOAD_BYTES.values()), max_str=1 << 16, max_items=1 << 13,
                       max_objects=1 << 14, max_depth=4, max_elements=1 << 20)
 """The bounds on the parts of a payload (``max_bytes`` is each decoder's own), each at least twice what a message
-holds: three levels of nesting (envelope, body, a list or map field), 4096 (common.messages.MAX_ROWS) items per
+holds: three levels of nesting (envelope, body, a list or map field), 4096 (common.wire.messages.MAX_ROWS) items per
 list and 512 per map, about 8,300 objects in all (4096 rows of labels), strings of 4096 characters, arrays of
 4096 x 6 elements."""
 _DETAIL_CHARS = 400
 
 
 def encode(message: Any) -> bytes:
-    """The payload for a message of :mod:`common.messages`."""
+    """The payload for a message of :mod:`common.wire.messages`."""
     cls = type(message)
     if _BY_KIND.get(getattr(cls, "KIND", None)) is not cls:
-        raise TypeError(f"wire: {cls.__name__} is not a message of common.messages")
+        raise TypeError(f"wire: {cls.__name__} is not a message of common.wire.messages")
     body = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
     for name, value in body.items():
         if isinstance(value, tuple):
@@ -74,7 +74,7 @@ class Decoder:
         self.limits = dataclasses.replace(LIMITS, max_bytes=max(self.max_bytes.values()))
         self.rejected: Counter = Counter()
         """Rejections by reason: malformed, too-large, too-deep, unknown-kind, unexpected-kind, version, schema,
-        non-finite, and the seal's unsealed, forged and sealed (:mod:`common.seal`)."""
+        non-finite, and the seal's unsealed, forged and sealed (:mod:`common.wire.seal`)."""
         self._lock = threading.Lock()
 
     @property

@@ -1,4 +1,4 @@
-"""An in-process :class:`common.bus.MessageBus`: the buses of one :class:`Loopback` reach each other, no sockets.
+"""An in-process :class:`common.wire.bus.MessageBus`: the buses of one :class:`Loopback` reach each other, no sockets.
 
 ::
 
@@ -21,7 +21,7 @@ What it keeps of Zenoh, so that a service's tests over it test the service:
 * **Matching**: a publisher matches while some bus's subscription intersects
   its key; a put that matches nothing is gone.
 * **Recovery**: a ``recover`` publisher keeps its last
-  :data:`common.transport.RECOVER_SAMPLES` payloads, and a ``recover``
+  :data:`common.wire.bus.RECOVER_SAMPLES` payloads, and a ``recover``
   subscription first gets what those hold (late joiners), as Zenoh's
   advanced publisher and subscriber do.
 * **Queries**: :meth:`LoopbackBus.query` asks every matching queryable, each
@@ -46,9 +46,9 @@ from typing import Any, Callable
 import zenoh
 
 from common import wire
-from common.bus import NORMAL, Priority, wait_for_match
-from common.keys import Keys
-from common.transport import RECOVER_SAMPLES
+from common.wire.bus import NORMAL, Priority, wait_for_match
+from common.wire.keys import Keys
+from common.wire.bus import RECOVER_SAMPLES
 from common.wire import Decoder
 
 log = logging.getLogger(__name__)
@@ -62,7 +62,7 @@ def key_expr(key: str) -> zenoh.KeyExpr:
     try:
         return zenoh.KeyExpr(key)
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
-        raise ValueError(f"loopback: {key!r} is not a Zenoh key expression ({exc}); build keys with common.keys") from None
+        raise ValueError(f"loopback: {key!r} is not a Zenoh key expression ({exc}); build keys with common.wire.keys") from None
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class _Queryable:
 
 @dataclass(eq=False)
 class LoopbackPublisher:
-    """A publisher on one key of a :class:`Loopback` (the :class:`common.bus.Publisher` of a loopback bus)."""
+    """A publisher on one key of a :class:`Loopback` (the :class:`common.wire.bus.Publisher` of a loopback bus)."""
 
     bus: "LoopbackBus"
     key: zenoh.KeyExpr
@@ -205,7 +205,7 @@ class LoopbackBus:
     def publisher(self, key: str, *, priority: Priority = NORMAL, block: bool = True,  # noqa: ARG002 - not modelled
                   recover: bool = False, cache: int | None = None) -> LoopbackPublisher:
         if not isinstance(priority, Priority):
-            raise TypeError(f"loopback: priority {priority!r} must be one of common.bus's HIGH, NORMAL, LOW")
+            raise TypeError(f"loopback: priority {priority!r} must be one of common.wire.bus's HIGH, NORMAL, LOW")
         publisher = LoopbackPublisher(self, key_expr(key), recover, deque(maxlen=cache or RECOVER_SAMPLES))
         self.net.add_publisher(publisher)
         return publisher

@@ -3,13 +3,14 @@
 ::
 
     with RosRig(session, layout, rig_config, RosRigConfig(keys="bridge"), reporter=report) as rig:
+        rig.rehearse_with(lambda: controller)  # the real-time loop's trick: warm the step while a frame comes
         obs = rig.reset(seed)                  # reset (service, key press or none), wait for the ball at rest
         while obs.running[0]:
             u = controller.act(obs.estimate[0], context)
-            obs = rig.step(u, rehearse=controller.rehearsal(obs.estimate[0], context))
+            obs = rig.step(u)
 
 Each step sends the command (clamped to the tilt-rate limit, mapped to the
-servos' speeds by :class:`~actors.ros_config.RosRigConfig`) and returns with
+servos' speeds by :class:`~actors.ros.config.RosRigConfig`) and returns with
 the next valid state the estimator publishes: the rig sets the pace
 (``paced``), so the actor does not sleep as well. Safety comes first:
 
@@ -29,7 +30,7 @@ the next valid state the estimator publishes: the rig sets the pace
   reliably, first thing.
 
 With rmw_zenoh's keys the rig is a ROS node (``labyrinth_rig``,
-:mod:`common.ros_graph`): its subscription, publisher and client are in the
+:mod:`common.ros.graph`): its subscription, publisher and client are in the
 graph, and a publisher, driver or service of the same names with other
 message definitions (another type hash) is said in one line, and named in
 the error when no ball comes.
@@ -37,7 +38,7 @@ the error when no ball comes.
 While it waits, the step sleeps until ``warm_ms`` before the next frame is
 due (a period after the last one), then rehearses the controller's step on
 the last state between short polls until the frame comes
-(:mod:`actors.frame_wait`): the frame's own step runs on warm caches.
+(:mod:`actors.ros.frame_wait`): the frame's own step runs on warm caches.
 
 The real rig has no hidden truth: ``true_state`` and ``true_progress`` are
 the estimate's, which is what the method's own table scored on the rig.
@@ -54,16 +55,16 @@ from typing import Callable
 import numpy as np
 import zenoh
 
-from actors.frame_wait import FrameCounter
-from actors.sim.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
+from actors.ros.frame_wait import FrameCounter
+from common.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
 from actors.sim.config import RigConfig
-from actors.ros_config import RigError, RosRigConfig
-from common import metrics as m
+from actors.ros.config import RigError, RosRigConfig
+from common.wire import metrics as m
 from common.geometry import BoardGeometry, PathTracker, Progress
 from common.layout import Layout
-from common.ros_graph import RosNode
-from common.ros_keys import AttachmentSource, Attachment
-from common.ros_messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_state, encode, \
+from common.ros.graph import RosNode
+from common.ros.keys import AttachmentSource, Attachment
+from common.ros.messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_state, encode, \
     encode_command
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,7 @@ class RosRig:
         self._frames = FrameCounter() if ros.warm_ms > 0 else None
         """The arrivals, for a step that polls for the next one (with ``warm_ms``)."""
         self._rehearsal_failed = False
+        self._controller_of: Callable[[], object] | None = None
         self._state_kind = self.names.state_kind
         self.node = RosNode(session, self.names, NODE_NAME)
         self.node.subscription(self.names.state_topic, self._state_kind, depth=1)
@@ -431,11 +433,40 @@ class RosRig:
         if success != 1:
             raise RigError(f"rig: the reset service answered success={success}; check the servo driver's log")
 
+    @property
+    def dt(self) -> float:
+        """The control period (s): the camera's."""
+        return self.config.dt
+
+    @property
+    def rate_max(self) -> float:
+        """The largest tilt-rate command sent (rad/s; the model's)."""
+        return self.config.model.rate_max
+
+    def rehearse_with(self, controller_of: Callable[[], object] | None) -> None:
+        """While a step waits for its frame, rehearse the step of ``controller_of()`` (the controller driving now)
+        on the last state, so that the frame's own step runs on warm caches: its ``rehearsal(state, context)``, where
+        it has one (a network's; ``actors.policy.NetworkController.rehearsal``). This is the real-time loop's trick
+        alone: no other rig, and no controller's contract, knows of it. None: sleep until each frame."""
+        self._controller_of = controller_of
+
+    def _rehearsal(self) -> Callable[[], object] | None:
+        controller = self._controller_of() if self._controller_of is not None else None
+        make = getattr(controller, "rehearsal", None)
+        if make is None:
+            return None
+        from common.roles import StepContext
+
+        return make(self._estimate[0], StepContext(step=self.steps, waypoint=int(self.waypoint[0])))
+
     def step(self, command: np.ndarray, *, rehearse: Callable[[], object] | None = None) -> RigStep:
-        """Send one command; return with the next valid state (or the episode's end), calling ``rehearse``
-        between polls as the frame comes near (with ``warm_ms`` > 0)."""
+        """Send one command; return with the next valid state (or the episode's end), calling ``rehearse`` (default:
+        the rehearsal of :meth:`rehearse_with`'s controller) between polls as the frame comes near (with ``warm_ms``
+        > 0)."""
         if self.codes[0] != RUN_CODE:
             raise RigError("rig: the episode has ended; reset the rig first")
+        if rehearse is None and self._frames is not None:
+            rehearse = self._rehearsal()
         self._send(command)
         verdict, state = self._take(self.ros.lost_frames * self.config.dt, rehearse=rehearse)
         self.steps += 1

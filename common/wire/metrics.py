@@ -25,8 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from common.bus import MessageBus
-from common.messages import Metrics
+from common.wire.bus import MessageBus
+from common.wire.messages import Metrics
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,7 @@ LABEL_WAIT_S = "actor/label_wait_s"
 EXPERT_STEPS = "actor/expert_steps"
 EXPERT_LATE = "actor/expert_late"
 BETA = "actor/beta"
-# The real rig's loop (actors/ros_rig.py).
+# The real rig's loop (actors/ros/rig.py).
 STATE_AGE_MS = "actor/state_age_ms"
 """Age of the state a control step acts on: from its source timestamp (or its arrival) to the step (ms)."""
 SEND_MS = "actor/send_ms"

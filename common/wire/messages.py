@@ -1,10 +1,10 @@
 """Every message that crosses a process boundary: typed, frozen, versioned.
 
 Each message is a frozen dataclass with a ``KIND`` (what it is) and a
-``VERSION`` (of its schema); each field names its check (:mod:`common.schema`).
+``VERSION`` (of its schema); each field names its check (:mod:`common.wire.schema`).
 :mod:`common.wire` encodes them as msgpack ``{"kind", "v", "body"}`` (arrays as
 dtype + shape + bytes, never pickle) and decodes and validates them, and
-:mod:`common.keys` says on which key each travels. Liveliness is not a
+:mod:`common.wire.keys` says on which key each travels. Liveliness is not a
 message: each process holds a Zenoh liveliness token on its own key.
 
 The flow of one DAgger run::
@@ -23,7 +23,7 @@ from typing import ClassVar
 import numpy as np
 
 from common.solvers import LABEL_SOLVERS, NONE
-from common.schema import Blob, Numbers, TextList, array, flag, integer, real, spec, text
+from common.wire.schema import Blob, Numbers, TextList, array, flag, integer, real, spec, text
 
 NAME = r"[A-Za-z0-9_.-]{1,64}"
 """Process, rig and worker names: they appear in key expressions."""
@@ -41,7 +41,7 @@ class StateBatch:
     rig: str = text(NAME, doc="the actor that visited the states")
     seq: int = integer(0, doc="batch number of this rig, from 0 without gaps (the receiver counts gaps)")
     state_ids: np.ndarray = array(np.int64, ("n",), doc="each state's number, counting up per rig from 0")
-    episode: int = integer(0, doc="episode id (common.dataset.episode_id)")
+    episode: int = integer(0, doc="episode id (common.files.dataset.episode_id)")
     steps: np.ndarray = array(np.int32, ("n",), doc="control step of each state within the episode")
     waypoints: np.ndarray = array(np.int32, ("n",), doc="last waypoint reached at each state, tracked on the estimate")
     states: np.ndarray = array(np.float32, ("n", 6), doc="the state estimates (x, y, vx, vy, alpha, beta)")
@@ -102,7 +102,7 @@ class Weights:
 
     version: int = integer(0, doc="policy version (increments since the run began)")
     sha256: str = text(r"[0-9a-f]{64}", doc="SHA-256 of the model file's bytes")
-    model: bytes = spec(Blob(1 << 27), doc="the model file (common.modelfile format)")
+    model: bytes = spec(Blob(1 << 27), doc="the model file (common.files.modelfile format)")
     board: str = text(doc="the board the policy drives")
     samples: int = integer(0, doc="labelled samples it was trained on")
     time: float = real(0.0, doc="unix time it was published (s)")

@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from actors.ros_config import RigError, RosRigConfig
-from actors.ros_rig import RosRig
+from actors.ros.config import RigError, RosRigConfig
+from actors.ros.rig import RosRig
 from actors.sim.presets import preset
 from common import layout as layouts
 from tests import cyberrunner_wire as wire

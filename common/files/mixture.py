@@ -22,9 +22,10 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
-from common import frames, modelfile, regions
-from common.modelfile import Architecture, ModelFileError, ModelMeta, PolicyWeights
-from common.regions import RegionMap
+from common import frames
+from common.files import modelfile, regions
+from common.files.modelfile import Architecture, ModelFileError, ModelMeta, PolicyWeights
+from common.files.regions import RegionMap
 
 FORMAT = "labyrinth-mixture"
 FORMAT_VERSION = 1

@@ -78,7 +78,7 @@ def load(path: str | Path, *, board: str, waypoints: int, half_extent: np.ndarra
     except FileNotFoundError:
         raise RegionError(f"region map {path}: no such file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RegionError(f"region map {path}: not valid JSON ({exc}); see the format in common/regions.py") from None
+        raise RegionError(f"region map {path}: not valid JSON ({exc}); see the format in common/files/regions.py") from None
     return from_dict(raw, board=board, waypoints=waypoints, half_extent=half_extent, origin=str(path))
 
 

@@ -11,17 +11,17 @@ import pytest
 
 from actors.baseline import BaselineController
 from actors.episode import run_episode
-from actors.fake_cyberrunner import FakeCyberRunner
+from actors.ros.fake_cyberrunner import FakeCyberRunner
 from actors.policy import NetworkController
 from actors.sim.presets import preset
 from actors.sim.rig import SimRig
 from actors.rig_actor import initial_policy
-from actors.ros_config import RigError, RosRigConfig
-from actors.ros_rig import RosRig
+from actors.ros.config import RigError, RosRigConfig
+from actors.ros.rig import RosRig
 from common import layout as layouts
 from common.roles import Controller
-from common.ros_keys import Attachment
-from common.ros_messages import encode_state
+from common.ros.keys import Attachment
+from common.ros.messages import encode_state
 from tests.waiting import wait_until
 
 RIG = preset("real")

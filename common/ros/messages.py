@@ -7,7 +7,7 @@ field for field (comments left out), with those of the ROS types they use
 `rosbags <https://gitlab.com/ternaris/rosbags>`_ builds the CDR codec and the
 REP-2011 type hashes (``RIHS01_...``, which ``rmw_zenoh`` puts in its keys)
 from those texts. The same texts are the schemas of the MCAP recordings
-(:mod:`common.ros_mcap`), so that Foxglove and ``ros2 bag`` read them.
+(:mod:`common.ros.mcap`), so that Foxglove and ``ros2 bag`` read them.
 
 Two state messages exist upstream (``cyberrunner_state_estimation``):
 StateEstimate, and StateEstimateSub (a StateEstimate and the 64x64 image of

@@ -1,4 +1,4 @@
-"""How the rig actor meets a physical CyberRunner board over ROS 2 (see :mod:`actors.ros_rig`).
+"""How the rig actor meets a physical CyberRunner board over ROS 2 (see :mod:`actors.ros.rig`).
 
 The rig's estimator reports in its own frame and its servo driver takes
 moving speeds in the Dynamixel's units. This config says how both map to the
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.ros_keys import RosNames
+from common.ros.keys import RosNames
 
 RESET_MODES = ("service", "key", "none")
 
@@ -45,7 +45,7 @@ DYNAMIXEL_RAD_S_PER_UNIT = 0.229 * 2 * np.pi / 60
 
 @dataclass(frozen=True)
 class RosRigConfig(RosNames):
-    """The rig's ROS 2 names (those of :class:`~common.ros_keys.RosNames`), frames, command mapping and safety limits."""
+    """The rig's ROS 2 names (those of :class:`~common.ros.keys.RosNames`), frames, command mapping and safety limits."""
 
     reset: str = "service"
     """Between episodes: ``service`` (call the reset service: the reload mechanism), ``key`` (an operator
@@ -91,7 +91,7 @@ class RosRigConfig(RosNames):
     warm_ms: float = 1.5
     """How long before each frame is due the actor wakes and rehearses its control step on the last state,
     polling for the frame, until it comes or as long past its time, so that the frame's step runs warm
-    (:mod:`actors.frame_wait`; up to twice this much of one core per frame). 0 sleeps until the frame."""
+    (:mod:`actors.ros.frame_wait`; up to twice this much of one core per frame). 0 sleeps until the frame."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -13,7 +13,7 @@ writes it, so that ROS's own tools read it:
 
 - one schema per message type: name ``package/msg/Type``, encoding
   ``ros2msg``, data the type's ``.msg`` text and those of the types it uses
-  (:attr:`common.ros_messages.RosType.schema`): a StateEstimateSub keeps its
+  (:attr:`common.ros.messages.RosType.schema`): a StateEstimateSub keeps its
   ball image;
 - one channel per topic: the fully qualified ROS name
   (``/cyberrunner_state_estimation/estimate_subimg``), message encoding ``cdr``;
@@ -40,8 +40,8 @@ from typing import IO, Iterator, Mapping, NamedTuple
 
 import numpy as np
 
-from common.ros_keys import RosNames
-from common.ros_messages import COMMAND, RosPayloadError, RosType, decode_state
+from common.ros.keys import RosNames
+from common.ros.messages import COMMAND, RosPayloadError, RosType, decode_state
 
 log = logging.getLogger(__name__)
 

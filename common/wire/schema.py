@@ -1,6 +1,6 @@
 """Field specifications for wire messages, and the checks a decoder runs on them.
 
-A wire message (:mod:`common.messages`) is a frozen dataclass whose fields
+A wire message (:mod:`common.wire.messages`) is a frozen dataclass whose fields
 carry one :class:`Spec` each in their metadata::
 
     @dataclass(frozen=True)

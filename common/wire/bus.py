@@ -2,8 +2,8 @@
 
 A service (the rig actor, the labeller, the learner, the evaluator) takes a
 :class:`MessageBus` and never opens a session itself, as Acme's actors take a
-variable client: :class:`common.transport.Bus` carries it over Zenoh between
-processes and machines, :class:`common.loopback.LoopbackBus` inside one
+variable client: :class:`common.wire.transport.Bus` carries it over Zenoh between
+processes and machines, :class:`common.wire.loopback.LoopbackBus` inside one
 process (the services' tests). A service's loop::
 
     publisher = bus.publisher(bus.keys.labels(rig), priority=HIGH, recover=True)
@@ -25,7 +25,7 @@ import threading
 import time
 from typing import Any, Callable, Protocol, runtime_checkable
 
-from common.keys import Keys
+from common.wire.keys import Keys
 from common.wire import Decoder
 
 log = logging.getLogger(__name__)
@@ -42,6 +42,11 @@ class Priority(enum.Enum):
 HIGH, NORMAL, LOW = Priority.HIGH, Priority.NORMAL, Priority.LOW
 """Publishing priorities: urgent states and labels, data, weights."""
 
+
+RECOVER_SAMPLES = 256
+"""Samples a recovering publisher keeps by default, per key, for late or lossy subscribers (state batches of a
+few kB: the actor's bound on states outstanding, in batches, four times over; a restarted labeller service
+labels what they hold again, so more costs labels). The labeller keeps more labels (labeler.service)."""
 
 @runtime_checkable
 class MatchingStatus(Protocol):
@@ -82,7 +87,7 @@ class MessageBus(Protocol):
         """A publisher on ``key``; ``recover`` keeps its last ``cache`` payloads for subscribers that join late."""
 
     def put(self, publisher: Publisher, message: Any) -> int:
-        """Encode a message of :mod:`common.messages` and send it; the payload's size in bytes."""
+        """Encode a message of :mod:`common.wire.messages` and send it; the payload's size in bytes."""
 
     def wait_for_subscribers(self, publisher: Publisher, stop: threading.Event | None = None, *,
                              what: str = "a subscriber", log_every_s: float = 10.0,

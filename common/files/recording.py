@@ -129,3 +129,23 @@ def _array(rows: object, width: int, where: str, name: str) -> np.ndarray:
     if array.ndim != 2 or array.shape[1] != width or not np.all(np.isfinite(array)):
         raise RecordingError(f"{where}: {name} must be a list of [{width} finite numbers] rows")
     return array
+
+
+def pick_episode(run: Recording, index: int | None, where: str) -> RecordedEpisode:
+    """The episode to augment: ``index``, or the first that reached the goal."""
+    if index is not None:
+        if index >= len(run.episodes):
+            raise RecordingError(f"{where} holds {len(run.episodes)} episodes; --episode must be below that")
+        episode = run.episodes[index]
+        if episode.status != "goal":
+            raise RecordingError(f"{where}: episode {index} ended {episode.status!r}; the method needs a successful run")
+    else:
+        goals = [e for e in run.episodes if e.status == "goal"]
+        if not goals:
+            raise RecordingError(f"{where}: no episode reached the goal; record a successful expert run "
+                             "(`labyrinth sim --controller mpc --record RUN`)")
+        episode = goals[0]
+    if episode.estimates is None:
+        raise RecordingError(f"{where}: the recording holds positions only (an older `sim --record`); "
+                         "record the run again so that it holds the state estimates")
+    return episode

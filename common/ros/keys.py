@@ -15,7 +15,7 @@ Two ways bring a ROS 2 graph onto Zenoh, and they name things differently:
 
 Every key carries the exact type hash, as rmw_zenoh's own subscriptions and
 queries do: a publisher whose ``cyberrunner_interfaces`` differs from the
-project's (another hash) is not heard, and :mod:`common.ros_graph` says so
+project's (another hash) is not heard, and :mod:`common.ros.graph` says so
 from its liveliness token or its key. With rmw_zenoh's keys the rig also
 declares the liveliness tokens that make it a node of the ROS graph
 (``ros2 node list``, ``ros2 topic info``).
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from zenoh import ZBytes
 from zenoh.ext import Int64, z_deserialize, z_serialize
 
-from common.ros_messages import COMMAND, RESET, STATE_TYPES, RosType
+from common.ros.messages import COMMAND, RESET, STATE_TYPES, RosType
 
 BRIDGE, RMW_ZENOH = "bridge", "rmw_zenoh"
 KEY_FORMATS = (BRIDGE, RMW_ZENOH)

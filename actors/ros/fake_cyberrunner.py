@@ -1,7 +1,7 @@
 """A CyberRunner without a board: the simulated rig behind the real rig's ROS 2 interface.
 
 It speaks what a CyberRunner graph speaks over Zenoh, in either key format
-(:mod:`common.ros_keys`): the estimator's message (StateEstimateSub with a
+(:mod:`common.ros.keys`): the estimator's message (StateEstimateSub with a
 blank ball image, or StateEstimate) on its topic, in the rig's frame, with
 NaN for ``x_b`` once the ball has fallen (the estimator's "not seen");
 DynamixelVel on the driver's topic, mapped back to tilt rates;
@@ -15,7 +15,7 @@ then ``seed + 1``, ...). Two clocks:
   command held, as a board would, and keeps publishing while nobody drives.
 
 With rmw_zenoh's keys it is a node of the ROS graph (``cyberrunner_fake``:
-its publisher, subscription and service server, :mod:`common.ros_graph`).
+its publisher, subscription and service server, :mod:`common.ros.graph`).
 ``pause()`` stops the state stream (the estimator stalls) for the watchdog's
 tests; ``commands`` keeps what arrived, with its arrival time.
 """
@@ -28,13 +28,14 @@ import time
 import numpy as np
 import zenoh
 
-from actors.sim.rig import FELL_CODE, RUN_CODE, SimRig
+from actors.sim.rig import SimRig
+from common.rig import FELL_CODE, RUN_CODE
 from actors.sim.config import RigConfig
-from actors.ros_config import RosRigConfig
+from actors.ros.config import RosRigConfig
 from common.layout import Layout
-from common.ros_graph import RosNode
-from common.ros_keys import AttachmentSource
-from common.ros_messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_command, encode, \
+from common.ros.graph import RosNode
+from common.ros.keys import AttachmentSource
+from common.ros.messages import COMMAND, RESET, RESET_REQUEST, RESET_RESPONSE, RosPayloadError, decode, decode_command, encode, \
     encode_state
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ graph from them::
   is ``%``; a topic ``/a/b`` is ``%a%b``);
 - ``session``: the Zenoh session's id as Zenoh writes it; ids count up from
   0 in a session, the node's first;
-- ``type`` and ``hash``: those of the data key (:mod:`common.ros_keys`);
+- ``type`` and ``hash``: those of the data key (:mod:`common.ros.keys`);
 - ``qos``: rmw_zenoh's compact form (:func:`qos_text`), empty where a
   setting is rmw_zenoh's default (reliable, volatile, keep last 42, no
   deadline, lifespan or lease).
@@ -38,7 +38,7 @@ from typing import Callable
 
 import zenoh
 
-from common.ros_keys import RosNames
+from common.ros.keys import RosNames
 
 log = logging.getLogger(__name__)
 
@@ -253,7 +253,7 @@ class RosNode:
                 return
             side = {SUBSCRIPTION: "publishes", PUBLISHER: "subscribes to", CLIENT: "serves"}.get(mine.kind, "uses")
             line = (f"ros: {who} {side} {mine.name} as {theirs}, not {mine.type_name} {mine.type_hash} as this "
-                    "side's definitions (common/ros_messages.py, from upstream cyberrunner_interfaces) give: the two "
+                    "side's definitions (common/ros/messages.py, from upstream cyberrunner_interfaces) give: the two "
                     "sides' message definitions differ, so nothing passes; build both from the same "
                     "cyberrunner_interfaces" + (", and check --ros-state-type" if mine.kind == SUBSCRIPTION else ""))
             self._seen[seen] = (who, line)

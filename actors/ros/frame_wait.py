@@ -8,7 +8,7 @@ back to the host. On the 2-core development VM, a no-op Python call took
 5 us after an 18 ms sleep against 0.2 us back to back; the network's call
 150 against 42 us.
 
-So a real-time loop (:class:`~actors.ros_rig.RosRig` with ``warm_ms``)
+So a real-time loop (:class:`~actors.ros.rig.RosRig` with ``warm_ms``)
 sleeps only until shortly before the next frame is due, then, until the
 frame arrives, rehearses its control step on the last state (the code, the
 path inputs and the weights it is about to use) between short polls: the
