@@ -108,4 +108,4 @@ class MixtureController(Controller):
 
     def describe(self) -> dict:
         return {"experts": len(self.experts), "regions": [r.name for r in self.mixture.map.regions],
-                "inference": self.experts[0].evaluator.name}
+                "inference": self.experts[0].path.name}

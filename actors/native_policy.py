@@ -74,7 +74,7 @@ def _kernel():
                       restype=None, fallback="the actor keeps the numpy path", logger=log)
 
 
-class CEvaluator:
+class CPath:
     """The network in one C call per control, skipping the weights of units that do not fire.
 
     One instance per thread: its input, scratch and output buffers are its own, and the call releases the GIL.

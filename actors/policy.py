@@ -2,7 +2,7 @@
 
 The model file (``common/files/modelfile.py``) is read without torch. The input
 normalisation is folded into the first layer once, at load time, so a control
-is only matrix-vector products. Four float32 evaluators compute the same
+is only matrix-vector products. Four float32 inference paths compute the same
 function (within float32 rounding of the trained torch model):
 
 * ``numpy``: dense matrix-vector products into preallocated buffers;
@@ -14,7 +14,7 @@ function (within float32 rounding of the trained torch model):
   the first layer's active units stay the same, the second layer is an affine
   map of the input, updated from the few units that flip between
   consecutive controls, at a bounded cost per call (see
-  :class:`IncrementalEvaluator`).
+  :class:`IncrementalPath`).
 
 :func:`fastest` times them on the states at hand and keeps the quickest.
 """
@@ -30,7 +30,7 @@ import numpy as np
 from common.roles import Controller, StepContext
 from actors.native_features import CompiledPathInputs, compiled_inputs
 from actors.folded import folded_layers
-from actors.native_policy import CEvaluator, Unavailable
+from actors.native_policy import CPath, Unavailable
 from actors.threads import limit_blas_threads
 from common.features import Features
 from common.geometry import BoardGeometry
@@ -65,7 +65,7 @@ def forward_batch(policy: PolicyWeights, states: np.ndarray) -> np.ndarray:
     return h
 
 
-class NumpyEvaluator:
+class NumpyPath:
     """Dense float32 numpy, weights stored (in, out) so each product streams rows."""
 
     name = "numpy"
@@ -89,7 +89,7 @@ class NumpyEvaluator:
         return h.copy()
 
 
-class TorchEvaluator:
+class TorchPath:
     """Dense float32 ``torch.addmv`` into preallocated tensors, under ``inference_mode``."""
 
     name = "torch"
@@ -120,7 +120,7 @@ class TorchEvaluator:
             return h.numpy().copy()
 
 
-class IncrementalEvaluator:
+class IncrementalPath:
     """float32 weights, evaluated through the network's piecewise-linear structure, at a bounded cost per call.
 
     While the set ``P`` of active first-layer units stays the same, the second
@@ -203,25 +203,25 @@ class IncrementalEvaluator:
         return h
 
 
-EVALUATORS: dict[str, Callable[[PolicyWeights], InferencePath]] = {
-    "numpy": NumpyEvaluator,
-    "torch": TorchEvaluator,
-    "numpy-incremental": IncrementalEvaluator,
-    "c": CEvaluator,
+PATHS: dict[str, Callable[[PolicyWeights], InferencePath]] = {
+    "numpy": NumpyPath,
+    "torch": TorchPath,
+    "numpy-incremental": IncrementalPath,
+    "c": CPath,
 }
 
 
-def time_evaluator(evaluator: InferencePath, states: np.ndarray, repeats: int = 1, warmup: int = 50) -> np.ndarray:
+def time_path(path: InferencePath, states: np.ndarray, repeats: int = 1, warmup: int = 50) -> np.ndarray:
     """Microseconds per call over ``states`` in order (a control loop's sequence), ``repeats`` times."""
     for state in states[:warmup]:
-        evaluator(state)
+        path(state)
     times = np.empty(repeats * len(states))
     clock = time.perf_counter
     k = 0
     for _ in range(repeats):
         for state in states:
             t0 = clock()
-            evaluator(state)
+            path(state)
             times[k] = clock() - t0
             k += 1
     return times * 1e6
@@ -240,14 +240,14 @@ def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ..
     best, best_us = None, np.inf
     for name in candidates:
         try:
-            evaluator = EVALUATORS[name](policy)
+            path = PATHS[name](policy)
         except Unavailable as exc:
             log.info("actor/control_us %s: unavailable (%s)", name, exc)
             continue
-        us = control_cost_us(time_evaluator(evaluator, states))
+        us = control_cost_us(time_path(path, states))
         log.info("actor/control_us %s: mean %.1f", name, us)
         if us < best_us:
-            best, best_us = evaluator, us
+            best, best_us = path, us
     return best
 
 
@@ -271,33 +271,33 @@ class NetworkController(Controller):
                 probe = control_loop_inputs(self.features, board, 400)
             else:
                 probe = _probe_states(policy, 300)
-            self.evaluator = fastest(policy, probe)
-        elif inference in EVALUATORS:
-            self.evaluator = EVALUATORS[inference](policy)
+            self.path = fastest(policy, probe)
+        elif inference in PATHS:
+            self.path = PATHS[inference](policy)
         else:
-            raise ValueError(f"nn: unknown inference path {inference!r}; choose auto or one of {sorted(EVALUATORS)}")
+            raise ValueError(f"nn: unknown inference path {inference!r}; choose auto or one of {sorted(PATHS)}")
 
     def reset(self, seed: int) -> None:
-        reset = getattr(self.evaluator, "reset", None)
+        reset = getattr(self.path, "reset", None)
         if reset is not None:
             reset()
 
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
-        return self.evaluator(self.inputs(state, context.waypoint)).astype(np.float64)
+        return self.path(self.inputs(state, context.waypoint)).astype(np.float64)
 
     def rehearsal(self, state: np.ndarray, context: StepContext) -> Callable[[], object]:
         return functools.partial(self._rehearse, state, context.waypoint)
 
     def _rehearse(self, state: np.ndarray, waypoint: int) -> None:
         x = self.inputs(state, waypoint)
-        if not getattr(self.evaluator, "keeps_state", True):  # the incremental map would round its next answer anew
-            self.evaluator(x)
+        if not getattr(self.path, "keeps_state", True):  # the incremental map would round its next answer anew
+            self.path(x)
 
     def act_batch(self, states: np.ndarray, waypoints: np.ndarray, step: int) -> np.ndarray:
         return forward_batch(self.policy, self.features.batch(states, waypoints)).astype(np.float64)
 
     def describe(self) -> dict:
-        return {"inference": self.evaluator.name, "policy_version": self.policy.meta.policy_version,
+        return {"inference": self.path.name, "policy_version": self.policy.meta.policy_version,
                 "features": self.features.name, "inputs": "c" if isinstance(self.inputs, CompiledPathInputs) else "python"}
 
 

@@ -161,7 +161,7 @@ class PolicySlot:
         """The board's layout, for networks that see the path and the holes (``features: path``)."""
         if isinstance(policy, PolicyWeights):
             self.current = NetworkController(policy, layout=layout, inference=inference)
-            self.inference = self.current.evaluator.name
+            self.inference = self.current.path.name
             self.version = policy.meta.policy_version
         else:
             self.current = policy

@@ -13,7 +13,7 @@ from typing import Callable
 from actors.baseline import BaselineController
 from actors.mixture import MixtureController
 from actors.collect import ControllerLabeller
-from actors.policy import EVALUATORS, NetworkController
+from actors.policy import PATHS, NetworkController
 from actors.sim.config import RigConfig
 from common.files import mixture
 from common.layout import Layout
@@ -21,7 +21,7 @@ from common.roles import Controller, Labeller
 from deploy.errors import UsageError
 from labeler.config import CLOCKS, TIMING_MODES
 
-INFERENCE = ("auto", *EVALUATORS)
+INFERENCE = ("auto", *PATHS)
 """``--inference`` choices: the fastest measured at start, or one path by name."""
 
 

@@ -66,7 +66,7 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
-class DaggerConfig:
+class LearnerConfig:
     """How the online learner retrains as labelled pairs arrive."""
 
     increment_samples: int = 1000

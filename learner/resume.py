@@ -89,7 +89,7 @@ def latest_weights(run_dir: Path) -> Path | None:
 
 
 def resume(run_dir: Path, learner) -> Resumed:
-    """Load ``run_dir``'s shards, ledger and newest weights into ``learner`` (a DaggerLearner); what was found."""
+    """Load ``run_dir``'s shards, ledger and newest weights into ``learner`` (a OnlineLearner); what was found."""
     run_dir = Path(run_dir)
     data_dir = run_dir / "data"
     state = Resumed()

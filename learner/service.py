@@ -2,7 +2,7 @@
 
 ::
 
-    service = LearnerService(bus, DaggerLearner(config, board="brio"), run_dir, reporter)
+    service = LearnerService(bus, OnlineLearner(config, board="brio"), run_dir, reporter)
     service.start(); service.run()      # until a Control(stop), then the totals
 
 * Every :class:`LabelledBatch` on ``labels/*`` is appended to the run's
@@ -40,7 +40,7 @@ from common.wire.messages import STOP, Control, LabelledBatch, Weights
 from common.files.modelfile import PolicyWeights
 from common.wire.sequence import BatchNumbers
 from common.wire.bus import LOW, MessageBus
-from learner.dagger import DaggerLearner
+from learner.online import OnlineLearner
 from learner.resume import Ledger, Resumed, resume
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ def _figure(training: dict, key: str) -> float:
 class LearnerService:
     """Intake, storage and training of the online learner."""
 
-    def __init__(self, bus: MessageBus, learner: DaggerLearner, run_dir: Path, reporter: m.Reporter, *,
+    def __init__(self, bus: MessageBus, learner: OnlineLearner, run_dir: Path, reporter: m.Reporter, *,
                  meta: dict | None = None, resume_run: bool = False):
         self.bus, self.learner, self.report = bus, learner, reporter
         self.run_dir = Path(run_dir)

@@ -24,8 +24,8 @@ from common.wire.transport import Bus, TransportConfig, open_session, router_con
 from deploy.net import free_port
 from labeler.dispatch import Dispatcher, LocalBackend
 from labeler.service import LabelService
-from learner.config import DaggerConfig, TrainConfig
-from learner.dagger import DaggerLearner
+from learner.config import LearnerConfig, TrainConfig
+from learner.online import OnlineLearner
 from learner.service import LearnerService
 from tests.common.wire_samples import bad_payloads, example
 
@@ -108,8 +108,8 @@ def _start(role: str, bus: RecordingBus, test_board, tmp_path):
         slot = PolicySlot(_policy(test_board.name, 0), board=test_board.name, inference="numpy")
         service = RigActor(bus, SimRig(test_board), slot, ActorConfig(), report, run=bus.keys.run, name="rig-x")
     elif role == "learner":
-        config = DaggerConfig(train=TrainConfig(hidden_units=16))
-        service = LearnerService(bus, DaggerLearner(config, board=test_board.name), tmp_path, report)
+        config = LearnerConfig(train=TrainConfig(hidden_units=16))
+        service = LearnerService(bus, OnlineLearner(config, board=test_board.name), tmp_path, report)
     else:
         service = LabelService(bus, Dispatcher(LocalBackend({"w0": _NoWorker()})), report)
     service.start()

@@ -1,8 +1,8 @@
 """``labyrinth bench learner``: the online learner's time per increment as its data grow, bounded and textbook.
 
-For each dataset size of ``--sizes`` (pairs gathered), the learner (:class:`learner.dagger.DaggerLearner`,
+For each dataset size of ``--sizes`` (pairs gathered), the learner (:class:`learner.online.OnlineLearner`,
 fine-tuning the network of the first increment with the input statistics refitted, as online) trains one
-increment, timed, twice: with its bounded increment (``DaggerConfig.steps`` optimiser steps on batches drawn from
+increment, timed, twice: with its bounded increment (``LearnerConfig.steps`` optimiser steps on batches drawn from
 everything) and with the textbook's (``steps: null``: ``epochs`` passes over everything). It prints
 ``train_s`` per size for each and ``flat_ratio``: the largest size's time over the smallest's (the target for the
 bounded increment: 2 or less). The data are the shards of ``--data`` (a run's ``data/``), repeated if there are
@@ -55,8 +55,8 @@ def main(args: argparse.Namespace) -> int:
 
     from common.files import dataset
     from common.files.dataset import concat
-    from learner.config import DaggerConfig
-    from learner.dagger import DaggerLearner
+    from learner.config import LearnerConfig
+    from learner.online import OnlineLearner
 
     try:
         sizes = sorted({int(v) for v in args.sizes.split(",") if v.strip()})
@@ -76,15 +76,15 @@ def main(args: argparse.Namespace) -> int:
     else:
         pool = _drawn(board, sizes[-1], rng)
     out = {"layout": board.name, "sizes": sizes, "threads": torch.get_num_threads(), "bounded": {}, "textbook": {}}
-    base = DaggerConfig()
+    base = LearnerConfig()
     for name, config in (("bounded", base), ("textbook", replace(base, steps=None))):
-        first = DaggerLearner(config, board=board.name, layout=board)
+        first = OnlineLearner(config, board=board.name, layout=board)
         first.add(pool.take(np.arange(sizes[0])))
         init = first.train()  # the first increment, from scratch: what every later one fine-tunes
         for n in sizes:
             if name == "textbook" and n > args.textbook_max:
                 continue
-            learner = DaggerLearner(config, board=board.name, init=init, layout=board)
+            learner = OnlineLearner(config, board=board.name, init=init, layout=board)
             learner.add(pool.take(np.arange(n)))
             t0 = time.perf_counter()
             learner.train()

@@ -41,7 +41,7 @@ from actors.baseline import BaselineController
 from actors.collect import ControllerLabeller, collect
 from actors.native_features import compiled_inputs
 from actors.native_policy import Unavailable
-from actors.policy import EVALUATORS, IncrementalEvaluator, control_cost_us, time_evaluator
+from actors.policy import PATHS, IncrementalPath, control_cost_us, time_path
 from actors.sim.rig import SimRig
 from actors.threads import limit_blas_threads
 from common.files import dataset, modelfile, recording
@@ -124,18 +124,18 @@ def main(args: PolicyBenchOptions) -> int:
     paths = {}
     for name in (*NUMPY_PATHS, *TORCH_PATHS, *C_PATHS):
         try:
-            evaluator = EVALUATORS[name](policy)
+            evaluator = PATHS[name](policy)
         except Unavailable:
             continue
         err = max(float(np.abs(evaluator(s) - r).max()) for s, r in zip(states, reference))
-        times = time_evaluator(evaluator, states, repeats=args.repeats)
+        times = time_path(evaluator, states, repeats=args.repeats)
         paths[name] = dict(_summary(times), cost=_r(control_cost_us(times)), max_abs_err=float(f"{err:.3g}"))
     by_cost = lambda n: paths[n]["cost"]  # noqa: E731  (the actor's own criterion, actors.policy.fastest)
     best_numpy, best_torch = min(NUMPY_PATHS, key=by_cost), min(TORCH_PATHS, key=by_cost)
     best = min(paths, key=by_cost)
     pick = lambda n: {k: paths[n][k] for k in ("median", "p99", "max")}  # noqa: E731
-    step = _ControlStep(inputs, EVALUATORS[best](policy), states_6d, waypoints)
-    control_us = _summary(time_evaluator(step, np.arange(len(states_6d)), repeats=args.repeats))
+    step = _ControlStep(inputs, PATHS[best](policy), states_6d, waypoints)
+    control_us = _summary(time_path(step, np.arange(len(states_6d)), repeats=args.repeats))
     print(json.dumps({
         "numpy_us": pick(best_numpy), "torch_us": pick(best_torch), "c_us": pick("c") if "c" in paths else None,
         "best_us": paths[best]["median"],
@@ -155,7 +155,7 @@ def _summary(us: np.ndarray) -> dict:
 def _catch_up(policy, states: np.ndarray, repeats: int) -> dict:
     """How often the incremental path answers densely while its map catches up on ``states``, and what such a
     call costs (its map pushed off at every call)."""
-    evaluator = IncrementalEvaluator(policy)
+    evaluator = IncrementalPath(policy)
     for state in states:
         evaluator(state)
     fraction = evaluator.dense_calls / len(states)
@@ -168,7 +168,7 @@ def _catch_up(policy, states: np.ndarray, repeats: int) -> dict:
             evaluator.m_t[:] = 0.0
             return evaluator(state)
 
-    return dict(_summary(time_evaluator(CatchingUp(), states, repeats=repeats)), fraction=round(fraction, 4),
+    return dict(_summary(time_path(CatchingUp(), states, repeats=repeats)), fraction=round(fraction, 4),
                 max_flips=evaluator.max_flips)
 
 

@@ -89,7 +89,7 @@ def act_timed(controller, state: np.ndarray, context) -> tuple[np.ndarray, float
     t0 = time.perf_counter()
     x = controller.inputs(state, context.waypoint)
     t1 = time.perf_counter()
-    u = controller.evaluator(x)
+    u = controller.path(x)
     return u.astype(np.float64), t1 - t0, time.perf_counter() - t1
 
 

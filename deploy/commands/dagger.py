@@ -26,7 +26,7 @@ from common.files import mixture
 from deploy import net, options
 from deploy.commands.labeler import default_labelers
 from deploy.commands.learner import add_learner_flags, learner_config
-from deploy.dagger import COMMAND_SET, DaggerOptions
+from deploy.online_run import COMMAND_SET, DaggerOptions
 
 
 ACTOR_FLAGS = options.ConfigFlags(ActorConfig, defaults=DaggerOptions().actor)
@@ -52,9 +52,9 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
                    help="restart a role whose process dies, up to N times each, with backoff (default: 3; 0: the "
                         "first death ends the run)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    FLAGS.add(p.add_argument_group("the run (deploy/dagger.py: DaggerOptions)"))
+    FLAGS.add(p.add_argument_group("the run (deploy/online_run.py: DaggerOptions)"))
     ACTOR_FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
-    g = p.add_argument_group("learner (learner/config.py: DaggerConfig)")
+    g = p.add_argument_group("learner (learner/config.py: LearnerConfig)")
     add_learner_flags(g, config_flag="--learner-config")
     g = p.add_argument_group("zenoh")
     g.add_argument("--connect", action="append", metavar="ENDPOINT", help="use this router instead of an embedded one")
@@ -107,9 +107,9 @@ def handle(args: argparse.Namespace) -> int:
 def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     from common import config
     from deploy import report
-    from deploy.dagger import DaggerRun
+    from deploy.online_run import OnlineRun
 
-    summary = DaggerRun(o).execute()
+    summary = OnlineRun(o).execute()
     rig_json = json.dumps(config.to_dict(o.rig))
     weights = sorted((o.run_dir / "weights").glob("v*.safetensors"))
     final_path = o.run_dir / "final.safetensors"

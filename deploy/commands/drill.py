@@ -50,9 +50,9 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("drill: --restarts must be at least 1, or nothing that is killed comes back")
     o = dataclasses.replace(dagger_options(args), faults=faults, router_process=True, increments=None,
                             until_distance=None, final_episodes=0, fault_gap_s=args.gap_s, settle_s=args.settle_s)
-    from deploy.dagger import DaggerRun
+    from deploy.online_run import OnlineRun
 
-    summary = DaggerRun(o).execute()
+    summary = OnlineRun(o).execute()
     out = {k: summary.get(k) for k in ("run_id", "run_dir", "end", "failure", "wall_s", "drill", "restarts",
                                        "delivery", "reconciled", "disagree", "counts", "weights_refused", "rss_mb")}
     out["versions"] = [row["version"] for row in summary.get("increments", [])]

@@ -19,7 +19,7 @@ from common.wire.keys import Keys
 from common.wire.transport import Bus, TransportConfig
 from deploy import net, options, supervision
 from deploy.errors import UsageError
-from learner.config import DaggerConfig
+from learner.config import LearnerConfig
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ class LearnerOptions:
     """The run it learns for."""
     layout: str
     """The board: a built-in name or a layout file."""
-    config: DaggerConfig
+    config: LearnerConfig
     """How it retrains: the defaults (or those handed), ``--config``, then ``--increment`` and ``--device``."""
     transport: TransportConfig
     """How to reach the router."""
@@ -59,18 +59,18 @@ class LearnerOptions:
 
 
 def add_learner_flags(group: argparse._ActionsContainer, *, config_flag: str = "--config") -> None:
-    """``--increment``, ``--device`` and the DaggerConfig file (``labyrinth dagger`` names it ``--learner-config``)."""
+    """``--increment``, ``--device`` and the LearnerConfig file (``labyrinth dagger`` names it ``--learner-config``)."""
     group.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
     group.add_argument(config_flag, metavar="FILE", dest="config",
-                       help="JSON file overriding DaggerConfig fields (learner/config.py)")
+                       help="JSON file overriding LearnerConfig fields (learner/config.py)")
     group.add_argument("--device", help="auto (default: CUDA when present), cpu, cuda or cuda:N")
 
 
 def learner_config(path: str | None, *, increment: int | None = None, device: str | None = None,
-                   base: DaggerConfig | None = None) -> DaggerConfig:
-    """``base`` (default: DaggerConfig's defaults), then the JSON file at ``path``, then ``--increment`` and
+                   base: LearnerConfig | None = None) -> LearnerConfig:
+    """``base`` (default: LearnerConfig's defaults), then the JSON file at ``path``, then ``--increment`` and
     ``--device``."""
-    cfg = config.load(DaggerConfig, path, base=base)
+    cfg = config.load(LearnerConfig, path, base=base)
     overrides: dict = {}
     if increment is not None:
         overrides["increment_samples"] = increment
@@ -92,7 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", metavar="MODEL", help="start from this model (its version is the first)")
     p.add_argument("--threads", type=options.positive_int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--name", help="process name (default: learner-HOST-PID)")
-    options.add_settings(p, learner=DaggerConfig)
+    options.add_settings(p, learner=LearnerConfig)
     net.add_transport(p)
     supervision.add_flag(p)
     p.set_defaults(handler=lambda args: main(LearnerOptions.from_args(args)))
@@ -101,7 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(o: LearnerOptions) -> int:
     import torch
 
-    from learner.dagger import DaggerLearner
+    from learner.online import OnlineLearner
     from learner.service import ROLE, LearnerService
     from learner.train import pick_device
 
@@ -128,7 +128,7 @@ def main(o: LearnerOptions) -> int:
         raise UsageError(f"learner: --resume {run_dir}: no data/ folder there; is it a learner's run directory?")
     with Bus.open(o.transport, keys, role=ROLE, process=name) as bus:
         with m.Reporter(bus, lineage=ROLE, carry=net.carried_counters(run_dir, ROLE, restarted=bool(o.resume))) as report:
-            service = LearnerService(bus, DaggerLearner(cfg, board=board.name, init=init, layout=board), run_dir, report,
+            service = LearnerService(bus, OnlineLearner(cfg, board=board.name, init=init, layout=board), run_dir, report,
                                      meta={"run": keys.run, "source": "online"}, resume_run=bool(o.resume))
             net.stop_on_signals(service.stopping)
             service.start()

@@ -88,7 +88,7 @@ def test_a_rehearsal_runs_the_driving_expert_and_moves_no_border(test_board, mod
     ctrl.act(s, StepContext(0, 0, 0))
     calls = [0, 0]
     for i, e in enumerate(ctrl.experts):
-        e.evaluator = type("Counted", (), {"keeps_state": False, "__call__": lambda self, x, i=i, f=e.evaluator: (
+        e.path = type("Counted", (), {"keeps_state": False, "__call__": lambda self, x, i=i, f=e.path: (
             calls.__setitem__(i, calls[i] + 1), f(x))[1]})()
     far = s.copy()
     far[:2] = test_board.waypoints[-1]  # in the other region: an act there would switch

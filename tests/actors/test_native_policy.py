@@ -28,7 +28,7 @@ _reference = torch_reference
 
 def test_the_rows_of_units_that_do_not_fire_are_never_read(policy):
     """Poison the weights of every unit that is off for one state: its command is still exact."""
-    evaluator = native_policy.CEvaluator(policy)
+    evaluator = native_policy.CPath(policy)
     state = _states(policy, 1)[0]
     expected = _reference(policy, state[None])[0]
     w0, b0 = evaluator._keep[0], evaluator._keep[len(evaluator._keep) // 2]  # (in, out) first layer, its bias
@@ -61,7 +61,7 @@ def test_a_library_is_compiled_once_per_source(tmp_path, monkeypatch):
 
 def test_a_non_finite_state_gives_a_non_finite_command(policy):
     """The rig's watchdog stops the motors on a non-finite command: the kernel must not turn NaN into a number."""
-    evaluator = native_policy.CEvaluator(policy)
+    evaluator = native_policy.CPath(policy)
     state = _states(policy, 1)[0].copy()
     state[2] = np.nan
     assert not np.isfinite(evaluator(state)).any()
@@ -73,5 +73,5 @@ def test_networks_of_other_depths_match_the_torch_model(hidden):
     net = PolicyNet(Architecture(hidden=hidden), mean, std).initialize(torch.Generator().manual_seed(7))
     policy = net.to_weights(ModelMeta(board="test", dataset_size=0))
     states = _states(policy, 100)
-    out = np.array([native_policy.CEvaluator(policy)(s) for s in states])
+    out = np.array([native_policy.CPath(policy)(s) for s in states])
     np.testing.assert_allclose(out, _reference(policy, states), atol=1e-5, rtol=0)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from common.roles import StepContext
-from actors.policy import EVALUATORS, EXACT, IncrementalEvaluator, NetworkController, forward_batch
+from actors.policy import PATHS, EXACT, IncrementalPath, NetworkController, forward_batch
 from common import native
 from common.files.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
@@ -35,7 +35,7 @@ AVAILABLE = [pytest.param(name, marks=pytest.mark.skipif(name == "c" and native.
 def test_exact_paths_match_the_torch_model(policy, name):
     states = _trajectory(policy)
     shuffled = np.random.default_rng(1).permutation(states)  # incoherent states: many sign flips
-    evaluator = EVALUATORS[name](policy)
+    evaluator = PATHS[name](policy)
     for seq in (states, shuffled, states):
         out = np.array([evaluator(s) for s in seq])
         np.testing.assert_allclose(out, _reference(policy, seq), atol=1e-5, rtol=0)
@@ -43,14 +43,14 @@ def test_exact_paths_match_the_torch_model(policy, name):
 
 def test_incremental_path_does_not_drift_over_a_long_run(policy):
     states = np.concatenate([_trajectory(policy, 1500, seed) for seed in range(4)])
-    evaluator = IncrementalEvaluator(policy, refresh_every=10**9)  # never refreshed: updates alone
+    evaluator = IncrementalPath(policy, refresh_every=10**9)  # never refreshed: updates alone
     out = np.array([evaluator(s) for s in states])
     np.testing.assert_allclose(out, _reference(policy, states), atol=1e-5, rtol=0)
 
 
 def test_incremental_path_never_updates_more_than_max_flips_units_in_one_call(policy, monkeypatch):
     """The worst call is bounded: after a jump it answers densely and moves its map a few units a call."""
-    evaluator = IncrementalEvaluator(policy, max_flips=16)
+    evaluator = IncrementalPath(policy, max_flips=16)
     moved = []
     move = evaluator._move
     monkeypatch.setattr(evaluator, "_move", lambda units, active: (moved.append(len(units)), move(units, active)))
@@ -105,7 +105,7 @@ def test_auto_keeps_the_path_measured_fastest(policy, monkeypatch, fast):
 
     for name in EXACT:
         if name != fast:
-            monkeypatch.setitem(module.EVALUATORS, name, _slowed(module.EVALUATORS[name]))
+            monkeypatch.setitem(module.PATHS, name, _slowed(module.PATHS[name]))
     auto = NetworkController(policy, probe_states=_trajectory(policy, 100))
     assert auto.describe()["inference"] == fast
 
@@ -180,8 +180,8 @@ def test_a_rehearsal_changes_no_command(policy, name):
 def test_a_rehearsal_runs_the_network_unless_its_path_keeps_state(policy, name, monkeypatch):
     ctrl = NetworkController(policy, inference=name)
     calls = []
-    evaluate = ctrl.evaluator.__call__
+    evaluate = ctrl.path.__call__
     monkeypatch.setattr(ctrl, "evaluator", type("Counted", (), {
-        "keeps_state": ctrl.evaluator.keeps_state, "__call__": lambda self, x: (calls.append(x), evaluate(x))[1]})())
+        "keeps_state": ctrl.path.keeps_state, "__call__": lambda self, x: (calls.append(x), evaluate(x))[1]})())
     ctrl.rehearsal(_trajectory(policy, 1)[0], StepContext(0, -1))()
-    assert len(calls) == (0 if EVALUATORS[name](policy).keeps_state else 1)
+    assert len(calls) == (0 if PATHS[name](policy).keeps_state else 1)

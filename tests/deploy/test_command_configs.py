@@ -82,7 +82,7 @@ def test_actor_flags_are_the_actor_config_fields(capsys):
 
 def test_dagger_flags_are_the_run_and_actor_fields_over_the_runs_defaults(capsys):
     from deploy.commands.dagger import FLAGS, dagger_options
-    from deploy.dagger import COMMAND_SET, DaggerOptions
+    from deploy.online_run import COMMAND_SET, DaggerOptions
 
     text = _help(capsys, "dagger")
     by_hand = {"layout", "restarts"}  # --layout is every command's; drill reads --restarts
@@ -135,7 +135,7 @@ def test_each_role_reads_back_exactly_the_configs_dagger_hands_it(tmp_path):
     from deploy.commands.fake_rig import FakeRigOptions
     from deploy.commands.labeler import LabelerOptions
     from deploy.commands.learner import LearnerOptions
-    from deploy.dagger import DaggerRun
+    from deploy.online_run import OnlineRun
 
     rig_file = tmp_path / "rig.json"
     rig_file.write_text('{"model": {"damping": 0.31}, "timeout_s": 20}')
@@ -144,7 +144,7 @@ def test_each_role_reads_back_exactly_the_configs_dagger_hands_it(tmp_path):
          "--label-every", "3", "--deadline-ms", "45", "--label-timeout-s", "9", "--seed", "11", "--preset", "nominal",
          "--rig-config", str(rig_file), "--surface", "0.2", "--rig", "ros", "--ros-keys", "rmw_zenoh", "--ros-domain",
          "5", "--fake-rig", "--increment", "250", "--device", "cpu", "--max-in-flight", "3", "--threads", "2"]))
-    run = DaggerRun(o)
+    run = OnlineRun(o)
     run.launcher = _Recorder()
     run._start_roles(("tcp/127.0.0.1:7447",))
     argv = run.launcher.started

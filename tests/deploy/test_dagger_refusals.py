@@ -7,7 +7,7 @@ import pytest
 
 from common.wire.keys import Keys
 from common.wire.transport import TransportConfig, open_session, router_config
-from deploy.dagger import DaggerOptions, DaggerRun
+from deploy.online_run import DaggerOptions, OnlineRun
 from deploy.errors import UsageError
 from deploy.net import free_port
 
@@ -27,7 +27,7 @@ def test_a_run_id_live_on_the_router_is_refused_before_any_role_starts(router, t
     first = open_session(TransportConfig(connect=(router,)))
     token = first.liveliness().declare_token(keys.alive("actor", "rig-0"))  # the first run's rig
     try:
-        run = DaggerRun(DaggerOptions(run_id=keys.run, connect=(router,), run_dir=tmp_path / "second"))
+        run = OnlineRun(DaggerOptions(run_id=keys.run, connect=(router,), run_dir=tmp_path / "second"))
         with pytest.raises(UsageError, match=r"run twin is already live on .*\(actor/rig-0\); give this run another "
                                              r"--run-id"):
             run.execute()
@@ -38,11 +38,11 @@ def test_a_run_id_live_on_the_router_is_refused_before_any_role_starts(router, t
 
 
 def test_a_run_directory_held_by_a_running_dagger_is_refused(tmp_path):
-    first = DaggerRun(DaggerOptions(run_id="held", run_dir=tmp_path))
+    first = OnlineRun(DaggerOptions(run_id="held", run_dir=tmp_path))
     try:
         with pytest.raises(UsageError, match="is held by another labyrinth dagger that is running"):
-            DaggerRun(DaggerOptions(run_id="held", run_dir=tmp_path))
+            OnlineRun(DaggerOptions(run_id="held", run_dir=tmp_path))
     finally:
         first._lock_file.close()
         first._jsonl.close()
-    DaggerRun(DaggerOptions(run_id="held", run_dir=tmp_path))._lock_file.close()  # free again once the first ends
+    OnlineRun(DaggerOptions(run_id="held", run_dir=tmp_path))._lock_file.close()  # free again once the first ends

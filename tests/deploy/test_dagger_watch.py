@@ -16,7 +16,7 @@ from common import wire
 from common.wire.keys import Keys
 from common.wire.loopback import Loopback
 from common.wire.messages import Weights
-from deploy.dagger import DaggerOptions, DaggerRun
+from deploy.online_run import DaggerOptions, OnlineRun
 from learner.resume import Ledger
 from tests.waiting import wait_until
 from tests.common.wire_samples import body, envelope
@@ -37,7 +37,7 @@ def weights(version: int, samples: int, at: float, model: bytes | None = None, *
     return Weights(**fields)
 
 
-def watched(run: DaggerRun, keys: Keys, messages: list) -> tuple[list, int]:
+def watched(run: OnlineRun, keys: Keys, messages: list) -> tuple[list, int]:
     net = Loopback()
     with net.bus(keys, role="dagger", process="dagger") as bus, net.bus(keys, role="learner", process="l") as learner:
         bus.subscribe(keys.weights, wire.Decoder(Weights, where="dagger weights"), run._on_weights)  # as execute()
@@ -55,7 +55,7 @@ def watched(run: DaggerRun, keys: Keys, messages: list) -> tuple[list, int]:
 
 def test_a_versions_row_holds_the_figures_its_weights_message_carries(tmp_path):
     keys = Keys("watch")
-    run = DaggerRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
+    run = OnlineRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
     real = weights(2, 2000, run.watch.started + 5.0)
     rows, rejected = watched(run, keys, [b"\xc1 garbage", envelope("weights", body("weights"), v=1), real])
     row = {"version": 2, "samples": 2000, "wall_s": 5.0, "train_s": 3.46, "loss": 0.0125}
@@ -84,19 +84,19 @@ def test_forged_weights_are_not_increments(tmp_path, kind):
     for seq in range(3):
         ledger.append("rig-0", seq, 1000)
     ledger.close()
-    run = DaggerRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
+    run = OnlineRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
     at = run.watch.started + 5.0
     rows, _ = watched(run, keys, [weights(2, 2000, at), FORGERIES[kind](at)])
     assert [r["version"] for r in rows] == [2], f"a forged {kind} message was counted as an increment"
     assert sum(run.weights_refused.values()) == 1
     # the next real version still counts
-    run2 = DaggerRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
+    run2 = OnlineRun(DaggerOptions(run_dir=tmp_path, run_id=keys.run))
     rows, _ = watched(run2, keys, [weights(2, 2000, at), FORGERIES[kind](at), weights(3, 3000, at)])
     assert [r["version"] for r in rows] == [2, 3]
 
 
 def test_the_summary_names_what_does_not_add_up():
-    from deploy.dagger import reconcile
+    from deploy.online_run import reconcile
 
     counts = dict(states_sent=100, labelled=90, failed=2, dropped=8, undelivered=0, stored=92, expired=0)
     checked = dict(rows_in_shards=92, batches_lost=0, batches_stored_twice=0, states_stored_twice=0)

@@ -17,13 +17,13 @@ from common.wire import metrics as m
 from common.wire.keys import Keys
 from common.wire.loopback import Loopback
 from common.wire.messages import STOP, Control, LabelledBatch
-from learner.config import DaggerConfig, TrainConfig
-from learner.dagger import DaggerLearner
+from learner.config import LearnerConfig, TrainConfig
+from learner.online import OnlineLearner
 from learner.resume import LEDGER, read_ledger
 from learner.service import LearnerService
 
 KEYS = Keys("resume")
-CFG = DaggerConfig(increment_samples=10_000, train=TrainConfig(hidden_units=32))
+CFG = LearnerConfig(increment_samples=10_000, train=TrainConfig(hidden_units=32))
 N = 8
 
 
@@ -43,7 +43,7 @@ def _serve(run_dir, batches, *, resume_run: bool) -> tuple[LearnerService, dict]
     with net.bus(KEYS, role="learner", process="learner-t") as bus, \
             net.bus(KEYS, role="labeler", process="lab-t") as peer:
         report = m.Reporter(bus, interval_s=3600)
-        service = LearnerService(bus, DaggerLearner(CFG, board="test"), run_dir, report, resume_run=resume_run)
+        service = LearnerService(bus, OnlineLearner(CFG, board="test"), run_dir, report, resume_run=resume_run)
         service.start()
         thread = threading.Thread(target=service.run, kwargs={"idle_exit_s": 0.2}, daemon=True)
         thread.start()

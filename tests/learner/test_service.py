@@ -13,8 +13,8 @@ from common.wire import metrics as m
 from common import wire
 from common.wire.keys import Keys
 from common.wire.messages import STOP, Control, LabelledBatch, Weights
-from learner.config import DaggerConfig, TrainConfig
-from learner.dagger import DaggerLearner
+from learner.config import LearnerConfig, TrainConfig
+from learner.online import OnlineLearner
 from learner.service import LearnerService
 from tests.buses import KINDS, Network
 from tests.waiting import wait_until
@@ -48,13 +48,13 @@ class Received:
 @pytest.mark.parametrize("kind", KINDS)
 def test_store_train_publish_and_serve(tmp_path, kind):
     keys = Keys("learn")
-    cfg = DaggerConfig(increment_samples=50, first_epochs=3, epochs=2, min_steps=5,
+    cfg = LearnerConfig(increment_samples=50, first_epochs=3, epochs=2, min_steps=5,
                        train=TrainConfig(hidden_units=32, batch_size=32, validation_fraction=0.1))
     received = Received()
     with Network(kind) as net:
         bus = net.bus(keys, role="learner", process="learner-t")
         report = m.Reporter(bus, interval_s=3600)
-        service = LearnerService(bus, DaggerLearner(cfg, board="test"), tmp_path, report)
+        service = LearnerService(bus, OnlineLearner(cfg, board="test"), tmp_path, report)
         service.start()
         thread = threading.Thread(target=service.run, kwargs={"idle_exit_s": 0.3}, daemon=True)
         thread.start()
@@ -92,7 +92,7 @@ def test_a_batch_delivered_twice_is_stored_once(tmp_path):
     with Network() as net:
         bus = net.bus(Keys("twice"), role="learner", process="learner-2")
         report = m.Reporter(bus, interval_s=3600)
-        service = LearnerService(bus, DaggerLearner(DaggerConfig(increment_samples=10_000), board="test"), tmp_path,
+        service = LearnerService(bus, OnlineLearner(LearnerConfig(increment_samples=10_000), board="test"), tmp_path,
                                  report)
         for seq in (0, 1, 0, 2, 1):
             service._store(_labels(seq))

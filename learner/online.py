@@ -1,12 +1,12 @@
 """The online learner: aggregate every labelled pair, retrain on all of it every increment.
 
-Each later training is a bounded number of optimiser steps (``DaggerConfig.steps``) on batches drawn from
+Each later training is a bounded number of optimiser steps (``LearnerConfig.steps``) on batches drawn from
 everything gathered, so that an increment costs the same however much has been gathered; ``steps: null``
 trains ``epochs`` passes over everything instead, whose cost grows with the data.
 
-``DaggerLearner`` is a :class:`common.roles.Learner`::
+``OnlineLearner`` is a :class:`common.roles.Learner`::
 
-    learner = DaggerLearner(DaggerConfig(), board="brio")
+    learner = OnlineLearner(LearnerConfig(), board="brio")
     learner.add(samples)                 # any number of times
     if learner.due():
         policy = learner.train()         # version 1, 2, ...
@@ -28,16 +28,16 @@ from common.files.dataset import Samples, concat
 from common.layout import Layout
 from common.files.modelfile import PolicyWeights
 from common.roles import Learner
-from learner.config import DaggerConfig
+from learner.config import LearnerConfig
 from learner.train import TrainResult, fit
 
 log = logging.getLogger(__name__)
 
 
-class DaggerLearner(Learner):
+class OnlineLearner(Learner):
     """Aggregates labelled pairs; retrains every ``increment_samples`` new ones."""
 
-    def __init__(self, config: DaggerConfig, *, board: str, init: PolicyWeights | None = None,
+    def __init__(self, config: LearnerConfig, *, board: str, init: PolicyWeights | None = None,
                  layout: Layout | None = None):
         self.config = config
         self.board = board

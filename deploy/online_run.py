@@ -42,7 +42,7 @@ from deploy.drill import FaultDrill, Outsider
 from deploy.launch import Launcher
 from deploy.options import write_settings
 from deploy.recovery import RestartPolicy, Restarts, RoleFailed
-from learner.config import DaggerConfig as LearnerConfig
+from learner.config import LearnerConfig
 
 log = logging.getLogger(__name__)
 
@@ -219,7 +219,7 @@ _SUMMED = {m.STATES_VISITED, m.STATES_SENT, m.DROPPED, m.UNDELIVERED, m.LABELLED
 """Totals that add up over processes of one role; other figures are taken from the last process heard."""
 
 
-class DaggerRun:
+class OnlineRun:
     """Start, watch and stop one pipeline."""
 
     def __init__(self, options: DaggerOptions):
