@@ -20,8 +20,7 @@ from common import wire
 from common.wire.keys import Keys
 from common.wire.messages import Control, Weights
 from common.wire.seal import RunKeyError, RunSeal, SealError, open_plain, unverified
-from common.wire.transport import Bus, TransportConfig, TransportError, open_session, router_config
-from deploy.net import free_port
+from common.wire.transport import Bus, TransportConfig, TransportError, open_session
 from tests.waiting import wait_until
 
 
@@ -62,16 +61,6 @@ def _plain_weights_payload(version: int) -> bytes:
     body = {"version": version, "sha256": hashlib.sha256(model).hexdigest(), "model": model, "board": "brio",
             "samples": 424242, "time": time.time(), "train_s": 0.0, "loss": 0.0}
     return msgpack.packb({"kind": "weights", "v": Weights.VERSION, "body": body}, use_bin_type=True)
-
-
-@pytest.fixture()
-def router():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(router_config(endpoint))
-    try:
-        yield endpoint
-    finally:
-        session.close()
 
 
 def test_a_sealed_run_takes_its_own_messages_and_refuses_the_outsiders_and_the_second_runs(router, tmp_path):

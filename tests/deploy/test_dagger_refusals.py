@@ -6,20 +6,9 @@ from __future__ import annotations
 import pytest
 
 from common.wire.keys import Keys
-from common.wire.transport import TransportConfig, open_session, router_config
+from common.wire.transport import TransportConfig, open_session
 from deploy.online_run import DaggerOptions, OnlineRun
 from deploy.errors import UsageError
-from deploy.net import free_port
-
-
-@pytest.fixture()
-def router():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(router_config(endpoint))
-    try:
-        yield endpoint
-    finally:
-        session.close()
 
 
 def test_a_run_id_live_on_the_router_is_refused_before_any_role_starts(router, tmp_path):
