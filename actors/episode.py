@@ -8,37 +8,20 @@ from typing import Sequence
 import numpy as np
 
 from common.files.recording import RecordedEpisode
-from common.rig import GOAL, Rig
+from common.rig import GOAL, Outcome, Rig
 from common.roles import Controller, StepContext
 
 
 @dataclass(frozen=True)
-class EpisodeResult:
-    """One episode, scored on the true state."""
+class EpisodeResult(Outcome):
+    """One episode, scored on the true state, with its control times (and what was seen, when recorded)."""
 
-    seed: int
-    status: str
-    steps: int
-    time_s: float
-    last_waypoint: int
-    distance: float
-    """Fraction of the path length covered, 0 to 1."""
     control_ms: tuple[float, ...] = field(repr=False, default=())
     """Time spent computing each control (ms)."""
     trajectory: np.ndarray | None = field(repr=False, default=None)
     """(steps + 1, 2) true ball positions, when recorded."""
     estimates: np.ndarray | None = field(repr=False, default=None)
     """(steps, 6) the state estimates the controller acted on, when recorded."""
-
-    def to_json(self) -> dict:
-        return {
-            "seed": self.seed,
-            "status": self.status,
-            "steps": self.steps,
-            "time_s": round(self.time_s, 4),
-            "last_waypoint": self.last_waypoint,
-            "distance": round(self.distance, 4),
-        }
 
     def recorded(self) -> RecordedEpisode:
         """The episode as a recording holds it (run it with ``record=True``)."""

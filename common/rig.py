@@ -48,6 +48,25 @@ class RigStep:
         return self.codes == RUN_CODE
 
 
+@dataclass(frozen=True)
+class Outcome:
+    """What one episode on a rig came to, scored on the true state: what an episode's result and its recording
+    both hold."""
+
+    seed: int
+    status: str
+    """How it ended: goal, fell, timeout (or running)."""
+    steps: int
+    time_s: float
+    last_waypoint: int
+    distance: float
+    """Fraction of the path length covered, 0 to 1."""
+
+    def to_json(self) -> dict:
+        return {"seed": self.seed, "status": self.status, "steps": self.steps, "time_s": round(self.time_s, 4),
+                "last_waypoint": self.last_waypoint, "distance": round(self.distance, 4)}
+
+
 class Rig(Protocol):
     """A labyrinth with ``n`` balls that a controller drives, one control period a step.
 

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.rig import Outcome
+
 SCHEMA = "labyrinth-recording"
 VERSION = 2
 READABLE_VERSIONS = (1, 2)
@@ -29,17 +31,9 @@ class RecordingError(ValueError):
 
 
 @dataclass(frozen=True, eq=False)
-class RecordedEpisode:
-    """One recorded episode."""
+class RecordedEpisode(Outcome):
+    """One recorded episode: its outcome and what was seen of it."""
 
-    seed: int
-    status: str
-    """How it ended: goal, fell, timeout (or running)."""
-    steps: int
-    time_s: float
-    last_waypoint: int
-    distance: float
-    """Fraction of the path length covered, 0 to 1."""
     trajectory: np.ndarray
     """(steps + 1, 2) true ball positions (m)."""
     estimates: np.ndarray | None = None
