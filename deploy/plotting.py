@@ -33,15 +33,8 @@ def draw_board(layout: Layout, episodes: list[RecordedEpisode], out: Path, surfa
         image = ax.imshow(surface.T, origin="lower", extent=(-w / 2, w / 2, -h / 2, h / 2), cmap="RdBu_r",
                           vmin=-limit, vmax=limit, zorder=0, interpolation="bilinear")
         fig.colorbar(image, ax=ax, fraction=0.04, pad=0.02, label="surface height (um)")
-    t = layout.wall_half_thickness
-    for x0, x1, y in layout.walls_h:
-        ax.add_patch(Rectangle((x0, y - t), x1 - x0, 2 * t, color="#5b3a1a"))
-    for y0, y1, x in layout.walls_v:
-        ax.add_patch(Rectangle((x - t, y0), 2 * t, y1 - y0, color="#5b3a1a"))
-    for x, y in layout.holes:
-        ax.add_patch(Circle((x, y), layout.hole_radius, color="black"))
+    _walls_holes_path(ax, layout, linewidth=1, alpha=0.7)
     wp = layout.waypoints
-    ax.plot(wp[:, 0], wp[:, 1], "-", color="tab:blue", linewidth=1, alpha=0.7)
     step = max(1, len(wp) // 40)
     for i in range(0, len(wp), step):
         ax.annotate(str(i), wp[i], fontsize=6, color="tab:blue", ha="center", va="bottom")
@@ -54,9 +47,7 @@ def draw_board(layout: Layout, episodes: list[RecordedEpisode], out: Path, surfa
         colour = STATUS_COLOURS.get(ep.status, "tab:purple")
         ax.plot(xs, ys, "-", color=colour, linewidth=1.2, alpha=0.8)
         ax.plot(xs[-1], ys[-1], "x", color=colour)
-    ax.set_xlim(-w / 2 - 0.005, w / 2 + 0.005)
-    ax.set_ylim(-h / 2 - 0.005, h / 2 + 0.005)
-    ax.set_aspect("equal")
+    _frame(ax, layout)
     title = f"{layout.name}: {len(layout.holes)} holes, {len(layout.walls_h) + len(layout.walls_v)} walls, path {layout.path_length:.2f} m"
     ax.set_title(title if not surface_label else f"{title}\n{surface_label}")
     fig.tight_layout()
@@ -65,9 +56,8 @@ def draw_board(layout: Layout, episodes: list[RecordedEpisode], out: Path, surfa
     plt.close(fig)
 
 
-def _board_axes(ax, layout: Layout) -> None:
-    w, h = layout.width, layout.height
-    ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor="#f3e3c3", edgecolor="black", linewidth=2))
+def _walls_holes_path(ax, layout: Layout, *, linewidth: float, alpha: float) -> None:
+    """The board's walls, holes and path on ``ax`` (the one drawing of them every figure uses)."""
     t = layout.wall_half_thickness
     for x0, x1, y in layout.walls_h:
         ax.add_patch(Rectangle((x0, y - t), x1 - x0, 2 * t, color="#5b3a1a"))
@@ -76,10 +66,22 @@ def _board_axes(ax, layout: Layout) -> None:
     for x, y in layout.holes:
         ax.add_patch(Circle((x, y), layout.hole_radius, color="black"))
     wp = layout.waypoints
-    ax.plot(wp[:, 0], wp[:, 1], "-", color="tab:blue", linewidth=0.8, alpha=0.5)
+    ax.plot(wp[:, 0], wp[:, 1], "-", color="tab:blue", linewidth=linewidth, alpha=alpha)
+
+
+def _frame(ax, layout: Layout) -> None:
+    """The board's extent, a few mm beyond its border, at equal scale."""
+    w, h = layout.width, layout.height
     ax.set_xlim(-w / 2 - 0.005, w / 2 + 0.005)
     ax.set_ylim(-h / 2 - 0.005, h / 2 + 0.005)
     ax.set_aspect("equal")
+
+
+def _board_axes(ax, layout: Layout) -> None:
+    w, h = layout.width, layout.height
+    ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor="#f3e3c3", edgecolor="black", linewidth=2))
+    _walls_holes_path(ax, layout, linewidth=0.8, alpha=0.5)
+    _frame(ax, layout)
     ax.set_xticks([])
     ax.set_yticks([])
 

@@ -24,11 +24,13 @@
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
 from functools import partial
 from pathlib import Path
+from typing import Iterator
 
 import zenoh
 
@@ -153,3 +155,31 @@ def replay(session: zenoh.Session, path: str | Path, names: RosNames, *, topics:
             publisher.undeclare()
         node.close()
     return counts
+
+
+@contextlib.contextmanager
+def rig_topics(args) -> Iterator[tuple[zenoh.Session, RosNames, threading.Event]]:
+    """What ``record`` and ``replay`` start with: the rig's ROS names from the command line, a Zenoh session
+    closed at the end, and an event that SIGINT, SIGTERM and SIGHUP set (their handlers restored after); an MCAP
+    file that cannot be used is a UsageError."""
+    import signal
+
+    from common.ros.mcap import RosMcapError
+    from common.wire.transport import open_session
+    from deploy import net, options
+    from deploy.errors import UsageError
+
+    names = options.RosOptions.from_args(args).config().names
+    stop = threading.Event()
+    previous = net.on_signals(lambda name: stop.set())
+    try:
+        session = open_session(net.transport_config(args))
+        try:
+            yield session, names, stop
+        except RosMcapError as exc:
+            raise UsageError(str(exc)) from None
+        finally:
+            session.close()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -11,12 +11,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import threading
 import time
 
 from deploy import net, options
-from deploy.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,27 +27,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.ros.mcap import RosMcapError
-    from common.wire.transport import open_session
-    from deploy.ros_bag import Recorder
+    from deploy.ros_bag import Recorder, rig_topics
 
-    names = options.RosOptions.from_args(args).config().names
     end = None if args.duration is None else time.monotonic() + args.duration
-    stop = threading.Event()
-    previous = net.on_signals(lambda name: stop.set())
-    try:
-        session = open_session(net.transport_config(args))
-        try:
-            with Recorder(session, names, args.out) as recorder:
-                while not stop.is_set() and (end is None or time.monotonic() < end):
-                    stop.wait(0.5 if end is None else min(0.5, max(0.0, end - time.monotonic())))
-        except RosMcapError as exc:
-            raise UsageError(str(exc)) from None
-        finally:
-            session.close()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with rig_topics(args) as (session, names, stop):
+        with Recorder(session, names, args.out) as recorder:
+            while not stop.is_set() and (end is None or time.monotonic() < end):
+                stop.wait(0.5 if end is None else min(0.5, max(0.0, end - time.monotonic())))
     counts = recorder.counts
     print(json.dumps({"out": str(args.out), "messages": counts}), flush=True)
     return 0

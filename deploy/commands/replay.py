@@ -13,11 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import threading
 
 from deploy import net, options
-from deploy.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,23 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.ros.mcap import RosMcapError
-    from common.wire.transport import open_session
-    from deploy.ros_bag import replay
+    from deploy.ros_bag import replay, rig_topics
 
-    names = options.RosOptions.from_args(args).config().names
-    stop = threading.Event()
-    previous = net.on_signals(lambda name: stop.set())
-    try:
-        session = open_session(net.transport_config(args))
-        try:
-            counts = replay(session, args.file, names, topics=args.topics, rate=args.rate, stop=stop, wait_s=args.wait)
-        except RosMcapError as exc:
-            raise UsageError(str(exc)) from None
-        finally:
-            session.close()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with rig_topics(args) as (session, names, stop):
+        counts = replay(session, args.file, names, topics=args.topics, rate=args.rate, stop=stop, wait_s=args.wait)
     print(json.dumps({"file": str(args.file), "published": counts, "stopped": stop.is_set()}), flush=True)
     return 0
