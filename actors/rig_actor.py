@@ -55,6 +55,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from actors.policy import NetworkController
+from actors.sim.rig import RigStep
 from common import metrics as m
 from common import modelfile, wire
 from common.dataset import episode_id
@@ -113,6 +114,11 @@ class ActorConfig:
     seed: int = 0
     """Seed of the first training episode (episode i uses seed + i), of the expert's turns and of a random first
     network (``labyrinth actor`` without ``--init``)."""
+    spread_starts: bool = True
+    """In a fleet of K simulated rigs, rig k starts its first episode at rest k/K of the way along the path (every
+    later one at the start), so that the fleet's first labels cover the board as one rig's first episode does:
+    four rigs all from the start put the first 1,000 labels on the first quarter of brio's path, and their first
+    network drove 25 % of it where one rig's drove it all."""
     drain_timeout_s: float = 60.0
     """At stop, how long to wait for the labels of states already sent."""
     label_timeout_s: float = 30.0
@@ -401,15 +407,32 @@ class RigActor:
 
     def _lane(self, lane: Lane, max_episodes: int | None) -> Iterator[_Wait | None]:
         while not self.stopping.is_set() and (max_episodes is None or lane.episodes < max_episodes):
-            yield from self._episode(lane, next(lane.seeds))
+            yield from self._episode(lane, next(lane.seeds), start=self._first_start(lane))
             lane.episodes += 1
             if not self.stopping.is_set() and lane.index == 0:
                 release_free_memory()  # between episodes: never inside a control step
 
-    def _episode(self, lane: Lane, seed: int) -> Iterator[_Wait | None]:
+    def _first_start(self, lane: Lane) -> np.ndarray | None:
+        """Where rig k of a fleet of K starts its first episode (k/K along the path; see ``spread_starts``), or None
+        (the start)."""
+        k, n = lane.index, len(self.lanes)
+        if not self.config.spread_starts or lane.episodes or k == 0 or lane.rig.paced \
+                or not hasattr(lane.rig, "start_progress_at"):
+            return None
+        from common.geometry import BoardGeometry
+
+        geometry = BoardGeometry(lane.rig.layout)
+        return geometry.point_at(np.array([geometry.length * k / n]))
+
+    def _episode(self, lane: Lane, seed: int, start: np.ndarray | None = None) -> Iterator[_Wait | None]:
         rig, report, c = lane.rig, self.report, self.config
         episode = episode_id(self.run_id, seed)
-        obs = rig.reset(seed)
+        if start is None:
+            obs = rig.reset(seed)
+        else:
+            obs = rig.reset(seed, positions=start)
+            rig.start_progress_at(start)
+            obs = RigStep(obs.estimate, rig.waypoint, obs.codes, obs.step)
         self.slot.current.reset(seed)
         next_tick = time.monotonic()
         expert_command = None

@@ -155,3 +155,23 @@ def test_a_physical_rig_is_a_fleet_of_one(test_board):
         with pytest.raises(ValueError, match="a physical rig is a fleet of one"):
             RigActor(bus, [Paced(test_board), SimRig(test_board)], PolicySlot(policy, board=test_board.name, inference="numpy"),
                      ActorConfig(), m.Reporter(bus, interval_s=3600), run="r", name="rig")
+
+
+def test_a_fleets_first_episodes_start_spread_along_the_path_and_later_ones_at_the_start(test_board):
+    """Rig k of K starts its first episode k/K along the path, so that the fleet's first labels cover the board as
+    one rig's first episode does; every later episode starts at the start, as the method's."""
+    from common.geometry import BoardGeometry
+
+    keys = Keys("fleet-spread")
+    with Network() as net:
+        pool = Pool(net, keys, workers=4, delay_s=0.001)
+        actor, report = _fleet(net, keys, test_board, 4, ActorConfig(batch=4), timeout_s=0.3)
+        actor.run(max_episodes=2)
+    geometry = BoardGeometry(test_board)
+    for k in range(4):
+        batches = sorted((b for b in pool.batches if b.rig == f"rig-{k}"), key=lambda b: b.seq)
+        first, second = batches[0], next(b for b in batches if b.episode != batches[0].episode)
+        expected = geometry.point_at(np.array([geometry.length * k / 4]))[0]
+        assert np.linalg.norm(first.states[0, :2] - expected) < 0.01, f"rig-{k} began its first episode elsewhere"
+        assert np.linalg.norm(second.states[0, :2] - test_board.start) < 0.01, f"rig-{k} began its second off the start"
+    assert {int(b.waypoints[0]) for b in pool.batches if b.rig == "rig-3" and b.seq == 0} != {0}
