@@ -134,8 +134,11 @@ class Launcher:
 
     def _record_pids(self) -> None:
         """Write ``pids.json`` anew (atomically): the launcher's pid and each child's pid and role."""
-        record = {"launcher": os.getpid(),
-                  "children": {c.role: {"pid": c.process.pid, "argv": c.argv[3:]} for c in self.children}}
+        children: dict = {}
+        for c in self.children:  # a role with several processes (a fleet's actors): actor, actor-2, ...
+            key = c.role if c.role not in children else f"{c.role}-{sum(k.split('-')[0] == c.role for k in children) + 1}"
+            children[key] = {"pid": c.process.pid, "argv": c.argv[3:]}
+        record = {"launcher": os.getpid(), "children": children}
         tmp = self.pids_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(record, indent=1))
         os.replace(tmp, self.pids_path)

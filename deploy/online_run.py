@@ -65,6 +65,10 @@ class DaggerOptions:
     stand_in_ms: float | None = None
     """Benchmarks of the pipeline only (labyrinth bench fleet): stand-in labellers that answer each state after this
     many ms asleep, instead of the MPC (their labels are no expert's)."""
+    actors: int = 1
+    """Actor processes the fleet is spread over (its rigs shared out between them): one process steps its rigs on
+    one core, at some 4-5 ms of CPU per label on this project's machine, so a pool that labels faster than one
+    process can drive needs more."""
     rigs: int | None = None
     """Simulated rigs the actor drives at once, a fleet (default: enough that the labellers never wait, two more
     than their calls in flight: while the expert drives, each rig waits for one label at a time; a physical rig
@@ -131,7 +135,7 @@ class DaggerOptions:
     def __post_init__(self) -> None:
         if self.until_distance == 0:
             object.__setattr__(self, "until_distance", None)  # 0 on the command line: no such end
-        for name in ("labelers", "max_in_flight", "rigs", "threads", "increments", "eval_episodes"):
+        for name in ("labelers", "max_in_flight", "actors", "rigs", "threads", "increments", "eval_episodes"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"dagger: {name} must be at least 1, got {value}")
@@ -146,6 +150,8 @@ class DaggerOptions:
             raise ValueError("dagger: fake_rig stands in for a physical board: use it with the rig on ROS 2 (--rig ros)")
         if self.rigs is not None and self.rigs > 512:
             raise ValueError(f"dagger: --rigs {self.rigs}: one actor process drives at most 512 rigs")
+        if self.ros is not None and self.actors != 1:
+            raise ValueError(f"dagger: --actors {self.actors} with the rig on ROS 2: a physical rig is one rig")
         if self.ros is not None and self.rigs not in (None, 1):
             raise ValueError(f"dagger: --rigs {self.rigs} with the rig on ROS 2: a physical rig is one rig")
 
@@ -471,8 +477,11 @@ class OnlineRun:
         if o.fake_rig:
             self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed),
                                 *handed("fake-rig", rig=o.rig, **physical))
-        self.launcher.start("actor", *common, *kept, *init, *(["--rig", "ros"] if physical else []),
-                            "--rigs", str(o.fleet), *handed("actor", actor=o.actor, rig=o.rig, **physical))
+        settings = handed("actor", actor=o.actor, rig=o.rig, **physical)
+        for p, rigs in enumerate(share(o.fleet, o.actors)):
+            names = [] if o.actors == 1 else ["--name", f"rig{p}"]  # one process: rig-0 ..., several: rig0-0 ...
+            self.launcher.start("actor", *common, *kept, *init, *(["--rig", "ros"] if physical else []),
+                                *names, "--rigs", str(rigs), *settings)
         self.launcher.start("actor", *common, *kept, "--evaluate", str(o.eval_episodes), *init,
                             *handed("evaluator", rig=o.rig), name="evaluator")
 
@@ -614,6 +623,7 @@ class OnlineRun:
             increments.append(dict(row, eval_distance=None if ev is None else round(ev.distance, 4),
                                    eval_success=None if ev is None else round(ev.success_rate, 4)))
         actor_out = next((c.summary() for c in self.launcher.children if c.role == "actor"), None) or {}
+        """The versions the (first) actor process drove."""
         labelled_total = counts["labelled"] + counts["failed"]
         busy = lab.get(m.BUSY_S, 0.0)
         return {
@@ -649,6 +659,12 @@ class OnlineRun:
             "drill": self.drill.rows(w.started) if self.drill is not None else None,
             "rss_mb": self.rss,
         }
+
+
+def share(rigs: int, processes: int) -> list[int]:
+    """``rigs`` shared out between ``processes`` as evenly as they go (none gets zero)."""
+    processes = max(1, min(processes, rigs))
+    return [rigs // processes + (p < rigs % processes) for p in range(processes)]
 
 
 def reconcile(counts: dict, checked: dict, *, totals_hold: bool = True) -> list[str]:

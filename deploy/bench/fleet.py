@@ -43,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stand-in-ms", type=options.positive_float, default=20.0, metavar="MS",
                    help="each stand-in's service time per state (default: 20)")
     p.add_argument("--nodes", type=options.positive_int, default=4, help="Ray worker nodes (default: 4)")
+    p.add_argument("--actors", type=options.positive_int, default=1,
+                   help="actor processes the fleet is spread over (default: 1)")
     p.add_argument("--seconds", type=options.positive_float, default=90.0, help="each run's budget (default: 90)")
     p.add_argument("--layout", default="test", help="the board (default: test)")
     p.add_argument("--keep", metavar="DIR", help="keep each run's directory under DIR (default: a temporary one)")
@@ -98,7 +100,8 @@ def measure(n: int, rigs: int, args: argparse.Namespace) -> dict:
             run_dir = Path(args.keep) / f"n{n}-k{rigs}" if args.keep else Path(tmp) / "run"
             env = {**os.environ, "RAY_ADDRESS": cluster.address}  # the cluster's RAY_AUTH_MODE=token, its token file
             argv = [sys.executable, "-m", "deploy.cli", "dagger", "--layout", args.layout, "--labelers", str(n),
-                    "--rigs", str(rigs), "--stand-in-ms", str(args.stand_in_ms), "--until-distance", "0",
+                    "--rigs", str(rigs), "--actors", str(args.actors), "--stand-in-ms", str(args.stand_in_ms),
+                    "--until-distance", "0",
                     "--budget-s", str(args.seconds), "--final-episodes", "0", "--eval-episodes", "1",
                     "--run-dir", str(run_dir), "--json", "--quiet", "--rss-every-s", "15"]
             started = time.monotonic()
@@ -114,7 +117,7 @@ def measure(n: int, rigs: int, args: argparse.Namespace) -> dict:
         cluster.shutdown()
     capacity = n / (args.stand_in_ms / 1e3)
     rate = figures.pop("labels_per_s")
-    return {"labelers": n, "rigs": rigs, "capacity_per_s": round(capacity, 1),
+    return {"labelers": n, "rigs": rigs, "actors": args.actors, "capacity_per_s": round(capacity, 1),
             "labels_per_s": None if rate is None else round(rate, 1),
             "of_capacity": None if rate is None else round(rate / capacity, 3), **figures,
             "reconciled": summary["reconciled"], "increments": len(summary["increments"]),
