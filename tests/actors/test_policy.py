@@ -181,7 +181,7 @@ def test_a_rehearsal_runs_the_network_unless_its_path_keeps_state(policy, name, 
     ctrl = NetworkController(policy, inference=name)
     calls = []
     evaluate = ctrl.path.__call__
-    monkeypatch.setattr(ctrl, "evaluator", type("Counted", (), {
+    monkeypatch.setattr(ctrl, "path", type("Counted", (), {
         "keeps_state": ctrl.path.keeps_state, "__call__": lambda self, x: (calls.append(x), evaluate(x))[1]})())
     ctrl.rehearsal(_trajectory(policy, 1)[0], StepContext(0, -1))()
     assert len(calls) == (0 if PATHS[name](policy).keeps_state else 1)
