@@ -27,7 +27,7 @@ from labeler.service import LabelService
 from learner.config import LearnerConfig, TrainConfig
 from learner.online import OnlineLearner
 from learner.service import LearnerService
-from tests.common.wire_samples import bad_payloads, example
+from tests.common.wire.wire_samples import bad_payloads, example
 
 TIMEOUT_S = 20.0
 

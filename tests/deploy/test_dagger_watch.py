@@ -19,7 +19,7 @@ from common.wire.messages import Weights
 from deploy.online_run import DaggerOptions, OnlineRun
 from learner.resume import Ledger
 from tests.waiting import wait_until
-from tests.common.wire_samples import body, envelope
+from tests.common.wire.wire_samples import body, envelope
 
 
 def network(version: int, samples: int, *, board: str = "brio", hidden=(1024, 1024), features: str = "path") -> bytes:

@@ -24,7 +24,7 @@ from common import codec, features, wire
 from common.files import modelfile
 from common.wire.messages import MAX_ROWS, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
 from common.wire.schema import Array, Numbers, Real
-from tests.common.wire_samples import BY_KIND, KINDS, bad_payloads, body, envelope, example, raw_array
+from tests.common.wire.wire_samples import BY_KIND, KINDS, bad_payloads, body, envelope, example, raw_array
 
 FUZZ = settings(max_examples=100, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 
