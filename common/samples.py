@@ -97,7 +97,8 @@ class Samples:
     warm: np.ndarray | None = None
     """(n,) bool: whether the solver was warm-started."""
     state_id: np.ndarray | None = None
-    """(n,) int64 number of the state in its source (NO_STATE_ID when not numbered)."""
+    """(n,) int64 number of the state in its source (NO_STATE_ID when not numbered). An online rig numbers its
+    states from 0, so in a fleet's data a state is named by (episode, state_id): see ``state_keys``."""
     waypoint: np.ndarray | None = None
     """(n,) int32 the last waypoint reached, as the labeller was told (its reference depends on it; -1: unknown)."""
 
@@ -172,6 +173,12 @@ class Samples:
         """Samples from one source and one solver (every row labelled, status ``ok``)."""
         return cls.build(states, commands, episode=episode, step=step, source=source, solver=solver,
                          policy_version=policy_version)
+
+    def state_keys(self) -> np.ndarray:
+        """(m, 2) int64 (episode, state_id) of the numbered rows: the name of a state across a fleet's rigs (each
+        rig numbers its own states from 0, and no two rigs share an episode id)."""
+        numbered = self.state_id != NO_STATE_ID
+        return np.stack([self.episode[numbered].astype(np.int64), self.state_id[numbered]], axis=1)
 
     def solver_names(self) -> np.ndarray:
         """(n,) the labelling solver of each row, by name."""

@@ -283,7 +283,7 @@ def _header(path: Path, payload: bytes) -> dict:
 
 
 def summary(paths: Iterable[str | Path]) -> dict:
-    """What a dataset holds: samples, distinct state ids, counts by solver and by source, boards, shards.
+    """What a dataset holds: samples, distinct states (by episode and state id), counts by solver and source, boards.
 
     Where the shards name the states file they label (``labyrinth label``), also
     how many of its states are missing and how many rows repeat a state id.
@@ -291,8 +291,8 @@ def summary(paths: Iterable[str | Path]) -> dict:
     shards = shard_paths(paths)
     samples = read(shards)
     metas = [h.get("meta", {}) for h in headers(shards)]
-    numbered = samples.state_id[samples.state_id != NO_STATE_ID]
-    unique = np.unique(numbered)
+    numbered = samples.state_keys()
+    unique = np.unique(numbered, axis=0)
     solvers = dict.fromkeys(LABEL_SOLVERS, 0)
     names, counts = np.unique(samples.solver_names(), return_counts=True)
     solvers.update({str(k): int(v) for k, v in zip(names, counts)})
@@ -303,7 +303,8 @@ def summary(paths: Iterable[str | Path]) -> dict:
     expected = {(m.get("states_digest"), m.get("states")) for m in metas if "states_digest" in m}
     if len(expected) == 1:
         digest, count = expected.pop()
-        inside = unique[(unique >= 0) & (unique < count)]
+        ids = np.unique(samples.state_id)  # a states file numbers its states once, across all its chunks
+        inside = ids[(ids >= 0) & (ids < count)]
         out.update(states_file=next(m.get("states_file") for m in metas if "states_digest" in m), states_digest=digest,
                    states=int(count), missing=int(count - len(inside)))
     return out

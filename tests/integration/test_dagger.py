@@ -188,8 +188,11 @@ def test_totals_reconcile_and_every_state_is_labelled_exactly_once(dagger_run):
     assert c["dropped"] == 0 and c["gaps"] == 0
     assert c["states_sent"] == c["labelled"] + c["failed"] == c["stored"] >= 300 * len(summary["increments"]) >= 900
     stored = dataset.read([run_dir / "data"])
-    ids = np.sort(stored.state_id)
-    np.testing.assert_array_equal(ids, np.arange(c["states_sent"]))  # each state once, none lost
+    keys = stored.state_keys()  # a fleet's rigs each number their states from 0; (episode, state id) names one
+    assert len(keys) == len(np.unique(keys, axis=0)) == c["states_sent"]  # each state once, none lost
+    for episode in np.unique(keys[:, 0]):  # and none missing inside an episode: its ids run on without a gap
+        ids = np.sort(keys[keys[:, 0] == episode, 1])
+        np.testing.assert_array_equal(ids, np.arange(ids[0], ids[0] + len(ids)))
     assert set(stored.solver_names()) <= {"nmpc", "lmpc", "none"}
     assert np.all(stored.policy_version >= 0)
 
@@ -278,7 +281,7 @@ def test_a_role_that_keeps_dying_is_restarted_then_ends_the_run_with_an_error_an
     assert summary["end"] == "the learner process failed"
     assert [r["role"] for r in summary["restarts"]] == ["learner"]
     stored = dataset.read([run_dir / "data"])  # what was stored before the kills is still readable
-    assert len(stored) > 0 and len(np.unique(stored.state_id)) == len(stored)
+    assert len(stored) > 0 and len(np.unique(stored.state_keys(), axis=0)) == len(stored)
 
 
 @pytest.mark.integration

@@ -180,3 +180,18 @@ def test_episode_ids_of_two_runs_never_collide_and_keep_the_seed():
     assert [dataset.episode_seed(e) for e in a] == list(range(100))
     with pytest.raises(ValueError, match="seed"):
         dataset.episode_id("run-a", -1)
+
+
+def test_a_fleets_rigs_share_state_ids_but_not_states_and_a_repeat_is_counted(tmp_path):
+    """Each rig of a fleet numbers its states from 0; the summary names a state by (episode, state id), so two rigs'
+    state 0 are two states, and the same episode's state 0 stored twice is one repeat."""
+    def rows(episode: int, ids) -> Samples:
+        n = len(ids)
+        return Samples.build(np.zeros((n, 6)), np.zeros((n, 2)), episode=episode, step=np.arange(n), source="online",
+                             solver="nmpc", policy_version=0, state_id=np.asarray(ids))
+    with ShardWriter(tmp_path) as w:
+        w.append(rows(101, [0, 1, 2]))  # rig 0's episode
+        w.append(rows(202, [0, 1, 2]))  # rig 1's episode, the same ids
+        w.append(rows(202, [2]))        # rig 1's state 2 again
+    info = dataset.summary([tmp_path])
+    assert info["samples"] == 7 and info["unique_states"] == 6 and info["repeated_state_ids"] == 1
