@@ -60,6 +60,7 @@ from common.files import modelfile
 from common import wire
 from common.files.dataset import episode_id
 from common.heap import release_free_memory
+from common.pacing import Pacer
 from common.layout import Layout
 from common.wire.messages import STOP, Control, LabelledBatch, StateBatch, Weights
 from common.files.modelfile import ModelFileError, PolicyWeights
@@ -435,7 +436,7 @@ class RigActor:
             rig.start_progress_at(start)
             obs = RigStep(obs.estimate, rig.waypoint, obs.codes, obs.step)
         self.slot.current.reset(seed)
-        next_tick = time.monotonic()
+        pacer = Pacer(self.period) if c.realtime and not rig.paced else None  # a physical rig's step waits for its camera
         expert_command = None
         while obs.running[0] and not self.stopping.is_set():
             controller = self.slot.current
@@ -457,12 +458,10 @@ class RigActor:
                         yield from self._send_outbox(lane, episode)
             elif expert_command is not None:
                 command = expert_command  # the expert's turn lasts until the next streamed step
-            if c.realtime and not rig.paced:  # a physical rig's step waits for its camera
-                next_tick += self.period
-                if next_tick > time.monotonic():
-                    yield _Wait(lambda: False, next_tick, counted=False)
-                else:
-                    next_tick = time.monotonic()
+            if pacer is not None:
+                due = pacer.next()
+                if due is not None:
+                    yield _Wait(lambda: False, due, counted=False)
             obs = rig.step(command)
             yield None  # one step done: the other rigs' turn
         yield from self._send_outbox(lane, episode, flush=True)

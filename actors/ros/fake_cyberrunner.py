@@ -29,6 +29,7 @@ import numpy as np
 import zenoh
 
 from actors.sim.rig import SimRig
+from common.pacing import Pacer
 from common.rig import FELL_CODE, RUN_CODE
 from actors.sim.config import RigConfig
 from actors.ros.config import RosRigConfig
@@ -122,14 +123,9 @@ class FakeCyberRunner:
         self._publish()
 
     def _tick(self) -> None:
-        next_tick = time.monotonic()
+        pacer = Pacer(self.dt)
         while not self._stopped.is_set():
-            next_tick += self.dt
-            delay = next_tick - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_tick = time.monotonic()
+            pacer.wait()
             if not self._started:
                 continue
             with self._lock:  # past the goal too: the estimator goes on seeing the ball at rest
