@@ -1,4 +1,5 @@
-"""The end of a DAgger run: the network against the expert on the same held-out seeds, and the curve.
+"""The end of a DAgger run: the network against the expert on the same held-out seeds (in ``labyrinth eval``'s
+table), and the curve.
 
 Episodes run in a small process pool (one controller and seed per task), so
 the expert's slow episodes use both cores. Each task builds its controller
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from actors.episode import EpisodeResult, Summary
+from actors.eval_table import Table
 
 log = logging.getLogger(__name__)
 
@@ -35,15 +37,15 @@ def _episode(task: tuple) -> EpisodeResult:
 
 
 def compare(controllers: dict[str, tuple[str, str | None]], *, layout: str, rig_json: str, seeds: list[int],
-            workers: int = 2) -> dict[str, dict]:
-    """Per controller name: its :func:`entry` on ``seeds``."""
+            workers: int = 2) -> dict[str, list[EpisodeResult]]:
+    """Per controller name: its episodes on ``seeds``, in the seeds' order."""
     tasks = [(name, (kind, model, layout, rig_json, seed)) for name, (kind, model) in controllers.items() for seed in seeds]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_episode, [t for _, t in tasks]))
     episodes: dict[str, list[EpisodeResult]] = {}
     for (name, _), result in zip(tasks, results):
         episodes.setdefault(name, []).append(result)
-    return {name: entry(runs) for name, runs in episodes.items()}
+    return episodes
 
 
 def entry(episodes: list[EpisodeResult]) -> dict:
@@ -60,16 +62,10 @@ def entry(episodes: list[EpisodeResult]) -> dict:
     }
 
 
-def table(results: dict[str, dict], seeds: list[int]) -> str:
-    names = list(results)
-    rows = [("success", lambda r: f"{r['success_rate']:.0%}"), ("distance", lambda r: f"{r['distance']:.1%}"),
-            ("control time", lambda r: f"{r['control_ms']:.3f} ms")]
-    width = max(12, *(len(n) + 2 for n in names))
-    lines = [f"{'':<14}" + "".join(f"{n:>{width}}" for n in names)]
-    for label, fmt in rows:
-        lines.append(f"{label:<14}" + "".join(f"{fmt(results[n]):>{width}}" for n in names))
-    lines.append(f"(same {len(seeds)} held-out seeds: {seeds[0]}..{seeds[-1]})")
-    return "\n".join(lines)
+def table(episodes: dict[str, list[EpisodeResult]], board: str, seeds: list[int]) -> Table:
+    """The comparison as ``labyrinth eval`` reports it: the method's table, one column per controller, beside the
+    real rig's figures."""
+    return Table(board, tuple(seeds), {name: Summary.of(runs).to_json() for name, runs in episodes.items()})
 
 
 def plot_curve(evals: dict, expert_distance: float | None, out: Path, *, title: str) -> Path:

@@ -7,7 +7,8 @@ of ``--increments`` K, an evaluated distance of ``--until-distance`` D, or
 ``--budget-s`` S. Then it compares the final network with the expert on the
 same held-out seeds and writes everything to ``--run-dir``: dataset shards,
 the weights of every version, metrics JSONL, the final model, the DAgger
-curve (``dagger_curve.png``), ``summary.json``, and the settings each role
+curve (``dagger_curve.png``), the comparison (``comparison.md``: ``labyrinth eval``'s table),
+``summary.json``, and the settings each role
 was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings``).
 """
 from __future__ import annotations
@@ -121,12 +122,17 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     # an interrupted run is not held up by the final comparison (minutes): `labyrinth eval` can do it later
     final = o.final_table_episodes
     seeds = eval_seeds(final) if final and not summary.get("failure") and not summary.get("interrupted") else []
+    table = None
     if seeds:
         controllers = {"network": ("nn", str(final_path))} if weights else {}
         controllers["expert"] = ("mpc", None)
         print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)
-        results = report.compare(controllers, layout=o.layout, rig_json=rig_json, seeds=seeds,
-                                 workers=min(2, os.cpu_count() or 1))
+        episodes = report.compare(controllers, layout=o.layout, rig_json=rig_json, seeds=seeds,
+                                  workers=min(2, os.cpu_count() or 1))
+        results = {name: report.entry(runs) for name, runs in episodes.items()}
+        table = report.table(episodes, o.layout, seeds).markdown()
+        (o.run_dir / "comparison.md").write_text(table)
+        summary["comparison_table"] = str(o.run_dir / "comparison.md")
         pick = lambda r: {"distance": r["distance"], "success_rate": r["success_rate"], "control_ms": r["control_ms"]}  # noqa: E731
         summary["final"] = pick(results["network"]) if "network" in results else None
         summary["expert"] = pick(results["expert"])
@@ -139,7 +145,7 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     if json_out:
         print(json.dumps(summary, default=str))
     else:
-        _print_summary(summary, seeds)
+        _print_summary(summary, table)
     if summary.get("failure"):
         print(f"labyrinth dagger: error: {summary['failure']}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
         return 1
@@ -150,9 +156,7 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     return 0
 
 
-def _print_summary(s: dict, seeds: list[int]) -> None:
-    from deploy import report
-
+def _print_summary(s: dict, table: str | None) -> None:
     c = s["counts"]
     print(f"run {s['run_id']} ended after {s['wall_s']:.0f} s ({s['end']}); everything is in {s['run_dir']}")
     print(f"{len(s['increments'])} increments, {c['labelled']} labelled ({c['failed']} failed), {c['dropped']} dropped, "
@@ -161,5 +165,6 @@ def _print_summary(s: dict, seeds: list[int]) -> None:
         ev = "-" if row["eval_distance"] is None else f"{row['eval_distance']:.3f}"
         print(f"  v{row['version']:<3} {row['samples']:>7} samples  at {row['wall_s']:>7.1f} s  train {row['train_s']:>5.1f} s"
               f"  loss {row['loss']:.4g}  eval distance {ev}")
-    if s.get("comparison"):
-        print(report.table(s["comparison"], seeds))
+    if table:
+        print(table.split("\n## Runs")[0])  # the runs, seed by seed, are in comparison.md
+        print(f"comparison: {s['comparison_table']}")

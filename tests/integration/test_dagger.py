@@ -224,8 +224,10 @@ def test_a_killed_labeller_worker_is_restarted_and_its_states_labelled(dagger_ru
 def test_the_main_job_prints_its_increments_and_the_network_against_the_expert(dagger_run):
     summary, out, run_dir = dagger_run.summary, dagger_run.out, dagger_run.run_dir
     assert f"{len(summary['increments'])} increments" in out and "totals reconcile" in out
-    assert "network" in out and "expert" in out and "control time" in out
-    assert "(same 1 held-out seeds: 1000000..1000000)" in out
+    # the final comparison in labyrinth eval's table, beside the real rig's figures, its runs in comparison.md
+    assert "| metric | network | expert | real rig: network (MoE) | real rig: NMPC |" in out
+    assert "control input time" in out and "1 runs per controller, seeds 1000000 to 1000000" in out
+    assert "| 1000000 |" in (run_dir / "comparison.md").read_text()
     assert set(summary["comparison"]) == {"network", "expert"}
     assert summary["final"]["distance"] == summary["comparison"]["network"]["distance"]
     assert summary["final_model"] == str(run_dir / "final.safetensors")
