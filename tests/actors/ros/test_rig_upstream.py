@@ -30,15 +30,17 @@ def test_the_ball_is_found_at_the_start_with_the_default_frame(sessions, board, 
     # a loaded machine must not end the episode (or stop it) while the ten steps run: no watchdog, no fall
     ros = RosRigConfig(keys=keys, settle_frames=5, reset_timeout_s=10.0, lost_frames=1000, watchdog_frames=1000,
                        stale_ms=60_000.0)
-    with IndependentCyberRunner(sessions[1], board, RIG, keys=keys, seed=3) as stock, \
-            RosRig(sessions[0], board, RIG, ros) as rig:
-        obs = rig.reset(3)
-        assert len(stock.resets) == 1 and stock.resets[0][1] == ros.reset_max_temp
-        np.testing.assert_allclose(obs.estimate[0, :2], stock.starts[-1], atol=0.005)
-        assert np.linalg.norm(obs.estimate[0, :2] - board.start) < ros.start_tolerance_m
-        for _ in range(10):
-            obs = rig.step(np.array([0.8, -0.8]))
-    wait_until(lambda: len(stock.commands) >= 11, "the commands at the stock rig", timeout_s=5)
+    with IndependentCyberRunner(sessions[1], board, RIG, keys=keys, seed=3) as stock:
+        with RosRig(sessions[0], board, RIG, ros) as rig:
+            obs = rig.reset(3)
+            assert len(stock.resets) == 1 and stock.resets[0][1] == ros.reset_max_temp
+            np.testing.assert_allclose(obs.estimate[0, :2], stock.starts[-1], atol=0.005)
+            assert np.linalg.norm(obs.estimate[0, :2] - board.start) < ros.start_tolerance_m
+            for _ in range(10):
+                obs = rig.step(np.array([0.8, -0.8]))
+        # the ten steps' commands and the zero of close(): wait while the stock rig still listens (closing it
+        # first dropped the zero still in flight, in 4 of 8 runs)
+        wait_until(lambda: len(stock.commands) >= 11, "the ten commands and the last zero at the stock rig", timeout_s=5)
     vels = np.array([c.vel for c in stock.commands])
     assert np.isfinite(vels).all() and np.abs(vels).max() <= VEL_LIMIT and np.abs(vels).max() > 0
     assert stock.commands[-1].zero and all(c.header == wire.LE for c in stock.commands)
