@@ -55,6 +55,7 @@ from typing import Callable
 import numpy as np
 import zenoh
 
+from actors.ros.collector import QuietCollector
 from actors.ros.frame_wait import FrameCounter
 from common.rig import FELL_CODE, GOAL_CODE, RUN_CODE, STATUS_NAMES, TIMEOUT_CODE, RigStep
 from actors.sim.config import RigConfig
@@ -113,6 +114,8 @@ class RosRig:
         self.bad_commands = 0
         self.watchdog_stops = 0
         self.frames_missed = 0
+        self.collector = QuietCollector()
+        """Holds Python's full garbage collections off during an episode (one at each reset instead)."""
         self.unseen = 0
         """States with the ball not seen (NaN position), over all episodes."""
         self.steps = 0
@@ -353,6 +356,7 @@ class RosRig:
         if self._engaged:  # an episode cut short; one that ended has had its stop
             self._engaged = False
             self.stop_motors()
+        self.collector.between_episodes()  # the motors are stopped: the full collection happens here, not in a frame
         self._used = None
         mark = self._arrivals_now()  # the first state after the reset may come before its reply
         if self.ros.reset == "service":
@@ -504,7 +508,8 @@ class RosRig:
     def stats(self) -> dict:
         """What the safety checks counted, for a run's summary."""
         return {"refused": dict(self.refused), "unseen": self.unseen, "bad_commands": self.bad_commands,
-                "watchdog_stops": self.watchdog_stops, "frames_missed": self.frames_missed}
+                "watchdog_stops": self.watchdog_stops, "frames_missed": self.frames_missed,
+                "full_collections": self.collector.collections}
 
     # -- closing ----------------------------------------------------------------------
     def close(self) -> None:
@@ -518,6 +523,7 @@ class RosRig:
             self.stop_motors()
             self._watchdog.join(timeout=1.0)
         finally:
+            self.collector.release()
             for entity in (self._states, self._commands):
                 try:
                     entity.undeclare()

@@ -289,3 +289,22 @@ def test_the_ball_lost_by_the_estimator_ends_the_episode_as_a_fall(sessions, los
     assert on_sim.status == result.status == "fell"
     assert result.steps == on_sim.steps
     assert unseen == 1  # the NaN of the fall; then silence (lockstep sends no more) until lost_frames have passed
+
+
+def test_full_collections_wait_for_the_reset_and_the_interpreter_gets_its_settings_back(sessions, board):
+    """During an episode the full garbage collection (up to 81 ms measured: four frames) is held off; the rig
+    collects and freezes at each reset instead, with the motors stopped; closing it restores gc's settings."""
+    import gc
+
+    from actors.ros.collector import HELD_OFF
+
+    before = gc.get_threshold()
+    ros = RosRigConfig(settle_frames=1, reset_timeout_s=5.0, stale_ms=60_000.0, watchdog_frames=100_000)
+    with FakeCyberRunner(sessions[1], board, RIG, ros, seed=3, clock="lockstep"), \
+            RosRig(sessions[0], board, RIG, ros) as rig:
+        rig.reset(3)
+        assert gc.get_threshold() == (before[0], before[1], HELD_OFF) and gc.get_freeze_count() > 0
+        rig.step(np.zeros(2))
+        rig.reset(4)
+        assert rig.stats()["full_collections"] == 2
+    assert gc.get_threshold() == before and gc.get_freeze_count() == 0
