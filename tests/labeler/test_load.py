@@ -1,12 +1,14 @@
 """The expert's label does not depend on how busy the machine is.
 
 The same visited states, labelled in the same order with the same warm
-starts, once alone on a core and once beside a busy loop pinned to that
+starts, once alone on a core and once beside two busy loops pinned to that
 core, must give identical commands and identical provenance (solver, status,
-iterations, warm start). The solve's limit is set just above the slowest
-solve on the idle core, so that a limit on wall time (which the busy loop
-about doubles) would fail solves under load and hand them to the retry and
-the fallback; a limit on CPU time does not move.
+iterations, warm start). The solve's limit is set at 1.7 times the CPU time
+of the slowest label on the quiet core: a limit on wall time (which the busy
+loops about triple) would fail solves under load and hand them to the retry
+and the fallback; a limit on CPU time does not move as far (sharing a core's
+caches with busy loops adds some CPU time: at 1.3 times, one warm solve of 40
+went over in a CI run).
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -47,9 +50,11 @@ def _label_all(expert: Expert, states: np.ndarray) -> list:
     expert.forget()
     out = []
     for step, state in enumerate(states):
+        c0 = time.thread_time()
         label = expert.label(state, StepContext(step, 0, 7))
+        cpu_ms = (time.thread_time() - c0) * 1e3
         out.append((None if label.commands is None else tuple(label.commands), label.solver, label.status,
-                    label.iterations, label.warm, label.nmpc_ms))
+                    label.iterations, label.warm, label.nmpc_ms, cpu_ms))
     return out
 
 
@@ -82,25 +87,31 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     states = _visited(test_board, 40)
     base = _config(expert_name)
     probe = _label_all(Expert(test_board, presets.REAL.model, base, dt=presets.REAL.dt), states)
-    slowest_ms = max(row[5] for row in probe)
-    # just above the idle core's slowest solve: a wall-clock limit would now fail solves on a shared core
-    limit_s = 1.3 * slowest_ms * 1e-3
+    # The CPU time of the slowest whole label, not its wall time: on a machine loaded already the probe's wall
+    # times grow with the load, and the limit with them.
+    slowest_ms = max(row[6] for row in probe)
+    # above it: a wall-clock limit would now fail solves on the shared core, a CPU-time limit not
+    limit_s = 1.7 * slowest_ms * 1e-3
     config = dataclasses.replace(base, nmpc=dataclasses.replace(base.nmpc, time_limit_s=limit_s))
     expert = Expert(test_board, presets.REAL.model, config, dt=presets.REAL.dt)
     idle = _label_all(expert, states)
 
-    burner = subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
+    burners = [subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
+               for _ in range(2)]
     try:
-        os.sched_setaffinity(burner.pid, {one_core})
-        assert burner.stdout.readline() == "busy\n"  # its loop has started, on the core from now on
+        for burner in burners:
+            os.sched_setaffinity(burner.pid, {one_core})
+            assert burner.stdout.readline() == "busy\n"  # its loop has started, on the core from now on
         loaded = _label_all(expert, states)
     finally:
-        burner.kill()
-        burner.wait()
+        for burner in burners:
+            burner.kill()
+            burner.wait()
 
     assert all(row[1] == "nmpc" for row in idle), [row[2] for row in idle if row[1] != "nmpc"]
     assert [row[:5] for row in loaded] == [row[:5] for row in idle]  # commands and provenance, bit for bit
-    # the load was real: the same solves took longer in wall time (about twice, sharing the core), and some went
+    # the load was real: the same solves took longer in wall time (about three times, sharing the core), and some went
     # past the limit in wall time, so a wall-clock limit would have changed their labels
-    assert np.median([row[5] for row in loaded]) > 1.4 * np.median([row[5] for row in idle])
+    # (against the loaded run's own CPU time: on a machine loaded already, the "idle" run is slowed too)
+    assert sum(row[5] for row in loaded) > 1.4 * sum(row[6] for row in loaded)
     assert any(row[5] > limit_s * 1e3 for row in loaded)
