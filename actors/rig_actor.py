@@ -125,6 +125,11 @@ class ActorConfig:
     """At stop, how long to wait for the labels of states already sent."""
     label_timeout_s: float = 30.0
     """A batch not answered within this long is written off as lost in transit (counted), freeing its room."""
+    resend_after_s: float = 5.0
+    """A batch not answered within this long is sent once more, the same batch under the same number (counted as
+    actor/resent). Zenoh's recovery can miss what was sent just before a labeller service subscribed (its history
+    query done before the routes to the actor's cache were up: 3 batches of 14 in a CI run); the service takes each
+    number once, so a batch that had arrived is not labelled twice."""
 
     def __post_init__(self) -> None:
         if self.batch < 1 or self.max_outstanding < self.batch:
@@ -133,6 +138,8 @@ class ActorConfig:
             raise ValueError(f"actor: beta_rounds must be >= 0, got {self.beta_rounds}")
         if self.label_timeout_s <= 0:
             raise ValueError(f"actor: label_timeout_s must be positive, got {self.label_timeout_s}")
+        if self.resend_after_s <= 0:
+            raise ValueError(f"actor: resend_after_s must be positive, got {self.resend_after_s}")
         if self.label_every < 1:
             raise ValueError(f"actor: label_every must be at least 1, got {self.label_every}")
         if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
@@ -247,6 +254,8 @@ class Lane:
         self.outbox: deque = deque()
         self.pending: dict[int, tuple[int, float]] = {}
         """Batches sent and neither answered nor written off: seq -> (states, monotonic time sent)."""
+        self.unsent_again: dict[int, tuple[StateBatch, bool]] = {}
+        """Of those, the ones not sent a second time yet: seq -> (the batch, urgent)."""
         self.urgent: dict[int, LabelledBatch] = {}
         self.episodes = 0
         # Recovering publishers: a labeller service that joins late, restarts, or misses a batch, fetches it from
@@ -327,6 +336,7 @@ class RigActor:
             self.report.count(m.REJECTED)
             return
         with self._answered:
+            lane.unsent_again.pop(labels.seq, None)
             if lane.pending.pop(labels.seq, None) is None:  # written off before it came, or a repeat: the learner has it
                 self.report.count(m.LABELS_LATE, len(labels.states))
             if labels.urgent:
@@ -355,13 +365,27 @@ class RigActor:
         old = [seq for seq, (_, sent) in lane.pending.items() if sent < cutoff]
         for seq in old:
             self.report.count(m.EXPIRED, lane.pending.pop(seq)[0])
+            lane.unsent_again.pop(seq, None)
         if old:
             log.warning("actor %s: %d batches unanswered after %.0f s, written off as lost in transit "
                         "(counted as %s; the labeller counts lost state batches as gaps)",
                         lane.name, len(old), self.config.label_timeout_s, m.EXPIRED)
 
+    def _resend(self, lane: Lane) -> None:
+        """Send once more the lane's batches unanswered for ``resend_after_s`` (each batch at most once)."""
+        cutoff = time.monotonic() - self.config.resend_after_s
+        with self._answered:
+            due = [seq for seq in lane.unsent_again if lane.pending[seq][1] < cutoff]
+            again = [lane.unsent_again.pop(seq) for seq in due]
+        for batch, urgent in again:
+            self.bus.put(lane.urgent_states if urgent else lane.states, batch)
+        if again:
+            self.report.count(m.RESENT, len(again))
+            log.debug("actor %s: sent %d unanswered batches again", lane.name, len(again))
+
     def _room(self, lane: Lane) -> int:
         """States the lane may still send under the bound, once lost batches are written off."""
+        self._resend(lane)
         with self._answered:
             self._expire(lane)
             return self.config.max_outstanding - lane.outstanding
@@ -512,7 +536,13 @@ class RigActor:
                         self._answered.wait(max(0.0, deadline - time.monotonic()))
                 self._count_wait(lane, time.monotonic() - t0)
             else:
-                yield _Wait(lambda: seq in lane.urgent or self.stopping.is_set(), deadline)
+                answered = lambda: seq in lane.urgent or self.stopping.is_set()  # noqa: E731
+                resend_at = time.monotonic() + self.config.resend_after_s
+                if resend_at < deadline:  # unanswered by then: sent once more, then the rest of the wait
+                    yield _Wait(answered, resend_at)
+                    if not answered():
+                        self._resend(lane)
+                yield _Wait(answered, deadline)
         with self._answered:
             labels = lane.urgent.pop(seq, None)
             lane.urgent.clear()  # answers that came after their turn ended are of no use now
@@ -545,6 +575,7 @@ class RigActor:
 
     def _wait_for_room(self, lane: Lane, n: int) -> Iterator[_Wait | None]:
         def room() -> bool:
+            self._resend(lane)
             with self._answered:
                 self._expire(lane)
                 return lane.outstanding + n <= self.config.max_outstanding or self.stopping.is_set()
@@ -558,9 +589,10 @@ class RigActor:
                     self._answered.wait(timeout=min(1.0, self.config.label_timeout_s))
             self._count_wait(lane, time.monotonic() - t0)
             return
-        yield _Wait(room, time.monotonic() + self.config.label_timeout_s)
+        every = min(self.config.label_timeout_s, self.config.resend_after_s)  # room() resends, then writes off
+        yield _Wait(room, time.monotonic() + every)
         while not room():  # the write-off frees its room at the timeout
-            yield _Wait(room, time.monotonic() + self.config.label_timeout_s)
+            yield _Wait(room, time.monotonic() + every)
 
     def _send(self, lane: Lane, rows: list, episode: int, *, urgent: bool) -> int:
         publisher = lane.urgent_states if urgent else lane.states
@@ -582,6 +614,7 @@ class RigActor:
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
             lane.pending[seq] = (len(rows), time.monotonic())
+            lane.unsent_again[seq] = (batch, urgent)
         self.bus.put(publisher, batch)
         self.report.count(m.STATES_SENT, len(rows))
         self.report.gauge(lane.metric("batches_sent"), seq + 1)
@@ -603,8 +636,9 @@ class RigActor:
             for lane in self.lanes:
                 self._expire(lane)
             while self.outstanding > 0 and time.monotonic() < deadline:
-                self._answered.wait(timeout=0.5)
+                self._answered.wait(timeout=min(0.5, self.config.resend_after_s))
                 for lane in self.lanes:
+                    self._resend(lane)  # the last batches get their second sending too
                     self._expire(lane)  # a lost batch among the last ones costs label_timeout_s, not the whole drain
         if self.outstanding:
             log.warning("actor %s: %d states sent were not labelled within %.0f s", self.name, self.outstanding,

@@ -116,7 +116,9 @@ class LabelService:
     def _on_states(self, batch: StateBatch, payload: bytes) -> None:
         with self._lock:
             if not self._numbers.first(batch.rig, batch.seq):
-                log.warning("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
+                # an actor sends a batch unanswered for a while once more (Zenoh's recovery can miss a batch sent
+                # just before this service subscribed), and a recovering subscriber may fetch one it had: expected
+                log.debug("labeler: batch %s/%d arrived again; ignored (labelled once)", batch.rig, batch.seq)
                 self.report.count("labeler/duplicates")
                 return
             self._seen.first(batch.rig, batch.seq)

@@ -143,6 +143,40 @@ def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goe
     assert report.counters.get(m.LABELS_LATE, 0) == (12 if late else 0)  # counted, not taken off twice
 
 
+class LosesOnce(ScriptedLabeller):
+    """Never sees the first arrival of batch 1 (as Zenoh's recovery can miss a batch sent just before a labeller
+    subscribed), and takes each batch number once, as the labeller service does."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.seen: set[int] = set()
+        self.lost = False
+
+    def _on_states(self, batch: StateBatch) -> None:
+        if batch.seq == 1 and not self.lost:
+            self.lost = True
+            return
+        if batch.seq not in self.seen:
+            self.seen.add(batch.seq)
+            super()._on_states(batch)
+
+
+def test_a_batch_lost_in_transit_is_sent_once_more_and_labelled_not_written_off(net, test_board):
+    keys = Keys("resend")
+    labeller = LosesOnce(net, keys)
+    actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=10.0,
+                                                                       resend_after_s=0.3), timeout_s=1.0)
+    try:
+        totals = _run_bounded(actor, max_episodes=1)
+    finally:
+        bus.close()
+        labeller.close()
+    assert labeller.lost and totals.get(m.EXPIRED, 0) == 0
+    assert totals[m.RESENT] >= 1 and totals[m.STATES_SENT] == totals[m.LABELS_RECEIVED] == 55  # sent again, not counted again
+    ids = np.sort(np.concatenate([b.state_ids for b in labeller.batches]))
+    np.testing.assert_array_equal(ids, np.arange(55))  # batch 1's states among them, each once
+
+
 def test_at_stop_the_actor_writes_off_lost_batches_instead_of_waiting_the_whole_drain(net, test_board):
     keys = Keys("expire-drain")
     labeller = ScriptedLabeller(net, keys, first=10**9)  # nothing ever answered: every batch lost
