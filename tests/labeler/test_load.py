@@ -3,8 +3,9 @@
 The same visited states, labelled in the same order with the same warm
 starts, once alone on a core and once beside two busy loops pinned to that
 core, must give identical commands and identical provenance (solver, status,
-iterations, warm start). The solve's limit is set at 1.7 times the CPU time
-of the slowest label on the quiet core: a limit on wall time (which the busy
+iterations, warm start). The solve's limit is set at 1.7 times the slowest
+solve's CPU time on the quiet core (bounded above by its wall time and by its
+label's CPU time): a limit on wall time (which the busy
 loops about triple) would fail solves under load and hand them to the retry
 and the fallback; a limit on CPU time does not move as far (sharing a core's
 caches with busy loops adds some CPU time: at 1.3 times, one warm solve of 40
@@ -58,6 +59,11 @@ def _label_all(expert: Expert, states: np.ndarray) -> list:
     return out
 
 
+def _solve_cpu_bound(row) -> float:
+    """At least the CPU time of a label's solves (ms): the smaller of their wall time and the label's CPU time."""
+    return min(row[5], row[6])
+
+
 @pytest.fixture
 def one_core():
     """This process pinned to one core (given back after the test)."""
@@ -87,9 +93,9 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     states = _visited(test_board, 40)
     base = _config(expert_name)
     probe = _label_all(Expert(test_board, presets.REAL.model, base, dt=presets.REAL.dt), states)
-    # The CPU time of the slowest whole label, not its wall time: on a machine loaded already the probe's wall
-    # times grow with the load, and the limit with them.
-    slowest_ms = max(row[6] for row in probe)
+    # A bound on each solve's CPU time: its wall time (which a machine loaded already inflates) or the CPU time of
+    # the whole label (which holds more than the solve: with the fast expert several times more), the smaller.
+    slowest_ms = max(_solve_cpu_bound(row) for row in probe)
     # above it: a wall-clock limit would now fail solves on the shared core, a CPU-time limit not
     limit_s = 1.7 * slowest_ms * 1e-3
     config = dataclasses.replace(base, nmpc=dataclasses.replace(base.nmpc, time_limit_s=limit_s))
@@ -113,5 +119,5 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     # the load was real: the same solves took longer in wall time (about three times, sharing the core), and some went
     # past the limit in wall time, so a wall-clock limit would have changed their labels
     # (against the loaded run's own CPU time: on a machine loaded already, the "idle" run is slowed too)
-    assert sum(row[5] for row in loaded) > 1.4 * sum(row[6] for row in loaded)
+    assert sum(row[5] for row in loaded) > 1.4 * sum(_solve_cpu_bound(row) for row in loaded)
     assert any(row[5] > limit_s * 1e3 for row in loaded)
