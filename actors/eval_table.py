@@ -49,7 +49,8 @@ class Table:
     reports: dict
     """Controller name -> its column (:meth:`actors.episode.Summary.to_json`, plus ``plan_latency_ms``)."""
 
-    def markdown(self, *, reference: dict | None = REAL_RIG) -> str:
+    def markdown(self, *, reference: dict | None = REAL_RIG, runs: bool = True) -> str:
+        """The report; ``runs=False`` leaves out its last section, every run seed by seed (what a terminal shows)."""
         columns = dict(self.reports)
         if reference:
             columns.update(reference)
@@ -61,7 +62,10 @@ class Table:
         for label, fmt in ROWS:
             lines.append(f"| {label} | " + " | ".join(fmt(columns[n]) for n in names) + " |")
         lines += ["", "Columns starting with \"real rig\" are the method's own figures on the real rig (table 3.1), "
-                  "for reference.", "", "## Runs", "",
+                  "for reference."]
+        if not runs:
+            return "\n".join(lines) + "\n"
+        lines += ["", "## Runs", "",
                   "| seed | " + " | ".join(self.reports) + " |", "| --- |" + " --- |" * len(self.reports)]
         for i, seed in enumerate(self.seeds):
             cells = []

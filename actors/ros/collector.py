@@ -28,10 +28,6 @@ class QuietCollector:
         self.collections = 0
         """Full collections made between episodes."""
 
-    @property
-    def holding(self) -> bool:
-        return self._saved is not None
-
     def between_episodes(self) -> None:
         """Collect and freeze now (the motors are stopped), then hold full collections off until the next call."""
         if self._saved is None:

@@ -20,6 +20,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from actors.rig_actor import ActorConfig
 from common import layout as layouts
@@ -28,6 +29,9 @@ from deploy import net, options
 from deploy.commands.labeler import default_labelers
 from deploy.commands.learner import add_learner_flags, learner_config
 from deploy.online_run import COMMAND_SET, DaggerOptions
+
+if TYPE_CHECKING:
+    from actors.eval_table import Table
 
 
 ACTOR_FLAGS = options.ConfigFlags(ActorConfig, defaults=DaggerOptions().actor)
@@ -130,8 +134,8 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
         episodes = report.compare(controllers, layout=o.layout, rig_json=rig_json, seeds=seeds,
                                   workers=min(2, os.cpu_count() or 1))
         results = {name: report.entry(runs) for name, runs in episodes.items()}
-        table = report.table(episodes, o.layout, seeds).markdown()
-        (o.run_dir / "comparison.md").write_text(table)
+        table = report.table(episodes, o.layout, seeds)
+        (o.run_dir / "comparison.md").write_text(table.markdown())
         summary["comparison_table"] = str(o.run_dir / "comparison.md")
         pick = lambda r: {"distance": r["distance"], "success_rate": r["success_rate"], "control_ms": r["control_ms"]}  # noqa: E731
         summary["final"] = pick(results["network"]) if "network" in results else None
@@ -156,7 +160,7 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     return 0
 
 
-def _print_summary(s: dict, table: str | None) -> None:
+def _print_summary(s: dict, table: Table | None) -> None:
     c = s["counts"]
     print(f"run {s['run_id']} ended after {s['wall_s']:.0f} s ({s['end']}); everything is in {s['run_dir']}")
     print(f"{len(s['increments'])} increments, {c['labelled']} labelled ({c['failed']} failed), {c['dropped']} dropped, "
@@ -166,5 +170,5 @@ def _print_summary(s: dict, table: str | None) -> None:
         print(f"  v{row['version']:<3} {row['samples']:>7} samples  at {row['wall_s']:>7.1f} s  train {row['train_s']:>5.1f} s"
               f"  loss {row['loss']:.4g}  eval distance {ev}")
     if table:
-        print(table.split("\n## Runs")[0])  # the runs, seed by seed, are in comparison.md
+        print(table.markdown(runs=False))  # the runs, seed by seed, are in comparison.md
         print(f"comparison: {s['comparison_table']}")

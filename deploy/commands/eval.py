@@ -185,7 +185,7 @@ def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
     if options.json:
         print(json.dumps(data))
     else:
-        print(table.markdown().split("\n## Runs")[0])
+        print(table.markdown(runs=False))
         print(f"report: {out / 'report.md'}")
     return 0
 

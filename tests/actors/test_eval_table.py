@@ -29,3 +29,12 @@ def test_the_mpc_plan_latency_row_shows_only_where_a_controller_has_plans():
             "| n/a | 46 ms ± 32 |") in table.markdown()
     assert "plan_latency_ms" not in table.to_json()["nn"] and table.to_json()["mpc"]["plan_latency_ms"]["mean"] == 57.25
     assert table.to_json()["mpc"]["solve_over_latency"]["plans"] == 3
+
+
+def test_without_its_runs_the_report_is_the_table_alone():
+    """What eval and dagger print: the metrics, beside the real rig, without the seed-by-seed section."""
+    runs = _runs()
+    table = Table("test", tuple(r.seed for r in runs), {"nn": report(runs)})
+    head = table.markdown(runs=False)
+    assert "| success rate | 50.0% | 13.3% | 20.0% |" in head and "## Runs" not in head
+    assert table.markdown().startswith(head) and "## Runs" in table.markdown()[len(head):]
