@@ -40,15 +40,55 @@ def merge(config: T, raw: dict, where: str = "config") -> T:
     for key, value in raw.items():
         if key not in fields:
             raise ConfigError(f"{where}: unknown key {key!r}; known keys are {sorted(fields)}")
-        current = getattr(config, key)
-        if dataclasses.is_dataclass(current):
-            changes[key] = merge(current, value, f"{where}.{key}")
-        else:
-            changes[key] = _coerce(value, hints.get(key, type(current)), f"{where}.{key}")
+        changes[key] = _field_value(getattr(config, key), value, hints.get(key, type(getattr(config, key))),
+                                    f"{where}.{key}")
     try:
         return dataclasses.replace(config, **changes)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def build(cls: type[T], raw: dict, where: str = "config") -> T:
+    """Build ``cls`` from ``raw`` where some fields have no default (a command's whole options, handed in a file):
+    each field without a default must be in ``raw``; the others take their defaults when left out."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a JSON object, got {type(raw).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r}; known keys are {sorted(fields)}")
+    required = [name for name, f in fields.items()
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    missing = [name for name in required if name not in raw]
+    if missing:
+        raise ConfigError(f"{where}: missing key {missing[0]!r} (every one of {required} must be given)")
+    hints = typing.get_type_hints(cls)
+    values = {key: _field_value(None, value, hints[key], f"{where}.{key}") for key, value in raw.items()}
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _field_value(current: Any, value: Any, kind: Any, where: str) -> Any:
+    """``value`` from JSON for a field typed ``kind`` whose value is now ``current``: a nested config is merged
+    over ``current`` (or built, where there is none), anything else coerced to ``kind``."""
+    if dataclasses.is_dataclass(current):
+        return merge(current, value, where)
+    nested = _config_class(kind)
+    if nested is not None and value is not None:
+        return build(nested, value, where)
+    return _coerce(value, kind, where)
+
+
+def _config_class(kind: Any) -> type | None:
+    """The dataclass a field typed ``kind`` holds (``X`` or ``X | None``), or None."""
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
+        return kind
+    rest = [a for a in typing.get_args(kind) if a is not type(None)]
+    if len(rest) == 1 and isinstance(rest[0], type) and dataclasses.is_dataclass(rest[0]):
+        return rest[0]
+    return None
 
 
 def load(cls: type[T], path: str | Path | None, base: T | None = None) -> T:

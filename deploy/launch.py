@@ -1,8 +1,10 @@
 """Starting the roles as separate processes on this machine, and stopping them.
 
-Each child is ``python -m deploy.cli ROLE ...`` with its log in
-``RUN_DIR/logs/ROLE.log`` and its last line of stdout (a JSON summary)
-kept for the launcher. Children are ended in a ``finally`` whatever happens:
+Each child is ``python -m deploy.cli ROLE --settings RUN_DIR/config/NAME.json``:
+its whole options value, written to that file, is all it is handed (no other
+flag), so it reads its settings as they were built (a restart gets its own
+file, ``NAME.K.json``). Its log goes to ``RUN_DIR/logs/NAME.log`` and its last
+line of stdout (a JSON summary) is kept for the launcher. Children are ended in a ``finally`` whatever happens:
 asked (SIGTERM) first, killed after a grace period. ``RUN_DIR/pids.json``
 names the launcher's process and every child's (each child leads its own
 process group), so that whoever has to end a run from outside finds them
@@ -19,6 +21,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+from deploy.options import SETTINGS_FLAG, write_settings
 
 log = logging.getLogger(__name__)
 
@@ -40,10 +45,18 @@ class Child:
     """One role process."""
 
     role: str
+    """The child's name in the run (``actor``, ``evaluator``, ...)."""
+    command: str
+    """The command it runs (``labyrinth COMMAND``: the evaluator is an ``actor``)."""
+    options: Any
+    """Its whole options value, as handed in its settings file."""
     argv: list[str]
     process: subprocess.Popen
     log_path: Path
     stdout_path: Path
+    stem: str = ""
+    """Its files' name: RUN_DIR/config/STEM.json, logs/STEM.log (the role, or ROLE-2, ROLE-3 ... for a role's
+    further processes, such as a fleet's actors)."""
     started: float = field(default_factory=time.monotonic)
     incarnation: int = 0
     """0 for the first process of this role, then 1, 2, ... for each restart."""
@@ -91,37 +104,41 @@ class Launcher:
         """Roles asked to stop: their exit is the end of their work, not a death."""
         self.pids_path = self.run_dir / PIDS_FILE
 
-    def start(self, role: str, *args: str, name: str | None = None) -> Child:
-        label = name or role
-        argv = [sys.executable, "-m", "deploy.cli", *(["-v"] * max(1, self.verbose)), role, *args]
-        child = self._spawn(label, argv, incarnation=0)
+    def start(self, command: str, options: Any, *, name: str | None = None) -> Child:
+        """Start ``labyrinth COMMAND`` handed ``options`` (its whole frozen options value) in its settings file,
+        as the child ``name`` (default: the command)."""
+        label = name or command
+        same = sum(c.role == label for c in self.children)
+        child = self._spawn(label, label if not same else f"{label}-{same + 1}", command, options, incarnation=0)
         self.children.append(child)
         self._record_pids()
         return child
 
-    def restart(self, child: Child, *extra: str) -> Child:
-        """Start ``child``'s role again (its argv plus ``extra``), in its place; its old process group is killed
-        first (a dead labeller service's Ray processes with it). The old log stays, as ``ROLE.log``; the new one
-        is ``ROLE.N.log``."""
+    def restart(self, child: Child, options: Any = None) -> Child:
+        """Start ``child``'s command again in its place, handed ``options`` (default: the same as before) in a
+        settings file of its own; its old process group is killed first (a dead labeller service's Ray processes
+        with it). The old log stays, as ``NAME.log``; the new one is ``NAME.K.log``."""
         _signal(child, signal.SIGKILL)
         self.wait(child, 5.0)
-        incarnation = child.incarnation + 1
-        replacement = self._spawn(child.role, [*child.argv, *extra], incarnation=incarnation)
-        replacement.argv = child.argv  # a later restart starts from the original argv again
+        replacement = self._spawn(child.role, child.stem, child.command,
+                                  child.options if options is None else options, incarnation=child.incarnation + 1)
         self.children[self.children.index(child)] = replacement
         self.ended.append(child)
         self._record_pids()
         return replacement
 
-    def _spawn(self, label: str, argv: list[str], *, incarnation: int) -> Child:
-        stem = label if incarnation == 0 else f"{label}.{incarnation}"
+    def _spawn(self, label: str, base: str, command: str, options: Any, *, incarnation: int) -> Child:
+        stem = base if incarnation == 0 else f"{base}.{incarnation}"
+        settings = write_settings(self.run_dir / "config" / f"{stem}.json", command, options,
+                                  verbose=max(1, self.verbose))
+        argv = [sys.executable, "-m", "deploy.cli", command, SETTINGS_FLAG, str(settings)]
         log_path = self.logs / f"{stem}.log"
         stdout_path = self.logs / f"{stem}.out"
         with open(log_path, "wb") as err, open(stdout_path, "wb") as out:
             process = subprocess.Popen(argv, stdout=out, stderr=err, env=self.env, start_new_session=True)
         log.info("started %s (pid %d%s): %s", label, process.pid,
                  f", restart {incarnation}" if incarnation else "", " ".join(argv[3:]))
-        return Child(label, argv, process, log_path, stdout_path, incarnation=incarnation)
+        return Child(label, command, options, argv, process, log_path, stdout_path, stem=base, incarnation=incarnation)
 
     def kill(self, role: str) -> Child:
         """SIGKILL the live process of ``role`` (and its process group), as a fault drill does."""
@@ -134,10 +151,7 @@ class Launcher:
 
     def _record_pids(self) -> None:
         """Write ``pids.json`` anew (atomically): the launcher's pid and each child's pid and role."""
-        children: dict = {}
-        for c in self.children:  # a role with several processes (a fleet's actors): actor, actor-2, ...
-            key = c.role if c.role not in children else f"{c.role}-{sum(k.split('-')[0] == c.role for k in children) + 1}"
-            children[key] = {"pid": c.process.pid, "argv": c.argv[3:]}
+        children = {c.stem: {"pid": c.process.pid, "argv": c.argv[3:]} for c in self.children}  # actor, actor-2, ...
         record = {"launcher": os.getpid(), "children": children}
         tmp = self.pids_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(record, indent=1))
@@ -160,8 +174,8 @@ class Launcher:
             return False
 
     def rss_mb(self) -> dict[str, float]:
-        """Label -> resident memory (MB) of each live child with its descendants (a labeller's Ray processes)."""
-        return {c.role: rss_mb(process_tree(c.process.pid)) for c in self.children if c.alive}
+        """Child (its stem: actor, actor-2, ...) -> resident memory (MB) of its process with its descendants (a labeller's Ray processes)."""
+        return {c.stem: rss_mb(process_tree(c.process.pid)) for c in self.children if c.alive}
 
     def stop_all(self, grace_s: float = 10.0) -> None:
         """SIGTERM every live child, then SIGKILL what is left after ``grace_s``."""

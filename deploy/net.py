@@ -85,6 +85,15 @@ def run_id(value: str | None) -> str:
         raise UsageError(str(exc)) from None
 
 
+def required_run_id(value: str | None) -> str:
+    """``value`` checked, for a role that joins a run: it must be given (``--run-id``, or a launcher's
+    ``--settings`` file, which holds it)."""
+    if value is None:
+        raise UsageError("--run-id ID is required: the id of the run to join (labyrinth dagger prints it), unless a "
+                         "launcher hands this process its settings file (--settings FILE)")
+    return run_id(value)
+
+
 def process_name(role: str, given: str | None = None) -> str:
     """A unique process name: ``given`` (checked) or role-host-pid."""
     if given:

@@ -11,6 +11,7 @@ reconciles their totals, and leaves the final comparison to
 """
 from __future__ import annotations
 
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -34,13 +35,13 @@ from common.files import modelfile
 from common import wire
 from common.wire.keys import Keys
 from common.wire.messages import STOP, Control, EvalResult, Metrics, Weights
-from common.wire.seal import RUN_KEY_ENV, RUN_KEY_FILE, RunSeal
+from common.wire.seal import RUN_KEY_FILE, RunSeal
 from common.wire.transport import Bus, TransportConfig, open_session, router_config
 from deploy import delivery, net, supervision
 from deploy.errors import UsageError
 from deploy.drill import FaultDrill, Outsider
 from deploy.launch import Launcher
-from deploy.options import write_settings
+from deploy.roles import ActorOptions, FakeRigOptions, LabelerOptions, LearnerOptions, RouterOptions
 from deploy.recovery import RestartPolicy, Restarts, RoleFailed
 from learner.config import LearnerConfig
 
@@ -51,9 +52,9 @@ log = logging.getLogger(__name__)
 class DaggerOptions:
     """One online DAgger run on one machine: when it ends, what it evaluates, and what each role is handed.
 
-    ``labyrinth dagger`` has a flag for each scalar field (:data:`COMMAND_SET` it sets itself); the roles'
-    configs (``actor``, ``rig``, ``ros``, ``learner``) go to each role as one JSON file, RUN_DIR/config/ROLE.json,
-    which the role reads with ``--settings``.
+    ``labyrinth dagger`` has a flag for each scalar field (:data:`COMMAND_SET` it sets itself). Each role is
+    handed its whole options value, built from these, as one JSON file, RUN_DIR/config/NAME.json, which it reads
+    with ``--settings`` (its only flag).
     """
 
     layout: str = "brio"
@@ -245,7 +246,7 @@ class OnlineRun:
         """The signal (SIGINT, SIGTERM) that asked the run to end early, if one did."""
         self.restarts = Restarts(self.launcher, RestartPolicy(tries=options.restarts, backoff_s=options.restart_backoff_s,
                                                               max_backoff_s=max(30.0, options.restart_backoff_s)),
-                                 extra=self._restart_args)
+                                 handed=self._restart_options)
         self._weights_decoder = wire.Decoder(Weights, where="dagger weights")
         outsider = Outsider(endpoint=options.connect[0] if options.connect else options.listen, run_id=self.keys.run,
                             layout=options.layout, run_dir=self.run_dir, refused=self._weights_refusals)
@@ -262,13 +263,14 @@ class OnlineRun:
 
         self.board = layouts.load(options.layout).name
 
-    def _restart_args(self, child) -> tuple[str, ...]:
-        """What a restarted role gets on top of its first arguments."""
-        if child.role == "learner":
-            return ("--resume", str(self.run_dir))
-        if child.role in ("actor", "evaluator", "labeler"):
-            return ("--incarnation", str(child.incarnation + 1))
-        return ()
+    def _restart_options(self, child):
+        """The options a restarted role is handed: the learner resumes from the run directory; an actor, the
+        evaluator and the labeller service count one incarnation more (None: the same options again)."""
+        if child.command == "learner":
+            return dataclasses.replace(child.options, resume=str(self.run_dir))
+        if child.command in ("actor", "labeler"):
+            return dataclasses.replace(child.options, incarnation=child.incarnation + 1)
+        return None
 
     def _on_signal(self, name: str) -> None:
         self.interrupted = name
@@ -359,7 +361,7 @@ class OnlineRun:
         o = self.o
         seal = self._run_seal()
         if o.router_process and not o.connect:
-            self.launcher.start("router", "--listen", o.listen)
+            self.launcher.start("router", RouterOptions.on(o.listen))
             session, connect = self._open_client((o.listen,)), (o.listen,)
         elif not o.connect:
             session, connect = open_session(router_config(o.listen)), (o.listen,)
@@ -425,13 +427,13 @@ class OnlineRun:
 
     def _run_seal(self) -> RunSeal:
         """The run's seal (common.wire.seal): the key file given, or a new secret in RUN_DIR/run.key; the roles it
-        starts find it in their environment."""
+        starts are handed its path in their transport settings."""
         if self.o.run_key:
             seal, path = RunSeal.load(self.o.run_key), Path(self.o.run_key).resolve()
         else:
             seal = RunSeal.generate()
             path = seal.save(self.run_dir / RUN_KEY_FILE).resolve()
-        self.launcher.env[RUN_KEY_ENV] = str(path)
+        self._run_key = str(path)
         log.info("dagger: run %s sealed with key %s (%s)", self.keys.run, seal.fingerprint, path)
         return seal
 
@@ -458,32 +460,29 @@ class OnlineRun:
                 time.sleep(0.3)
 
     def _start_roles(self, connect: tuple[str, ...]) -> None:
-        o, run = self.o, self.keys.run
+        """Start every role, each handed its whole options value in RUN_DIR/config/NAME.json (deploy.launch)."""
+        o, run, run_dir = self.o, self.keys.run, str(self.run_dir)  # run_dir: where each role keeps what its restart goes on from
         # Where every child meets, and whose liveliness it watches: each role stops when this process is gone.
-        joined = [*(a for e in connect for a in ("--connect", e)), "--supervisor", self.keys.alive("dagger", self.process)]
-        common = ["--run-id", run, "--layout", o.layout, *joined]
-        init = ["--init", o.init] if o.init else []
-
-        def handed(role: str, **configs) -> list[str]:  # the role's configs, as one file it reads with --settings
-            return ["--settings", str(write_settings(self.run_dir / "config" / f"{role}.json", **configs))]
-
-        self.launcher.start("learner", *common, "--run-dir", str(self.run_dir), *init, "--threads", str(o.learner_threads),
-                            *handed("learner", learner=o.learner))
-        kept = ["--run-dir", str(self.run_dir)]  # where each role keeps what its restart goes on from
-        stand_in = ["--stand-in-ms", str(o.stand_in_ms)] if o.stand_in_ms else []
-        self.launcher.start("labeler", *common, *kept, "--labelers", str(o.labelers), "--max-in-flight",
-                            str(o.max_in_flight), *stand_in, *handed("labeler", rig=o.rig))
-        physical = {"ros": o.ros} if o.ros is not None else {}
+        transport = TransportConfig(connect=tuple(connect), run_key=self._run_key)
+        supervisor = self.keys.alive("dagger", self.process)
+        self.launcher.start("learner", LearnerOptions(
+            run_id=run, layout=o.layout, config=o.learner, transport=transport, run_dir=run_dir, init=o.init,
+            threads=o.learner_threads, supervisor=supervisor))
+        self.launcher.start("labeler", LabelerOptions(
+            run_id=run, layout=o.layout, rig=o.rig, transport=transport, labelers=o.labelers,
+            max_in_flight=o.max_in_flight, run_dir=run_dir, stand_in_ms=o.stand_in_ms, supervisor=supervisor))
         if o.fake_rig:
-            self.launcher.start("fake-rig", "--layout", o.layout, *joined, "--seed", str(o.seed),
-                                *handed("fake-rig", rig=o.rig, **physical))
-        settings = handed("actor", actor=o.actor, rig=o.rig, **physical)
+            self.launcher.start("fake-rig", FakeRigOptions(layout=o.layout, rig=o.rig, ros=o.ros, transport=transport,
+                                                           seed=o.seed, supervisor=supervisor))
+        actor = o.actor if o.ros is None else dataclasses.replace(o.actor, realtime=True)  # a board cannot wait
         for p, rigs in enumerate(share(o.fleet, o.actors)):
-            names = [] if o.actors == 1 else ["--name", f"rig{p}"]  # one process: rig-0 ..., several: rig0-0 ...
-            self.launcher.start("actor", *common, *kept, *init, *(["--rig", "ros"] if physical else []),
-                                *names, "--rigs", str(rigs), *settings)
-        self.launcher.start("actor", *common, *kept, "--evaluate", str(o.eval_episodes), *init,
-                            *handed("evaluator", rig=o.rig), name="evaluator")
+            self.launcher.start("actor", ActorOptions(
+                run_id=run, layout=o.layout, actor=actor, rig=o.rig, transport=transport, ros=o.ros,
+                name=None if o.actors == 1 else f"rig{p}",  # one process: rig-0 ..., several: rig0-0 ...
+                rigs=rigs, init=o.init, run_dir=run_dir, supervisor=supervisor))
+        self.launcher.start("actor", ActorOptions(
+            run_id=run, layout=o.layout, actor=o.actor, rig=o.rig, transport=transport, init=o.init,
+            evaluate=o.eval_episodes, run_dir=run_dir, supervisor=supervisor), name="evaluator")
 
     def _watch_until_done(self) -> None:
         o = self.o

@@ -7,9 +7,10 @@ config fields are generated from the config dataclass (:class:`ConfigFlags`):
 one flag per scalar field, typed by the field, with the field's doc line as
 help and its default shown, so a field added to a config gets its flag.
 
-A launcher hands its child processes their settings as one JSON file of frozen
-configs by name (``--settings FILE``, :func:`write_settings`), never as flags
-turned back into a command line: the child reads the configs as they were.
+A launcher hands each child process its whole options value (the command's
+frozen ``*Options``) as one JSON file (``--settings FILE``, :func:`write_settings`),
+never as flags turned back into a command line: the child reads its options as
+they were built, and ``--settings`` is the only flag it is started with.
 """
 from __future__ import annotations
 
@@ -233,8 +234,6 @@ class RigOptions:
     """(field, value) pairs set by flags, applied after the file."""
     preset: str = presets.DEFAULT
     """The preset (actors/sim/presets.py) that the file and the flags override."""
-    handed: RigConfig | None = None
-    """The rig a launcher handed this process (``--settings``), in place of the preset."""
 
     @staticmethod
     def add(parser: argparse.ArgumentParser) -> None:
@@ -246,12 +245,11 @@ class RigOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "RigOptions":
         return cls(file=args.rig_config, overrides=tuple(RIG_FLAGS.overrides(args).items()),
-                   preset=getattr(args, "preset", None) or presets.DEFAULT, handed=handed(args).get("rig"))
+                   preset=getattr(args, "preset", None) or presets.DEFAULT)
 
     def config(self) -> RigConfig:
-        """The preset (or the rig handed), then the file, then the flags."""
-        base = self.handed if self.handed is not None else presets.preset(self.preset)
-        return RIG_FLAGS.apply(dict(self.overrides), path=self.file, base=base)
+        """The preset, then the file, then the flags."""
+        return RIG_FLAGS.apply(dict(self.overrides), path=self.file, base=presets.preset(self.preset))
 
 
 def add_rig(parser: argparse.ArgumentParser) -> None:
@@ -274,8 +272,6 @@ class RosOptions:
     """JSON file overriding RosRigConfig fields."""
     overrides: tuple[tuple[str, Any], ...] = ()
     """(field, value) pairs set by flags, applied after the file."""
-    handed: RosRigConfig | None = None
-    """The ROS 2 settings a launcher handed this process (``--settings``), in place of the defaults."""
 
     @staticmethod
     def add(parser: argparse.ArgumentParser, *, with_rig: bool = True) -> None:
@@ -293,11 +289,11 @@ class RosOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "RosOptions":
         return cls(rig=getattr(args, "rig", "sim") or "sim", file=getattr(args, "ros_config", None),
-                   overrides=tuple(ROS_FLAGS.overrides(args).items()), handed=handed(args).get("ros"))
+                   overrides=tuple(ROS_FLAGS.overrides(args).items()))
 
     def config(self) -> RosRigConfig:
-        """The defaults (or the settings handed), then the file, then the flags."""
-        return ROS_FLAGS.apply(dict(self.overrides), path=self.file, base=self.handed)
+        """The defaults, then the file, then the flags."""
+        return ROS_FLAGS.apply(dict(self.overrides), path=self.file)
 
 
 def rig_config(args: argparse.Namespace) -> RigConfig:
@@ -310,39 +306,88 @@ def rig_config(args: argparse.Namespace) -> RigConfig:
 
 # -- the settings a launcher hands its child process ---------------------------------
 
-def add_settings(parser: argparse.ArgumentParser, **sections: type) -> None:
-    """``--settings FILE``: the configs a launcher hands this process, one JSON object with a config per section
-    (``sections``: its name -> its class), read once, when the command line is parsed."""
+def check_counts(options: Any, *, at_least_one: tuple[str, ...] = (), non_negative: tuple[str, ...] = (),
+                 positive: tuple[str, ...] = ()) -> None:
+    """A ValueError naming the first field of ``options`` (a command's options, perhaps read from a settings file,
+    which no flag's type checked) out of its range; a field that is None is left out."""
+    for names, ok, what in ((at_least_one, lambda v: v >= 1, "at least 1"), (non_negative, lambda v: v >= 0, ">= 0"),
+                            (positive, lambda v: v > 0 and not math.isinf(v), "a finite number > 0")):
+        for name in names:
+            value = getattr(options, name)
+            if value is not None and not ok(value):
+                raise ValueError(f"{name} must be {what}, got {value}")
+
+
+SETTINGS_FLAG = "--settings"
+"""The one flag a launcher starts a child with: the file of its whole options."""
+
+
+@dataclass(frozen=True)
+class Handed:
+    """What a launcher hands its child process in one file (``--settings FILE``), instead of flags."""
+
+    command: str
+    """The command the file is for (``learner``, ``labeler``, ``actor``, ``fake-rig``, ``router``)."""
+    options: Any
+    """The command's whole options value (its frozen ``*Options`` dataclass), as the launcher built it."""
+    verbose: int = 0
+    """The child's log level (the -v count)."""
+
+
+def add_settings(parser: argparse.ArgumentParser, cls: type) -> None:
+    """``--settings FILE``: the whole options of this command (``cls``), as a launcher hands them, read once when
+    the command line is parsed (:func:`write_settings` writes it). A command given it reads no other flag."""
+    command = parser.prog.split()[-1]
     parser.add_argument(
-        "--settings", metavar="FILE", default={}, type=functools.partial(read_settings, sections=sections),
-        help=f"the settings a launcher hands this process (labyrinth dagger: RUN_DIR/config/ROLE.json): one JSON "
-             f"object of configs by name ({', '.join(sections)}), in place of their defaults; a config file or flag "
-             "given as well overrides them")
+        SETTINGS_FLAG, metavar="FILE", default=None, type=functools.partial(read_settings, command=command, cls=cls),
+        help=f"the options a launcher hands this process (labyrinth dagger: RUN_DIR/config/ROLE.json): one JSON "
+             f"object {{\"command\": \"{command}\", \"verbose\": N, \"options\": {{...}}}} with every field of "
+             f"{cls.__name__}, in place of every other flag")
 
 
-def read_settings(path: str, *, sections: dict[str, type]) -> dict[str, Any]:
-    """The configs of the settings file at ``path`` by section (its name -> the frozen config)."""
+def read_settings(path: str, *, command: str, cls: type) -> Handed:
+    """The :class:`Handed` settings of the file at ``path``, for ``command`` (whose options are a ``cls``)."""
     try:
         raw = config.read_json(path)
-        if not isinstance(raw, dict):
-            raise config.ConfigError(f"{path}: expected a JSON object of configs by name, got {type(raw).__name__}")
-        unknown = sorted(set(raw) - set(sections))
+        if not isinstance(raw, dict) or "options" not in raw:
+            raise config.ConfigError(f"{path}: expected a JSON object with \"command\" and \"options\" (the settings "
+                                     f"file labyrinth dagger writes), got {type(raw).__name__ if not isinstance(raw, dict) else sorted(raw)}")
+        unknown = sorted(set(raw) - {"command", "options", "verbose"})
         if unknown:
-            raise config.ConfigError(f"{path}: unknown section {unknown[0]!r}; this command reads {sorted(sections)}")
-        return {name: config.from_dict(sections[name], value, f"{path} {name}") for name, value in raw.items()}
+            raise config.ConfigError(f"{path}: unknown key {unknown[0]!r}; a settings file holds command, verbose "
+                                     "and options")
+        if raw.get("command") != command:
+            raise config.ConfigError(f"{path}: written for `labyrinth {raw.get('command')}`, not `labyrinth {command}`")
+        verbose = raw.get("verbose", 0)
+        if isinstance(verbose, bool) or not isinstance(verbose, int) or verbose < 0:
+            raise config.ConfigError(f"{path}: verbose must be a whole number >= 0, got {verbose!r}")
+        return Handed(command, config.build(cls, raw["options"], f"{path} options"), verbose)
     except config.ConfigError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def handed(args: argparse.Namespace) -> dict[str, Any]:
-    """The configs a launcher handed this process with ``--settings`` (section -> config; empty if none)."""
-    return getattr(args, "settings", None) or {}
+def handed(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Any | None:
+    """The options a launcher handed this process with ``--settings`` (None if it was given none). Any other flag
+    given beside it is refused: the file holds every setting, so a flag would be silently ignored."""
+    settings = getattr(args, "settings", None)
+    if settings is None:
+        return None
+    given = [action.option_strings[0] for action in parser._actions  # noqa: SLF001 - argparse lists no public way
+             if action.option_strings and action.dest not in ("settings", "help", "handler")
+             and getattr(args, action.dest, action.default) != action.default]
+    if given:
+        raise UsageError(f"{SETTINGS_FLAG} holds every setting of `labyrinth {settings.command}`, so {given[0]} would "
+                         f"be ignored: give either the settings file or the flags")
+    return settings.options
 
 
-def write_settings(path: Path, **configs: Any) -> Path:
-    """Write ``configs`` (section -> frozen config) as the settings file a child reads with ``--settings``."""
+def write_settings(path: Path, command: str, options: Any, *, verbose: int = 0) -> Path:
+    """Write ``options`` (``command``'s whole options value) as the settings file a child reads with ``--settings``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({name: config.to_dict(c) for name, c in configs.items()}, indent=1) + "\n")
+    record = {"command": command, "verbose": verbose, "options": config.to_dict(options)}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=1, default=str) + "\n")
+    tmp.replace(path)
     return path
 
 

@@ -2,12 +2,12 @@
 
 ``labyrinth dagger`` asks :meth:`Restarts.check` every tick of its watch loop::
 
-    restarts = Restarts(launcher, RestartPolicy(tries=3), extra=restart_args)
+    restarts = Restarts(launcher, RestartPolicy(tries=3), handed=restart_options)
     while running:
         restarts.check()        # a role that died is restarted after its backoff; RoleFailed when out of tries
 
-A role restarts where it stopped, through what it already has: the learner with ``--resume`` (its shards, its
-batch ledger and its newest weights), an actor with ``--incarnation K`` (a fresh numbering, so nothing it
+A role restarts where it stopped, through what it already has: the learner handed ``resume`` (its shards, its
+batch ledger and its newest weights), an actor handed ``incarnation`` K (a fresh numbering, so nothing it
 sends passes for a repeat) and the weights it asks the learner's queryable for, the labeller service through
 the actors' recovering publishers (their caches hold the batches it had in flight). A Zenoh session
 reconnects to a restarted router by itself.
@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Any, Callable, Protocol
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ class LauncherLike(Protocol):
 
     def dead(self) -> list: ...
 
-    def restart(self, child, *extra: str): ...
+    def restart(self, child, options: Any = None): ...
 
 
 @dataclass
@@ -99,8 +99,9 @@ class Restarts:
 
     launcher: LauncherLike
     policy: RestartPolicy = field(default_factory=RestartPolicy)
-    extra: Callable[[ChildLike], tuple[str, ...]] = lambda child: ()
-    """The arguments a restarted child gets on top of its first argv (``--resume``, ``--incarnation K``)."""
+    handed: Callable[[ChildLike], Any] = lambda child: None
+    """The options a restarted child is handed (its ``incarnation`` one higher, the learner's ``resume``; None: the
+    same as before)."""
     clock: Callable[[], float] = time.time
     events: list[Restart] = field(default_factory=list)
     _waiting: dict = field(default_factory=dict)
@@ -133,7 +134,7 @@ class Restarts:
         for key, (child, event) in list(self._waiting.items()):
             if now >= event.due:
                 del self._waiting[key]
-                started.append(self.launcher.restart(child, *self.extra(child)))
+                started.append(self.launcher.restart(child, self.handed(child)))
                 event.restarted = self.clock()
         return started
 

@@ -251,3 +251,59 @@ def test_commons_rooms_import_downwards_only():
             if dep_room is not None and dep_room != room:
                 bad.append(f"{name} ({room or 'ground floor'}) imports {dep}")
     assert bad == []
+
+
+ROLE_COMMANDS = ("learner", "labeler", "actor", "fake-rig", "router")
+"""The commands a launcher starts as its children (labyrinth dagger's roles, a bench's router and fake rig)."""
+
+
+def started_with_flags(path: Path) -> list[str]:
+    """Each command line in ``path`` that starts a role's process (``python -m deploy.cli ROLE ...``) with anything
+    but its settings file: ``[..., "deploy.cli", COMMAND, SETTINGS_FLAG, FILE]`` and nothing else. A user's
+    command (``dagger``, ``run``), which a benchmark or an outsider runs as a user types it, is not a role's."""
+    bad = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if not isinstance(node, (ast.List, ast.Tuple)):
+            continue
+        items = node.elts
+        at = next((i for i, e in enumerate(items) if isinstance(e, ast.Constant) and e.value == "deploy.cli"), None)
+        if at is None:
+            continue
+        rest = items[at + 1:]
+        first = rest[0] if rest else None
+        before = isinstance(first, ast.Starred) or (isinstance(first, ast.Constant) and str(first.value).startswith("-"))
+        if isinstance(first, ast.Constant) and not before and first.value not in ROLE_COMMANDS:
+            continue  # a user's command
+        flag = rest[1] if len(rest) > 1 else None
+        handed = (isinstance(flag, ast.Name) and flag.id == "SETTINGS_FLAG") or \
+            (isinstance(flag, ast.Constant) and flag.value == "--settings")
+        if before or len(rest) != 3 or not handed:
+            bad.append(f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path.name}:{node.lineno} "
+                       f"{ast.unparse(node)}")
+    return bad
+
+
+def test_no_child_process_is_started_with_a_setting_as_a_flag():
+    """A launcher hands each child its whole options in one settings file (deploy/options.py: --settings), never
+    as flags turned back into a command line; its Launcher.start takes an options value, not arguments."""
+    import inspect
+
+    from deploy.launch import Launcher
+
+    bad = [line for package in PACKAGES for path in sorted((ROOT / package).rglob("*.py"))
+           for line in started_with_flags(path)]
+    assert bad == []
+    kinds = {p.kind for p in inspect.signature(Launcher.start).parameters.values()}
+    assert inspect.Parameter.VAR_POSITIONAL not in kinds
+
+
+def test_the_flag_scan_sees_a_role_started_with_flags(tmp_path):
+    module = tmp_path / "m.py"
+    module.write_text(
+        'import sys\nA = [sys.executable, "-m", "deploy.cli", "learner", "--run-id", "r"]\n'
+        'B = [sys.executable, "-m", "deploy.cli", command, SETTINGS_FLAG, str(path), "--threads", "2"]\n'
+        'C = [sys.executable, "-m", "deploy.cli", command, SETTINGS_FLAG, str(path)]\n'
+        'D = [sys.executable, "-m", "deploy.cli", "dagger", "--layout", "brio"]\n'
+        'E = [sys.executable, "-m", "deploy.cli", "-v", command, SETTINGS_FLAG, str(path)]\n'
+        'F = [sys.executable, "-m", "deploy.cli", *verbosity, command, SETTINGS_FLAG, str(path)]\n')
+    assert [line.split()[0] for line in started_with_flags(module)] == ["m.py:2", "m.py:3", "m.py:6", "m.py:7"]

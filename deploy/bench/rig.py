@@ -45,7 +45,7 @@ import numpy as np
 
 from actors.ros.config import RosRigConfig
 from deploy.errors import UsageError
-from deploy.options import RigOptions, add_layout, non_negative_float, positive_float, write_settings
+from deploy.options import SETTINGS_FLAG, RigOptions, add_layout, non_negative_float, positive_float, write_settings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -133,17 +133,22 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"bench rig: {exc}") from None
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     handed = Path(tempfile.mkdtemp(prefix="bench-rig-"))
-    settings = write_settings(handed / "fake-rig.json", rig=rig_cfg, ros=ros)  # the fake rig serves what RosRig reads
+    from deploy.roles import FakeRigOptions, RouterOptions
+
+    started_with = {  # each child handed its whole options in a file, as labyrinth dagger's launcher does
+        "router": RouterOptions.on(endpoint),
+        "fake-rig": FakeRigOptions(layout=board.name, rig=rig_cfg, ros=ros, clock="realtime",  # serves what RosRig reads
+                                   transport=TransportConfig(connect=(endpoint,))),
+    }
     tally, timed, steps, episodes, seen, ended = Tally(), [], 0, 0, [], collections.Counter()
     processes = []
     try:
-        for command in (["router", "--listen", endpoint],
-                        ["fake-rig", "--layout", board.name, "--clock", "realtime", "--connect", endpoint,
-                         "--settings", str(settings)]):
-            processes.append(subprocess.Popen([sys.executable, "-m", "deploy.cli", *command], stdout=subprocess.PIPE,
-                                              text=True))
+        for command, handed_options in started_with.items():
+            settings = write_settings(handed / f"{command}.json", command, handed_options)
+            processes.append(subprocess.Popen([sys.executable, "-m", "deploy.cli", command, SETTINGS_FLAG, str(settings)],
+                                              stdout=subprocess.PIPE, text=True))
             if not processes[-1].stdout.readline():  # its first line: listening, then serving
-                raise UsageError(f"bench rig: `labyrinth {command[0]}` ended before it started (its log is above)")
+                raise UsageError(f"bench rig: `labyrinth {command}` ended before it started (its log is above)")
         session = open_session(TransportConfig(connect=(endpoint,)))
         try:
             with RosRig(session, board, rig_cfg, ros, reporter=tally) as rig:

@@ -16,81 +16,26 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import logging
 import sys
 import threading
-from dataclasses import dataclass
 
-from actors.rig_actor import ActorConfig
-from actors.ros.config import RosRigConfig
-from actors.sim.config import RigConfig
 from common import layout as layouts
 from common.wire import metrics as m
 from common.files import mixture
 from common.wire.keys import Keys
-from common.wire.transport import Bus, TransportConfig
+from common.wire.transport import Bus
 from deploy import net, options, supervision
 from deploy.errors import UsageError
+from deploy.roles import MAX_RIGS, ActorOptions
+from deploy.roles import ACTOR_FLAGS as FLAGS
 
 log = logging.getLogger(__name__)
 
-MAX_RIGS = 512
-"""Rigs one actor process drives at most: four figures each go in its metrics report (common.wire.schema.Numbers)."""
-FLAGS = options.ConfigFlags(ActorConfig)
-"""A flag per ActorConfig field: ``--batch``, ``--beta``, ``--label-every``, ``--realtime``, ``--deadline-ms`` ..."""
-
-
-@dataclass(frozen=True)
-class ActorOptions:
-    """Everything ``labyrinth actor`` is told."""
-
-    run_id: str
-    """The run it drives for."""
-    layout: str
-    """The board: a built-in name or a layout file."""
-    actor: ActorConfig
-    """How it drives, streams and waits: the defaults (or those handed), then the flags; realtime on a board."""
-    rig: RigConfig
-    """The simulated rig, or the model of the physical one: the preset (or the rig handed), ``--rig-config``, flags."""
-    transport: TransportConfig
-    """How to reach the router."""
-    ros: RosRigConfig | None = None
-    """The physical rig's ROS 2 settings with ``--rig ros`` (None: the simulated rig)."""
-    name: str | None = None
-    """The rig's name, unique in the run (default: rig-0; for a fleet, the prefix of its rigs' names, default rig)."""
-    rigs: int = 1
-    """Simulated rigs this actor drives, each a rig of its own (NAME-0, NAME-1, ...): a fleet."""
-    incarnation: int = 0
-    """This rig's restart count: the process is NAME.K, with its own batch numbers and episode seeds."""
-    init: str | None = None
-    """The model to start from (None: a random network seeded by ``actor.seed``)."""
-    inference: str = "auto"
-    """The network's inference path."""
-    evaluate: int | None = None
-    """Be the evaluator: this many held-out episodes per new version (None: the rig actor)."""
-    run_dir: str | None = None
-    """Where the rig's counters are kept, so that they span its restarts (None: not kept)."""
-    supervisor: str | None = None
-    """The liveliness key of the process that started this one (None: none watched)."""
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "ActorOptions":
-        physical = options.RosOptions.from_args(args)
-        ros = physical.config() if physical.rig == "ros" else None
-        actor = FLAGS.apply(FLAGS.overrides(args), base=options.handed(args).get("actor"))
-        if ros is not None:
-            actor = dataclasses.replace(actor, realtime=True)  # a board cannot wait
-        return cls(run_id=net.run_id(args.run_id), layout=args.layout, actor=actor,
-                   rig=options.RigOptions.from_args(args).config(), transport=net.transport_config(args), ros=ros,
-                   name=args.name, rigs=args.rigs, incarnation=args.incarnation, init=args.init, inference=args.inference,
-                   evaluate=args.evaluate, run_dir=args.run_dir, supervisor=args.supervisor)
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("actor", help="run the rig actor (or, with --evaluate, the evaluator)", description=__doc__)
-    net.add_run(p)
+    net.add_run(p, required=False)
     options.add_layout(p)
     p.add_argument("--name", help="the rig's name, unique in the run (default: rig-0; with --rigs K, the prefix of the "
                                   "rigs' names: NAME-0 ... NAME-(K-1), default rig)")
@@ -108,13 +53,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--run-dir", metavar="DIR", help="keep the rig's counters in DIR, so that a restart (--incarnation) "
                                                     "goes on counting where the dead process stopped (labyrinth dagger "
                                                     "sets it)")
-    options.add_settings(p, actor=ActorConfig, rig=RigConfig, ros=RosRigConfig)
+    options.add_settings(p, ActorOptions)
     FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
     net.add_transport(p)
     options.add_rig(p)
     options.RosOptions.add(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=lambda args: main(ActorOptions.from_args(args)))
+    p.set_defaults(handler=lambda args: main(options.handed(p, args) or ActorOptions.from_args(args)))
 
 
 def main(o: ActorOptions) -> int:

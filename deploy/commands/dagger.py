@@ -26,9 +26,9 @@ from actors.rig_actor import ActorConfig
 from common import layout as layouts
 from common.files import mixture
 from deploy import net, options
-from deploy.commands.labeler import default_labelers
-from deploy.commands.learner import add_learner_flags, learner_config
+from deploy.commands.learner import add_learner_flags
 from deploy.online_run import COMMAND_SET, DaggerOptions
+from deploy.roles import default_labelers, learner_config
 
 if TYPE_CHECKING:
     from actors.eval_table import Table

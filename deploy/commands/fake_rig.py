@@ -12,39 +12,10 @@ from __future__ import annotations
 import argparse
 import json
 import threading
-from dataclasses import dataclass
 
 from actors.ros.fake_cyberrunner import CLOCKS
-from actors.ros.config import RosRigConfig
-from actors.sim.config import RigConfig
-from common.wire.transport import TransportConfig
 from deploy import net, options, supervision
-
-
-@dataclass(frozen=True)
-class FakeRigOptions:
-    """Everything ``labyrinth fake-rig`` is told."""
-
-    layout: str
-    """The board: a built-in name or a layout file."""
-    rig: RigConfig
-    """The simulated rig behind the interface: the preset (or the rig handed), ``--rig-config``, flags."""
-    ros: RosRigConfig
-    """The real rig's ROS 2 names it serves."""
-    transport: TransportConfig
-    """How to reach the router."""
-    seed: int = 0
-    """Seed of the first episode."""
-    clock: str = "realtime"
-    """``realtime`` (the camera's rate, commands held) or ``lockstep`` (one step per command)."""
-    supervisor: str | None = None
-    """The liveliness key of the process that started this one (None: none watched)."""
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "FakeRigOptions":
-        return cls(layout=args.layout, rig=options.RigOptions.from_args(args).config(),
-                   ros=options.RosOptions.from_args(args).config(), transport=net.transport_config(args),
-                   seed=args.seed, clock=args.clock, supervisor=args.supervisor)
+from deploy.roles import FakeRigOptions
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,12 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock", choices=CLOCKS, default="realtime",
                    help="realtime: the camera's rate, commands held (a board); lockstep: one step per command "
                         "(default: realtime)")
-    options.add_settings(p, rig=RigConfig, ros=RosRigConfig)
+    options.add_settings(p, FakeRigOptions)
     net.add_transport(p)
     options.add_rig(p)
     options.RosOptions.add(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=lambda args: main(FakeRigOptions.from_args(args)))
+    p.set_defaults(handler=lambda args: main(options.handed(p, args) or FakeRigOptions.from_args(args)))
 
 
 def main(o: FakeRigOptions) -> int:

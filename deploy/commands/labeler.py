@@ -10,66 +10,20 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-from dataclasses import dataclass
 from pathlib import Path
 
-from actors.sim.config import RigConfig
 from common.wire import metrics as m
 from common.wire.keys import Keys
-from common.wire.transport import Bus, TransportConfig
+from common.wire.transport import Bus
 from deploy import net, options, supervision
+from deploy.roles import LabelerOptions, default_labelers
 
 log = logging.getLogger(__name__)
 
 
-def default_labelers() -> int:
-    return max(1, (os.cpu_count() or 2) - 1)
-
-
-@dataclass(frozen=True)
-class LabelerOptions:
-    """Everything ``labyrinth labeler`` is told."""
-
-    run_id: str
-    """The run whose states it labels."""
-    layout: str
-    """The board: a built-in name or a layout file."""
-    rig: RigConfig
-    """The rig whose model the experts plan on: the preset (or the rig handed), ``--rig-config``, flags."""
-    transport: TransportConfig
-    """How to reach the router."""
-    labelers: int = 1
-    """Expert workers, one CPU each."""
-    max_in_flight: int = 2
-    """Calls in flight per worker."""
-    ray_address: str | None = None
-    """The Ray cluster to join (None: start a local Ray)."""
-    local: bool = False
-    """Label in this process, without Ray."""
-    name: str | None = None
-    """The process name (None: labeler-HOST-PID)."""
-    run_dir: str | None = None
-    """Where its journal and counters are kept, so that its totals span its restarts (None: not kept)."""
-    stand_in_ms: float | None = None
-    """Benchmarks only: stand-in experts that answer each state after this many ms asleep (labeler/standin.py)."""
-    incarnation: int = 0
-    """Its restart count (0: a first start, which begins a new journal)."""
-    supervisor: str | None = None
-    """The liveliness key of the process that started this one (None: none watched)."""
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "LabelerOptions":
-        return cls(run_id=net.run_id(args.run_id), layout=args.layout, rig=options.RigOptions.from_args(args).config(),
-                   transport=net.transport_config(args), labelers=args.labelers, max_in_flight=args.max_in_flight,
-                   ray_address=args.ray_address, local=args.local, name=args.name, run_dir=args.run_dir,
-                   stand_in_ms=args.stand_in_ms,
-                   incarnation=args.incarnation, supervisor=args.supervisor)
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("labeler", help="run the labeller service (Ray pool of MPC experts)", description=__doc__)
-    net.add_run(p)
+    net.add_run(p, required=False)
     options.add_layout(p)
     p.add_argument("--labelers", type=options.positive_int, default=default_labelers(),
                    help=f"expert workers, one CPU each (default: cores minus one = {default_labelers()})")
@@ -87,11 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--incarnation", type=options.non_negative_int, default=0, metavar="K",
                    help="this service's K-th restart (labyrinth dagger sets it): it goes on from the journal and "
                         "counters in --run-dir (default: 0, a new journal)")
-    options.add_settings(p, rig=RigConfig)
+    options.add_settings(p, LabelerOptions)
     net.add_transport(p)
     options.add_rig(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=lambda args: main(LabelerOptions.from_args(args)))
+    p.set_defaults(handler=lambda args: main(options.handed(p, args) or LabelerOptions.from_args(args)))
 
 
 def build_backend(o: LabelerOptions, spec):

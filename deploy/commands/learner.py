@@ -9,53 +9,18 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
-from common import config, layout as layouts
+from common import layout as layouts
 from common.wire import metrics as m
 from common.files import mixture
 from common.wire.keys import Keys
-from common.wire.transport import Bus, TransportConfig
+from common.wire.transport import Bus
 from deploy import net, options, supervision
 from deploy.errors import UsageError
-from learner.config import LearnerConfig
+from deploy.roles import LearnerOptions
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class LearnerOptions:
-    """Everything ``labyrinth learner`` is told."""
-
-    run_id: str
-    """The run it learns for."""
-    layout: str
-    """The board: a built-in name or a layout file."""
-    config: LearnerConfig
-    """How it retrains: the defaults (or those handed), ``--config``, then ``--increment`` and ``--device``."""
-    transport: TransportConfig
-    """How to reach the router."""
-    run_dir: str | None = None
-    """Where the dataset shards and weights go."""
-    resume: str | None = None
-    """Go on from the learner that stopped (or died) in this run directory."""
-    init: str | None = None
-    """The model to start from."""
-    threads: int | None = None
-    """Torch CPU threads (None: torch's choice)."""
-    name: str | None = None
-    """The process name (None: learner-HOST-PID)."""
-    supervisor: str | None = None
-    """The liveliness key of the process that started this one (None: none watched)."""
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "LearnerOptions":
-        cfg = learner_config(args.config, increment=args.increment, device=args.device,
-                             base=options.handed(args).get("learner"))
-        return cls(run_id=net.run_id(args.run_id), layout=args.layout, config=cfg, transport=net.transport_config(args),
-                   run_dir=args.run_dir, resume=args.resume, init=args.init, threads=args.threads, name=args.name,
-                   supervisor=args.supervisor)
 
 
 def add_learner_flags(group: argparse._ActionsContainer, *, config_flag: str = "--config") -> None:
@@ -66,22 +31,9 @@ def add_learner_flags(group: argparse._ActionsContainer, *, config_flag: str = "
     group.add_argument("--device", help="auto (default: CUDA when present), cpu, cuda or cuda:N")
 
 
-def learner_config(path: str | None, *, increment: int | None = None, device: str | None = None,
-                   base: LearnerConfig | None = None) -> LearnerConfig:
-    """``base`` (default: LearnerConfig's defaults), then the JSON file at ``path``, then ``--increment`` and
-    ``--device``."""
-    cfg = config.load(LearnerConfig, path, base=base)
-    overrides: dict = {}
-    if increment is not None:
-        overrides["increment_samples"] = increment
-    if device is not None:
-        overrides["train"] = {"device": device}
-    return config.merge(cfg, overrides, "command line") if overrides else cfg
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("learner", help="run the online learner", description=__doc__)
-    net.add_run(p)
+    net.add_run(p, required=False)
     options.add_layout(p)
     p.add_argument("--run-dir", metavar="DIR", help="where the dataset shards and weights go")
     p.add_argument("--resume", metavar="RUN_DIR",
@@ -92,10 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", metavar="MODEL", help="start from this model (its version is the first)")
     p.add_argument("--threads", type=options.positive_int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--name", help="process name (default: learner-HOST-PID)")
-    options.add_settings(p, learner=LearnerConfig)
+    options.add_settings(p, LearnerOptions)
     net.add_transport(p)
     supervision.add_flag(p)
-    p.set_defaults(handler=lambda args: main(LearnerOptions.from_args(args)))
+    p.set_defaults(handler=lambda args: main(options.handed(p, args) or LearnerOptions.from_args(args)))
 
 
 def main(o: LearnerOptions) -> int:

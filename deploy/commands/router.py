@@ -25,8 +25,9 @@ from pathlib import Path
 
 from common.wire.access import roles_acl
 from common.wire.transport import CERTS_ENV, DEFAULT_ENDPOINT, SECURE_PROTOCOLS, TransportConfig, open_session
-from deploy import net, supervision
+from deploy import net, options, supervision
 from deploy.errors import UsageError
+from deploy.roles import RouterOptions
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,7 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default over tls/: only the learner publishes weights, the labeller labels, the actor states)")
     p.add_argument("--insecure", action="store_true",
                    help="listen off loopback without TLS or access control (anyone who reaches the port joins)")
-    p.set_defaults(handler=main)
+    options.add_settings(p, RouterOptions)
+    p.set_defaults(handler=lambda args: main(options.handed(p, args) or RouterOptions.from_args(args)))
 
 
 def is_loopback(endpoint: str) -> bool:
@@ -60,10 +62,10 @@ def is_loopback(endpoint: str) -> bool:
         return False  # a host name, or a unix socket path: reachable from elsewhere as far as we know
 
 
-def access_control(args: argparse.Namespace, cfg: TransportConfig) -> str | None:
-    """The ACL to enforce: ``--acl``'s file, else the roles' where identities are proven (TLS, passwords), else none."""
-    if args.acl:
-        path = Path(args.acl)
+def access_control(acl: str | None, cfg: TransportConfig) -> str | None:
+    """The ACL to enforce: ``acl``'s file, else the roles' where identities are proven (TLS, passwords), else none."""
+    if acl:
+        path = Path(acl)
         if not path.is_file():
             raise UsageError(f"router: --acl {path}: no such file; pass Zenoh's access_control section as JSON5")
         return path.read_text()
@@ -90,25 +92,20 @@ def check_exposure(cfg: TransportConfig, *, insecure: bool) -> None:
                 f"--host THIS_HOST` and pass --certs certs (or set {CERTS_ENV}=certs)")
 
 
-def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = TransportConfig(mode="router", connect=tuple(args.connect or ()), listen=tuple(args.listen or (DEFAULT_ENDPOINT,)),
-                              config_file=args.zenoh_config, lease_ms=args.lease_ms, identity=args.identity,
-                              **net.auth_fields(args))
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    check_exposure(cfg, insecure=args.insecure)
-    cfg = replace(cfg, access_control=access_control(args, cfg))
+def main(o: RouterOptions) -> int:
+    cfg = o.transport
+    check_exposure(cfg, insecure=o.insecure)
+    cfg = replace(cfg, access_control=access_control(o.acl, cfg))
     stop = threading.Event()
     net.stop_on_signals(stop)
     session = open_session(cfg)
     try:
         secured = f"mutual TLS with {cfg.certs}, " if cfg.secure else ""
         secured += f"user/password from {cfg.certs} (not encrypted), " if cfg.passwords else ""
-        rules = "access control: " + ((args.acl or "the roles'") if cfg.access_control else "none")
+        rules = "access control: " + ((o.acl or "the roles'") if cfg.access_control else "none")
         print(f"labyrinth router: listening on {', '.join(cfg.listen)} ({secured}{rules}; zenoh id {session.zid()})",
               flush=True)
-        with supervision.watch(session, args.supervisor, stop):
+        with supervision.watch(session, o.supervisor, stop):
             while not stop.wait(0.5):
                 pass
     finally:

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
-from common import config
+from common import config, layout as layouts
+from common.files import modelfile
+from actors.rig_actor import initial_policy
 from deploy.cli import build_parser, main
 
 
@@ -117,52 +120,99 @@ def test_a_refused_run_or_actor_value_names_its_flag(capsys, tmp_path, argv, mes
     assert not (tmp_path / "r").exists()  # refused before anything starts
 
 
-class _Recorder:
-    """Stands in for the launcher: keeps each child's argv instead of starting it."""
+class _Popen:
+    """Stands in for subprocess.Popen in the launcher: keeps each child's argv instead of starting it."""
 
-    def __init__(self):
-        self.started: dict[str, list[str]] = {}
+    started: list[list[str]] = []
 
-    def start(self, role: str, *args: str, name: str | None = None):
-        self.started[name or role] = [role, *args]
+    def __init__(self, argv, **_):
+        _Popen.started.append(list(argv))
+        self.pid, self.returncode = 2**30 + len(_Popen.started), None  # above Linux's pid_max: no process's
+
+    def poll(self):
+        return self.returncode
+
+    def wait(self, timeout=None):
+        self.returncode = -9
+        return self.returncode
 
 
-def test_each_role_reads_back_exactly_the_configs_dagger_hands_it(tmp_path):
-    """dagger writes RUN_DIR/config/ROLE.json; the role's own options, parsed from its argv, are those configs."""
-    from actors.ros.config import RosRigConfig
-    from deploy.commands.actor import ActorOptions
-    from deploy.commands.dagger import dagger_options
-    from deploy.commands.fake_rig import FakeRigOptions
-    from deploy.commands.labeler import LabelerOptions
-    from deploy.commands.learner import LearnerOptions
+def _launched(monkeypatch, o, connect=("tcp/127.0.0.1:7447",)):
+    """Each child's argv, by its stem, as the real launcher starts them for the run ``o``."""
+    from deploy import launch
     from deploy.online_run import OnlineRun
+
+    monkeypatch.setattr(launch.subprocess, "Popen", _Popen)
+    _Popen.started = []
+    run = OnlineRun(o)
+    run._run_key = str(o.run_dir / "run.key")
+    run._start_roles(connect)
+    return {c.stem: c.argv for c in run.launcher.children}, run
+
+
+def test_each_role_reads_back_exactly_the_options_dagger_hands_it(tmp_path, monkeypatch):
+    """dagger writes RUN_DIR/config/NAME.json, the child's whole options; the child's argv is that file alone, and
+    the options it parses from it are those dagger built."""
+    from actors.ros.config import RosRigConfig
+    from deploy.commands.dagger import dagger_options
+    from deploy.options import SETTINGS_FLAG, handed
 
     rig_file = tmp_path / "rig.json"
     rig_file.write_text('{"model": {"damping": 0.31}, "timeout_s": 20}')
+    board = layouts.load("test")
+    modelfile.save(tmp_path / "start.safetensors", initial_policy(board.name, half_extent=board.half_extent,
+                                                                   tilt_max=np.radians([9, 6]), seed=0))
     o = dagger_options(build_parser().parse_args(
-        ["dagger", "--layout", "test", "--run-dir", str(tmp_path / "run"), "--beta", "0.25", "--beta-rounds", "0",
+        ["-vv", "dagger", "--layout", "test", "--run-dir", str(tmp_path / "run"), "--beta", "0.25", "--beta-rounds", "0",
          "--label-every", "3", "--deadline-ms", "45", "--label-timeout-s", "9", "--seed", "11", "--preset", "nominal",
          "--rig-config", str(rig_file), "--surface", "0.2", "--rig", "ros", "--ros-keys", "rmw_zenoh", "--ros-domain",
-         "5", "--fake-rig", "--increment", "250", "--device", "cpu", "--max-in-flight", "3", "--threads", "2"]))
-    run = OnlineRun(o)
-    run.launcher = _Recorder()
-    run._start_roles(("tcp/127.0.0.1:7447",))
-    argv = run.launcher.started
+         "5", "--fake-rig", "--increment", "250", "--device", "cpu", "--max-in-flight", "3", "--threads", "2",
+         "--init", str(tmp_path / "start.safetensors")]))
+    argv, run = _launched(monkeypatch, o)
     assert sorted(argv) == ["actor", "evaluator", "fake-rig", "labeler", "learner"]
     assert sorted(p.name for p in (tmp_path / "run" / "config").iterdir()) == [
         "actor.json", "evaluator.json", "fake-rig.json", "labeler.json", "learner.json"]
-    parse = build_parser().parse_args
-    actor = ActorOptions.from_args(parse(argv["actor"]))
+    for stem, child in argv.items():  # python -m deploy.cli COMMAND --settings FILE: no other flag
+        assert child[3:] == [child[3], SETTINGS_FLAG, str(tmp_path / "run" / "config" / f"{stem}.json")]
+
+    def parsed(stem):
+        parser = build_parser()
+        args = parser.parse_args(argv[stem][3:])
+        assert args.settings.verbose == 2  # the log level travels in the file too
+        command = parser._subparsers._group_actions[0].choices[args.command]
+        return handed(command, args)
+
+    actor = parsed("actor")
     assert actor.actor == dataclasses.replace(o.actor, realtime=True)  # on a board, as the actor always is
-    assert (actor.rig, actor.ros, actor.evaluate) == (o.rig, o.ros, None)
+    assert (actor.rig, actor.ros, actor.evaluate, actor.init, actor.rigs) == (o.rig, o.ros, None, o.init, 1)
+    assert actor.transport.connect == ("tcp/127.0.0.1:7447",) and actor.transport.run_key == run._run_key
+    assert actor.supervisor == run.keys.alive("dagger", run.process) and actor.run_id == o.run_id
     assert o.rig.model.damping == 0.31 and o.rig.timeout_s == 20.0 and o.rig.surface_deg == 0.2
     assert o.ros == RosRigConfig(keys="rmw_zenoh", domain=5)
-    evaluator = ActorOptions.from_args(parse(argv["evaluator"]))
+    evaluator = parsed("evaluator")
     assert (evaluator.rig, evaluator.ros, evaluator.evaluate) == (o.rig, None, o.eval_episodes)  # the simulator
-    assert LearnerOptions.from_args(parse(argv["learner"])).config == o.learner
+    learner = parsed("learner")
+    assert (learner.config, learner.threads, learner.run_dir, learner.init) == (o.learner, 2, str(o.run_dir), o.init)
     assert (o.learner.increment_samples, o.learner.train.device) == (250, "cpu")
-    labeler = LabelerOptions.from_args(parse(argv["labeler"]))
+    labeler = parsed("labeler")
     assert (labeler.rig, labeler.max_in_flight, labeler.labelers) == (o.rig, 3, o.labelers)
-    fake = FakeRigOptions.from_args(parse(argv["fake-rig"]))
+    fake = parsed("fake-rig")
     assert (fake.rig, fake.ros, fake.seed) == (o.rig, o.ros, 11)
-    assert "--beta" not in argv["actor"] and "--surface" not in argv["labeler"]  # settings travel in the file only
+
+
+def test_a_fleets_actors_each_get_a_file_and_a_restart_its_next_incarnation(tmp_path, monkeypatch):
+    from deploy.commands.dagger import dagger_options
+
+    o = dagger_options(build_parser().parse_args(
+        ["dagger", "--layout", "test", "--run-dir", str(tmp_path / "run"), "--rigs", "5", "--actors", "2"]))
+    argv, run = _launched(monkeypatch, o)
+    assert sorted(argv) == ["actor", "actor-2", "evaluator", "labeler", "learner"]
+    actors = [c for c in run.launcher.children if c.role == "actor"]
+    assert [(c.options.name, c.options.rigs) for c in actors] == [("rig0", 3), ("rig1", 2)]
+    second = run.launcher.restart(actors[1], run._restart_options(actors[1]))
+    assert (second.stem, second.options.incarnation, second.options.name) == ("actor-2", 1, "rig1")
+    assert second.argv[-1] == str(tmp_path / "run" / "config" / "actor-2.1.json")
+    learner = next(c for c in run.launcher.children if c.role == "learner")
+    again = run.launcher.restart(learner, run._restart_options(learner))
+    assert again.options.resume == str(o.run_dir) and again.argv[-1].endswith("learner.1.json")
+    assert again.options == dataclasses.replace(learner.options, resume=str(o.run_dir))

@@ -10,7 +10,7 @@ import pytest
 from actors.sim import presets
 from actors.sim.config import RigConfig
 from common import config
-from deploy.cli import build_parser
+from deploy.cli import build_parser, main
 from deploy.commands.collect import CollectOptions
 from deploy.commands.sim import SimOptions
 from deploy.commands.train import TrainOptions
@@ -171,43 +171,70 @@ def test_plain_dests_take_the_defaults_a_command_sets():
     assert flags.overrides(parser.parse_args([])) == {"count": 5}
 
 
-def _handed_parser():
-    from actors.ros.config import RosRigConfig
-    from deploy.options import RosOptions, add_settings
-
-    parser = argparse.ArgumentParser(prog="child")
-    add_settings(parser, rig=RigConfig, ros=RosRigConfig)
-    RigOptions.add(parser)
-    RosOptions.add(parser)
-    return parser
-
-
-def test_the_settings_file_handed_to_a_child_holds_its_configs_exactly(tmp_path):
-    from actors.ros.config import RosRigConfig
-    from deploy.options import RosOptions, handed, write_settings
+def _labeler_options(tmp_path):
+    from common.wire.transport import TransportConfig
+    from deploy.commands.labeler import LabelerOptions
 
     rig = dataclasses.replace(presets.NOMINAL, timeout_s=12.5, surface_deg=0.3)
-    ros = RosRigConfig(keys="rmw_zenoh", domain=7, sign_x=-1.0)
-    path = write_settings(tmp_path / "config" / "child.json", rig=rig, ros=ros)
-    args = _handed_parser().parse_args(["--settings", str(path)])  # with no --preset: the real one, replaced
-    assert handed(args) == {"rig": rig, "ros": ros}
-    assert RigOptions.from_args(args).config() == rig and RosOptions.from_args(args).config() == ros
-    again = _handed_parser().parse_args(["--settings", str(path), "--surface", "0", "--ros-domain", "3"])  # flags win
-    assert RigOptions.from_args(again).config() == dataclasses.replace(rig, surface_deg=0.0)
-    assert RosOptions.from_args(again).config().domain == 3
+    return LabelerOptions(run_id="r1", layout="test", rig=rig, labelers=3, max_in_flight=4, stand_in_ms=20.0,
+                          transport=TransportConfig(connect=("tcp/127.0.0.1:7001", "tcp/127.0.0.1:7002"),
+                                                    run_key=str(tmp_path / "run.key"), certs=None, passwords=False),
+                          run_dir=str(tmp_path), incarnation=2, supervisor="labyrinth/r1/alive/dagger/d")
+
+
+def _child(argv):
+    """The parser of the command ``argv`` starts, and its parsed namespace."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return parser._subparsers._group_actions[0].choices[args.command], args
+
+
+def test_the_settings_file_handed_to_a_child_holds_its_whole_options_exactly(tmp_path):
+    from deploy.options import handed, write_settings
+
+    o = _labeler_options(tmp_path)
+    path = write_settings(tmp_path / "config" / "labeler.json", "labeler", o, verbose=2)
+    command, args = _child(["labeler", "--settings", str(path)])  # no --run-id: the file holds it
+    assert handed(command, args) == o and args.settings.verbose == 2
+    assert isinstance(handed(command, args).transport.connect, tuple)
+
+
+@pytest.mark.parametrize("flags", [["--labelers", "2"], ["--run-id", "r2"], ["--surface", "0"], ["--local"]])
+def test_a_flag_beside_a_settings_file_is_refused_not_ignored(tmp_path, flags):
+    from deploy.errors import UsageError
+    from deploy.options import handed, write_settings
+
+    path = write_settings(tmp_path / "labeler.json", "labeler", _labeler_options(tmp_path))
+    command, args = _child(["labeler", "--settings", str(path), *flags])
+    with pytest.raises(UsageError, match=f"--settings holds every setting of `labyrinth labeler`, so {flags[0]}"):
+        handed(command, args)
+
+
+def test_a_role_without_a_settings_file_needs_its_run_id(capsys):
+    assert main(["labeler", "--local"]) == 2
+    assert "--run-id ID is required" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("content, message", [
-    ('{"rig": {"timeout_s": 5}, "actor": {}}', "unknown section 'actor'; this command reads ['rig', 'ros']"),
-    ('{"rig": {"timeout": 5}}', "rig: unknown key 'timeout'"),
-    ('{"rig": {"timeout_s": 0}}', "rig: timeout_s must be a positive number of seconds"),
-    ('[1]', "expected a JSON object of configs by name, got list"),
-    ('{"rig": ', "invalid JSON at line 1"),
+    ('{"command": "labeler", "options": {"run_id": "r", "layout": "test", "rig": {}, "transport": {}, "labelers": 0}}',
+     "labelers"),
+    ('{"command": "labeler", "options": {"run_id": "r", "layout": "test", "rig": {"timeout": 5}, "transport": {}}}',
+     "options.rig: unknown key 'timeout'"),
+    ('{"command": "labeler", "options": {"run_id": "r", "layout": "test", "rig": {"timeout_s": 0}, "transport": {}}}',
+     "timeout_s must be a positive number of seconds"),
+    ('{"command": "labeler", "options": {"run_id": "r", "layout": "test", "rig": {}}}', "missing key 'transport'"),
+    ('{"command": "labeler", "options": {"run_id": "r", "layout": "test", "rig": {}, "transport": {}, "gpus": 1}}',
+     "options: unknown key 'gpus'"),
+    ('{"command": "actor", "options": {}}', "written for `labyrinth actor`, not `labyrinth labeler`"),
+    ('{"command": "labeler", "verbose": "lots", "options": {}}', "verbose must be a whole number >= 0"),
+    ('{"rig": {"timeout_s": 5}}', 'expected a JSON object with "command" and "options"'),
+    ('[1]', 'expected a JSON object with "command" and "options"'),
+    ('{"command": ', "invalid JSON at line 1"),
 ])
 def test_a_bad_settings_file_is_refused_naming_the_flag(tmp_path, capsys, content, message):
     path = tmp_path / "child.json"
     path.write_text(content)
     with pytest.raises(SystemExit) as info:
-        _handed_parser().parse_args(["--settings", str(path)])
+        build_parser().parse_args(["labeler", "--settings", str(path)])
     err = capsys.readouterr().err
-    assert info.value.code == 2 and "child: error: argument --settings: " in err and message in err
+    assert info.value.code == 2 and "labeler: error: argument --settings: " in err and message in err

@@ -18,7 +18,7 @@ class StubProcess:
 class StubChild:
     role: str
     incarnation: int = 0
-    argv: list = field(default_factory=list)
+    options: dict = field(default_factory=dict)
     process: StubProcess = field(default_factory=StubProcess)
 
     @property
@@ -42,10 +42,10 @@ class StubLauncher:
     def dead(self) -> list:
         return [c for c in self.children if not c.alive and c.process.returncode != 0]
 
-    def restart(self, child, *extra: str):
-        new = StubChild(child.role, child.incarnation + 1, [*child.argv, *extra])
+    def restart(self, child, options=None):
+        new = StubChild(child.role, child.incarnation + 1, child.options if options is None else options)
         self.children[self.children.index(child)] = new
-        self.restarted.append((child.role, new.incarnation, extra))
+        self.restarted.append((child.role, new.incarnation, new.options))
         return new
 
 
@@ -58,11 +58,11 @@ class Clock:
 
 
 def _restarts(launcher, clock, **policy) -> Restarts:
-    extra = lambda child: ("--incarnation", str(child.incarnation + 1)) if child.role == "actor" else ()  # noqa: E731
-    return Restarts(launcher, RestartPolicy(**policy), extra=extra, clock=clock)
+    handed = lambda child: {"incarnation": child.incarnation + 1} if child.role == "actor" else None  # noqa: E731
+    return Restarts(launcher, RestartPolicy(**policy), handed=handed, clock=clock)
 
 
-def test_a_dead_role_is_restarted_after_its_backoff_with_its_extra_arguments():
+def test_a_dead_role_is_restarted_after_its_backoff_with_the_options_it_goes_on_with():
     launcher, clock = StubLauncher("learner", "actor"), Clock()
     restarts = _restarts(launcher, clock, tries=3, backoff_s=2.0)
     launcher.die("actor")
@@ -71,7 +71,7 @@ def test_a_dead_role_is_restarted_after_its_backoff_with_its_extra_arguments():
     assert restarts.check() == []
     clock.now += 0.2
     started = restarts.check()
-    assert [c.role for c in started] == ["actor"] and launcher.restarted == [("actor", 1, ("--incarnation", "1"))]
+    assert [c.role for c in started] == ["actor"] and launcher.restarted == [("actor", 1, {"incarnation": 1})]
     assert restarts.waiting == [] and restarts.events[0].row()["waited_s"] == pytest.approx(2.1)
     assert restarts.check() == []  # the new one lives: nothing more to do
 
