@@ -95,14 +95,15 @@ class DaggerOptions:
     """Wait before a role's first restart, doubling with each further one (at most 30 s)."""
     rss_every_s: float = 60.0
     """How often the resident memory of every role is sampled for the summary."""
-    run_dir: Path = Path("runs/dagger")
-    """Where everything goes."""
-    run_id: str = "dagger"
-    """The run's id: every key of the run lives under labyrinth/RUN_ID/."""
+    run_dir: Path | None = None
+    """Where everything goes (None: runs/RUN_ID)."""
+    run_id: str = field(default_factory=lambda: net.run_id(None))
+    """The run's id: every key of the run lives under labyrinth/RUN_ID/ (default: from the time, and a random
+    suffix)."""
     connect: tuple[str, ...] = ()
     """The router to join (empty: an embedded one, on ``listen``)."""
-    listen: str = "tcp/127.0.0.1:7447"
-    """The embedded router's endpoint."""
+    listen: str | None = None
+    """The embedded router's endpoint (None: a free port on 127.0.0.1, chosen as the run starts)."""
     init: str | None = None
     """The model every role starts from (None: a random network)."""
     run_key: str | None = None
@@ -134,6 +135,7 @@ class DaggerOptions:
     """The learning recipe's settings as the roles run them (inputs, labels, beta, training), for the summary."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "run_dir", Path(f"runs/{self.run_id}") if self.run_dir is None else Path(self.run_dir))
         if self.until_distance == 0:
             object.__setattr__(self, "until_distance", None)  # 0 on the command line: no such end
         for name in ("labelers", "max_in_flight", "actors", "rigs", "threads", "increments", "eval_episodes"):
@@ -248,7 +250,9 @@ class OnlineRun:
                                                               max_backoff_s=max(30.0, options.restart_backoff_s)),
                                  handed=self._restart_options)
         self._weights_decoder = wire.Decoder(Weights, where="dagger weights")
-        outsider = Outsider(endpoint=options.connect[0] if options.connect else options.listen, run_id=self.keys.run,
+        self.listen = options.listen or f"tcp/127.0.0.1:{net.free_port()}"
+        """The embedded router's endpoint."""
+        outsider = Outsider(endpoint=options.connect[0] if options.connect else self.listen, run_id=self.keys.run,
                             layout=options.layout, run_dir=self.run_dir, refused=self._weights_refusals)
         self.drill = FaultDrill(tuple(options.faults), self.launcher, self.watch, gap_s=options.fault_gap_s,
                                 outsider=outsider) if options.faults else None
@@ -361,10 +365,10 @@ class OnlineRun:
         o = self.o
         seal = self._run_seal()
         if o.router_process and not o.connect:
-            self.launcher.start("router", RouterOptions.on(o.listen))
-            session, connect = self._open_client((o.listen,)), (o.listen,)
+            self.launcher.start("router", RouterOptions.on(self.listen))
+            session, connect = self._open_client((self.listen,)), (self.listen,)
         elif not o.connect:
-            session, connect = open_session(router_config(o.listen)), (o.listen,)
+            session, connect = open_session(router_config(self.listen)), (self.listen,)
         else:
             session, connect = open_session(TransportConfig(connect=o.connect, identity="dagger")), o.connect
         try:

@@ -74,8 +74,8 @@ def dagger_options(args: argparse.Namespace) -> DaggerOptions:
     run = net.run_id(args.run_id)
     physical = options.RosOptions.from_args(args)
     base = DaggerOptions(
-        layout=args.layout, labelers=default_labelers(), run_dir=Path(args.run_dir or f"runs/{run}"), run_id=run,
-        connect=tuple(args.connect or ()), listen=args.listen or f"tcp/127.0.0.1:{net.free_port()}", init=args.init,
+        layout=args.layout, labelers=default_labelers(), run_dir=args.run_dir and Path(args.run_dir), run_id=run,
+        connect=tuple(args.connect or ()), listen=args.listen, init=args.init,
         verbose=args.verbose, progress=not args.quiet, restarts=args.restarts,
         actor=ACTOR_FLAGS.apply(ACTOR_FLAGS.overrides(args), base=DaggerOptions().actor),
         rig=options.RigOptions.from_args(args).config(), ros=physical.config() if physical.rig == "ros" else None,

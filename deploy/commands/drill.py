@@ -20,6 +20,7 @@ from deploy import options
 from deploy.commands.dagger import add_dagger_options, dagger_options
 from deploy.drill import ATTACKS, DEFAULT_FAULTS, FAULTS
 from deploy.errors import UsageError
+from deploy.online_run import DaggerOptions
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,10 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f"({', '.join(f for f in FAULTS if f not in ATTACKS)}) or be an outsider "
                         f"({', '.join(ATTACKS)}: forge its weights, start a second dagger of its run id) "
                         f"(default: {','.join(DEFAULT_FAULTS)})")
-    g.add_argument("--gap-s", type=options.positive_float, default=15.0, metavar="S",
-                   help="seconds between one fault's recovery and the next fault (default: 15)")
-    g.add_argument("--settle-s", type=options.positive_float, default=20.0, metavar="S",
-                   help="seconds the run goes on after the last fault recovered (default: 20)")
+    g.add_argument("--gap-s", type=options.positive_float, default=DaggerOptions.fault_gap_s, metavar="S",
+                   help=f"seconds between one fault's recovery and the next fault (default: {DaggerOptions.fault_gap_s:g})")
+    g.add_argument("--settle-s", type=options.positive_float, default=DaggerOptions.settle_s, metavar="S",
+                   help=f"seconds the run goes on after the last fault recovered (default: {DaggerOptions.settle_s:g})")
     p.set_defaults(handler=main, budget_s=900.0, until_distance=0.0, final_episodes=0, increment=300)
 
 

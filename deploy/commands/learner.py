@@ -19,13 +19,15 @@ from common.wire.transport import Bus
 from deploy import net, options, supervision
 from deploy.errors import UsageError
 from deploy.roles import LearnerOptions
+from learner.config import LearnerConfig
 
 log = logging.getLogger(__name__)
 
 
 def add_learner_flags(group: argparse._ActionsContainer, *, config_flag: str = "--config") -> None:
     """``--increment``, ``--device`` and the LearnerConfig file (``labyrinth dagger`` names it ``--learner-config``)."""
-    group.add_argument("--increment", type=options.positive_int, help="new labelled pairs per retraining (default: 1000)")
+    group.add_argument("--increment", type=options.positive_int,
+                       help=f"new labelled pairs per retraining (default: {LearnerConfig.increment_samples})")
     group.add_argument(config_flag, metavar="FILE", dest="config",
                        help="JSON file overriding LearnerConfig fields (learner/config.py)")
     group.add_argument("--device", help="auto (default: CUDA when present), cpu, cuda or cuda:N")
