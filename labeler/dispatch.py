@@ -10,7 +10,11 @@ deployment, an in-process worker in tests)::
 
 * **Sticky**: every batch of one episode goes to the worker that labelled the
   episode's first batch, so that each state warm-starts from the previous
-  one's solution. A new episode goes to the least loaded worker.
+  one's solution. A new episode goes to the worker with the fewest episodes
+  stuck to it, then the least loaded: on the expert's turns each rig waits
+  for one label at a time, so the rigs spread evenly keep every worker busy,
+  where the load of the moment (nothing, for a worker whose rigs are between
+  two states) piled rigs on some workers while others idled.
 * **Bounded**: at most ``max_in_flight`` calls per worker; the rest waits in
   the worker's queue. Urgent batches (the actor waits on them to drive) jump
   to the front of their queue.
@@ -34,7 +38,7 @@ import itertools
 import logging
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Callable, Hashable, Protocol
 
@@ -136,7 +140,8 @@ class Dispatcher:
             live = [w for w in self.workers.values() if not w.dead]
             if not live:
                 raise NoWorkersError("dispatcher: every worker was given up; restart the labeller service")
-            name = min(live, key=lambda w: (len(w.queue) + len(w.in_flight), w.name)).name
+            episodes = Counter(self._sticky.values())
+            name = min(live, key=lambda w: (episodes[w.name], len(w.queue) + len(w.in_flight), w.name)).name
             self._sticky[key] = name
             self._episode_of_rig[batch.rig] = batch.episode
         return self.workers[name]

@@ -62,6 +62,23 @@ def test_an_episode_sticks_to_one_worker_and_new_episodes_go_to_the_least_loaded
     assert by_worker == {"w0": [0, 1, 2], "w1": [3]}
 
 
+def test_a_new_episode_goes_to_the_worker_with_the_fewest_episodes_not_the_emptiest_queue():
+    """Two rigs on w0, both between two states (nothing in flight), one on w1 with a state in flight: a new rig's
+    episode goes to w1, which has fewer rigs to serve, though w0 is idle at that moment."""
+    backend = FakeBackend(["w0", "w1"])
+    d = Dispatcher(backend, max_in_flight=2)
+    for seq, rig in enumerate(["rig-0", "rig-1", "rig-2"]):
+        d.add(*batch(seq, rig=rig))
+        d.pump(0)
+    assert dict((s, w) for w, s in backend.submitted) == {0: "w0", 1: "w1", 2: "w0"}
+    backend.finish("w0")
+    assert len(d.pump(0)) == 2  # rig-0's and rig-2's labels are back: w0 holds nothing now, w1 one state
+    d.add(*batch(3, rig="rig-3"))
+    d.add(*batch(4, rig="rig-0", episode=2))  # rig-0's next episode: its old one no longer counts for w0
+    d.pump(0)
+    assert sorted(backend.submitted[3:]) == [("w0", 4), ("w1", 3)]
+
+
 def test_calls_in_flight_per_worker_are_bounded_and_the_rest_waits():
     backend = FakeBackend(["w0"])
     d = Dispatcher(backend, max_in_flight=2)
