@@ -22,7 +22,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from actors.rig_actor import ActorConfig
@@ -42,6 +42,7 @@ from deploy.drill import FaultDrill, Outsider
 from deploy.launch import Launcher
 from deploy.options import write_settings
 from deploy.recovery import RestartPolicy, Restarts, RoleFailed
+from deploy.run_summary import Recipe
 from learner.config import LearnerConfig
 
 log = logging.getLogger(__name__)
@@ -129,8 +130,6 @@ class DaggerOptions:
     the simulator (one board cannot serve both), and the labellers plan on the rig's model either way."""
     learner: LearnerConfig = LearnerConfig()
     """How the learner retrains."""
-    recipe: dict = field(default_factory=dict)
-    """The learning recipe's settings as the roles run them (inputs, labels, beta, training), for the summary."""
 
     def __post_init__(self) -> None:
         if self.until_distance == 0:
@@ -178,9 +177,14 @@ class DaggerOptions:
         """Held-out episodes of the final table (0: none)."""
         return self.eval_episodes if self.final_episodes is None else self.final_episodes
 
+    @property
+    def recipe(self) -> Recipe:
+        """The learning recipe as the roles run it (inputs, labels, beta, training), for the summary."""
+        return Recipe.of(self.actor, self.learner)
+
 
 COMMAND_SET = ("run_dir", "run_id", "connect", "listen", "init", "run_key", "verbose", "progress", "router_process", "faults",
-               "fault_gap_s", "settle_s", "recipe")
+               "fault_gap_s", "settle_s")
 """The fields a command sets itself (its own flags, the drill's), which get no flag of their own."""
 
 
@@ -652,7 +656,7 @@ class OnlineRun:
             "expert_late": int(a.get(m.EXPERT_LATE, 0)),
             "episodes": {"total": int(a.get(m.EPISODES, 0)), "goals": int(a.get(m.GOALS, 0)),
                          "falls": int(a.get(m.FALLS, 0)), "timeouts": int(a.get(m.TIMEOUTS, 0))},
-            "recipe": dict(self.o.recipe),
+            "recipe": asdict(self.o.recipe),
             "time": self.where_time_goes(a, lab),
             "delivery": checked,
             "restarts": [e.row() for e in self.restarts.events],

@@ -14,7 +14,6 @@ was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings`
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import shutil
@@ -84,24 +83,7 @@ def dagger_options(args: argparse.Namespace) -> DaggerOptions:
     board = layouts.load(o.layout)
     if o.init:
         mixture.load_policy(o.init, board=board.name)
-    return dataclasses.replace(o, recipe=recipe(o))
-
-
-def recipe(o: DaggerOptions) -> dict:
-    """What the network learns from and how (issue 18's study names each of these)."""
-    from labeler.config import ExpertConfig
-
-    delay = ExpertConfig().plan_delay_steps
-    learner = o.learner
-    return {
-        "features": learner.train.features,
-        "label": f"tracker along the plan of {delay} steps before" if delay else "the plan's first command",
-        "beta": o.actor.beta, "beta_rounds": o.actor.beta_rounds, "beta_decay": o.actor.beta_decay,
-        "label_every": o.actor.label_every,
-        "increment": learner.increment_samples,
-        "first_epochs": learner.first_epochs, "epochs": learner.epochs, "min_steps": learner.min_steps,
-        "batch_size": learner.train.batch_size, "lr": learner.train.lr, "lr_schedule": learner.train.lr_schedule,
-    }
+    return o
 
 
 def handle(args: argparse.Namespace) -> int:
