@@ -116,6 +116,11 @@ class FaultDrill:
         """Every fault injected, and recovered or given up on."""
         return not self.todo and self.current is None
 
+    @property
+    def all_recovered(self) -> bool:
+        """Every fault of the drill injected and recovered (none given up on, none that could not be injected)."""
+        return self.finished and bool(self.done) and all(f.recovered is not None for f in self.done)
+
     def counts(self) -> dict:
         w = self.watch
         actor, lab, lrn = w.latest("actor"), w.latest("labeler"), w.latest("learner")

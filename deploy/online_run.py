@@ -6,8 +6,9 @@ labeller service (a Ray pool), the rig actor and the evaluator. This module
 starts them, watches their metrics and evaluations, ends the run at the
 first of K increments, a target distance or the time budget, stops the roles
 in order (actor, then labeller, then learner, each draining what it holds),
-reconciles their totals, and leaves the final comparison to
-:mod:`deploy.report`.
+reconciles their totals, and returns what the run came to, a
+:class:`deploy.run_summary.RunSummary`; the command that started it ends it
+from there (the final model, the final comparison, the curve, summary.json).
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from actors.rig_actor import ActorConfig
@@ -42,7 +43,7 @@ from deploy.drill import FaultDrill, Outsider
 from deploy.launch import Launcher
 from deploy.options import write_settings
 from deploy.recovery import RestartPolicy, Restarts, RoleFailed
-from deploy.run_summary import Recipe
+from deploy.run_summary import Counts, Episodes, Evaluation, Increment, Recipe, RunSummary, WhereTimeGoes
 from learner.config import LearnerConfig
 
 log = logging.getLogger(__name__)
@@ -359,7 +360,7 @@ class OnlineRun:
                      "wall_s": round(msg.time - self.watch.started, 2)})
 
     # -- the run ----------------------------------------------------------------
-    def execute(self) -> dict:
+    def execute(self) -> RunSummary:
         o = self.o
         seal = self._run_seal()
         if o.router_process and not o.connect:
@@ -569,100 +570,65 @@ class OnlineRun:
                     sent[parts[2]] = max(sent.get(parts[2], 0), int(value))
         return sent
 
-    def where_time_goes(self, actor: dict, labeller: dict) -> dict:
-        """The fleet's rigs (states, waits for labels), the pool (busy fraction, overall and from the first
-        increment on) and the learner (time per increment, the pairs each took in)."""
-        active = labeller.get(m.ACTIVE_S, 0.0)
-        workers = max(1.0, labeller.get(m.WORKERS, self.o.labelers))
-
-        def busy(since: dict) -> float | None:
-            span = active - since.get(m.ACTIVE_S, 0.0)
-            return round((labeller.get(m.BUSY_S, 0.0) - since.get(m.BUSY_S, 0.0)) / (span * workers), 3) if span > 0 else None
-
-        rigs: dict[str, dict] = {}
-        for key, value in actor.items():
-            parts = key.split("/")
-            if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] != "states_per_s":
-                rigs.setdefault(parts[2], {})[parts[3]] = round(value, 3)
-        driving = actor.get(m.DRIVING_S, 0.0)
-        for figures in rigs.values():
-            if driving > 0:
-                figures["states_per_s"] = round(figures.get("states_visited", 0) / driving, 2)
-                figures["wait_fraction"] = round(figures.get("wait_s", 0) / driving, 3)
-        with self.watch.lock:
-            rows = list(self.watch.weights)
-            first = dict(self.watch.at_first_increment)
-        return {
-            "rigs": len(rigs), "per_rig": rigs, "driving_s": round(driving, 1),
-            "label_wait_s": round(actor.get(m.LABEL_WAIT_S, 0.0), 1),
-            "pool": {"workers": int(workers), "busy_fraction": busy({}),
-                     "busy_fraction_after_first_increment": busy(first) if first else None},
-            "learner": {"train_s": [r["train_s"] for r in rows]},
-        }
-
-    def summary(self) -> dict:
+    def summary(self) -> RunSummary:
+        """What the run came to, once its roles are stopped (the final model and comparison are the command's)."""
         w = self.watch
         finals = {role: w.latest(role) for role in ("actor", "labeler", "learner", "evaluator")}
         a, lab, lrn = finals["actor"], finals["labeler"], finals["learner"]
-        counts = {
-            "states_sent": int(a.get(m.STATES_VISITED, 0)),
-            "labelled": int(lab.get(m.LABELLED, 0)),
-            "failed": int(lab.get(m.FAILED, 0)),
-            "dropped": int(a.get(m.DROPPED, 0)),
-            "undelivered": int(lab.get(m.UNDELIVERED, 0)),
-            "stored": int(lrn.get(m.STORED, 0)),
-            "rejected": int(sum(f.get(m.REJECTED, 0) for f in finals.values()) + self._bus.rejected),
-            "gaps": int(lab.get(m.GAPS, 0)),
-            "expired": int(a.get(m.EXPIRED, 0)),  # written off by the actor; its labels may still have come (labels_late)
-            "labels_late": int(a.get(m.LABELS_LATE, 0)),
-        }
+        counts = Counts.of(a, lab, lrn, rejected=int(sum(f.get(m.REJECTED, 0) for f in finals.values()) + self._bus.rejected))
         rejected_by_role = {role: int(f.get(m.REJECTED, 0)) for role, f in finals.items()}
         rejected_by_role["dagger"] = self._bus.rejected
         checked = delivery.account(self.run_dir, self.batches_sent())
         actor_killed = any(e.role == "actor" for e in self.restarts.events)
         disagree = reconcile(counts, checked, totals_hold=not actor_killed)
+        with w.lock:
+            rows = sorted(w.weights, key=lambda r: r["version"])
+            evals = dict(sorted(w.evals.items()))
+            first = dict(w.at_first_increment)
         increments = []
-        for row in sorted(w.weights, key=lambda r: r["version"]):
-            ev = w.evals.get(row["version"])
-            increments.append(dict(row, eval_distance=None if ev is None else round(ev.distance, 4),
-                                   eval_success=None if ev is None else round(ev.success_rate, 4)))
+        for row in rows:
+            ev = evals.get(row["version"])
+            increments.append(Increment(**row, eval_distance=None if ev is None else round(ev.distance, 4),
+                                        eval_success=None if ev is None else round(ev.success_rate, 4)))
+        # the versions the (first) actor process drove
         actor_out = next((c.summary() for c in self.launcher.children if c.role == "actor"), None) or {}
-        """The versions the (first) actor process drove."""
-        labelled_total = counts["labelled"] + counts["failed"]
+        labelled_total = counts.labelled + counts.failed
         busy = lab.get(m.BUSY_S, 0.0)
-        return {
-            "run_id": self.keys.run,
-            "run_dir": str(self.run_dir),
-            "end": self.end_reason,
-            "failure": self.failure,
-            "interrupted": self.interrupted,
-            "wall_s": round(time.time() - w.started, 1),
-            "increments": increments,
-            "evals": {v: {"samples": e.samples, "distance": e.distance, "success_rate": e.success_rate}
-                      for v, e in sorted(w.evals.items())},
-            "actor_versions": actor_out.get("versions", []),
-            "counts": counts,
-            "reconciled": not disagree,
-            "disagree": disagree,
-            "weights_refused": dict(self.weights_refused),
-            "rejected_by_role": rejected_by_role,
-            "resubmitted": int(lab.get(m.RESUBMITTED, 0)),
-            "labels_per_s": round(labelled_total / lab[m.ACTIVE_S], 1) if lab.get(m.ACTIVE_S) else None,
-            "solver_labels_per_s": round(labelled_total / busy, 1) if busy else None,
-            "warm_fraction": round(lab.get(m.WARM, 0) / labelled_total, 4) if labelled_total else None,
-            "warm_solve_ms_median": lab.get(m.WARM_SOLVE_MS + "_median"),
-            "cold_solve_ms_median": lab.get(m.COLD_SOLVE_MS + "_median"),
-            "expert_steps": int(a.get(m.EXPERT_STEPS, 0)),
-            "expert_late": int(a.get(m.EXPERT_LATE, 0)),
-            "episodes": {"total": int(a.get(m.EPISODES, 0)), "goals": int(a.get(m.GOALS, 0)),
-                         "falls": int(a.get(m.FALLS, 0)), "timeouts": int(a.get(m.TIMEOUTS, 0))},
-            "recipe": asdict(self.o.recipe),
-            "time": self.where_time_goes(a, lab),
-            "delivery": checked,
-            "restarts": [e.row() for e in self.restarts.events],
-            "drill": self.drill.rows(w.started) if self.drill is not None else None,
-            "rss_mb": self.rss,
-        }
+        return RunSummary(
+            run_id=self.keys.run,
+            run_dir=str(self.run_dir),
+            end=self.end_reason,
+            failure=self.failure,
+            interrupted=self.interrupted,
+            wall_s=round(time.time() - w.started, 1),
+            increments=tuple(increments),
+            evals={v: Evaluation(samples=e.samples, distance=e.distance, success_rate=e.success_rate)
+                   for v, e in evals.items()},
+            actor_versions=tuple(actor_out.get("versions", [])),
+            counts=counts,
+            reconciled=not disagree,
+            disagree=tuple(disagree),
+            weights_refused=dict(self.weights_refused),
+            rejected_by_role=rejected_by_role,
+            resubmitted=int(lab.get(m.RESUBMITTED, 0)),
+            labels_per_s=round(labelled_total / lab[m.ACTIVE_S], 1) if lab.get(m.ACTIVE_S) else None,
+            solver_labels_per_s=round(labelled_total / busy, 1) if busy else None,
+            warm_fraction=round(lab.get(m.WARM, 0) / labelled_total, 4) if labelled_total else None,
+            warm_solve_ms_median=lab.get(m.WARM_SOLVE_MS + "_median"),
+            cold_solve_ms_median=lab.get(m.COLD_SOLVE_MS + "_median"),
+            expert_steps=int(a.get(m.EXPERT_STEPS, 0)),
+            expert_late=int(a.get(m.EXPERT_LATE, 0)),
+            episodes=Episodes(total=int(a.get(m.EPISODES, 0)), goals=int(a.get(m.GOALS, 0)),
+                              falls=int(a.get(m.FALLS, 0)), timeouts=int(a.get(m.TIMEOUTS, 0))),
+            recipe=self.o.recipe,
+            time=WhereTimeGoes.of(a, lab, workers=self.o.labelers, first=first,
+                                  train_s=tuple(r["train_s"] for r in rows)),
+            delivery=checked,
+            restarts=tuple(e.row() for e in self.restarts.events),
+            drill=tuple(self.drill.rows(w.started)) if self.drill is not None else None,
+            all_recovered=self.drill.all_recovered if self.drill is not None else None,
+            rss_mb=tuple(self.rss),
+        )
 
 
 def share(rigs: int, processes: int) -> list[int]:
@@ -671,7 +637,7 @@ def share(rigs: int, processes: int) -> list[int]:
     return [rigs // processes + (p < rigs % processes) for p in range(processes)]
 
 
-def reconcile(counts: dict, checked: dict, *, totals_hold: bool = True) -> list[str]:
+def reconcile(counts: Counts, checked: dict, *, totals_hold: bool = True) -> list[str]:
     """What does not add up in a run's counts (empty: it reconciles), one line each, saying which count.
 
     The totals span every incarnation of each role (their counters are carried across restarts, the learner's
@@ -685,19 +651,18 @@ def reconcile(counts: dict, checked: dict, *, totals_hold: bool = True) -> list[
     c = counts
     out = []
     if totals_hold:
-        settled = c["labelled"] + c["failed"] + c["dropped"] + c["undelivered"]
-        if c["states_sent"] != settled:
-            out.append(f"states_sent {c['states_sent']} != labelled {c['labelled']} + failed {c['failed']} + dropped "
-                       f"{c['dropped']} + undelivered {c['undelivered']} = {settled}")
-        if c["stored"] != c["labelled"] + c["failed"]:
-            out.append(f"stored {c['stored']} != labelled {c['labelled']} + failed {c['failed']} = "
-                       f"{c['labelled'] + c['failed']}")
-        if checked["rows_in_shards"] and c["stored"] != checked["rows_in_shards"]:
-            out.append(f"stored {c['stored']} != {checked['rows_in_shards']} rows in the shards")
+        settled = c.labelled + c.failed + c.dropped + c.undelivered
+        if c.states_sent != settled:
+            out.append(f"states_sent {c.states_sent} != labelled {c.labelled} + failed {c.failed} + dropped "
+                       f"{c.dropped} + undelivered {c.undelivered} = {settled}")
+        if c.stored != c.labelled + c.failed:
+            out.append(f"stored {c.stored} != labelled {c.labelled} + failed {c.failed} = {c.labelled + c.failed}")
+        if checked["rows_in_shards"] and c.stored != checked["rows_in_shards"]:
+            out.append(f"stored {c.stored} != {checked['rows_in_shards']} rows in the shards")
     for name in ("batches_lost", "batches_stored_twice", "states_stored_twice"):
         if checked[name]:
             out.append(f"{name} {checked[name]} (the ledger and the shards, batch by batch)"
-                       + (f"; the actor wrote off {c['expired']} states as lost in transit" if c["expired"] else ""))
+                       + (f"; the actor wrote off {c.expired} states as lost in transit" if c.expired else ""))
     return out
 
 

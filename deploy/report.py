@@ -1,5 +1,6 @@
-"""The end of a DAgger run: the network against the expert on the same held-out seeds (in ``labyrinth eval``'s
-table), and the curve.
+"""The final comparison of a DAgger run and its curve, for ``labyrinth dagger``'s end: the network against
+the expert on the same held-out seeds (in ``labyrinth eval``'s table), and the held-out distance of each version
+against its labelled samples.
 
 Episodes run in a small process pool (one controller and seed per task), so
 the expert's slow episodes use both cores. Each task builds its controller
@@ -12,10 +13,9 @@ import logging
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 from actors.episode import EpisodeResult, Summary
 from actors.eval_table import Table
+from deploy.run_summary import Comparison, Entry, EpisodeRow, Evaluation
 
 log = logging.getLogger(__name__)
 
@@ -48,18 +48,19 @@ def compare(controllers: dict[str, tuple[str, str | None]], *, layout: str, rig_
     return episodes
 
 
-def entry(episodes: list[EpisodeResult]) -> dict:
+def entry(episodes: list[EpisodeResult]) -> Entry:
     """One controller's episodes and their :class:`actors.episode.Summary` (distance, success rate, control
     time mean and 99th percentile), rounded as the run's summary keeps them."""
     s = Summary.of(episodes)
-    return {
-        "episodes": [dict(r.to_json(), control_ms_mean=float(np.mean(r.control_ms)) if r.control_ms else 0.0)
-                     for r in episodes],
-        "distance": round(s.avg_distance, 4),
-        "success_rate": round(s.success_rate, 4),
-        "control_ms": round(s.control_ms_mean, 4),
-        "control_ms_p99": round(s.control_ms_p99, 4),
-    }
+    return Entry(episodes=tuple(EpisodeRow.of(r) for r in episodes), distance=round(s.avg_distance, 4),
+                 success_rate=round(s.success_rate, 4), control_ms=round(s.control_ms_mean, 4),
+                 control_ms_p99=round(s.control_ms_p99, 4))
+
+
+def comparison(episodes: dict[str, list[EpisodeResult]]) -> Comparison:
+    """The network's and the expert's entries (``compare``'s controllers ``network``, if any, and ``expert``)."""
+    return Comparison(network=entry(episodes["network"]) if "network" in episodes else None,
+                      expert=entry(episodes["expert"]))
 
 
 def table(episodes: dict[str, list[EpisodeResult]], board: str, seeds: list[int]) -> Table:
@@ -68,7 +69,7 @@ def table(episodes: dict[str, list[EpisodeResult]], board: str, seeds: list[int]
     return Table(board, tuple(seeds), {name: Summary.of(runs).to_json() for name, runs in episodes.items()})
 
 
-def plot_curve(evals: dict, expert_distance: float | None, out: Path, *, title: str) -> Path:
+def plot_curve(evals: dict[int, Evaluation], expert_distance: float | None, out: Path, *, title: str) -> Path:
     """Episode distance of each evaluated version against the labelled samples it was trained on."""
     import matplotlib
 
@@ -76,8 +77,8 @@ def plot_curve(evals: dict, expert_distance: float | None, out: Path, *, title: 
     import matplotlib.pyplot as plt
 
     versions = sorted(evals)
-    x = [evals[v]["samples"] for v in versions]
-    y = [evals[v]["distance"] for v in versions]
+    x = [evals[v].samples for v in versions]
+    y = [evals[v].distance for v in versions]
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(x, y, "o-", color="tab:blue", label="network (held-out episodes)")
     for v, xi, yi in zip(versions, x, y):

@@ -1,14 +1,26 @@
-"""The values a finished online run reports, frozen, a doc line under each field.
+"""What a finished online run reports: :class:`RunSummary` and its parts, frozen, a doc line under each field.
 
-:class:`Recipe`: what the network learns from and how, derived from the configs the roles are handed
-(:attr:`deploy.online_run.DaggerOptions.recipe`), for the run's summary.
+``labyrinth dagger`` and ``labyrinth drill`` write one of these to RUN_DIR/summary.json (and print it with
+``--json``) as :func:`to_json` makes it: ``dataclasses.asdict``, so each JSON key is a field named here.
+:class:`deploy.online_run.OnlineRun` builds the run's part (:meth:`OnlineRun.summary`), and
+``labyrinth dagger`` adds the final model and the final comparison.
+
+The parts that other modules own stay their JSON rows: the delivery check (:func:`deploy.delivery.account`),
+the restarts (:meth:`deploy.recovery.RestartEvent.row`) and a drill's faults (:meth:`deploy.drill.Fault.row`).
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from common.wire import metrics as m
+
 if TYPE_CHECKING:
+    from actors.episode import EpisodeResult
     from actors.rig_actor import ActorConfig
     from learner.config import LearnerConfig
 
@@ -58,3 +70,323 @@ class Recipe:
                    label_every=actor.label_every, increment=learner.increment_samples, first_epochs=learner.first_epochs,
                    epochs=learner.epochs, min_steps=learner.min_steps, batch_size=train.batch_size, lr=train.lr,
                    lr_schedule=train.lr_schedule)
+
+
+@dataclass(frozen=True)
+class Counts:
+    """The run's totals over every incarnation of each role (:func:`deploy.online_run.reconcile` checks them)."""
+
+    states_sent: int = 0
+    """States the actors picked to be labelled (every ``label_every``-th visited: ``actor/states_visited``)."""
+    labelled: int = 0
+    """States the labeller service labelled."""
+    failed: int = 0
+    """States the labeller service failed to label (stored all the same, with their solver status)."""
+    dropped: int = 0
+    """States the actor dropped (counted, never silent)."""
+    undelivered: int = 0
+    """Labels the labeller dropped because no learner took them at its end."""
+    stored: int = 0
+    """Labelled pairs the learner stored."""
+    rejected: int = 0
+    """Malformed payloads refused by any process of the run, this supervisor's included."""
+    gaps: int = 0
+    """Batch numbers below the highest the labeller received that never came."""
+    expired: int = 0
+    """States the actor wrote off unanswered (their labels may still have come: ``labels_late``)."""
+    labels_late: int = 0
+    """Labels that came for states the actor had written off."""
+
+    @classmethod
+    def of(cls, actor: dict, labeller: dict, learner: dict, *, rejected: int) -> Counts:
+        """The totals from the roles' final figures (``role/metric`` -> value)."""
+        return cls(states_sent=int(actor.get(m.STATES_VISITED, 0)), labelled=int(labeller.get(m.LABELLED, 0)),
+                   failed=int(labeller.get(m.FAILED, 0)), dropped=int(actor.get(m.DROPPED, 0)),
+                   undelivered=int(labeller.get(m.UNDELIVERED, 0)), stored=int(learner.get(m.STORED, 0)),
+                   rejected=rejected, gaps=int(labeller.get(m.GAPS, 0)), expired=int(actor.get(m.EXPIRED, 0)),
+                   labels_late=int(actor.get(m.LABELS_LATE, 0)))
+
+
+@dataclass(frozen=True)
+class Increment:
+    """One version the run's learner published, and its held-out evaluation."""
+
+    version: int
+    """The version."""
+    samples: int
+    """Labelled samples it was trained on."""
+    wall_s: float
+    """Seconds into the run when it was published."""
+    train_s: float
+    """Seconds its training took."""
+    loss: float
+    """Its final training loss."""
+    eval_distance: float | None = None
+    """The evaluator's average distance along the path (None: not evaluated)."""
+    eval_success: float | None = None
+    """The evaluator's share of episodes at the goal (None: not evaluated)."""
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One version's held-out evaluation, as the evaluator sent it."""
+
+    samples: int
+    """Labelled samples the version was trained on."""
+    distance: float
+    """Average distance along the path."""
+    success_rate: float
+    """Share of episodes at the goal."""
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """The training episodes the actors drove, by how they ended."""
+
+    total: int = 0
+    """Episodes ended."""
+    goals: int = 0
+    """Of them, at the goal."""
+    falls: int = 0
+    """Into a hole."""
+    timeouts: int = 0
+    """Out of time."""
+
+
+@dataclass(frozen=True)
+class RigTime:
+    """Where one rig of the fleet spent the run (``actor/rig/NAME/...``)."""
+
+    states_visited: float = 0.0
+    """States it visited."""
+    wait_s: float = 0.0
+    """Seconds it waited for labels."""
+    batches_sent: float = 0.0
+    """Batches it numbered and sent."""
+    states_per_s: float | None = None
+    """States over the actor's driving seconds (None: it did not drive)."""
+    wait_fraction: float | None = None
+    """``wait_s`` over the driving seconds (None: it did not drive)."""
+
+
+@dataclass(frozen=True)
+class PoolTime:
+    """How busy the labeller pool was."""
+
+    workers: int
+    """Expert workers."""
+    busy_fraction: float | None
+    """Their busy seconds over their active seconds (None: never active)."""
+    busy_fraction_after_first_increment: float | None
+    """The same from the first version on (None: no version came, or no activity since)."""
+
+
+@dataclass(frozen=True)
+class LearnerTime:
+    """What the learner spent its time on."""
+
+    train_s: tuple[float, ...]
+    """Seconds of each increment's training, in order."""
+
+
+@dataclass(frozen=True)
+class WhereTimeGoes:
+    """The fleet's rigs (states, waits for labels), the pool (busy fraction) and the learner (time per increment)."""
+
+    rigs: int
+    """Rigs that reported."""
+    per_rig: dict[str, RigTime]
+    """Rig -> where its time went."""
+    driving_s: float
+    """Seconds the actors drove."""
+    label_wait_s: float
+    """Seconds the actors' rigs waited for labels, added up."""
+    pool: PoolTime
+    """The labeller pool."""
+    learner: LearnerTime
+    """The learner."""
+
+    @classmethod
+    def of(cls, actor: dict, labeller: dict, *, workers: int, first: dict, train_s: tuple[float, ...]) -> WhereTimeGoes:
+        """From the actor's and the labeller's final figures, the labeller's when the first version came (``first``,
+        empty if none came), the pool's size if the labeller never said, and each increment's training time."""
+        active = labeller.get(m.ACTIVE_S, 0.0)
+        workers = max(1.0, labeller.get(m.WORKERS, workers))
+
+        def busy(since: dict) -> float | None:
+            span = active - since.get(m.ACTIVE_S, 0.0)
+            return round((labeller.get(m.BUSY_S, 0.0) - since.get(m.BUSY_S, 0.0)) / (span * workers), 3) if span > 0 else None
+
+        figures: dict[str, dict[str, float]] = {}
+        for key, value in actor.items():
+            parts = key.split("/")
+            if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] in ("states_visited", "wait_s", "batches_sent"):
+                figures.setdefault(parts[2], {})[parts[3]] = round(value, 3)
+        driving = actor.get(m.DRIVING_S, 0.0)
+        per_rig = {}
+        for rig, f in figures.items():
+            rates = {"states_per_s": round(f.get("states_visited", 0) / driving, 2),
+                     "wait_fraction": round(f.get("wait_s", 0) / driving, 3)} if driving > 0 else {}
+            per_rig[rig] = RigTime(**f, **rates)
+        return cls(rigs=len(per_rig), per_rig=per_rig, driving_s=round(driving, 1),
+                   label_wait_s=round(actor.get(m.LABEL_WAIT_S, 0.0), 1),
+                   pool=PoolTime(workers=int(workers), busy_fraction=busy({}),
+                                 busy_fraction_after_first_increment=busy(first) if first else None),
+                   learner=LearnerTime(train_s=tuple(train_s)))
+
+
+@dataclass(frozen=True)
+class EpisodeRow:
+    """One held-out episode of the final comparison."""
+
+    seed: int
+    """Its seed."""
+    status: str
+    """How it ended: goal, fell, timeout."""
+    steps: int
+    """Control steps."""
+    time_s: float
+    """Seconds on the rig's clock."""
+    last_waypoint: int
+    """The last waypoint it reached."""
+    distance: float
+    """Fraction of the path covered."""
+    control_ms_mean: float
+    """Mean time per control (ms)."""
+
+    @classmethod
+    def of(cls, result: EpisodeResult) -> EpisodeRow:
+        return cls(**result.to_json(),
+                   control_ms_mean=float(np.mean(result.control_ms)) if result.control_ms else 0.0)
+
+
+@dataclass(frozen=True)
+class Score:
+    """A controller's figures in the final comparison, rounded as the summary keeps them."""
+
+    distance: float
+    """Average distance along the path."""
+    success_rate: float
+    """Share of episodes at the goal."""
+    control_ms: float
+    """Mean time per control (ms)."""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One controller's episodes of the final comparison and their :class:`actors.episode.Summary`
+    (:func:`deploy.report.entry`)."""
+
+    episodes: tuple[EpisodeRow, ...]
+    """Its episodes, seed by seed."""
+    distance: float
+    """Average distance along the path."""
+    success_rate: float
+    """Share of episodes at the goal."""
+    control_ms: float
+    """Mean time per control (ms)."""
+    control_ms_p99: float
+    """The 99th percentile of the time per control (ms)."""
+
+    @property
+    def score(self) -> Score:
+        return Score(distance=self.distance, success_rate=self.success_rate, control_ms=self.control_ms)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The final network against the expert on the same held-out seeds."""
+
+    network: Entry | None
+    """The final network (None: the run published no weights)."""
+    expert: Entry
+    """The expert (the closed-loop MPC, realistic timing)."""
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Everything a finished run reports: RUN_DIR/summary.json, field by field."""
+
+    run_id: str
+    """The run's id (its keys live under labyrinth/RUN_ID/)."""
+    run_dir: str
+    """Where everything of the run is."""
+    end: str
+    """Why the run ended, in words (``3 increments``, ``interrupted by SIGTERM``, ``the learner process failed``)."""
+    failure: str | None
+    """What went wrong when a role failed (None: none did)."""
+    interrupted: str | None
+    """The signal that asked the run to end early (None: none did)."""
+    wall_s: float
+    """Seconds the run took, to its roles' end."""
+    increments: tuple[Increment, ...]
+    """Each version published, in order, with its evaluation."""
+    evals: dict[int, Evaluation]
+    """Version -> its held-out evaluation."""
+    actor_versions: tuple[int, ...]
+    """The versions the (first) actor process drove, in order."""
+    counts: Counts
+    """The run's totals."""
+    reconciled: bool
+    """The totals and the ledger add up (``disagree`` is empty)."""
+    disagree: tuple[str, ...]
+    """What does not add up, one line each."""
+    weights_refused: dict[str, int]
+    """Weights messages not counted as increments, by reason (stale, checksum, model, ledger)."""
+    rejected_by_role: dict[str, int]
+    """Malformed payloads refused, by role (``dagger``: this supervisor)."""
+    resubmitted: int
+    """Labeller calls submitted again after a worker was lost."""
+    labels_per_s: float | None
+    """Labels over the labeller's active seconds."""
+    solver_labels_per_s: float | None
+    """Labels over the workers' busy seconds."""
+    warm_fraction: float | None
+    """Share of labels solved from a warm start."""
+    warm_solve_ms_median: float | None
+    """Median warm-started solve (ms)."""
+    cold_solve_ms_median: float | None
+    """Median cold solve (ms)."""
+    expert_steps: int
+    """Steps the expert drove."""
+    expert_late: int
+    """Of them, steps the network drove because the expert's command was late or no labeller answered."""
+    episodes: Episodes
+    """The training episodes, by how they ended."""
+    recipe: Recipe
+    """What the network learned from and how."""
+    time: WhereTimeGoes
+    """Where the time went."""
+    delivery: dict
+    """Batch by batch against the learner's ledger (:func:`deploy.delivery.account`)."""
+    restarts: tuple[dict, ...]
+    """Each role's restart (:meth:`deploy.recovery.RestartEvent.row`)."""
+    drill: tuple[dict, ...] | None
+    """A drill's faults, one row each (:meth:`deploy.drill.Fault.row`; None: no drill)."""
+    all_recovered: bool | None
+    """A drill's verdict: every fault asked for was injected and recovered (None: no drill)."""
+    rss_mb: tuple[dict[str, float], ...]
+    """Resident memory (MB) of each role's process group, sampled: ``t_s`` and role -> MB."""
+    final_model: str | None = None
+    """RUN_DIR/final.safetensors, a copy of the newest weights (None: the run published none)."""
+    comparison_table: str | None = None
+    """RUN_DIR/comparison.md, the final comparison in ``labyrinth eval``'s table (None: not run)."""
+    final: Score | None = None
+    """The final network's score in the comparison (None: not run, or no network)."""
+    expert: Score | None = None
+    """The expert's score in the comparison (None: not run)."""
+    comparison: Comparison | None = None
+    """The final comparison, episode by episode (None: not run: asked for none, or the run failed or was
+    interrupted)."""
+
+    @property
+    def expert_distance(self) -> float | None:
+        """The expert's distance in the final comparison, if one ran."""
+        return None if self.expert is None else self.expert.distance
+
+
+def to_json(summary: RunSummary, *, indent: int | None = None) -> str:
+    """The summary as summary.json holds it (``--json`` prints it on one line)."""
+    # default=str: a value the roles reported in some type JSON lacks must not cost the run its summary
+    return json.dumps(dataclasses.asdict(summary), indent=indent, default=str)
+

@@ -14,6 +14,7 @@ was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings`
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -31,6 +32,7 @@ from deploy.online_run import COMMAND_SET, DaggerOptions
 
 if TYPE_CHECKING:
     from actors.eval_table import Table
+    from deploy.run_summary import RunSummary
 
 
 ACTOR_FLAGS = options.ConfigFlags(ActorConfig, defaults=DaggerOptions().actor)
@@ -95,6 +97,7 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     from common import config
     from deploy import report
     from deploy.online_run import OnlineRun
+    from deploy.run_summary import to_json
 
     summary = OnlineRun(o).execute()
     rig_json = json.dumps(config.to_dict(o.rig))
@@ -102,12 +105,12 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
     final_path = o.run_dir / "final.safetensors"
     if weights:
         shutil.copyfile(weights[-1], final_path)
-    summary["final_model"] = str(final_path) if weights else None
+    summary = dataclasses.replace(summary, final_model=str(final_path) if weights else None)
     from actors.held_out import eval_seeds
 
     # an interrupted run is not held up by the final comparison (minutes): `labyrinth eval` can do it later
     final = o.final_table_episodes
-    seeds = eval_seeds(final) if final and not summary.get("failure") and not summary.get("interrupted") else []
+    seeds = eval_seeds(final) if final and not summary.failure and not summary.interrupted else []
     table = None
     if seeds:
         controllers = {"network": ("nn", str(final_path))} if weights else {}
@@ -115,42 +118,39 @@ def main(o: DaggerOptions, *, json_out: bool = False) -> int:
         print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)
         episodes = report.compare(controllers, layout=o.layout, rig_json=rig_json, seeds=seeds,
                                   workers=min(2, os.cpu_count() or 1))
-        results = {name: report.entry(runs) for name, runs in episodes.items()}
+        comparison = report.comparison(episodes)
         table = report.table(episodes, o.layout, seeds)
         (o.run_dir / "comparison.md").write_text(table.markdown())
-        summary["comparison_table"] = str(o.run_dir / "comparison.md")
-        pick = lambda r: {"distance": r["distance"], "success_rate": r["success_rate"], "control_ms": r["control_ms"]}  # noqa: E731
-        summary["final"] = pick(results["network"]) if "network" in results else None
-        summary["expert"] = pick(results["expert"])
-        summary["comparison"] = results
-    expert_distance = summary.get("expert", {}).get("distance") if summary.get("expert") else None
-    if summary["evals"]:
-        report.plot_curve(summary["evals"], expert_distance, o.run_dir / "dagger_curve.png",
+        summary = dataclasses.replace(summary, comparison=comparison, comparison_table=str(o.run_dir / "comparison.md"),
+                                      final=None if comparison.network is None else comparison.network.score,
+                                      expert=comparison.expert.score)
+    if summary.evals:
+        report.plot_curve(summary.evals, summary.expert_distance, o.run_dir / "dagger_curve.png",
                           title=f"DAgger on {o.layout}: run {o.run_id}")
-    (o.run_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    (o.run_dir / "summary.json").write_text(to_json(summary, indent=1))
     if json_out:
-        print(json.dumps(summary, default=str))
+        print(to_json(summary))
     else:
         _print_summary(summary, table)
-    if summary.get("failure"):
-        print(f"labyrinth dagger: error: {summary['failure']}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
+    if summary.failure:
+        print(f"labyrinth dagger: error: {summary.failure}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
         return 1
-    if summary.get("interrupted"):
-        print(f"labyrinth dagger: interrupted ({summary['interrupted']}); everything gathered is in {o.run_dir} "
+    if summary.interrupted:
+        print(f"labyrinth dagger: interrupted ({summary.interrupted}); everything gathered is in {o.run_dir} "
               f"(compare its final model with `labyrinth eval --controllers mpc,nn:{final_path}`)", file=sys.stderr)
         return 130
     return 0
 
 
-def _print_summary(s: dict, table: Table | None) -> None:
-    c = s["counts"]
-    print(f"run {s['run_id']} ended after {s['wall_s']:.0f} s ({s['end']}); everything is in {s['run_dir']}")
-    print(f"{len(s['increments'])} increments, {c['labelled']} labelled ({c['failed']} failed), {c['dropped']} dropped, "
-          f"{c['stored']} stored, {c['rejected']} rejected; totals {'reconcile' if s['reconciled'] else 'DO NOT reconcile'}")
-    for row in s["increments"]:
-        ev = "-" if row["eval_distance"] is None else f"{row['eval_distance']:.3f}"
-        print(f"  v{row['version']:<3} {row['samples']:>7} samples  at {row['wall_s']:>7.1f} s  train {row['train_s']:>5.1f} s"
-              f"  loss {row['loss']:.4g}  eval distance {ev}")
+def _print_summary(s: RunSummary, table: Table | None) -> None:
+    c = s.counts
+    print(f"run {s.run_id} ended after {s.wall_s:.0f} s ({s.end}); everything is in {s.run_dir}")
+    print(f"{len(s.increments)} increments, {c.labelled} labelled ({c.failed} failed), {c.dropped} dropped, "
+          f"{c.stored} stored, {c.rejected} rejected; totals {'reconcile' if s.reconciled else 'DO NOT reconcile'}")
+    for row in s.increments:
+        ev = "-" if row.eval_distance is None else f"{row.eval_distance:.3f}"
+        print(f"  v{row.version:<3} {row.samples:>7} samples  at {row.wall_s:>7.1f} s  train {row.train_s:>5.1f} s"
+              f"  loss {row.loss:.4g}  eval distance {ev}")
     if table:
         print(table.markdown(runs=False))  # the runs, seed by seed, are in comparison.md
-        print(f"comparison: {s['comparison_table']}")
+        print(f"comparison: {s.comparison_table}")

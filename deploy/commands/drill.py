@@ -51,14 +51,13 @@ def main(args: argparse.Namespace) -> int:
     o = dataclasses.replace(dagger_options(args), faults=faults, router_process=True, increments=None,
                             until_distance=None, final_episodes=0, fault_gap_s=args.gap_s, settle_s=args.settle_s)
     from deploy.online_run import OnlineRun
+    from deploy.run_summary import to_json
 
-    summary = OnlineRun(o).execute()
-    out = {k: summary.get(k) for k in ("run_id", "run_dir", "end", "failure", "wall_s", "drill", "restarts",
-                                       "delivery", "reconciled", "disagree", "counts", "weights_refused", "rss_mb")}
-    out["versions"] = [row["version"] for row in summary.get("increments", [])]
-    drill = summary.get("drill") or []
-    out["all_recovered"] = bool(drill) and all(row["recovered_at_s"] is not None for row in drill) \
-        and len(drill) == len(faults)
+    summary = json.loads(to_json(OnlineRun(o).execute()))
+    out = {k: summary[k] for k in ("run_id", "run_dir", "end", "failure", "wall_s", "drill", "restarts",
+                                   "delivery", "reconciled", "disagree", "counts", "weights_refused", "rss_mb",
+                                   "all_recovered")}
+    out["versions"] = [row["version"] for row in summary["increments"]]
     (o.run_dir / "drill.json").write_text(json.dumps(out, indent=1, default=str))
     if args.json:
         print(json.dumps(out, default=str))

@@ -1,6 +1,8 @@
 """The one summary of a controller's episodes (actors.episode.Summary), against a small case computed by hand."""
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from actors.episode import EpisodeResult, Summary
@@ -51,8 +53,8 @@ def test_the_json_is_the_eval_tables_column():
 def test_the_dagger_runs_final_comparison_rounds_the_same_summary():
     entry = report.entry(runs())
     s = Summary.of(runs())
-    assert (entry["distance"], entry["success_rate"], entry["control_ms"], entry["control_ms_p99"]) == (
+    assert (entry.distance, entry.success_rate, entry.control_ms, entry.control_ms_p99) == (
         round(s.avg_distance, 4), 0.5, 3.2, round(s.control_ms_p99, 4))
-    assert [e["control_ms_mean"] for e in entry["episodes"]] == [2.0, 2.0, 6.0, 4.0]
-    assert entry["episodes"][1] == {"seed": 1, "status": "fell", "steps": 220, "time_s": 4.0, "last_waypoint": 2,
-                                    "distance": 0.25, "control_ms_mean": 2.0}
+    assert [e.control_ms_mean for e in entry.episodes] == [2.0, 2.0, 6.0, 4.0]
+    assert dataclasses.asdict(entry.episodes[1]) == {"seed": 1, "status": "fell", "steps": 220, "time_s": 4.0,
+                                                     "last_waypoint": 2, "distance": 0.25, "control_ms_mean": 2.0}

@@ -97,18 +97,19 @@ def test_forged_weights_are_not_increments(tmp_path, kind):
 
 def test_the_summary_names_what_does_not_add_up():
     from deploy.online_run import reconcile
+    from deploy.run_summary import Counts
 
-    counts = dict(states_sent=100, labelled=90, failed=2, dropped=8, undelivered=0, stored=92, expired=0)
+    counts = Counts(states_sent=100, labelled=90, failed=2, dropped=8, undelivered=0, stored=92, expired=0)
     checked = dict(rows_in_shards=92, batches_lost=0, batches_stored_twice=0, states_stored_twice=0)
     assert reconcile(counts, checked) == []
-    assert reconcile(dict(counts, stored=91), checked) == ["stored 91 != labelled 90 + failed 2 = 92",
+    assert reconcile(dataclasses.replace(counts, stored=91), checked) == ["stored 91 != labelled 90 + failed 2 = 92",
                                                             "stored 91 != 92 rows in the shards"]
-    assert reconcile(dict(counts, labelled=80), dict(checked, rows_in_shards=82))[0] == \
+    assert reconcile(dataclasses.replace(counts, labelled=80), dict(checked, rows_in_shards=82))[0] == \
         "states_sent 100 != labelled 80 + failed 2 + dropped 8 + undelivered 0 = 90"
     assert reconcile(counts, dict(checked, batches_lost=1)) == [
         "batches_lost 1 (the ledger and the shards, batch by batch)"]
-    assert reconcile(dict(counts, stored=50), checked, totals_hold=False) == []
+    assert reconcile(dataclasses.replace(counts, stored=50), checked, totals_hold=False) == []
     # states the actor wrote off that the ledger holds were late, not lost
-    assert reconcile(dict(counts, expired=24), checked) == []
-    assert reconcile(dict(counts, expired=24), dict(checked, batches_lost=3)) == [
+    assert reconcile(dataclasses.replace(counts, expired=24), checked) == []
+    assert reconcile(dataclasses.replace(counts, expired=24), dict(checked, batches_lost=3)) == [
         "batches_lost 3 (the ledger and the shards, batch by batch); the actor wrote off 24 states as lost in transit"]

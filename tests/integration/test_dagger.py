@@ -305,7 +305,7 @@ def test_sigterm_ends_the_run_in_order_and_keeps_everything(tmp_path):
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["end"] == "interrupted by SIGTERM" and summary["interrupted"] == "SIGTERM"
     assert summary["reconciled"], summary["counts"]
-    assert "comparison" not in summary  # not held up by the final comparison
+    assert summary["comparison"] is None and summary["final"] is None  # not held up by the final comparison
     assert json.loads((run_dir / "summary.json").read_text())["counts"] == summary["counts"]
     stored = dataset.read([run_dir / "data"])
     assert len(stored) == summary["counts"]["stored"] > 0
