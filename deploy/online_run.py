@@ -7,7 +7,7 @@ starts them, watches their metrics and evaluations, ends the run at the
 first of K increments, a target distance or the time budget, stops the roles
 in order (actor, then labeller, then learner, each draining what it holds),
 reconciles their totals, and returns what the run came to, a
-:class:`deploy.run_summary.RunSummary`; the command that started it ends it
+:class:`deploy.run_summary.RunSummary`. :func:`deploy.run_end.finish` ends it
 from there (the final model, the final comparison, the curve, summary.json).
 """
 from __future__ import annotations
@@ -571,7 +571,8 @@ class OnlineRun:
         return sent
 
     def summary(self) -> RunSummary:
-        """What the run came to, once its roles are stopped (the final model and comparison are the command's)."""
+        """What the run came to, once its roles are stopped (the final model and comparison are
+        :func:`deploy.run_end.finish`'s)."""
         w = self.watch
         finals = {role: w.latest(role) for role in ("actor", "labeler", "learner", "evaluator")}
         a, lab, lrn = finals["actor"], finals["labeler"], finals["learner"]

@@ -1,4 +1,4 @@
-"""The final comparison of a DAgger run and its curve, for ``labyrinth dagger``'s end: the network against
+"""The final comparison of a DAgger run and its curve, for :func:`deploy.run_end.finish`: the network against
 the expert on the same held-out seeds (in ``labyrinth eval``'s table), and the held-out distance of each version
 against its labelled samples.
 

@@ -3,7 +3,7 @@
 ``labyrinth dagger`` and ``labyrinth drill`` write one of these to RUN_DIR/summary.json (and print it with
 ``--json``) as :func:`to_json` makes it: ``dataclasses.asdict``, so each JSON key is a field named here.
 :class:`deploy.online_run.OnlineRun` builds the run's part (:meth:`OnlineRun.summary`), and
-``labyrinth dagger`` adds the final model and the final comparison.
+:func:`deploy.run_end.finish` adds the final model and the final comparison.
 
 The parts that other modules own stay their JSON rows: the delivery check (:func:`deploy.delivery.account`),
 the restarts (:meth:`deploy.recovery.RestartEvent.row`) and a drill's faults (:meth:`deploy.drill.Fault.row`).

@@ -5,19 +5,15 @@ labeller service (a local Ray pool of ``--labelers`` MPC experts), the rig
 actor and the evaluator as separate processes, and ends the run at the first
 of ``--increments`` K, an evaluated distance of ``--until-distance`` D, or
 ``--budget-s`` S. Then it compares the final network with the expert on the
-same held-out seeds and writes everything to ``--run-dir``: dataset shards,
+same held-out seeds (``deploy/run_end.py``) and writes everything to ``--run-dir``: dataset shards,
 the weights of every version, metrics JSONL, the final model, the DAgger
 curve (``dagger_curve.png``), the comparison (``comparison.md``: ``labyrinth eval``'s table),
-``summary.json``, and the settings each role
+``summary.json`` (its fields: ``deploy/run_summary.py``), and the settings each role
 was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings``).
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
-import os
-import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -94,52 +90,24 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def main(o: DaggerOptions, *, json_out: bool = False) -> int:
-    from common import config
-    from deploy import report
+    from deploy import run_end
     from deploy.online_run import OnlineRun
     from deploy.run_summary import to_json
 
-    summary = OnlineRun(o).execute()
-    rig_json = json.dumps(config.to_dict(o.rig))
-    weights = sorted((o.run_dir / "weights").glob("v*.safetensors"))
-    final_path = o.run_dir / "final.safetensors"
-    if weights:
-        shutil.copyfile(weights[-1], final_path)
-    summary = dataclasses.replace(summary, final_model=str(final_path) if weights else None)
-    from actors.held_out import eval_seeds
-
-    # an interrupted run is not held up by the final comparison (minutes): `labyrinth eval` can do it later
-    final = o.final_table_episodes
-    seeds = eval_seeds(final) if final and not summary.failure and not summary.interrupted else []
-    table = None
-    if seeds:
-        controllers = {"network": ("nn", str(final_path))} if weights else {}
-        controllers["expert"] = ("mpc", None)
-        print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)
-        episodes = report.compare(controllers, layout=o.layout, rig_json=rig_json, seeds=seeds,
-                                  workers=min(2, os.cpu_count() or 1))
-        comparison = report.comparison(episodes)
-        table = report.table(episodes, o.layout, seeds)
-        (o.run_dir / "comparison.md").write_text(table.markdown())
-        summary = dataclasses.replace(summary, comparison=comparison, comparison_table=str(o.run_dir / "comparison.md"),
-                                      final=None if comparison.network is None else comparison.network.score,
-                                      expert=comparison.expert.score)
-    if summary.evals:
-        report.plot_curve(summary.evals, summary.expert_distance, o.run_dir / "dagger_curve.png",
-                          title=f"DAgger on {o.layout}: run {o.run_id}")
-    (o.run_dir / "summary.json").write_text(to_json(summary, indent=1))
+    ending = run_end.finish(o, OnlineRun(o).execute())
+    summary = ending.summary
     if json_out:
         print(to_json(summary))
     else:
-        _print_summary(summary, table)
+        _print_summary(summary, ending.table)
     if summary.failure:
         print(f"labyrinth dagger: error: {summary.failure}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
-        return 1
-    if summary.interrupted:
-        print(f"labyrinth dagger: interrupted ({summary.interrupted}); everything gathered is in {o.run_dir} "
-              f"(compare its final model with `labyrinth eval --controllers mpc,nn:{final_path}`)", file=sys.stderr)
-        return 130
-    return 0
+    elif summary.interrupted:
+        later = (f" (compare its final model with `labyrinth eval --controllers mpc,nn:{summary.final_model}`)"
+                 if summary.final_model else "")
+        print(f"labyrinth dagger: interrupted ({summary.interrupted}); everything gathered is in {o.run_dir}{later}",
+              file=sys.stderr)
+    return ending.exit_code
 
 
 def _print_summary(s: RunSummary, table: Table | None) -> None:

@@ -8,18 +8,23 @@ what died (``--restarts``, with backoff). Per fault it prints the time to
 recover and the counts and versions before and after; for the whole run,
 batch by batch against the learner's ledger, what was sent, stored, stored
 twice and lost. The targets: every fault recovered, 0 lost, 0 stored twice.
+The run ends as ``labyrinth dagger``'s does (``deploy/run_end.py``): ``final.safetensors``, the curve, and
+``summary.json``, the faults' rows (``drill``) and the verdict (``all_recovered``) in it; ``--json`` prints it.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
+from typing import TYPE_CHECKING
 
 from deploy import options
 from deploy.commands.dagger import add_dagger_options, dagger_options
 from deploy.drill import ATTACKS, DEFAULT_FAULTS, FAULTS
 from deploy.errors import UsageError
+
+if TYPE_CHECKING:
+    from deploy.run_summary import RunSummary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,36 +55,35 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("drill: --restarts must be at least 1, or nothing that is killed comes back")
     o = dataclasses.replace(dagger_options(args), faults=faults, router_process=True, increments=None,
                             until_distance=None, final_episodes=0, fault_gap_s=args.gap_s, settle_s=args.settle_s)
+    from deploy import run_end
     from deploy.online_run import OnlineRun
     from deploy.run_summary import to_json
 
-    summary = json.loads(to_json(OnlineRun(o).execute()))
-    out = {k: summary[k] for k in ("run_id", "run_dir", "end", "failure", "wall_s", "drill", "restarts",
-                                   "delivery", "reconciled", "disagree", "counts", "weights_refused", "rss_mb",
-                                   "all_recovered")}
-    out["versions"] = [row["version"] for row in summary["increments"]]
-    (o.run_dir / "drill.json").write_text(json.dumps(out, indent=1, default=str))
+    ending = run_end.finish(o, OnlineRun(o).execute())
     if args.json:
-        print(json.dumps(out, default=str))
+        print(to_json(ending.summary))
     else:
-        _print(out)
-    ok = out["all_recovered"] and summary.get("delivery", {}).get("batches_lost") == 0 and not summary.get("failure")
-    if not ok:
-        print(f"labyrinth drill: not every fault recovered without loss; see {o.run_dir}/drill.json and its logs/",
+        _print(ending.summary)
+    s = ending.summary
+    if s.failure or s.interrupted:
+        print(f"labyrinth drill: {f'error: {s.failure}' if s.failure else f'interrupted ({s.interrupted})'}; "
+              f"what the run gathered is in {o.run_dir}", file=sys.stderr)
+    elif ending.exit_code != 0:
+        print(f"labyrinth drill: not every fault recovered without loss; see {o.run_dir}/summary.json and its logs/",
               file=sys.stderr)
-    return 0 if ok else 1
+    return ending.exit_code
 
 
-def _print(out: dict) -> None:
-    print(f"drill {out['run_id']}: {out['end']} after {out['wall_s']:.0f} s; everything is in {out['run_dir']}")
+def _print(s: RunSummary) -> None:
+    print(f"drill {s.run_id}: {s.end} after {s.wall_s:.0f} s; everything is in {s.run_dir}")
     print("counts when the run had recovered; versions when the fault came and when the next one came (or at the end)")
     print(f"{'fault':<11} {'killed at':>9} {'recover s':>9}  {'sent':>6} {'labelled':>8} {'stored':>6} {'dups':>5}  versions")
-    for row in out["drill"] or []:
+    for row in s.drill or ():
         a = row["after"] or {}
         rec = "-" if row["recover_s"] is None else f"{row['recover_s']:.1f}"
         print(f"{row['fault']:<11} {row['killed_at_s']:>9.1f} {rec:>9}  {a.get('states_sent', 0):>6} "
               f"{a.get('labelled', 0):>8} {a.get('stored', 0):>6} {a.get('duplicates_suppressed', 0):>5}  "
               f"v{row['version_before']} -> v{row['version_later']}" + (f"  ({row['error']})" if row["error"] else ""))
-    d = out["delivery"] or {}
+    d = s.delivery
     print(f"batches: {d.get('batches_sent')} sent, {d.get('batches_stored')} stored, {d.get('batches_lost')} lost, "
           f"{d.get('batches_stored_twice')} stored twice; states stored twice {d.get('states_stored_twice')}")

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -28,6 +29,11 @@ def _drill(run_dir, run_id: str, *extra: str):
         end_processes(f"--run-id {run_id}( |$)", groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
     assert done.stdout.strip(), f"the drill printed nothing (exit {done.returncode}):\n{done.stderr[-3000:]}"
     return done.returncode, json.loads(done.stdout.strip().splitlines()[-1]), done.stderr
+
+
+def _versions(out: dict) -> list[int]:
+    """The versions the run's learner published, in order (its summary's increments)."""
+    return [row["version"] for row in out["increments"]]
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +70,7 @@ def test_nothing_is_lost_or_stored_twice(drill):
 
 def test_versions_keep_rising_past_the_learners_restart(drill):
     _, out, _ = drill
-    versions = out["versions"]
+    versions = _versions(out)
     assert versions == sorted(versions) and len(set(versions)) == len(versions), versions
     learner = next(r for r in out["drill"] if r["fault"] == "learner")
     assert versions[-1] > learner["version_before"] >= 1  # the restarted learner published more, numbered on
@@ -73,6 +79,15 @@ def test_versions_keep_rising_past_the_learners_restart(drill):
 def test_every_role_s_memory_is_sampled(drill):
     _, out, _ = drill
     assert out["rss_mb"] and {"learner", "labeler", "actor", "router"} <= set(out["rss_mb"][0])
+
+
+def test_the_drill_ends_as_a_dagger_does(drill):
+    """One ending (deploy/run_end.py): the final model copied, and summary.json what --json printed."""
+    _, out, _ = drill
+    run_dir = Path(out["run_dir"])
+    assert json.loads((run_dir / "summary.json").read_text()) == out
+    assert out["final_model"] == str(run_dir / "final.safetensors") and (run_dir / "final.safetensors").exists()
+    assert out["comparison"] is None  # a drill asks for no final comparison
 
 
 def test_an_outsider_neither_steers_the_run_nor_shows_in_its_counts(outsider_drill):
@@ -84,7 +99,7 @@ def test_an_outsider_neither_steers_the_run_nor_shows_in_its_counts(outsider_dri
     forged = rows["forged-weights"]
     sent = sum(forged["before"]["forged"].values())
     assert sent >= 5 and forged["after"]["refused"] - forged["before"]["refused"] >= sent
-    assert out["versions"] == list(range(1, len(out["versions"]) + 1))  # its own learner's versions only, each once
+    assert _versions(out) == list(range(1, len(_versions(out)) + 1))  # its own learner's versions only, each once
     twins = rows["twin-run"]["after"]["twins"]
     assert {name: t["exit"] for name, t in twins.items()} == {"connect": 2, "same-dir": 2, "listen": 2}
     assert "is already live" in twins["connect"]["said"] and "is held by another labyrinth dagger" in twins["same-dir"]["said"]
