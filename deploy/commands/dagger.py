@@ -5,19 +5,15 @@ labeller service (a local Ray pool of ``--labelers`` MPC experts), the rig
 actor and the evaluator as separate processes, and ends the run at the first
 of ``--increments`` K, an evaluated distance of ``--until-distance`` D, or
 ``--budget-s`` S. Then it compares the final network with the expert on the
-same held-out seeds and writes everything to ``--run-dir``: dataset shards,
+same held-out seeds (``deploy/run_end.py``) and writes everything to ``--run-dir``: dataset shards,
 the weights of every version, metrics JSONL, the final model, the DAgger
 curve (``dagger_curve.png``), the comparison (``comparison.md``: ``labyrinth eval``'s table),
-``summary.json``, and the settings each role
+``summary.json`` (its fields: ``deploy/run_summary.py``), and the settings each role
 was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings``).
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
-import os
-import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -32,6 +28,7 @@ from deploy.roles import default_labelers, learner_config
 
 if TYPE_CHECKING:
     from actors.eval_table import Table
+    from deploy.run_summary import RunSummary
 
 
 ACTOR_FLAGS = options.ConfigFlags(ActorConfig, defaults=DaggerOptions().actor)
@@ -84,24 +81,7 @@ def dagger_options(args: argparse.Namespace) -> DaggerOptions:
     board = layouts.load(o.layout)
     if o.init:
         mixture.load_policy(o.init, board=board.name)
-    return dataclasses.replace(o, recipe=recipe(o))
-
-
-def recipe(o: DaggerOptions) -> dict:
-    """What the network learns from and how (issue 18's study names each of these)."""
-    from labeler.config import ExpertConfig
-
-    delay = ExpertConfig().plan_delay_steps
-    learner = o.learner
-    return {
-        "features": learner.train.features,
-        "label": f"tracker along the plan of {delay} steps before" if delay else "the plan's first command",
-        "beta": o.actor.beta, "beta_rounds": o.actor.beta_rounds, "beta_decay": o.actor.beta_decay,
-        "label_every": o.actor.label_every,
-        "increment": learner.increment_samples,
-        "first_epochs": learner.first_epochs, "epochs": learner.epochs, "min_steps": learner.min_steps,
-        "batch_size": learner.train.batch_size, "lr": learner.train.lr, "lr_schedule": learner.train.lr_schedule,
-    }
+    return o
 
 
 def handle(args: argparse.Namespace) -> int:
@@ -110,65 +90,35 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def main(o: DaggerOptions, *, json_out: bool = False) -> int:
-    from common import config
-    from deploy import report
+    from deploy import run_end
     from deploy.online_run import OnlineRun
+    from deploy.run_summary import to_json
 
-    summary = OnlineRun(o).execute()
-    rig_json = json.dumps(config.to_dict(o.rig))
-    weights = sorted((o.run_dir / "weights").glob("v*.safetensors"))
-    final_path = o.run_dir / "final.safetensors"
-    if weights:
-        shutil.copyfile(weights[-1], final_path)
-    summary["final_model"] = str(final_path) if weights else None
-    from actors.held_out import eval_seeds
-
-    # an interrupted run is not held up by the final comparison (minutes): `labyrinth eval` can do it later
-    final = o.final_table_episodes
-    seeds = eval_seeds(final) if final and not summary.get("failure") and not summary.get("interrupted") else []
-    table = None
-    if seeds:
-        controllers = {"network": ("nn", str(final_path))} if weights else {}
-        controllers["expert"] = ("mpc", None)
-        print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)
-        episodes = report.compare(controllers, layout=o.layout, rig_json=rig_json, seeds=seeds,
-                                  workers=min(2, os.cpu_count() or 1))
-        results = {name: report.entry(runs) for name, runs in episodes.items()}
-        table = report.table(episodes, o.layout, seeds)
-        (o.run_dir / "comparison.md").write_text(table.markdown())
-        summary["comparison_table"] = str(o.run_dir / "comparison.md")
-        pick = lambda r: {"distance": r["distance"], "success_rate": r["success_rate"], "control_ms": r["control_ms"]}  # noqa: E731
-        summary["final"] = pick(results["network"]) if "network" in results else None
-        summary["expert"] = pick(results["expert"])
-        summary["comparison"] = results
-    expert_distance = summary.get("expert", {}).get("distance") if summary.get("expert") else None
-    if summary["evals"]:
-        report.plot_curve(summary["evals"], expert_distance, o.run_dir / "dagger_curve.png",
-                          title=f"DAgger on {o.layout}: run {o.run_id}")
-    (o.run_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    ending = run_end.finish(o, OnlineRun(o).execute())
+    summary = ending.summary
     if json_out:
-        print(json.dumps(summary, default=str))
+        print(to_json(summary))
     else:
-        _print_summary(summary, table)
-    if summary.get("failure"):
-        print(f"labyrinth dagger: error: {summary['failure']}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
-        return 1
-    if summary.get("interrupted"):
-        print(f"labyrinth dagger: interrupted ({summary['interrupted']}); everything gathered is in {o.run_dir} "
-              f"(compare its final model with `labyrinth eval --controllers mpc,nn:{final_path}`)", file=sys.stderr)
-        return 130
-    return 0
+        _print_summary(summary, ending.table)
+    if summary.failure:
+        print(f"labyrinth dagger: error: {summary.failure}\n(what the run gathered is in {o.run_dir})", file=sys.stderr)
+    elif summary.interrupted:
+        later = (f" (compare its final model with `labyrinth eval --controllers mpc,nn:{summary.final_model}`)"
+                 if summary.final_model else "")
+        print(f"labyrinth dagger: interrupted ({summary.interrupted}); everything gathered is in {o.run_dir}{later}",
+              file=sys.stderr)
+    return ending.exit_code
 
 
-def _print_summary(s: dict, table: Table | None) -> None:
-    c = s["counts"]
-    print(f"run {s['run_id']} ended after {s['wall_s']:.0f} s ({s['end']}); everything is in {s['run_dir']}")
-    print(f"{len(s['increments'])} increments, {c['labelled']} labelled ({c['failed']} failed), {c['dropped']} dropped, "
-          f"{c['stored']} stored, {c['rejected']} rejected; totals {'reconcile' if s['reconciled'] else 'DO NOT reconcile'}")
-    for row in s["increments"]:
-        ev = "-" if row["eval_distance"] is None else f"{row['eval_distance']:.3f}"
-        print(f"  v{row['version']:<3} {row['samples']:>7} samples  at {row['wall_s']:>7.1f} s  train {row['train_s']:>5.1f} s"
-              f"  loss {row['loss']:.4g}  eval distance {ev}")
+def _print_summary(s: RunSummary, table: Table | None) -> None:
+    c = s.counts
+    print(f"run {s.run_id} ended after {s.wall_s:.0f} s ({s.end}); everything is in {s.run_dir}")
+    print(f"{len(s.increments)} increments, {c.labelled} labelled ({c.failed} failed), {c.dropped} dropped, "
+          f"{c.stored} stored, {c.rejected} rejected; totals {'reconcile' if s.reconciled else 'DO NOT reconcile'}")
+    for row in s.increments:
+        ev = "-" if row.eval_distance is None else f"{row.eval_distance:.3f}"
+        print(f"  v{row.version:<3} {row.samples:>7} samples  at {row.wall_s:>7.1f} s  train {row.train_s:>5.1f} s"
+              f"  loss {row.loss:.4g}  eval distance {ev}")
     if table:
         print(table.markdown(runs=False))  # the runs, seed by seed, are in comparison.md
-        print(f"comparison: {s['comparison_table']}")
+        print(f"comparison: {s.comparison_table}")
