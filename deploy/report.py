@@ -4,17 +4,18 @@ against its labelled samples.
 
 Episodes run in a small process pool (one controller and seed per task), so
 the expert's slow episodes use both cores. Each task builds its controller
-from plain values: ``("nn", model_path)`` or ``("mpc", None)``.
+from plain values, ``("nn", model_path)`` or ``("mpc", None)``, and its rig from the frozen RigConfig (this
+machine's own pool of processes, started here; nothing crosses a wire).
 """
 from __future__ import annotations
 
-import json
 import logging
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from actors.episode import EpisodeResult, Summary
 from actors.eval_table import Table
+from actors.sim.config import RigConfig
 from deploy.run_summary import Comparison, Entry, EpisodeRow, Evaluation
 
 log = logging.getLogger(__name__)
@@ -23,23 +24,21 @@ log = logging.getLogger(__name__)
 def _episode(task: tuple) -> EpisodeResult:
     """One episode of one controller (runs in a pool worker; the task is plain values, the controller
     is built here by the same factory as ``labyrinth sim``'s)."""
-    kind, model, layout_name, rig_json, seed = task
+    kind, model, layout_name, rig_cfg, seed = task
     from actors.episode import run_episode
     from actors.sim.rig import SimRig
-    from actors.sim.config import RigConfig
-    from common import config, layout as layouts
+    from common import layout as layouts
     from deploy import controllers
 
     board = layouts.load(layout_name)
-    rig_cfg = config.from_dict(RigConfig, json.loads(rig_json))
     controller = controllers.make(controllers.ControllerOptions(name=kind, model=model), board, rig_cfg)
     return run_episode(SimRig(board, rig_cfg), controller, seed)
 
 
-def compare(controllers: dict[str, tuple[str, str | None]], *, layout: str, rig_json: str, seeds: list[int],
+def compare(controllers: dict[str, tuple[str, str | None]], *, layout: str, rig: RigConfig, seeds: list[int],
             workers: int = 2) -> dict[str, list[EpisodeResult]]:
-    """Per controller name: its episodes on ``seeds``, in the seeds' order."""
-    tasks = [(name, (kind, model, layout, rig_json, seed)) for name, (kind, model) in controllers.items() for seed in seeds]
+    """Per controller name: its episodes on ``seeds`` on the rig ``rig``, in the seeds' order."""
+    tasks = [(name, (kind, model, layout, rig, seed)) for name, (kind, model) in controllers.items() for seed in seeds]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_episode, [t for _, t in tasks]))
     episodes: dict[str, list[EpisodeResult]] = {}

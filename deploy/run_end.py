@@ -22,7 +22,6 @@ not recover from every fault without losing a batch; 130 when a signal ended the
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
 import sys
@@ -94,14 +93,13 @@ def copy_final_model(run_dir: Path) -> Path | None:
 def _compare(o: DaggerOptions, summary: RunSummary, final_model: Path | None) -> tuple[RunSummary, Table]:
     """The final comparison on the held-out seeds, written to comparison.md and into the summary."""
     from actors.held_out import eval_seeds
-    from common import config
     from deploy import report
 
     seeds = eval_seeds(o.final_table_episodes)
     controllers = {"network": ("nn", str(final_model))} if final_model is not None else {}
     controllers["expert"] = ("mpc", None)
     print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)
-    episodes = report.compare(controllers, layout=o.layout, rig_json=json.dumps(config.to_dict(o.rig)), seeds=seeds,
+    episodes = report.compare(controllers, layout=o.layout, rig=o.rig, seeds=seeds,
                               workers=min(2, os.cpu_count() or 1))
     comparison = report.comparison(episodes)
     table = report.table(episodes, o.layout, seeds)
