@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from common.rig import Outcome
 from common.wire import metrics as m
 
 if TYPE_CHECKING:
@@ -236,22 +237,11 @@ class WhereTimeGoes:
 
 
 @dataclass(frozen=True)
-class EpisodeRow:
-    """One held-out episode of the final comparison."""
+class EpisodeRow(Outcome):
+    """One held-out episode of the final comparison: its outcome (common.rig.Outcome: seed, status, steps, time_s,
+    last_waypoint, distance) and its mean control time."""
 
-    seed: int
-    """Its seed."""
-    status: str
-    """How it ended: goal, fell, timeout."""
-    steps: int
-    """Control steps."""
-    time_s: float
-    """Seconds on the rig's clock."""
-    last_waypoint: int
-    """The last waypoint it reached."""
-    distance: float
-    """Fraction of the path covered."""
-    control_ms_mean: float
+    control_ms_mean: float = 0.0
     """Mean time per control (ms)."""
 
     @classmethod

@@ -10,6 +10,7 @@ import json
 import pytest
 
 from actors.episode import EpisodeResult
+from actors.sim.config import RigConfig
 from deploy import report, run_end
 from deploy.online_run import DaggerOptions
 from deploy.run_summary import (Counts, Episodes, Evaluation, Increment, LearnerTime, PoolTime, RigTime, RunSummary,
@@ -60,9 +61,9 @@ def no_comparison(*args, **kwargs):
     raise AssertionError("the final comparison ran")
 
 
-def fake_compare(controllers, *, layout, rig_json, seeds, workers):
+def fake_compare(controllers, *, layout, rig, seeds, workers):
     """Episodes as report.compare returns them: the network halfway, the expert at the goal."""
-    assert layout == "test" and json.loads(rig_json) and workers >= 1
+    assert layout == "test" and isinstance(rig, RigConfig) and workers >= 1
     score = {"network": ("fell", 0.5, 1.0), "expert": ("goal", 1.0, 30.0)}
     return {name: [EpisodeResult(seed=s, status=score[name][0], steps=100, time_s=2.0, last_waypoint=3,
                                  distance=score[name][1], control_ms=(score[name][2],)) for s in seeds]
