@@ -29,6 +29,7 @@ from pathlib import Path
 
 from deploy import options
 from deploy.errors import UsageError
+from learner.config import LearnerConfig
 
 AUTO = "auto"
 
@@ -46,6 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--actors", type=options.positive_int, default=1,
                    help="actor processes the fleet is spread over (default: 1)")
     p.add_argument("--seconds", type=options.positive_float, default=90.0, help="each run's budget (default: 90)")
+    p.add_argument("--increment", type=options.positive_int, default=LearnerConfig.increment_samples, metavar="N",
+                   help="the learner's new pairs per retraining (default: the learner's, "
+                        f"{LearnerConfig.increment_samples}); on a host of few cores a large one keeps the learner's "
+                        "training, and the evaluator's episodes of each new version, from taking the CPU the rigs "
+                        "step on, as a cluster's learner on a core (or GPU) of its own would")
     p.add_argument("--layout", default="test", help="the board (default: test)")
     p.add_argument("--keep", metavar="DIR", help="keep each run's directory under DIR (default: a temporary one)")
     p.add_argument("--json", action="store_true", help="print JSON only")
@@ -82,6 +88,7 @@ def main(args: argparse.Namespace) -> int:
             if not args.json:
                 print(json.dumps(row), file=sys.stderr, flush=True)
     print(json.dumps({"stand_in_ms": args.stand_in_ms, "nodes": args.nodes, "seconds": args.seconds,
+                      "increment": args.increment,
                       "cores": os.cpu_count(), "runs": rows}))
     return 0
 
@@ -101,6 +108,7 @@ def measure(n: int, rigs: int, args: argparse.Namespace) -> dict:
             env = {**os.environ, "RAY_ADDRESS": cluster.address}  # the cluster's RAY_AUTH_MODE=token, its token file
             argv = [sys.executable, "-m", "deploy.cli", "dagger", "--layout", args.layout, "--labelers", str(n),
                     "--rigs", str(rigs), "--actors", str(args.actors), "--stand-in-ms", str(args.stand_in_ms),
+                    "--increment", str(args.increment),
                     "--until-distance", "0",
                     "--budget-s", str(args.seconds), "--final-episodes", "0", "--eval-episodes", "1",
                     "--run-dir", str(run_dir), "--json", "--quiet", "--rss-every-s", "15"]

@@ -222,7 +222,9 @@ def test_replay_keeps_the_recorded_spacing_divided_by_the_rate(net, tmp_path):
         stack.callback(session.declare_subscriber(names.state_key, on_state).undeclare)
         published = replay(client(stack, net), path, names, rate=2.0, wait_s=TIMEOUT_S)
         assert sum(published.values()) == 5 and all_in.wait(TIMEOUT_S)
-    assert 0.19 <= arrivals[-1] - arrivals[0] < 1.0  # 400 ms over a rate of 2
+    # 400 ms over a rate of 2: the first arrival may come late on a fresh route (a CI run measured 189.98 ms), and
+    # a span at or above the recorded 400 ms would be a replay that ignored the rate
+    assert 0.15 <= arrivals[-1] - arrivals[0] < 0.38
 
 
 def test_replay_refuses_a_file_that_is_not_a_recording_and_a_missing_subscriber(net, tmp_path, capsys):
