@@ -2,9 +2,16 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
+
+
+def naming(path) -> str:
+    """An extended regex for a command line that names ``path`` or a file below it: a run's dagger (``--run-dir
+    RUN_DIR``) and every role it started (``--settings RUN_DIR/config/NAME.json``, their only argument)."""
+    return re.sub(r"([.^$*+?()\[\]{}|\\])", r"\\\1", str(path)) + "(/| |$)"
 
 
 def running(pattern: str) -> list[str]:

@@ -29,7 +29,7 @@ from common.wire.seal import unverified
 from common.wire.transport import TransportConfig, open_session
 from deploy.launch import recorded_pids
 from deploy.net import free_port
-from tests.processes import end_processes, running, stop_group
+from tests.processes import end_processes, naming, running, stop_group
 from tests.waiting import wait_until
 
 RUN = f"itest-{os.getpid()}"
@@ -39,16 +39,16 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "deploy.cli", *args]
 
 
-def _left(run_id: str) -> list[str]:
-    """Processes whose command line names this run (its dagger and roles), as `pgrep -af` lists them."""
-    return running(f"--run-id {run_id}( |$)")
+def _left(run_dir) -> list[str]:
+    """Processes whose command line names this run's directory (its dagger and roles), as `pgrep -af` lists them."""
+    return running(naming(run_dir))
 
 
 def _end_run(dagger: subprocess.Popen | None, run_dir, run_id: str) -> None:
     """End the dagger and every role it recorded in ``pids.json``, asking first: each role leads its own process
     group, and the labeller's Ray processes are in its group. Then whatever still names the run."""
     groups = ([dagger.pid] if dagger is not None else []) + list(recorded_pids(run_dir).values())
-    end_processes(f"--run-id {run_id}( |$)", groups=tuple(groups), grace_s=(15.0, 10.0))
+    end_processes(naming(run_dir), groups=tuple(groups), grace_s=(15.0, 10.0))
     if dagger is not None:
         try:
             dagger.wait(timeout=5)  # reap it
@@ -160,7 +160,7 @@ def dagger_run(tmp_path_factory):
     finally:
         _end_run(dagger, tmp / "run", RUN)
         stop_group(router, 15.0)
-    assert _left(RUN) == []
+    assert _left(tmp / "run") == []
 
 
 @pytest.mark.integration
@@ -257,7 +257,7 @@ def _stored_some(run_dir, dagger: subprocess.Popen, timeout_s: float = 600) -> b
 @pytest.mark.integration
 @pytest.mark.timeout(1500)
 def test_a_role_that_keeps_dying_is_restarted_then_ends_the_run_with_an_error_and_keeps_what_was_stored(tmp_path):
-    """The learner is killed once it has stored labels: dagger restarts it (--restarts 1, with --resume); killed
+    """The learner is killed once it has stored labels: dagger restarts it (--restarts 1, handed resume in its settings); killed
     again, it is out of restarts, and dagger stops the others, reports and exits 1."""
     run_dir, run_id = tmp_path / "run", f"dies-{os.getpid()}"
     dagger = _long_dagger(run_dir, run_id, "--final-episodes", "0", "--restarts", "1")
@@ -276,7 +276,7 @@ def test_a_role_that_keeps_dying_is_restarted_then_ends_the_run_with_an_error_an
         out, err = dagger.communicate(timeout=300)
     finally:
         _end_run(dagger, run_dir, run_id)
-    assert _left(run_id) == []
+    assert _left(run_dir) == []
     assert dagger.returncode == 1, err[-2000:]
     assert "the learner process exited with status -9 after 1 restarts" in err
     summary = json.loads(out.strip().splitlines()[-1])
@@ -297,7 +297,7 @@ def test_sigterm_ends_the_run_in_order_and_keeps_everything(tmp_path):
         if _stored_some(run_dir, dagger):
             dagger.send_signal(signal.SIGTERM)
         out, err = dagger.communicate(timeout=300)
-        left = _left(run_id)  # what SIGTERM's orderly stop left behind: nothing
+        left = _left(run_dir)  # what SIGTERM's orderly stop left behind: nothing
     finally:
         _end_run(dagger, run_dir, run_id)
     assert left == []

@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from deploy.launch import recorded_pids
-from tests.processes import end_processes
+from tests.processes import end_processes, naming
 
 pytestmark = pytest.mark.integration
 
@@ -31,7 +31,7 @@ def test_dagger_on_the_fake_rig_over_ros_reconciles(tmp_path, keys):
     finally:
         if proc.poll() is None:
             proc.kill()
-        end_processes(f"--run-id {run_id}( |$)", groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
+        end_processes(naming(run_dir), groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
     assert proc.returncode == 0, err[-3000:]
     summary = json.loads(out.strip().splitlines()[-1])
     c = summary["counts"]

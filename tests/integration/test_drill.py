@@ -13,7 +13,7 @@ import pytest
 
 from deploy.drill import DEFAULT_FAULTS as FAULTS
 from deploy.launch import recorded_pids
-from tests.processes import end_processes
+from tests.processes import end_processes, naming
 
 pytestmark = pytest.mark.integration
 
@@ -26,7 +26,7 @@ def _drill(run_dir, run_id: str, *extra: str):
         done = subprocess.run(argv, capture_output=True, text=True, timeout=600,
                               env={**os.environ, "RAY_AUTH_MODE": "disabled"})
     finally:
-        end_processes(f"--run-id {run_id}( |$)", groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
+        end_processes(naming(run_dir), groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
     assert done.stdout.strip(), f"the drill printed nothing (exit {done.returncode}):\n{done.stderr[-3000:]}"
     return done.returncode, json.loads(done.stdout.strip().splitlines()[-1]), done.stderr
 

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from deploy.launch import recorded_pids
-from tests.processes import end_processes, running, wait_gone
+from tests.processes import end_processes, naming, running, wait_gone
 from tests.waiting import wait_until
 
 pytestmark = pytest.mark.integration
@@ -23,7 +23,7 @@ ROLES = {"learner", "labeler", "actor", "evaluator"}
 def test_every_role_stops_when_its_dagger_is_killed(tmp_path):
     run_id = f"orphans-{os.getpid()}"
     run_dir = tmp_path / "run"
-    pattern = f"--run-id {run_id}( |$)"
+    pattern = naming(run_dir)  # the dagger (--run-dir) and its roles (--settings RUN_DIR/config/...)
     argv = [sys.executable, "-m", "deploy.cli", "dagger", "--layout", "test", "--labelers", "1", "--budget-s", "300",
             "--run-id", run_id, "--run-dir", str(run_dir), "--quiet"]
     dagger = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

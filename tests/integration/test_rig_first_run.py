@@ -26,7 +26,7 @@ from deploy.launch import recorded_pids
 from deploy.net import free_port
 from tests import cyberrunner_wire as wire
 from tests.independent_rig import FRAME_S, VEL_LIMIT, IndependentCyberRunner
-from tests.processes import end_processes
+from tests.processes import end_processes, naming
 from tests.waiting import wait_until
 
 pytestmark = pytest.mark.integration
@@ -180,7 +180,7 @@ def test_the_readmes_first_safe_run_against_a_stock_cyberrunner(stock, tmp_path)
     finally:
         if dagger.poll() is None:
             dagger.kill()
-        end_processes(f"--run-id {run_id}( |$)", groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
+        end_processes(naming(run_dir), groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
     assert dagger.returncode == 0, err[-3000:]
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["failure"] is None and summary["counts"]["stored"] > 0, summary["counts"]
@@ -238,7 +238,7 @@ def test_dagger_on_the_board_sends_zero_on_sighup(stock, tmp_path):
     finally:
         if dagger.poll() is None:
             dagger.kill()
-        end_processes(f"--run-id {run_id}( |$)", groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
+        end_processes(naming(run_dir), groups=tuple(recorded_pids(run_dir).values()), grace_s=(10.0, 5.0))
     zero_after(stock, stopped, "dagger, SIGHUP")
     assert dagger.returncode == 130, err[-2000:]
     assert "interrupted (SIGHUP)" in err or "SIGHUP" in out

@@ -1,6 +1,6 @@
 """A learner that died goes on where it stopped: its pairs, its newest version, and no batch stored twice.
 
-Over the in-process loopback bus; the restart itself (``labyrinth dagger`` starting ``learner --resume``) is in
+Over the in-process loopback bus; the restart itself (``labyrinth dagger`` handing a new learner ``resume`` in its settings) is in
 the integration drill.
 """
 from __future__ import annotations
