@@ -41,6 +41,11 @@ log = logging.getLogger(__name__)
 
 EXACT = ("numpy", "torch", "numpy-incremental", "c")
 """Evaluators that agree with the trained float32 model within float32 rounding (1e-5 in tests/actors)."""
+AUTO = ("numpy", "numpy-incremental", "c")
+"""The paths ``inference="auto"`` measures: the exact ones but torch, which for one state at a time is the
+slowest on every measure here (201 us against numpy-incremental's 48, ``bench policy``) and whose import alone
+costs a process 0.1-0.4 GB (the CUDA build that PyPI gives most: an actor and an evaluator at 0.69-0.73 GB
+each instead of 0.29-0.32), which put a run's roles over 3 GB together; ``inference="torch"`` still has it."""
 
 
 class InferencePath(Protocol):
@@ -235,7 +240,7 @@ def control_cost_us(times: np.ndarray) -> float:
     return float(times[: max(1, int(len(times) * 0.99))].mean())
 
 
-def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ...] = EXACT) -> InferencePath:
+def fastest(policy: PolicyWeights, states: np.ndarray, candidates: tuple[str, ...] = AUTO) -> InferencePath:
     """The candidate with the lowest :func:`control_cost_us` on ``states``."""
     best, best_us = None, np.inf
     for name in candidates:

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from common.roles import StepContext
-from actors.policy import PATHS, EXACT, IncrementalPath, NetworkController, forward_batch
+from actors.policy import AUTO, PATHS, EXACT, IncrementalPath, NetworkController, forward_batch
 from common import native
 from common.files.modelfile import Architecture, ModelMeta
 from learner.network import PolicyNet
@@ -98,7 +98,7 @@ def _slowed(make, seconds=2e-3):
     return build
 
 
-@pytest.mark.parametrize("fast", AVAILABLE)
+@pytest.mark.parametrize("fast", [p for p in AVAILABLE if p.values[0] in AUTO])
 def test_auto_keeps_the_path_measured_fastest(policy, monkeypatch, fast):
     """Whichever path is fastest on the probe states is the one ``auto`` keeps."""
     import actors.policy as module
@@ -108,6 +108,25 @@ def test_auto_keeps_the_path_measured_fastest(policy, monkeypatch, fast):
             monkeypatch.setitem(module.PATHS, name, _slowed(module.PATHS[name]))
     auto = NetworkController(policy, probe_states=_trajectory(policy, 100))
     assert auto.describe()["inference"] == fast
+
+
+def test_auto_measures_no_torch_path_and_leaves_torch_unimported():
+    """An actor's or an evaluator's network on ``auto`` never loads torch (0.1-0.4 GB a process), even when torch
+    would have measured fastest; asked for by name, the torch path is there."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from actors.rig_actor import initial_policy\n"
+            "from actors.policy import NetworkController\n"
+            "from common import layout\n"
+            "b = layout.load('test')\n"
+            "p = initial_policy(b.name, half_extent=b.half_extent, tilt_max=np.radians([9, 6]), seed=0)\n"
+            "c = NetworkController(p, layout=b)\n"
+            "print(c.describe()['inference'], 'torch' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True).stdout
+    path, imported = out.split()
+    assert path in AUTO and imported == "False"
 
 
 def test_a_path_network_acts_on_its_inputs_from_the_estimate_and_the_waypoint():
