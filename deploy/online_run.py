@@ -255,6 +255,8 @@ class OnlineRun:
                                                               max_backoff_s=max(30.0, options.restart_backoff_s)),
                                  handed=self._restart_options)
         self._weights_decoder = wire.Decoder(Weights, where="dagger weights")
+        self._run_key: str | None = None
+        """The run key file's path (set by _run_seal), handed to every role in its transport settings."""
         self.listen = options.listen or f"tcp/127.0.0.1:{net.free_port()}"
         """The embedded router's endpoint."""
         outsider = Outsider(endpoint=options.connect[0] if options.connect else self.listen, run_id=self.keys.run,

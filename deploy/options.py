@@ -29,6 +29,7 @@ from actors.sim import presets
 from actors.sim.config import RigConfig
 from actors.ros.config import RosRigConfig
 from common import config, layout
+from common.frames import atomic_write
 from common.layout import Layout
 from deploy.errors import UsageError
 
@@ -383,12 +384,8 @@ def handed(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Any | N
 
 def write_settings(path: Path, command: str, options: Any, *, verbose: int = 0) -> Path:
     """Write ``options`` (``command``'s whole options value) as the settings file a child reads with ``--settings``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     record = {"command": command, "verbose": verbose, "options": config.to_dict(options)}
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record, indent=1, default=str) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write(path, (json.dumps(record, indent=1, default=str) + "\n").encode())
 
 
 def expert_config(path: str | None):

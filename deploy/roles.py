@@ -23,6 +23,7 @@ from deploy import net, options
 from deploy.errors import UsageError
 from learner.config import LearnerConfig
 
+
 @dataclass(frozen=True)
 class LearnerOptions:
     """Everything ``labyrinth learner`` is told."""
@@ -120,8 +121,6 @@ class LabelerOptions:
                    incarnation=args.incarnation, supervisor=args.supervisor)
 
 
-MAX_RIGS = 512
-"""Rigs one actor process drives at most: four figures each go in its metrics report (common.wire.schema.Numbers)."""
 ACTOR_FLAGS = options.ConfigFlags(ActorConfig)
 """A flag per ActorConfig field: ``--batch``, ``--beta``, ``--label-every``, ``--realtime``, ``--deadline-ms`` ..."""
 
@@ -161,8 +160,6 @@ class ActorOptions:
 
     def __post_init__(self) -> None:
         options.check_counts(self, at_least_one=("rigs", "evaluate"), non_negative=("incarnation",))
-        if self.rigs > MAX_RIGS:
-            raise ValueError(f"rigs {self.rigs}: one actor process drives at most {MAX_RIGS} rigs")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "ActorOptions":

@@ -28,10 +28,12 @@ from common.wire.keys import Keys
 from common.wire.transport import Bus
 from deploy import net, options, supervision
 from deploy.errors import UsageError
-from deploy.roles import MAX_RIGS, ActorOptions
-from deploy.roles import ACTOR_FLAGS as FLAGS
+from deploy.roles import ACTOR_FLAGS, ActorOptions
 
 log = logging.getLogger(__name__)
+
+MAX_RIGS = 512
+"""Rigs one actor process drives at most: four figures each go in its metrics report (common.wire.schema.Numbers)."""
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("actor", help="run the rig actor (or, with --evaluate, the evaluator)", description=__doc__)
@@ -54,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                     "goes on counting where the dead process stopped (labyrinth dagger "
                                                     "sets it)")
     options.add_settings(p, ActorOptions)
-    FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
+    ACTOR_FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
     net.add_transport(p)
     options.add_rig(p)
     options.RosOptions.add(p)

@@ -8,8 +8,8 @@ of ``--increments`` K, an evaluated distance of ``--until-distance`` D, or
 same held-out seeds (``deploy/run_end.py``) and writes everything to ``--run-dir``: dataset shards,
 the weights of every version, metrics JSONL, the final model, the DAgger
 curve (``dagger_curve.png``), the comparison (``comparison.md``: ``labyrinth eval``'s table),
-``summary.json`` (its fields: ``deploy/run_summary.py``), and the settings each role
-was handed (``config/ROLE.json``, the frozen configs it reads with ``--settings``).
+``summary.json`` (its fields: ``deploy/run_summary.py``), and the options each role
+process was handed (``config/NAME.json``, its whole options value, which it reads with ``--settings``).
 """
 from __future__ import annotations
 

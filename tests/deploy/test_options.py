@@ -215,6 +215,23 @@ def test_a_role_without_a_settings_file_needs_its_run_id(capsys):
     assert "--run-id ID is required" in capsys.readouterr().err
 
 
+def test_an_actor_of_too_many_rigs_is_refused_in_one_line_by_flag_and_by_settings_file(tmp_path, capsys):
+    """The bound on one process's rigs holds for a command line and for a launcher's settings file alike, as an
+    error that says what to do (not a traceback)."""
+    from common.wire.transport import TransportConfig
+    from deploy.options import write_settings
+    from deploy.roles import ActorOptions
+    from actors.rig_actor import ActorConfig
+
+    assert main(["actor", "--run-id", "r", "--layout", "test", "--rigs", "600"]) == 2
+    assert "actor: error: actor: --rigs 600: one actor process drives at most 512 rigs" in capsys.readouterr().err
+    handed = ActorOptions(run_id="r", layout="test", actor=ActorConfig(), rig=presets.NOMINAL, rigs=600,
+                          transport=TransportConfig(connect=("tcp/127.0.0.1:7001",)))
+    path = write_settings(tmp_path / "actor.json", "actor", handed)
+    assert main(["actor", "--settings", str(path)]) == 2
+    assert "one actor process drives at most 512 rigs" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("content, message", [
     ('{"command": "labeler", "options": {"run_id": "r", "layout": "test", "rig": {}, "transport": {}, "labelers": 0}}',
      "labelers"),
