@@ -6,6 +6,10 @@ Every rig (one per actor process: ``rig-0``, after a restart ``rig-0.1``, ...) n
 state id the shards hold twice, is stored twice. Unlike the summary's totals this holds across processes that
 were killed (their last words never came): what a killed rig sent is at least what its last report said, and at
 least one past the highest number stored of it.
+
+A lost batch is told apart by where it went missing: one the labeller's journal (:mod:`labeler.journal`) lists
+was labelled and published but never stored (``published``), the others never reached a labeller or were never
+answered; each rig names its first lost numbers (``missing``).
 """
 from __future__ import annotations
 
@@ -15,7 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from common.files import dataset
+from labeler import journal
 from learner.resume import read_ledger
+
+MISSING_LISTED = 10
+"""Lost batch numbers a rig's row names (the first ones)."""
 
 
 def account(run_dir: Path, batches_sent: dict[str, int]) -> dict:
@@ -30,14 +38,19 @@ def account(run_dir: Path, batches_sent: dict[str, int]) -> dict:
             listed_twice += 1
         stored[rig].add(seq)
         rows += n
+    published: dict[str, set[int]] = defaultdict(set)
+    for entry in journal.read(Path(run_dir) / "labeler" / journal.FILE):
+        published[entry.rig].add(entry.seq)
     rigs = {}
     lost = 0
     for rig in sorted(set(batches_sent) | set(stored)):
         highest = max(stored[rig]) + 1 if stored[rig] else 0
         sent = max(int(batches_sent.get(rig, 0)), highest)
-        missing = sent - len({s for s in stored[rig] if s < sent})
-        lost += missing
-        rigs[rig] = {"sent": sent, "stored": len(stored[rig]), "lost": missing}
+        missing = sorted(set(range(sent)) - stored[rig])
+        lost += len(missing)
+        rigs[rig] = {"sent": sent, "stored": len(stored[rig]), "lost": len(missing)}
+        if missing:
+            rigs[rig].update(missing=missing[:MISSING_LISTED], published=len(published[rig] & set(missing)))
     paths = sorted(data_dir.glob(f"*{dataset.SUFFIX}")) if data_dir.exists() else []
     twice_rows = 0
     shard_rows = 0
