@@ -97,6 +97,10 @@ class Counts:
     """States the actor wrote off unanswered (their labels may still have come: ``labels_late``)."""
     labels_late: int = 0
     """Labels that came for states the actor had written off."""
+    wanted: int = 0
+    """Batch numbers the learner asked for after Zenoh's recovery left them missing (each ask counted)."""
+    republished: int = 0
+    """Labelled batches the labeller published once more because the learner asked for them."""
 
     @classmethod
     def of(cls, actor: dict, labeller: dict, learner: dict, *, rejected: int) -> Counts:
@@ -105,7 +109,8 @@ class Counts:
                    failed=int(labeller.get(m.FAILED, 0)), dropped=int(actor.get(m.DROPPED, 0)),
                    undelivered=int(labeller.get(m.UNDELIVERED, 0)), stored=int(learner.get(m.STORED, 0)),
                    rejected=rejected, gaps=int(labeller.get(m.GAPS, 0)), expired=int(actor.get(m.EXPIRED, 0)),
-                   labels_late=int(actor.get(m.LABELS_LATE, 0)))
+                   labels_late=int(actor.get(m.LABELS_LATE, 0)), wanted=int(learner.get(m.WANTED, 0)),
+                   republished=int(labeller.get(m.REPUBLISHED, 0)))
 
 
 @dataclass(frozen=True)

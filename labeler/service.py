@@ -17,6 +17,11 @@ learner listens by then (it stopped first, or died), it waits for one at most
 ``undelivered_after_s`` and then drops those labels, counted as
 ``labeler/undelivered`` and logged, instead of waiting for ever.
 
+It keeps the payloads of the last ``HELD_BATCHES`` batches it published, and publishes those a learner asks
+for (a :class:`Wanted` on ``wanted``: batches it lacks, see :mod:`learner.service`) once more, at most
+``REPUBLISH_TIMES`` times each, counted as ``labeler/republished`` (the numbers it no longer holds as
+``labeler/not_held``).
+
 With a :class:`~labeler.journal.Journal` its totals span its restarts: a batch
 an earlier incarnation published is labelled and published again (the
 learner stores it once), but counted as ``labeler/relabelled``, not again as
@@ -27,11 +32,12 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import OrderedDict, deque
 
 from common.wire import metrics as m
 from common import wire
 from common.wire.bus import HIGH, MessageBus
-from common.wire.messages import STOP, Control, LabelledBatch, StateBatch
+from common.wire.messages import STOP, Control, LabelledBatch, StateBatch, Wanted
 from common.roles import LMPC, NONE
 from common.wire.sequence import BatchNumbers
 from labeler.dispatch import Dispatcher
@@ -46,6 +52,12 @@ LABELS_CACHE = 4096
 """Label batches kept per rig for a learner that restarts. A restarted labeller service labels the actor's cached
 batches again, up to 256 single-state ones at once under beta 1, and with a cache of 256 those pushed out the
 batches a learner killed right after had not yet stored (14 lost in a drill with 5 s between faults)."""
+HELD_BATCHES = 8192
+"""Published label payloads kept, over every rig, for a learner that asks for them (a few MB; at a fleet's 60
+labels a second, the last two minutes: a learner asks within seconds)."""
+REPUBLISH_TIMES = 3
+"""Times one batch is published again on request at most (a learner asks up to five times; a bound for any other
+asker)."""
 GIVE_UP_AFTER = 6
 """Losses in a row after which a worker is given up (0.5 + 1 + ... + 16 s of retries first)."""
 
@@ -80,6 +92,10 @@ class LabelService:
                 reporter.set_counter(name, value)
         self._last_active: float | None = None
         self._publishers: dict[str, object] = {}
+        self._held: OrderedDict[tuple[str, int], list] = OrderedDict()
+        """(rig, seq) -> [payload, times published again], the newest HELD_BATCHES published."""
+        self._wanted: deque[Wanted] = deque(maxlen=256)
+        """Requests from a learner, answered on the service's loop (where labels are published)."""
         self._labels_decoder = wire.Decoder(LabelledBatch, where="labeler results")
         self._lock = threading.Lock()
         for name in dispatcher.workers:
@@ -105,6 +121,7 @@ class LabelService:
         self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states,
                            recover=True, with_payload=True)
         self.bus.subscribe(keys.control, wire.Decoder(Control, where="labeler control"), self._on_control)
+        self.bus.subscribe(keys.wanted, wire.Decoder(Wanted, where="labeler wanted"), self._wanted.append)
 
     def _report_pids(self, pids) -> None:
         try:
@@ -147,6 +164,8 @@ class LabelService:
         while True:
             for job, payload in self.dispatcher.pump(self.poll_s):
                 self._publish(payload)
+            while self._wanted:
+                self._republish(self._wanted.popleft())
             self.report.gauge(m.IN_FLIGHT, self.dispatcher.in_flight)
             self.report.gauge(m.QUEUE, self.dispatcher.queued)
             self.report.gauge(m.RESUBMITTED, self.dispatcher.resubmitted)
@@ -159,6 +178,23 @@ class LabelService:
                 else:
                     idle_since = None
         return self.report.snapshot()
+
+    def _republish(self, wanted: Wanted) -> None:
+        """Publish once more the batches a learner asked for that this service still holds."""
+        publisher = self._publishers.get(wanted.rig)
+        again = not_held = 0
+        for seq in wanted.seqs.tolist():
+            held = self._held.get((wanted.rig, seq)) if publisher is not None else None
+            if held is None or held[1] >= REPUBLISH_TIMES:
+                not_held += 1
+                continue
+            held[1] += 1
+            publisher.put(held[0])
+            again += 1
+        self.report.count(m.REPUBLISHED, again)
+        self.report.count(m.NOT_HELD, not_held)
+        log.info("labeler: %s asked for %d batches: %d published again, %d not held", wanted.rig, len(wanted.seqs),
+                 again, not_held)
 
     def _publish(self, payload: bytes) -> None:
         labels = self._labels_decoder.decode(payload, "worker result")
@@ -183,6 +219,10 @@ class LabelService:
         if self.journal is not None and not again:  # written before the labels go: a kill between leaves it counted
             self.journal.append(Entry(labels.rig, labels.seq, n, failed, fallback, int(labels.warm.sum()), busy_s))
         publisher.put(payload)
+        self._held[(labels.rig, labels.seq)] = [payload, 0]
+        self._held.move_to_end((labels.rig, labels.seq))
+        while len(self._held) > HELD_BATCHES:
+            self._held.popitem(last=False)
         if self._last_active is not None:
             now = time.monotonic()
             r.count(m.ACTIVE_S, now - self._last_active)

@@ -20,6 +20,16 @@
   and loss) at a lower priority than states, with BLOCK congestion control.
 * A queryable on ``weights/latest`` answers with the newest version, so an
   actor that starts (or restarts) late drives with it at once.
+* A batch number of a rig that stays missing (below the highest stored of
+  that rig) for ``WANT_AFTER_S`` is asked for on ``wanted``
+  (:class:`Wanted`), again every ``WANT_AFTER_S`` up to ``WANT_TIMES``
+  times; the labeller service publishes what it still holds once more.
+  Zenoh's recovery fills most gaps within a second, but not every one: a
+  restarted subscriber's history can miss whole publishers (a probe with no
+  project code, ``docs/results.md`` 2026-12-24: 1 restart in 6 got none of
+  the cached samples of 2 of 4 publishers, only their live ones; compare
+  ros2/rmw_zenoh issue 976), and a drill lost 45 consecutive batches of one
+  rig that way after the learner's restart.
 """
 from __future__ import annotations
 
@@ -31,21 +41,27 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from common.wire import metrics as m
 from common.files import modelfile
 from common import wire
 from common.files.dataset import SOURCES, Samples, ShardWriter
 from common.heap import release_free_memory
-from common.wire.messages import STOP, Control, LabelledBatch, Weights
+from common.wire.messages import MAX_WANTED, STOP, Control, LabelledBatch, Wanted, Weights
 from common.files.modelfile import PolicyWeights
 from common.wire.sequence import BatchNumbers
-from common.wire.bus import LOW, MessageBus
+from common.wire.bus import LOW, NORMAL, MessageBus
 from learner.online import OnlineLearner
 from learner.resume import Ledger, Resumed, resume
 
 log = logging.getLogger(__name__)
 
 ROLE = "learner"
+WANT_AFTER_S = 3.0
+"""A batch number missing this long is asked for (Zenoh's own recovery fills a gap within a second or two)."""
+WANT_TIMES = 5
+"""Asks per missing number, WANT_AFTER_S apart; then it stays a gap (the labeller no longer holds it)."""
 
 
 def to_samples(labels: LabelledBatch) -> Samples:
@@ -85,6 +101,10 @@ class LearnerService:
         self._recent: set = self.resumed.recent if self.resumed else set()
         """(episode, state_id) of the last rows a stopped learner stored (a resumed learner's repeats)."""
         self._ledger = Ledger(self.run_dir / "data")
+        self._wanted = bus.publisher(bus.keys.wanted, priority=NORMAL)
+        self._asks: dict[tuple[str, int], list] = {}
+        """(rig, seq) missing -> [when it was first seen missing, asks so far]."""
+        self._next_want = 0.0
         self._received_at = time.monotonic()
         self.increments: list[dict] = []
         if learner.latest() is not None:
@@ -107,6 +127,7 @@ class LearnerService:
         """Store until stopped and nothing has arrived for ``idle_exit_s``; the totals."""
         try:
             while True:
+                self._want()
                 try:
                     labels = self._inbox.get(timeout=0.1)
                 except queue.Empty:
@@ -134,6 +155,30 @@ class LearnerService:
         self.report.count(m.STORED, len(samples))
         self.report.gauge(m.DATASET_SIZE, self.learner.size)
         self.report.gauge(m.SINCE_TRAINING, self.learner.since_training)
+
+    def _want(self, now: float | None = None) -> None:
+        """Ask for the batch numbers missing for WANT_AFTER_S (at most once a second; see the module docstring)."""
+        now = time.monotonic() if now is None else now
+        if now < self._next_want:
+            return
+        self._next_want = now + 1.0
+        missing = {(rig, seq) for rig in self._numbers.rigs for seq in self._numbers.missing_of(rig)}
+        for key in set(self._asks) - missing:  # came, at last
+            del self._asks[key]
+        wanted: dict[str, list[int]] = {}
+        for key in sorted(missing):
+            ask = self._asks.setdefault(key, [now, 0])
+            if ask[1] < WANT_TIMES and now - ask[0] >= WANT_AFTER_S * (ask[1] + 1):
+                ask[1] += 1
+                wanted.setdefault(key[0], []).append(key[1])
+        self.report.gauge(m.MISSING, len(missing))
+        for rig, seqs in wanted.items():
+            for i in range(0, len(seqs), MAX_WANTED):
+                chunk = seqs[i:i + MAX_WANTED]
+                self.bus.put(self._wanted, Wanted(rig=rig, seqs=np.asarray(chunk, np.int64), time=time.time()))
+                self.report.count(m.WANTED, len(chunk))
+            log.info("learner: asked for %d batches of %s missing for %.0f s or more (%s...)", len(seqs), rig,
+                     WANT_AFTER_S, seqs[:5])
 
     def _stored_before(self, labels: LabelledBatch) -> bool:
         """Whether a stopped learner stored this batch but not its ledger line (it died between the two)."""

@@ -123,7 +123,7 @@ def _valid(kind: str, board: str):
 @pytest.mark.parametrize("role, subscribed", [
     ("actor", {"labels", "weights", "control"}),
     ("learner", {"labels", "control"}),
-    ("labeler", {"states", "control"}),
+    ("labeler", {"states", "control", "wanted"}),
 ])
 def test_garbage_on_every_key_a_role_subscribes_to_is_counted_and_the_role_keeps_working(
         role, subscribed, endpoint, test_board, tmp_path):

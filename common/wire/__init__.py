@@ -21,7 +21,7 @@ from collections import Counter
 from typing import Any
 
 from common import codec
-from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Wanted, Weights
 from common.wire.schema import SchemaError, check_body
 
 log = logging.getLogger(__name__)
@@ -36,6 +36,7 @@ MAX_PAYLOAD_BYTES: dict[str, int] = {
     Metrics.KIND: 1 << 21,  # a fleet of 512 rigs: 4 figures each
     EvalResult.KIND: 1 << 20,
     Control.KIND: 1 << 16,
+    Wanted.KIND: 1 << 16,  # 1024 numbers: 8 kB
 }
 """The largest payload of each kind (bytes). A decoder refuses a payload over the largest bound of the kinds it
 takes before unpacking it, and one over its own kind's bound once unpacked. Each is several times the largest

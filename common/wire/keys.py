@@ -5,6 +5,7 @@ key                                        message             from -> to
 =========================================  ==================  ==========================
 ``labyrinth/R/states/<rig>``               StateBatch          actor -> labeller service
 ``labyrinth/R/labels/<rig>``               LabelledBatch       labeller -> learner, actor
+``labyrinth/R/wanted``                     Wanted              learner -> labeller service
 ``labyrinth/R/weights``                    Weights             learner -> actors
 ``labyrinth/R/weights/latest``             Weights (query)     learner's queryable
 ``labyrinth/R/eval``                       EvalResult          evaluator -> dagger
@@ -58,6 +59,11 @@ class Keys:
     @property
     def all_labels(self) -> str:
         return f"{self.prefix}/labels/*"
+
+    @property
+    def wanted(self) -> str:
+        """Labelled batches the learner lacks (not under ``labels/``, where it would read as a rig's)."""
+        return f"{self.prefix}/wanted"
 
     @property
     def weights(self) -> str:

@@ -13,6 +13,7 @@ The flow of one DAgger run::
         ^                                           |                |
         +------------------- LabelledBatch ---------+                |
         +------------------------ Weights ---------------------------+
+                                                    ^----- Wanted -------+   (labels the learner lacks)
     every process --Metrics--> monitor;  evaluator --EvalResult--> dagger;  dagger --Control--> all
 """
 from __future__ import annotations
@@ -153,6 +154,28 @@ class EvalResult:
         return sum(s == "goal" for s in self.statuses) / len(self.statuses)
 
 
+MAX_WANTED = 1024
+"""Batch numbers one :class:`Wanted` may name."""
+
+
+@dataclass(frozen=True)
+class Wanted:
+    """Labelled batches of one rig that a learner lacks: numbers below the highest it stored that have not come
+    for a while. The labeller service publishes those it still holds once more, on the rig's labels key."""
+
+    KIND: ClassVar[str] = "wanted"
+    VERSION: ClassVar[int] = 1
+    ROWS: ClassVar[tuple[int, int]] = (1, MAX_WANTED)
+
+    rig: str = text(NAME, doc="the rig whose labelled batches are wanted")
+    seqs: np.ndarray = array(np.int64, ("n",), doc="the batch numbers wanted")
+    time: float = real(0.0, doc="unix time (s)")
+
+    def validate(self) -> None:
+        if np.any(self.seqs < 0):
+            raise ValueError("seqs must be >= 0")
+
+
 STOP = "stop"
 
 
@@ -168,4 +191,4 @@ class Control:
     time: float = real(0.0, doc="unix time (s)")
 
 
-MESSAGES: tuple[type, ...] = (StateBatch, LabelledBatch, Weights, Metrics, EvalResult, Control)
+MESSAGES: tuple[type, ...] = (StateBatch, LabelledBatch, Weights, Metrics, EvalResult, Control, Wanted)

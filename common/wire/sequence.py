@@ -44,6 +44,15 @@ class BatchNumbers:
         self._next[rig] = seq + 1
         return True
 
+    def missing_of(self, rig: str) -> list[int]:
+        """The numbers of ``rig`` below its highest received that have not come (those remembered), in order."""
+        return sorted(self._missing.get(rig, ()))
+
+    @property
+    def rigs(self) -> list[str]:
+        """The rigs a number has come from."""
+        return list(self._next)
+
     @property
     def missing(self) -> int:
         """Numbers below the highest received, over every rig, that have not come."""

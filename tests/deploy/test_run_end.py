@@ -82,7 +82,7 @@ def test_summary_json_holds_every_field_under_the_keys_its_readers_use(tmp_path,
             "solver_labels_per_s", "warm_fraction", "episodes", "recipe", "time", "delivery", "restarts", "drill",
             "rss_mb", "final_model", "comparison_table", "final", "expert", "comparison"} <= set(written)
     assert list(written["counts"]) == ["states_sent", "labelled", "failed", "dropped", "undelivered", "stored",
-                                       "rejected", "gaps", "expired", "labels_late"]
+                                       "rejected", "gaps", "expired", "labels_late", "wanted", "republished"]
     assert written["increments"][1] == {"version": 2, "samples": 40, "wall_s": 40.2, "train_s": 2.5, "loss": 0.25,
                                         "eval_distance": 0.5, "eval_success": 0.5}
     assert written["evals"] == {"1": {"samples": 20, "distance": 0.25, "success_rate": 0.0},

@@ -175,3 +175,34 @@ def test_a_restarted_service_counts_each_batch_once_and_no_gap_for_what_its_pred
     assert second.counters[m.LABELLED] == 7 * N
     assert second.counters[m.RELABELLED] == 2 * N
     assert second.gauges[m.GAPS] == 40  # 0-39 never came to either; 43 and 44 are no gaps
+
+
+def test_batches_a_learner_asks_for_are_published_again_while_held_and_at_most_a_few_times():
+    from common.wire.messages import Wanted
+    from labeler.service import REPUBLISH_TIMES
+
+    keys = Keys("wanted")
+    got: list[LabelledBatch] = []
+    with Network() as net:
+        service, report = _service(net, keys)
+        thread = _run(service, {})
+        learner = net.bus(keys, role="learner", process="learner-t")
+        learner.subscribe(keys.labels("rig-0"), wire.Decoder(LabelledBatch), got.append)
+        peer = net.bus(keys, role="actor", process="act-t")
+        pub = peer.publisher(keys.states("rig-0"))
+        assert peer.wait_for_subscribers(pub, give_up=lambda: not thread.is_alive())
+        for seq in (0, 1):
+            peer.put(pub, _states(seq))
+        wait_until(lambda: len(got) == 2, "both batches labelled")
+        asks = learner.publisher(keys.wanted)
+        for _ in range(REPUBLISH_TIMES + 2):
+            learner.put(asks, Wanted(rig="rig-0", seqs=np.array([1, 7]), time=time.time()))  # 7 was never sent
+        wait_until(lambda: report.counters.get(m.NOT_HELD, 0) == REPUBLISH_TIMES + 2 + 2, "every ask answered")
+        learner.put(asks, Wanted(rig="rig-9", seqs=np.array([0]), time=time.time()))  # a rig it never labelled
+        wait_until(lambda: report.counters.get(m.NOT_HELD, 0) == REPUBLISH_TIMES + 5, "the unknown rig's ask")
+        peer.put(peer.publisher(keys.control), Control(command=STOP, role="*", time=time.time()))
+        thread.join(timeout=20)
+    assert [b.seq for b in got] == [0, 1] + [1] * REPUBLISH_TIMES  # the same labels, published again
+    assert all(np.array_equal(b.commands, got[1].commands) and b.state_ids.tolist() == got[1].state_ids.tolist()
+               for b in got[2:])
+    assert report.counters[m.REPUBLISHED] == REPUBLISH_TIMES and report.counters[m.LABELLED] == 2 * N

@@ -100,3 +100,37 @@ def test_a_batch_delivered_twice_is_stored_once(tmp_path):
     assert report.counters[m.STORED] == 60
     assert report.counters[m.DUPLICATES_IGNORED] == 40
     np.testing.assert_array_equal(np.sort(dataset.read([tmp_path / "data"]).state_id), np.arange(60))
+
+
+def test_a_batch_missing_for_a_while_is_asked_for_until_it_comes(tmp_path):
+    """Zenoh's recovery can miss batches (a restarted subscriber's history, learner/service.py): the learner asks
+    the labeller for a number missing WANT_AFTER_S, again later, and no more once it has come."""
+    from common.wire.messages import Wanted
+    from learner.service import WANT_AFTER_S, WANT_TIMES
+
+    keys = Keys("wants")
+    asked: list[Wanted] = []
+    with Network() as net:
+        bus = net.bus(keys, role="learner", process="learner-w")
+        report = m.Reporter(bus, interval_s=3600)
+        service = LearnerService(bus, OnlineLearner(LearnerConfig(increment_samples=10_000), board="test"), tmp_path,
+                                 report)
+        peer = net.bus(keys, role="labeler", process="lab-w")
+        peer.subscribe(keys.wanted, wire.Decoder(Wanted), asked.append)
+        for seq in (0, 1, 4, 3):  # 2 has not come
+            service._store(_labels(seq))
+        t0 = 1000.0
+        service._want(now=t0)
+        service._want(now=t0 + WANT_AFTER_S - 1.0)
+        assert asked == [] and report.gauges[m.MISSING] == 1  # a late batch is not asked for at once
+        service._want(now=t0 + WANT_AFTER_S + 0.1)
+        wait_until(lambda: len(asked) == 1, "the first ask")
+        assert asked[0].rig == "rig-0" and asked[0].seqs.tolist() == [2]
+        for k in range(2, WANT_TIMES + 3):
+            service._want(now=t0 + k * WANT_AFTER_S + 0.1)
+        wait_until(lambda: len(asked) == WANT_TIMES, f"{WANT_TIMES} asks in all")
+        service._store(_labels(2))
+        service._want(now=t0 + 100.0)
+        service.writer.close()
+    assert len(asked) == WANT_TIMES and report.counters[m.WANTED] == WANT_TIMES
+    assert report.gauges[m.MISSING] == 0 and report.counters[m.STORED] == 100

@@ -22,7 +22,7 @@ from hypothesis.extra import numpy as hnp
 
 from common import codec, features, wire
 from common.files import modelfile
-from common.wire.messages import MAX_ROWS, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.messages import MAX_ROWS, MAX_WANTED, EvalResult, LabelledBatch, Metrics, StateBatch, Wanted, Weights
 from common.wire.schema import Array, Numbers, Real
 from tests.common.wire.wire_samples import BY_KIND, KINDS, bad_payloads, body, envelope, example, raw_array
 
@@ -282,6 +282,8 @@ def _largest(kind: str):
         return example(kind, role=name, process=name, values=values)
     if kind == EvalResult.KIND:
         return example(kind, seeds=np.arange(1000), distances=np.zeros(1000), statuses=("timeout",) * 1000)
+    if kind == Wanted.KIND:
+        return example(kind, rig=name, seqs=np.arange(MAX_WANTED) + 2**40)
     return example(kind, role=name)
 
 

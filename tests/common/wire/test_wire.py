@@ -9,7 +9,7 @@ import pytest
 
 from common import codec, wire
 from common.wire.keys import Keys, check_name, parse_alive
-from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Wanted, Weights
 
 
 def states(n: int = 3, **changes) -> StateBatch:
@@ -39,6 +39,7 @@ def test_every_message_round_trips():
         EvalResult(version=2, samples=2000, seeds=np.arange(3), distances=np.array([0.5, 1.0, 0.2]),
                    statuses=("fell", "goal", "timeout"), control_ms=0.05, time=1.0),
         Control(command="stop", role="*", time=1.0),
+        Wanted(rig="rig-0", seqs=np.array([3, 7, 8]), time=1.0),
     ]
     assert {type(s) for s in samples} == set(MESSAGES)
     decoder = wire.Decoder()

@@ -7,7 +7,7 @@ import msgpack
 import numpy as np
 
 from common import codec, wire
-from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Weights
+from common.wire.messages import MESSAGES, Control, EvalResult, LabelledBatch, Metrics, StateBatch, Wanted, Weights
 
 N = 3
 """Rows of the examples."""
@@ -37,6 +37,7 @@ def example(kind: str, **changes):
         EvalResult.KIND: dict(version=2, samples=2000, seeds=np.arange(n), distances=np.linspace(0.2, 1.0, n),
                               statuses=("fell", "goal", "timeout")[:n], control_ms=0.05, time=1.0),
         Control.KIND: dict(command="stop", role="*", time=1.0),
+        Wanted.KIND: dict(rig="rig-x", seqs=np.arange(5, 5 + n), time=1.0),
     }[kind]
     values.update(changes)
     return BY_KIND[kind](**values)
