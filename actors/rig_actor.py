@@ -126,10 +126,12 @@ class ActorConfig:
     label_timeout_s: float = 30.0
     """A batch not answered within this long is written off as lost in transit (counted), freeing its room."""
     resend_after_s: float = 5.0
-    """A batch not answered within this long is sent once more, the same batch under the same number (counted as
-    actor/resent). Zenoh's recovery can miss what was sent just before a labeller service subscribed (its history
-    query done before the routes to the actor's cache were up: 3 batches of 14 in a CI run); the service takes each
-    number once, so a batch that had arrived is not labelled twice."""
+    """A batch not answered within this long is sent again, the same batch under the same number, and again every
+    this long until it is answered or written off (each sending counted as actor/resent). Zenoh's recovery can miss
+    what was sent just before a labeller service subscribed (its history query done before the routes to the
+    actor's cache were up: 3 batches of 14 in a CI run; tools/probe_zenoh_history.py), and one second sending was
+    not enough: one that reached a labeller service which died before labelling it (a drill) was lost. The
+    service takes each number once, so a batch that had arrived is not labelled twice."""
 
     def __post_init__(self) -> None:
         if self.batch < 1 or self.max_outstanding < self.batch:
@@ -254,8 +256,8 @@ class Lane:
         self.outbox: deque = deque()
         self.pending: dict[int, tuple[int, float]] = {}
         """Batches sent and neither answered nor written off: seq -> (states, monotonic time sent)."""
-        self.unsent_again: dict[int, tuple[StateBatch, bool]] = {}
-        """Of those, the ones not sent a second time yet: seq -> (the batch, urgent)."""
+        self.unsent_again: dict[int, list] = {}
+        """The same batches, to send again: seq -> [the batch, urgent, monotonic time last sent]."""
         self.urgent: dict[int, LabelledBatch] = {}
         self.episodes = 0
         # Recovering publishers: a labeller service that joins late, restarts, or misses a batch, fetches it from
@@ -372,12 +374,15 @@ class RigActor:
                         lane.name, len(old), self.config.label_timeout_s, m.EXPIRED)
 
     def _resend(self, lane: Lane) -> None:
-        """Send once more the lane's batches unanswered for ``resend_after_s`` (each batch at most once)."""
-        cutoff = time.monotonic() - self.config.resend_after_s
+        """Send again the lane's batches unanswered for ``resend_after_s`` since they were last sent (every
+        ``resend_after_s`` until answered or written off)."""
+        now = time.monotonic()
+        cutoff = now - self.config.resend_after_s
         with self._answered:
-            due = [seq for seq in lane.unsent_again if lane.pending[seq][1] < cutoff]
-            again = [lane.unsent_again.pop(seq) for seq in due]
-        for batch, urgent in again:
+            again = [entry for entry in lane.unsent_again.values() if entry[2] < cutoff]
+            for entry in again:
+                entry[2] = now
+        for batch, urgent, _ in again:
             self.bus.put(lane.urgent_states if urgent else lane.states, batch)
         if again:
             self.report.count(m.RESENT, len(again))
@@ -537,12 +542,10 @@ class RigActor:
                 self._count_wait(lane, time.monotonic() - t0)
             else:
                 answered = lambda: seq in lane.urgent or self.stopping.is_set()  # noqa: E731
-                resend_at = time.monotonic() + self.config.resend_after_s
-                if resend_at < deadline:  # unanswered by then: sent once more, then the rest of the wait
-                    yield _Wait(answered, resend_at)
+                while not answered() and time.monotonic() < deadline:  # sent again every resend_after_s meanwhile
+                    yield _Wait(answered, min(deadline, time.monotonic() + self.config.resend_after_s))
                     if not answered():
                         self._resend(lane)
-                yield _Wait(answered, deadline)
         with self._answered:
             labels = lane.urgent.pop(seq, None)
             lane.urgent.clear()  # answers that came after their turn ended are of no use now
@@ -614,7 +617,7 @@ class RigActor:
         self.bus.wait_for_subscribers(publisher, self.stopping, what="the labeller service")
         with self._answered:
             lane.pending[seq] = (len(rows), time.monotonic())
-            lane.unsent_again[seq] = (batch, urgent)
+            lane.unsent_again[seq] = [batch, urgent, time.monotonic()]
         self.bus.put(publisher, batch)
         self.report.count(m.STATES_SENT, len(rows))
         self.report.gauge(lane.metric("batches_sent"), seq + 1)

@@ -178,15 +178,22 @@ class Dispatcher:
         return None
 
     def _lost(self, worker: _Worker, jobs: list[Job], error: WorkerLost) -> None:
-        """One call lost (of one batch, or of several coalesced): its batches go back to the front, in order."""
-        worker.losses += 1
+        """One call lost (of one batch, or of several coalesced): its batches go back to the front, in order.
+
+        The calls a worker held when it died fail together: one lost while the worker is still backing off from
+        a loss is the same death, not one more in a row (counted so, two calls in flight gave a worker that Ray
+        took 40 s to restart on a loaded machine up after 8 s instead of the 31.5 s of backoffs meant)."""
         self.resubmitted += len(jobs)
-        if self.retry_backoff_s > 0:
-            worker.resume_at = self.clock() + self.retry_backoff_s * 2 ** (worker.losses - 1)
+        now = self.clock()
+        same_death = self.retry_backoff_s > 0 and worker.losses > 0 and now < worker.resume_at
+        if not same_death:
+            worker.losses += 1
+            if self.retry_backoff_s > 0:
+                worker.resume_at = now + self.retry_backoff_s * 2 ** (worker.losses - 1)
         log.warning("labeller worker %s lost a call (%s); submitting %s again", worker.name, error,
                     ", ".join(f"batch {job.batch.rig}/{job.batch.seq}" for job in jobs))
         worker.queue.extendleft(reversed(jobs))
-        if worker.losses >= self.give_up_after:
+        if not same_death and worker.losses >= self.give_up_after:
             worker.dead = True
             log.error("labeller worker %s failed %d calls in a row; giving it up and moving its queue",
                       worker.name, worker.losses)

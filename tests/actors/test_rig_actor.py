@@ -144,26 +144,38 @@ def test_batches_whose_labels_do_not_come_back_are_written_off_and_the_actor_goe
 
 
 class LosesOnce(ScriptedLabeller):
-    """Never sees the first arrival of batch 1 (as Zenoh's recovery can miss a batch sent just before a labeller
-    subscribed), and takes each batch number once, as the labeller service does."""
+    """Never sees the first ``times`` arrivals of batch 1 (as Zenoh's recovery can miss a batch sent just before a
+    labeller subscribed, and a labeller that dies loses the batches it held), and takes each batch number once, as
+    the labeller service does."""
+
+    times = 1
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.seen: set[int] = set()
-        self.lost = False
+        self.missed = 0
+
+    @property
+    def lost(self) -> bool:
+        return self.missed == self.times
 
     def _on_states(self, batch: StateBatch) -> None:
-        if batch.seq == 1 and not self.lost:
-            self.lost = True
+        if batch.seq == 1 and self.missed < self.times:
+            self.missed += 1
             return
         if batch.seq not in self.seen:
             self.seen.add(batch.seq)
             super()._on_states(batch)
 
 
-def test_a_batch_lost_in_transit_is_sent_once_more_and_labelled_not_written_off(net, test_board):
+class LosesThrice(LosesOnce):
+    times = 3
+
+
+@pytest.mark.parametrize("labeller_kind", [LosesOnce, LosesThrice])
+def test_a_batch_lost_in_transit_is_sent_again_and_labelled_not_written_off(net, test_board, labeller_kind):
     keys = Keys("resend")
-    labeller = LosesOnce(net, keys)
+    labeller = labeller_kind(net, keys)
     actor, bus, report = _actor(net, keys, test_board, ActorConfig(batch=4, max_outstanding=12, label_timeout_s=10.0,
                                                                        resend_after_s=0.3), timeout_s=1.0)
     try:
@@ -172,7 +184,7 @@ def test_a_batch_lost_in_transit_is_sent_once_more_and_labelled_not_written_off(
         bus.close()
         labeller.close()
     assert labeller.lost and totals.get(m.EXPIRED, 0) == 0
-    assert totals[m.RESENT] >= 1 and totals[m.STATES_SENT] == totals[m.LABELS_RECEIVED] == 55  # sent again, not counted again
+    assert totals[m.RESENT] >= labeller.times and totals[m.STATES_SENT] == totals[m.LABELS_RECEIVED] == 55  # sent again, not counted again
     ids = np.sort(np.concatenate([b.state_ids for b in labeller.batches]))
     np.testing.assert_array_equal(ids, np.arange(55))  # batch 1's states among them, each once
 

@@ -239,3 +239,31 @@ def test_a_single_batch_goes_alone_when_a_call_is_free():
     d.add(*batch(1))
     d.pump(0)
     assert [p for _, p in backend.calls.values() if isinstance(p, list)] == []  # two free calls: one batch each
+
+
+def test_the_calls_a_worker_held_when_it_died_count_as_one_loss():
+    """Both calls in flight fail with the worker: one loss (one backoff), so that the worker is given up after
+    give_up_after deaths in a row, not after half as many."""
+    now = [0.0]
+    backend = FakeBackend(["w0", "w1"])
+    d = Dispatcher(backend, max_in_flight=2, give_up_after=2, retry_backoff_s=1.0, clock=lambda: now[0])
+    d.add(*batch(0, episode=1))
+    d.add(*batch(1, episode=1))
+    d.pump(0)
+    assert [w for w, _ in backend.submitted] == ["w0", "w0"]
+    backend.finish("w0", lost=True)
+    backend.finish("w0", lost=True)
+    d.pump(0)
+    assert d.live_workers == 2 and d.workers["w0"].losses == 1 and d.resubmitted == 2
+    now[0] = 1.0  # after the backoff: both submitted again, and lost again (the second death in a row)
+    d.pump(0)
+    assert [w for w, _ in backend.submitted[2:]] == ["w0", "w0"]
+    backend.finish("w0", lost=True)
+    backend.finish("w0", lost=True)
+    d.pump(0)
+    assert d.live_workers == 1 and d.workers["w0"].dead
+    done = []
+    for _ in range(3):
+        backend.finish("w1")
+        done += [j.batch.seq for j, _ in d.pump(0)]
+    assert sorted(done) == [0, 1]  # moved to w1, each once
