@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from actors.episode import run_episode
-from common.rig import Rig
+from common.rig import GOAL, Rig
 from actors.rig_actor import PolicySlot
 from common.wire import metrics as m
 from common import wire
@@ -31,6 +31,12 @@ log = logging.getLogger(__name__)
 ROLE = "evaluator"
 EVAL_SEED_BASE = 1_000_000
 """Evaluation episodes use seeds from here on; training episodes count up from their --seed."""
+
+
+SCREEN_EPISODES = 3
+"""Episodes of a version that are always run; the rest only while every one so far reached the goal (a version
+that fell on one of its first three is no candidate for the run's end, and its further episodes would take CPU
+from the labellers)."""
 
 
 def eval_seeds(n: int) -> list[int]:
@@ -86,12 +92,15 @@ class HeldOutEvaluator:
         return self.results
 
     def evaluate(self) -> EvalResult:
-        """Run the current network on every seed and publish the result."""
+        """Run the current network on the seeds (past SCREEN_EPISODES only while every episode reached the goal)
+        and publish the result."""
         version = self.slot.version
         controller = self.slot.current
         outcomes = []
         for seed in self.seeds:
             if self.stopping.is_set() and outcomes:
+                break
+            if len(outcomes) >= SCREEN_EPISODES and any(r.status != GOAL for r in outcomes):
                 break
             outcomes.append(run_episode(self.rig, controller, seed))
         control = np.concatenate([np.asarray(r.control_ms) for r in outcomes]) if outcomes else np.zeros(1)

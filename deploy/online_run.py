@@ -50,6 +50,10 @@ from learner.config import LearnerConfig
 log = logging.getLogger(__name__)
 
 
+FINAL_EPISODES = 3
+"""Held-out episodes of the final network-against-expert table unless told otherwise (the expert's are slow)."""
+
+
 @dataclass(frozen=True)
 class DaggerOptions:
     """One online DAgger run on one machine: when it ends, what it evaluates, and what each role is handed.
@@ -84,10 +88,12 @@ class DaggerOptions:
     """End when the network's evaluated average distance reaches this (0: no such end)."""
     budget_s: float = 1500.0
     """End after this many seconds."""
-    eval_episodes: int = 3
-    """Held-out episodes per evaluated version."""
+    eval_episodes: int = 6
+    """Held-out episodes per evaluated version (the run ends at the first version whose episodes all reach the goal,
+    with ``until_distance`` 1: on three, versions that reached the goal in 80-87 % of 15 fresh seeds ended two of
+    five runs, docs/results.md)."""
     final_episodes: int | None = None
-    """Held-out episodes of the final network-against-expert table (default: eval_episodes; 0 skips it)."""
+    """Held-out episodes of the final network-against-expert table (default: 3; 0 skips it)."""
     fake_rig: bool = False
     """With the rig on ROS 2: also start labyrinth fake-rig (the simulator behind the real rig's ROS 2 interface),
     to try the physical pipeline without a board."""
@@ -179,7 +185,7 @@ class DaggerOptions:
     @property
     def final_table_episodes(self) -> int:
         """Held-out episodes of the final table (0: none)."""
-        return self.eval_episodes if self.final_episodes is None else self.final_episodes
+        return FINAL_EPISODES if self.final_episodes is None else self.final_episodes
 
     @property
     def recipe(self) -> Recipe:
