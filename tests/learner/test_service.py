@@ -134,3 +134,55 @@ def test_a_batch_missing_for_a_while_is_asked_for_until_it_comes(tmp_path):
         service.writer.close()
     assert len(asked) == WANT_TIMES and report.counters[m.WANTED] == WANT_TIMES
     assert report.gauges[m.MISSING] == 0 and report.counters[m.STORED] == 100
+
+
+class _MissesBatch2(LearnerService):
+    """Never sees the first arrival of rig-0's batch 2 (as a restarted learner's Zenoh history can miss it)."""
+
+    missed = False
+
+    def _store(self, labels: LabelledBatch) -> None:
+        if labels.seq == 2 and not self.missed:
+            self.missed = True
+            return
+        super()._store(labels)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_missed_batch_is_asked_for_and_the_labeller_service_publishes_it_again(tmp_path, kind, monkeypatch):
+    """The learner and the labeller service themselves, over the bus: the batch the learner missed comes again."""
+    from learner import service as learner_service
+    from labeler.dispatch import Dispatcher, LocalBackend
+    from labeler.service import LabelService
+    from tests.labeler.test_service import Echo, _states
+
+    monkeypatch.setattr(learner_service, "WANT_AFTER_S", 0.3)
+    keys = Keys("missed")
+    with Network(kind) as net:
+        lab_bus = net.bus(keys, role="labeler", process="lab-m")
+        lab_report = m.Reporter(lab_bus, interval_s=3600)
+        labeller = LabelService(lab_bus, Dispatcher(LocalBackend({"w0": Echo()})), lab_report)
+        labeller.start()
+        lab_thread = threading.Thread(target=labeller.run, kwargs={"idle_exit_s": 0.2}, daemon=True)
+        lab_thread.start()
+        bus = net.bus(keys, role="learner", process="learner-m")
+        report = m.Reporter(bus, interval_s=3600)
+        learner = _MissesBatch2(bus, OnlineLearner(LearnerConfig(increment_samples=10_000), board="test"), tmp_path,
+                                report)
+        learner.start()
+        thread = threading.Thread(target=learner.run, kwargs={"idle_exit_s": 0.3}, daemon=True)
+        thread.start()
+        actor = net.bus(keys, role="actor", process="act-m")
+        states = actor.publisher(keys.states("rig-0"))
+        assert actor.wait_for_subscribers(states, give_up=lambda: not lab_thread.is_alive())
+        for seq in range(5):
+            actor.put(states, _states(seq))
+        wait_until(lambda: report.counters.get(m.STORED, 0) == 5 * 8, "all five batches stored, the missed one too")
+        control = actor.publisher(keys.control)
+        actor.put(control, Control(command=STOP, role="labeler", time=time.time()))
+        lab_thread.join(timeout=20)
+        actor.put(control, Control(command=STOP, role="learner", time=time.time()))
+        thread.join(timeout=30)
+    assert learner.missed and report.counters[m.WANTED] >= 1 and lab_report.counters[m.REPUBLISHED] >= 1
+    stored = dataset.read([tmp_path / "data"])
+    np.testing.assert_array_equal(np.sort(stored.state_id), np.arange(40))  # each state once
