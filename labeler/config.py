@@ -95,12 +95,27 @@ class NmpcConfig:
     sqpmethod, each step a QP of the structured problem solved by hpipm, with the cost's own Hessian (Gauss-Newton:
     the constraints' curvature left out), which from a nearby solution takes two or three steps where an
     interior point method takes five to ten)."""
+    cold_by_sqp: bool = False
+    """With ``warm_solver`` ``sqp``: solve a cold start by the same SQP, from the cold guess (the reference path
+    at rest), and by ``solver`` only when that fails. From that guess SQP converges in 3 steps (4 at p90) where
+    fatrop takes 7-12 iterations, to the same plans (first commands 0.0001-0.0002 rad/s apart, median)."""
+    sqp_rescue: bool = False
+    """With ``warm_solver`` ``sqp``: an SQP solve (warm or cold) that fails goes on from the point it stopped at by
+    ``solver`` with the warm start's settings (``warm_mu_init``, ``warm_bound_push``), before a cold start from the
+    cold guess. The SQP steps of the Gauss-Newton Hessian leave out the obstacles' curvature, and where a plan
+    leans on its slacks they shrink slowly (0.035 a step after 10) or alternate; fatrop then ends in 5-9
+    iterations from where SQP stopped, against 20-48 from the cold guess, at the same plan."""
     sqp_step_tol: float = 1e-3
     """A warm ``sqp`` solve has converged when its last step moved no variable by more than this (m, m/s, rad,
     rad/s and the dimensionless slacks) and its point satisfies the constraints within ``sqp_feasibility_tol``."""
     sqp_feasibility_tol: float = 1e-6
     """Largest constraint violation of a converged ``sqp`` solve (the rows are metres, m/s, radians and
     dimensionless obstacle distances)."""
+    sqp_feasibility_steps: int = 0
+    """Further SQP steps a warm ``sqp`` solve may take, one at a time, from its own end point when its last step
+    was within ``sqp_step_tol`` but the point misses ``sqp_feasibility_tol`` (a step within 1e-2 leaves a
+    violation of its square's order, 1e-6 to 1e-4; the next step, one QP, squares it again), before the solve
+    counts as failed and the expert retries cold (0: none, it fails at once)."""
     sqp_max_iter: int = 10
     """Steps of a warm ``sqp`` solve before it counts as failed (and the expert retries cold)."""
     sqp_line_search: int = 3
@@ -126,6 +141,10 @@ class NmpcConfig:
     virtual machine)."""
 
     def __post_init__(self) -> None:
+        if self.cold_by_sqp and self.warm_solver != "sqp":
+            raise ValueError(f"nmpc: cold_by_sqp needs warm_solver 'sqp' (the solver it uses), got {self.warm_solver!r}")
+        if self.sqp_feasibility_steps < 0:
+            raise ValueError(f"nmpc: sqp_feasibility_steps must be >= 0, got {self.sqp_feasibility_steps}")
         if any(n < 1 or m < 1 for n, m in self.coarse) or sum(n for n, _ in self.coarse) > self.horizon:
             raise ValueError(f"nmpc: coarse blocks (stages, periods) need stages >= 1 and periods >= 1, and at most "
                              f"horizon ({self.horizon}) stages in all; got {list(self.coarse)}")

@@ -10,6 +10,13 @@ solve passes the state, the obstacles and the reference as parameters. With
 the same. A warm
 start takes the previous solution's primal and dual values, shifted by the
 stages elapsed since.
+
+With ``warm_solver = "sqp"`` a plan may take several tries, in this order
+(its status names each one when it took more than one): the SQP from the
+warm start, or with ``cold_by_sqp`` from the cold guess; further single
+steps while that ended a small step short of feasible
+(``sqp_feasibility_steps``); with ``sqp_rescue``, ``solver`` from the point
+where a failed SQP stopped; for a cold start, ``solver`` from the cold guess.
 """
 from __future__ import annotations
 
@@ -17,6 +24,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -76,7 +84,12 @@ class NonlinearMpc:
             self._warm = _build(self.problem, c, warm=True, source=warm_library)
         else:
             self.library = None
-        self._calls = {False: _Call(self._cold, self.problem), True: _Call(self._warm, self.problem)}
+        self._calls = {False: _Call(self._cold, self.problem, c.solver), True: _Call(self._warm, self.problem, c.warm_solver)}
+        self._rescue = None
+        """The cold solver with the warm start's settings, going on from where a failed ``sqp`` solve stopped."""
+        if sqp and c.sqp_rescue:
+            self._rescue = _Call(_build(self.problem, c, warm=True, source=self.library, name=c.solver), self.problem,
+                                 f"{c.solver} from there")
         log.info("nmpc: built %s solvers for %s in %.1f s (%s)", c.solver, layout.name, time.perf_counter() - t0,
                  "compiled" if self.library else "virtual machine")
 
@@ -91,25 +104,32 @@ class NonlinearMpc:
         pb, c = self.problem, self.config
         scene = self.scene(state, waypoint)
         p = pb.parameters(state, scene)
+        sqp = c.warm_solver == "sqp"
+        t0, c0 = time.perf_counter(), time.thread_time()
+        tries: list[_Try] = []
+        cold = pb.cold_guess(state, scene) if previous is None else None
         if previous is not None:
             w0, lam_x0, lam_g0 = pb.shift(previous.primal, previous.lam_x, previous.lam_g, shift)
             w0 = w0.copy()
             w0[: len(state)] = state
-            call = self._calls[True]
-        else:
-            w0, lam_x0, lam_g0 = pb.cold_guess(state, scene), None, None
-            call = self._calls[False]
-        t0, c0 = time.perf_counter(), time.thread_time()
-        w, lam_x, lam_g, stats = call(p, w0, lam_x0, lam_g0)
+            tries.append(self._run(self._calls[True], p, w0, lam_x0, lam_g0, sqp=sqp))
+        elif c.cold_by_sqp:
+            tries.append(self._run(self._calls[True], p, cold, None, None, sqp=True))
+        if sqp and tries and not tries[-1].success and self._rescue is not None:
+            tries.append(self._run(self._rescue, p, tries[-1].w, None, None, sqp=False))
+        if cold is not None and not (tries and tries[-1].success):
+            tries.append(self._run(self._calls[False], p, cold, None, None, sqp=False))
+        last = tries[-1]
+        w, lam_x, lam_g, stats = last.w, last.lam_x, last.lam_g, last.stats
+        if len(tries) > 1:
+            stats = dict(stats, return_status="; ".join(f"{t.name}: {t.stats.get('return_status')}" for t in tries))
         solve_ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
         states, commands = pb.on_periods(*pb.unpack(w)[:2])
-        if previous is not None and c.warm_solver == "sqp":
-            stats = _sqp_verdict(stats, call.violation(), c)
         success, status = judge(stats, w, cpu_ms, c.time_limit_s)
         return Plan(
             success=success,
             status=status,
-            iterations=iterations(stats),
+            iterations=sum(t.steps for t in tries),
             solve_ms=solve_ms,
             warm=previous is not None,
             states=states,
@@ -121,11 +141,46 @@ class NonlinearMpc:
         )
 
 
+    def _run(self, call: "_Call", p: np.ndarray, w0: np.ndarray, lam_x0, lam_g0, *, sqp: bool) -> "_Try":
+        """One solve by ``call``; an ``sqp`` one judged by :func:`_sqp_verdict`, with up to
+        ``sqp_feasibility_steps`` further steps when it ended infeasible."""
+        w, lam_x, lam_g, stats = call(p, w0, lam_x0, lam_g0)
+        steps = iterations(stats)
+        if sqp:
+            stats = _sqp_verdict(stats, call.violation(), self.config)
+            for _ in range(self.config.sqp_feasibility_steps):
+                if stats["success"] or not str(stats["return_status"]).startswith(SQP_INFEASIBLE):
+                    break
+                w, lam_x, lam_g, stats = call(p, w, lam_x, lam_g)  # one more step from where it ended
+                steps += iterations(stats)
+                stats = _sqp_verdict(stats, call.violation(), self.config)
+        return _Try(w, lam_x, lam_g, stats, steps, call.name)
+
+
+class _Try(NamedTuple):
+    """One solver's attempt within a plan."""
+
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    stats: dict
+    steps: int
+    """Its iterations (SQP steps)."""
+    name: str
+    """Which solver made it (in the status of a plan that took several)."""
+
+    @property
+    def success(self) -> bool:
+        return bool(self.stats.get("success", False))
+
+
 class _Call:
     """One solver of the plan, called through its function buffer (:mod:`labeler.buffered`), the bounds set once."""
 
-    def __init__(self, solver: ca.Function, problem: PlanProblem):
+    def __init__(self, solver: ca.Function, problem: PlanProblem, name: str):
         self.solver = solver
+        self.name = name
+        """What the plan's status calls it."""
         self._call = Buffered(solver, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
 
     def __call__(self, p: np.ndarray, x0: np.ndarray, lam_x0: np.ndarray | None, lam_g0: np.ndarray | None):
@@ -142,6 +197,8 @@ class _Call:
 
 SQP_CONVERGED = "Search_Direction_Becomes_Too_Small"
 """sqpmethod's status when its last step was within ``min_step_size`` (its own KKT test is off: see :func:`_sqp`)."""
+SQP_INFEASIBLE = "infeasible after the last step"
+"""The start of an ``sqp`` solve's status when its last step was small but its point not feasible (:func:`_sqp_verdict`)."""
 
 
 def _sqp_verdict(stats: dict, violation: float, c: NmpcConfig) -> dict:
@@ -152,17 +209,18 @@ def _sqp_verdict(stats: dict, violation: float, c: NmpcConfig) -> dict:
     if status != SQP_CONVERGED:
         return dict(stats, success=False)
     if not violation <= c.sqp_feasibility_tol:
-        return dict(stats, success=False, return_status=f"infeasible after the last step (violation {violation:.2g})")
+        return dict(stats, success=False, return_status=f"{SQP_INFEASIBLE} (violation {violation:.2g})")
     return dict(stats, success=True, return_status="converged")
 
 
-def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool, source: Path | None = None) -> ca.Function:
-    """The solver of ``problem`` (cold or warm), its functions from the compiled library ``source`` if given."""
+def _build(problem: PlanProblem, c: NmpcConfig, *, warm: bool, source: Path | None = None, name: str | None = None) -> ca.Function:
+    """The solver of ``problem`` (cold or warm: ``solver`` or ``warm_solver``, or ``name`` with the warm settings),
+    its functions from the compiled library ``source`` if given."""
     nlp = str(source) if source is not None else problem.nlp
     common = {"print_time": False, "error_on_fail": False, "calc_lam_p": False}
     if source is None:
         common["expand"] = True
-    name = c.warm_solver if warm else c.solver
+    name = name or (c.warm_solver if warm else c.solver)
     if name == "sqp":
         return _sqp(problem, c, nlp, common, source)
     if name == "fatrop":

@@ -15,7 +15,7 @@ from common.dynamics import NX
 from common.roles import NMPC, StepContext
 from labeler.config import ExpertConfig, NmpcConfig
 from labeler.expert import Expert
-from labeler.nmpc import SQP_CONVERGED, NonlinearMpc, _sqp_verdict
+from labeler.nmpc import SQP_CONVERGED, SQP_INFEASIBLE, NonlinearMpc, _sqp_verdict
 from tests.labeler.conftest import DT
 
 FAST = NmpcConfig(horizon=20, coarse=((4, 2), (4, 5)), obstacle_stride=1, obstacles_along_reference=True,
@@ -126,3 +126,50 @@ def test_a_warm_sqp_solve_that_fails_is_retried_cold(test_board):
     cold = expert.nmpc.solve(s1, 2)
     assert label.iterations == cold.iterations > 1  # the plan of the cold retry, not of the one-step SQP
     np.testing.assert_array_equal(label.commands, cold.commands[0])
+
+
+def _nudged(test_board, mpc):
+    """A first plan and the next estimate, off that plan by more than a step within 1e-2 would settle."""
+    s = _state(test_board)
+    first = mpc.solve(s, 2)
+    return first, first.states[1] + np.r_[0.002, -0.002, 0.02, 0.0, 0.004, 0.0]
+
+
+def test_an_sqp_solve_whose_small_last_step_left_it_infeasible_takes_one_more(test_board):
+    # A step tolerance of 1 stops after one step, whose point still misses the nonlinear rows.
+    loose = replace(FAST, sqp_step_tol=1.0)
+    once = NonlinearMpc(test_board, Expert(test_board, dt=DT).model, loose, dt=DT)
+    first, s1 = _nudged(test_board, once)
+    failed = once.solve(s1, 2, previous=first)
+    assert not failed.success and failed.status.startswith(SQP_INFEASIBLE) and failed.iterations == 1
+    more = NonlinearMpc(test_board, Expert(test_board, dt=DT).model, replace(loose, sqp_feasibility_steps=2), dt=DT)
+    plan = more.solve(s1, 2, previous=first)
+    assert plan.success and plan.status == "converged" and plan.iterations == 2  # one step more was enough
+    np.testing.assert_allclose(plan.commands[0], more.solve(s1, 2).commands[0], atol=2e-3)  # the cold plan's
+
+
+def test_a_cold_start_by_sqp_plans_like_fatrop_in_fewer_steps(fast, test_board):
+    by_sqp = NonlinearMpc(test_board, Expert(test_board, dt=DT).model, replace(FAST, cold_by_sqp=True), dt=DT)
+    s0 = _state(test_board)
+    plan, fatrop = by_sqp.solve(s0, 2), fast.solve(s0, 2)
+    assert plan.success and plan.status == "converged" and not plan.warm, plan.status
+    assert plan.iterations < fatrop.iterations
+    np.testing.assert_allclose(plan.commands[0], fatrop.commands[0], atol=2e-3)
+    assert np.abs(plan.states[:, :2] - fatrop.states[:, :2]).max() < 2e-4
+
+
+def test_a_failed_sqp_solve_is_carried_on_by_fatrop_from_where_it_stopped(fast, test_board):
+    stuck = replace(FAST, sqp_max_iter=1, sqp_step_tol=1e-9, sqp_rescue=True, cold_by_sqp=True)
+    mpc = NonlinearMpc(test_board, Expert(test_board, dt=DT).model, stuck, dt=DT)
+    first, s1 = _nudged(test_board, mpc)
+    assert first.success and first.status.startswith("sqp: Maximum_Iterations_Exceeded; fatrop from there: ")
+    warm = mpc.solve(s1, 2, previous=first)
+    assert warm.success and warm.warm and warm.status.startswith("sqp: Maximum_Iterations_Exceeded; fatrop from there: ")
+    cold = fast.solve(s1, 2)  # fatrop from the cold guess
+    assert 1 < warm.iterations < 1 + cold.iterations  # the one SQP step, then fewer iterations than from afar
+    np.testing.assert_allclose(warm.commands[0], cold.commands[0], atol=2e-3)
+
+
+def test_sqp_cold_starts_need_the_sqp_warm_solver():
+    with pytest.raises(config.ConfigError, match="cold_by_sqp needs warm_solver 'sqp'"):
+        config.merge(NmpcConfig(), {"cold_by_sqp": True})
