@@ -16,7 +16,9 @@ on the same core; the rollouts then move on under the reference's labels (the
 states are those the reference alone would see with this seed).
 
 Prints JSON: ``label_ms`` (the whole label call, wall time: median, p90 and
-p99), ``nmpc_warm_ms`` and ``nmpc_cold_ms`` (the nonlinear MPC's part,
+p99), ``label_cpu_ms`` (the same calls' CPU time, of the labelling thread: on
+a machine that other processes load, nearer what a quiet core gives than the
+wall time, which counts their turns on the core), ``nmpc_warm_ms`` and ``nmpc_cold_ms`` (the nonlinear MPC's part,
 retries included, with the number of labels and their median iterations),
 ``lmpc_ms``, ``rollouts``, ``nmpc_fraction``, ``fallback_fraction``,
 ``failed_fraction`` and ``labels_per_s_per_core`` (labels per second of
@@ -109,6 +111,7 @@ class _Timed:
     def __init__(self, expert):
         self.expert = expert
         self.label_ms: list[float] = []
+        self.label_cpu_ms: list[float] = []
         self.nmpc_ms = {True: [], False: []}
         self.iterations = {True: [], False: []}
         self.lmpc_ms: list[float] = []
@@ -116,9 +119,10 @@ class _Timed:
         self.commands: list[np.ndarray] = []
 
     def label(self, state: np.ndarray, context: StepContext) -> None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         label = self.expert.label(state, context)
         self.label_ms.append((time.perf_counter() - t0) * 1e3)
+        self.label_cpu_ms.append((time.thread_time() - c0) * 1e3)
         self.nmpc_ms[label.warm].append(label.nmpc_ms)
         if label.solver == NMPC:
             self.iterations[label.warm].append(label.iterations)
@@ -135,6 +139,7 @@ class _Timed:
             "compiled": self.expert.nmpc.library is not None,
             "qp_solver": c.lmpc.solver,
             "label_ms": _stats(self.label_ms),
+            "label_cpu_ms": _stats(self.label_cpu_ms),
             "nmpc_warm_ms": _stats(self.nmpc_ms[True], self.iterations[True]),
             "nmpc_cold_ms": _stats(self.nmpc_ms[False], self.iterations[False]),
             "lmpc_ms": _stats(self.lmpc_ms),

@@ -21,6 +21,9 @@ def test_bench_mpc_labels_each_rollout_cold_then_warm(capsys):
     assert warm["median_iterations"] < cold["median_iterations"]
     for key in ("nmpc_warm_ms", "nmpc_cold_ms", "lmpc_ms"):
         assert 0 < out[key]["median"] <= out[key]["p90"]
+    # A label's thread CPU time is at most its wall time (the same calls; other processes' turns count in wall time only).
+    assert 0 < out["label_cpu_ms"]["median"] <= out["label_ms"]["median"] + 0.05
+    assert out["label_cpu_ms"]["median"] <= out["label_cpu_ms"]["p90"] <= out["label_cpu_ms"]["p99"]
     assert abs(out["nmpc_fraction"] + out["fallback_fraction"] + out["failed_fraction"] - 1.0) < 1e-3
     # Labels per second of labelling time: at most one per fastest label, at least one per slowest p90.
     assert 1e3 / max(cold["p90"], warm["p90"]) / 2 < out["labels_per_s_per_core"] < 1e3 / min(cold["median"], warm["median"]) * 2
