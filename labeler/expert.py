@@ -21,6 +21,7 @@ skips the state rather than learn a made-up command.
 """
 from __future__ import annotations
 
+import copy
 import time
 from collections import OrderedDict, deque
 from dataclasses import replace
@@ -79,6 +80,15 @@ class Expert:
     def forget(self) -> None:
         """Drop the warm-start and plan memory (the next label starts cold, from its own plan)."""
         self._episodes.clear()
+
+    def checkpoint(self) -> OrderedDict:
+        """A copy of the expert's memory of every episode, for :meth:`rewind`."""
+        return copy.deepcopy(self._episodes)
+
+    def rewind(self, checkpoint: OrderedDict) -> None:
+        """Back to the memory of ``checkpoint``: the next label is the one that followed it (benchmarks label a
+        state again from the same memory, the same label, to time it more than once)."""
+        self._episodes = copy.deepcopy(checkpoint)
 
     def _memory(self, episode: int) -> "_Memory":
         memory = self._episodes.pop(episode, None) or _Memory()

@@ -26,6 +26,14 @@ labelling wall time, one process); with ``--reference`` the same figures of
 the reference under ``reference``, and ``labels``: the difference of the two
 experts' commands (rad/s, the larger axis) over the states both labelled,
 median, p99 and max. Pin it to one core (``--core``) for the per-core figures.
+
+With ``--repeat N`` each expert labels each state N times from the same
+memory (its warm start and plans rewound, :meth:`labeler.expert.Expert.rewind`)
+and the times are the fastest of the N: on a machine that other processes
+load, the least disturbed. The N labels of a state must be the same to the
+last bit (a label is a function of the state, the episode and the settings,
+not of the machine's speed); ``repeats_differing`` counts the states where
+they were not.
 """
 from __future__ import annotations
 
@@ -55,6 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also label every state with this expert (an --expert-config file, e.g. deploy/experts/reference.json)")
     p.add_argument("--core", type=non_negative_int, help="CPU to pin to (default: as started)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the sampled states (default: 0)")
+    p.add_argument("--repeat", type=positive_int, default=1,
+                   help="label each state this many times from the same memory, timing the fastest (default: 1)")
     p.set_defaults(handler=main)
 
 
@@ -65,9 +75,9 @@ def main(args: argparse.Namespace) -> int:
         os.sched_setaffinity(0, {args.core})
     layout = layouts.load(args.layout)
     rig = RigConfig()
-    experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver))}
+    experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver), args.repeat)}
     if args.reference:
-        experts["reference"] = _Timed(_expert(layout, rig, args.reference, None))
+        experts["reference"] = _Timed(_expert(layout, rig, args.reference, None), args.repeat)
     driver = experts["reference" if args.reference else "expert"]
     sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(args.seed), dt=rig.dt)
     episode = labelled = 0
@@ -108,8 +118,11 @@ def _expert(layout, rig: RigConfig, path: str | None, solver: str | None):
 class _Timed:
     """One expert labelling the bench's states, with what each label cost."""
 
-    def __init__(self, expert):
+    def __init__(self, expert, repeat: int = 1):
         self.expert = expert
+        self.repeat = repeat
+        self.differing = 0
+        """States whose repeated labels were not all the same."""
         self.label_ms: list[float] = []
         self.label_cpu_ms: list[float] = []
         self.nmpc_ms = {True: [], False: []}
@@ -119,11 +132,20 @@ class _Timed:
         self.commands: list[np.ndarray] = []
 
     def label(self, state: np.ndarray, context: StepContext) -> None:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        label = self.expert.label(state, context)
-        self.label_ms.append((time.perf_counter() - t0) * 1e3)
-        self.label_cpu_ms.append((time.thread_time() - c0) * 1e3)
-        self.nmpc_ms[label.warm].append(label.nmpc_ms)
+        start = self.expert.checkpoint() if self.repeat > 1 else None
+        wall, cpu, labels = [], [], []
+        for i in range(self.repeat):
+            if i:
+                self.expert.rewind(start)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            labels.append(self.expert.label(state, context))
+            wall.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.thread_time() - c0) * 1e3)
+        label = labels[-1]  # the one the expert's memory now follows
+        self.differing += any(not _same(other, label) for other in labels)
+        self.label_ms.append(min(wall))
+        self.label_cpu_ms.append(min(cpu))
+        self.nmpc_ms[label.warm].append(min(other.nmpc_ms for other in labels))
         if label.solver == NMPC:
             self.iterations[label.warm].append(label.iterations)
         self.solvers.append(label.solver)
@@ -147,7 +169,15 @@ class _Timed:
             "fallback_fraction": round(self.solvers.count(LMPC) / n, 4),
             "failed_fraction": round(self.solvers.count(NONE) / n, 4),
             "labels_per_s_per_core": round(n / (sum(self.label_ms) * 1e-3), 1),
+            **({"repeat": self.repeat, "repeats_differing": self.differing} if self.repeat > 1 else {}),
         }
+
+
+def _same(a, b) -> bool:
+    """Whether two labels of one state are the same: solver, status and commands to the last bit."""
+    same_commands = (a.commands is None and b.commands is None) or (
+        a.commands is not None and b.commands is not None and np.array_equal(a.commands, b.commands))
+    return a.solver == b.solver and a.status == b.status and same_commands
 
 
 def _differences(commands: list[np.ndarray], reference: list[np.ndarray]) -> dict:

@@ -42,3 +42,12 @@ def test_bench_mpc_labels_the_same_states_with_a_reference(capsys, tmp_path):
     for part in (out, out["reference"]):
         assert part["label_ms"]["median"] <= part["label_ms"]["p90"] <= part["label_ms"]["p99"]
         assert part["nmpc_cold_ms"]["labels"] == out["rollouts"]
+
+
+def test_bench_mpc_repeats_each_label_from_the_same_memory(capsys):
+    args = ["bench", "mpc", "--layout", "test", "--states", "8", "--rollout", "4", "--repeat", "3"]
+    assert cli.main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["repeat"] == 3 and out["repeats_differing"] == 0  # the same labels each time: a function of the memory
+    assert out["nmpc_cold_ms"]["labels"] == out["rollouts"] == 2  # rewound, not one more state of the rollout
+    assert out["label_cpu_ms"]["median"] <= out["label_ms"]["median"] + 0.05

@@ -187,3 +187,18 @@ def test_interleaved_episodes_get_the_labels_each_would_get_alone(test_expert, t
         assert [l.warm for l in mixed[episode]] == [False, True, True, True, True]
         for a, b in zip(alone[episode], mixed[episode]):
             np.testing.assert_allclose(b.commands, a.commands, atol=1e-6)
+
+
+def test_a_rewound_expert_labels_a_state_again_as_it_did(test_expert, test_board):
+    test_expert.forget()
+    s0 = _state(test_board, 2)
+    s1 = s0 + np.r_[0.001, 0.0, 0.01, 0.0, 0.0, 0.0]
+    test_expert.label(s0, _at(2, episode=7, step=0))
+    before = test_expert.checkpoint()
+    first = test_expert.label(s1, _at(2, episode=7, step=1))  # warm from s0's plan
+    again = test_expert.label(s1, _at(2, episode=7, step=1))  # s0's plan is gone, s1's is 0 steps old: cold
+    test_expert.rewind(before)
+    rewound = test_expert.label(s1, _at(2, episode=7, step=1))
+    assert first.warm and rewound.warm and not again.warm
+    np.testing.assert_array_equal(rewound.commands, first.commands)  # to the last bit
+    assert rewound.iterations == first.iterations
