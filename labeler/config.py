@@ -108,6 +108,10 @@ class NmpcConfig:
     sqp_step_tol: float = 1e-3
     """A warm ``sqp`` solve has converged when its last step moved no variable by more than this (m, m/s, rad,
     rad/s and the dimensionless slacks) and its point satisfies the constraints within ``sqp_feasibility_tol``."""
+    sqp_qp_mu0: float = 10.0
+    """Initial barrier parameter of hpipm in each QP of an ``sqp`` solve (10: hpipm's own in its ``speed_abs``
+    mode). The plan's cost puts 1e4 on a squared centimetre; 30 took 8-10 % less time a QP on ``brio`` and
+    ``cyberrunner_hard``, the plans' first commands within 1e-3 rad/s of those at 10 (p99)."""
     sqp_feasibility_tol: float = 1e-6
     """Largest constraint violation of a converged ``sqp`` solve (the rows are metres, m/s, radians and
     dimensionless obstacle distances)."""

@@ -248,7 +248,7 @@ def _sqp(problem: PlanProblem, c: NmpcConfig, nlp, common: dict, source: Path | 
     is off (``tol_pr`` and ``tol_du`` 0): that test would end at once at a start that is already feasible, and
     hpipm's bound multipliers leave its dual residual far from 0 at the solution."""
     s = problem.structure
-    qp = {"N": s.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "error_on_fail": False, "hpipm": {"mode": "speed_abs"}}
+    qp = {"N": s.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "error_on_fail": False, "hpipm": {"mode": "speed_abs", "mu0": c.sqp_qp_mu0}}
     hess = ca.external("nlp_hess_l", str(source)) if source is not None else problem.gauss_newton
     opts = dict(common, qpsol="hpipm", qpsol_options=qp, hess_lag=hess, max_iter=c.sqp_max_iter,
                 min_step_size=c.sqp_step_tol, tol_pr=0.0, tol_du=0.0, max_iter_ls=c.sqp_line_search,
