@@ -15,6 +15,10 @@ against 2 x 1), ``fallback_fraction``, ``failed_fraction``, ``warm_fraction``,
 per-core rate of the most workers measured). ``--baseline`` also labels the
 same states the way ``labyrinth label`` would have without this work: the
 default expert (time-shifted warm starts, virtual machine), states in id order.
+``--reference FILE`` (an ``--expert-config`` file, e.g. ``deploy/experts/reference.json``) also labels
+the same chunks with that expert, one worker, in the same sitting: its figures under ``reference``, and
+``labels``, the difference of the two experts' commands state by state (rad/s, the larger axis; the
+labels of the first worker count measured), median, p99 and max, as ``bench mpc --reference`` gives.
 """
 from __future__ import annotations
 
@@ -31,6 +35,7 @@ from common import config
 from common.files import statefile
 from common.solvers import LMPC, NONE
 from deploy import options
+from deploy.bench.mpc import command_differences
 from deploy.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -51,6 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--expert-config", metavar="FILE",
                    help="JSON file overriding ExpertConfig fields of the offline expert, as `labyrinth label --expert-config`")
     p.add_argument("--baseline", action="store_true", help="also label the chunks as before this work (one worker)")
+    p.add_argument("--reference", metavar="FILE",
+                   help="also label the chunks with this expert (an --expert-config file, one worker) and compare the labels")
     p.add_argument("--json", action="store_true", help="print JSON only")
     p.set_defaults(handler=main)
 
@@ -100,8 +107,25 @@ def main(args: argparse.Namespace) -> int:
                                   "labels_per_cpu_s": round(base["per_cpu_s"], 1),
                                   "fallback_fraction": round(base["fallback"] / base["states"], 4),
                                   "failed_fraction": round(base["failed"] / base["states"], 4)}
+        if args.reference:
+            ref = _measure(sample, expert_config(args.reference), rig, 1, Path(tmp) / "labels-reference", args.chunk,
+                           "neighbours")
+            result["reference"] = {"horizon": ref["horizon"], "labels_per_s_per_core": round(ref["per_core"], 1),
+                                   "labels_per_cpu_s": round(ref["per_cpu_s"], 1),
+                                   "fallback_fraction": round(ref["fallback"] / ref["states"], 4),
+                                   "failed_fraction": round(ref["failed"] / ref["states"], 4),
+                                   "warm_fraction": round(float(np.mean(ref["warm"])), 4)}
+            result["labels"] = command_differences(*_by_state(runs[counts[0]]["samples"], ref["samples"]))
     print(json.dumps(result))
     return 0
+
+
+def _by_state(samples, reference):
+    """The two label sets' commands, row for row by state id."""
+    ours, theirs = np.argsort(samples.state_id, kind="stable"), np.argsort(reference.state_id, kind="stable")
+    if not np.array_equal(samples.state_id[ours], reference.state_id[theirs]):
+        raise UsageError("bench label: the reference labelled other states than the expert")
+    return samples.commands[ours].astype(float), reference.commands[theirs].astype(float)
 
 
 def _source(args: argparse.Namespace, tmp: Path, rig) -> statefile.StateFile:
@@ -180,4 +204,4 @@ def _measure(states: statefile.StateFile, expert, rig, workers: int, out: Path, 
     n = len(samples)
     return {"states": n, "rate": n / wall, "per_core": n / wall / workers, "per_cpu_s": n / cpu if cpu else float("nan"),
             "fallback": int((solvers == LMPC).sum()), "failed": int((solvers == NONE).sum()),
-            "warm": samples.warm, "compiled": compiled}
+            "warm": samples.warm, "compiled": compiled, "samples": samples, "horizon": expert.nmpc.horizon}

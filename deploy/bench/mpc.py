@@ -25,7 +25,9 @@ retries included, with the number of labels and their median iterations),
 labelling wall time, one process); with ``--reference`` the same figures of
 the reference under ``reference``, and ``labels``: the difference of the two
 experts' commands (rad/s, the larger axis) over the states both labelled,
-median, p99 and max. Pin it to one core (``--core``) for the per-core figures.
+median, p99 and max, and ``labels_by_nmpc`` the same over the states both
+labelled by the nonlinear MPC (not where one fell back to the linear one).
+Pin it to one core (``--core``) for the per-core figures.
 
 With ``--repeat N`` each expert labels each state N times from the same
 memory (its warm start and plans rewound, :meth:`labeler.expert.Expert.rewind`)
@@ -97,7 +99,10 @@ def main(args: argparse.Namespace) -> int:
     result = {"layout": layout.name, "states": labelled, "rollouts": episode, **experts["expert"].figures()}
     if args.reference:
         result["reference"] = experts["reference"].figures()
-        result["labels"] = _differences(experts["expert"].commands, experts["reference"].commands)
+        ours, theirs = experts["expert"], experts["reference"]
+        result["labels"] = command_differences(ours.commands, theirs.commands)
+        both = [a == b == NMPC for a, b in zip(ours.solvers, theirs.solvers)]
+        result["labels_by_nmpc"] = command_differences(np.asarray(ours.commands)[both], np.asarray(theirs.commands)[both])
     print(json.dumps(result))
     return 0
 
@@ -180,7 +185,7 @@ def _same(a, b) -> bool:
     return a.solver == b.solver and a.status == b.status and same_commands
 
 
-def _differences(commands: list[np.ndarray], reference: list[np.ndarray]) -> dict:
+def command_differences(commands, reference) -> dict:
     """The larger axis's |command - reference command| over the states both experts labelled (rad/s)."""
     d = np.abs(np.asarray(commands) - np.asarray(reference)).max(axis=1)
     d = d[np.isfinite(d)]

@@ -38,6 +38,8 @@ def test_bench_mpc_labels_the_same_states_with_a_reference(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     assert out["horizon"] == 20 and out["reference"]["horizon"] == 100  # each expert its own file's
     assert out["labels"]["compared"] == out["states"] == 12  # every state labelled by both
+    by_nmpc = out["labels_by_nmpc"]["compared"]  # the states neither expert fell back on
+    assert by_nmpc == 12 or (by_nmpc < 12 and min(out["nmpc_fraction"], out["reference"]["nmpc_fraction"]) < 1)
     assert 0 < out["labels"]["median"] <= out["labels"]["p99"] <= out["labels"]["max"]  # other plans, other labels
     for part in (out, out["reference"]):
         assert part["label_ms"]["median"] <= part["label_ms"]["p90"] <= part["label_ms"]["p99"]
