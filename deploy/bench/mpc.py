@@ -16,14 +16,26 @@ on the same core; the rollouts then move on under the reference's labels (the
 states are those the reference alone would see with this seed).
 
 Prints JSON: ``label_ms`` (the whole label call, wall time: median, p90 and
-p99), ``nmpc_warm_ms`` and ``nmpc_cold_ms`` (the nonlinear MPC's part,
+p99), ``label_cpu_ms`` (the same calls' CPU time, of the labelling thread: on
+a machine that other processes load, nearer what a quiet core gives than the
+wall time, which counts their turns on the core), ``nmpc_warm_ms`` and ``nmpc_cold_ms`` (the nonlinear MPC's part,
 retries included, with the number of labels and their median iterations),
 ``lmpc_ms``, ``rollouts``, ``nmpc_fraction``, ``fallback_fraction``,
 ``failed_fraction`` and ``labels_per_s_per_core`` (labels per second of
 labelling wall time, one process); with ``--reference`` the same figures of
 the reference under ``reference``, and ``labels``: the difference of the two
 experts' commands (rad/s, the larger axis) over the states both labelled,
-median, p99 and max. Pin it to one core (``--core``) for the per-core figures.
+median, p99 and max, and ``labels_by_nmpc`` the same over the states both
+labelled by the nonlinear MPC (not where one fell back to the linear one).
+Pin it to one core (``--core``) for the per-core figures.
+
+With ``--repeat N`` each expert labels each state N times from the same
+memory (its warm start and plans rewound, :meth:`labeler.expert.Expert.rewind`)
+and the times are the fastest of the N: on a machine that other processes
+load, the least disturbed. The N labels of a state must be the same to the
+last bit (a label is a function of the state, the episode and the settings,
+not of the machine's speed); ``repeats_differing`` counts the states where
+they were not.
 """
 from __future__ import annotations
 
@@ -53,6 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also label every state with this expert (an --expert-config file, e.g. deploy/experts/reference.json)")
     p.add_argument("--core", type=non_negative_int, help="CPU to pin to (default: as started)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the sampled states (default: 0)")
+    p.add_argument("--repeat", type=positive_int, default=1,
+                   help="label each state this many times from the same memory, timing the fastest (default: 1)")
     p.set_defaults(handler=main)
 
 
@@ -63,9 +77,9 @@ def main(args: argparse.Namespace) -> int:
         os.sched_setaffinity(0, {args.core})
     layout = layouts.load(args.layout)
     rig = RigConfig()
-    experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver))}
+    experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver), args.repeat)}
     if args.reference:
-        experts["reference"] = _Timed(_expert(layout, rig, args.reference, None))
+        experts["reference"] = _Timed(_expert(layout, rig, args.reference, None), args.repeat)
     driver = experts["reference" if args.reference else "expert"]
     sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(args.seed), dt=rig.dt)
     episode = labelled = 0
@@ -85,7 +99,10 @@ def main(args: argparse.Namespace) -> int:
     result = {"layout": layout.name, "states": labelled, "rollouts": episode, **experts["expert"].figures()}
     if args.reference:
         result["reference"] = experts["reference"].figures()
-        result["labels"] = _differences(experts["expert"].commands, experts["reference"].commands)
+        ours, theirs = experts["expert"], experts["reference"]
+        result["labels"] = command_differences(ours.commands, theirs.commands)
+        both = [a == b == NMPC for a, b in zip(ours.solvers, theirs.solvers)]
+        result["labels_by_nmpc"] = command_differences(np.asarray(ours.commands)[both], np.asarray(theirs.commands)[both])
     print(json.dumps(result))
     return 0
 
@@ -106,9 +123,13 @@ def _expert(layout, rig: RigConfig, path: str | None, solver: str | None):
 class _Timed:
     """One expert labelling the bench's states, with what each label cost."""
 
-    def __init__(self, expert):
+    def __init__(self, expert, repeat: int = 1):
         self.expert = expert
+        self.repeat = repeat
+        self.differing = 0
+        """States whose repeated labels were not all the same."""
         self.label_ms: list[float] = []
+        self.label_cpu_ms: list[float] = []
         self.nmpc_ms = {True: [], False: []}
         self.iterations = {True: [], False: []}
         self.lmpc_ms: list[float] = []
@@ -116,10 +137,20 @@ class _Timed:
         self.commands: list[np.ndarray] = []
 
     def label(self, state: np.ndarray, context: StepContext) -> None:
-        t0 = time.perf_counter()
-        label = self.expert.label(state, context)
-        self.label_ms.append((time.perf_counter() - t0) * 1e3)
-        self.nmpc_ms[label.warm].append(label.nmpc_ms)
+        start = self.expert.checkpoint() if self.repeat > 1 else None
+        wall, cpu, labels = [], [], []
+        for i in range(self.repeat):
+            if i:
+                self.expert.rewind(start)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            labels.append(self.expert.label(state, context))
+            wall.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.thread_time() - c0) * 1e3)
+        label = labels[-1]  # the one the expert's memory now follows
+        self.differing += any(not _same(other, label) for other in labels)
+        self.label_ms.append(min(wall))
+        self.label_cpu_ms.append(min(cpu))
+        self.nmpc_ms[label.warm].append(min(other.nmpc_ms for other in labels))
         if label.solver == NMPC:
             self.iterations[label.warm].append(label.iterations)
         self.solvers.append(label.solver)
@@ -135,6 +166,7 @@ class _Timed:
             "compiled": self.expert.nmpc.library is not None,
             "qp_solver": c.lmpc.solver,
             "label_ms": _stats(self.label_ms),
+            "label_cpu_ms": _stats(self.label_cpu_ms),
             "nmpc_warm_ms": _stats(self.nmpc_ms[True], self.iterations[True]),
             "nmpc_cold_ms": _stats(self.nmpc_ms[False], self.iterations[False]),
             "lmpc_ms": _stats(self.lmpc_ms),
@@ -142,10 +174,18 @@ class _Timed:
             "fallback_fraction": round(self.solvers.count(LMPC) / n, 4),
             "failed_fraction": round(self.solvers.count(NONE) / n, 4),
             "labels_per_s_per_core": round(n / (sum(self.label_ms) * 1e-3), 1),
+            **({"repeat": self.repeat, "repeats_differing": self.differing} if self.repeat > 1 else {}),
         }
 
 
-def _differences(commands: list[np.ndarray], reference: list[np.ndarray]) -> dict:
+def _same(a, b) -> bool:
+    """Whether two labels of one state are the same: solver, status and commands to the last bit."""
+    same_commands = (a.commands is None and b.commands is None) or (
+        a.commands is not None and b.commands is not None and np.array_equal(a.commands, b.commands))
+    return a.solver == b.solver and a.status == b.status and same_commands
+
+
+def command_differences(commands, reference) -> dict:
     """The larger axis's |command - reference command| over the states both experts labelled (rad/s)."""
     d = np.abs(np.asarray(commands) - np.asarray(reference)).max(axis=1)
     d = d[np.isfinite(d)]

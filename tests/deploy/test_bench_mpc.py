@@ -21,6 +21,9 @@ def test_bench_mpc_labels_each_rollout_cold_then_warm(capsys):
     assert warm["median_iterations"] < cold["median_iterations"]
     for key in ("nmpc_warm_ms", "nmpc_cold_ms", "lmpc_ms"):
         assert 0 < out[key]["median"] <= out[key]["p90"]
+    # A label's thread CPU time is at most its wall time (the same calls; other processes' turns count in wall time only).
+    assert 0 < out["label_cpu_ms"]["median"] <= out["label_ms"]["median"] + 0.05
+    assert out["label_cpu_ms"]["median"] <= out["label_cpu_ms"]["p90"] <= out["label_cpu_ms"]["p99"]
     assert abs(out["nmpc_fraction"] + out["fallback_fraction"] + out["failed_fraction"] - 1.0) < 1e-3
     # Labels per second of labelling time: at most one per fastest label, at least one per slowest p90.
     assert 1e3 / max(cold["p90"], warm["p90"]) / 2 < out["labels_per_s_per_core"] < 1e3 / min(cold["median"], warm["median"]) * 2
@@ -35,7 +38,18 @@ def test_bench_mpc_labels_the_same_states_with_a_reference(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     assert out["horizon"] == 20 and out["reference"]["horizon"] == 100  # each expert its own file's
     assert out["labels"]["compared"] == out["states"] == 12  # every state labelled by both
+    by_nmpc = out["labels_by_nmpc"]["compared"]  # the states neither expert fell back on
+    assert by_nmpc == 12 or (by_nmpc < 12 and min(out["nmpc_fraction"], out["reference"]["nmpc_fraction"]) < 1)
     assert 0 < out["labels"]["median"] <= out["labels"]["p99"] <= out["labels"]["max"]  # other plans, other labels
     for part in (out, out["reference"]):
         assert part["label_ms"]["median"] <= part["label_ms"]["p90"] <= part["label_ms"]["p99"]
         assert part["nmpc_cold_ms"]["labels"] == out["rollouts"]
+
+
+def test_bench_mpc_repeats_each_label_from_the_same_memory(capsys):
+    args = ["bench", "mpc", "--layout", "test", "--states", "8", "--rollout", "4", "--repeat", "3"]
+    assert cli.main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["repeat"] == 3 and out["repeats_differing"] == 0  # the same labels each time: a function of the memory
+    assert out["nmpc_cold_ms"]["labels"] == out["rollouts"] == 2  # rewound, not one more state of the rollout
+    assert out["label_cpu_ms"]["median"] <= out["label_ms"]["median"] + 0.05
