@@ -3,13 +3,14 @@
 The same visited states, labelled in the same order with the same warm
 starts, once alone on a core and once beside two busy loops pinned to that
 core, must give identical commands and identical provenance (solver, status,
-iterations, warm start). The solve's limit is set at 1.7 times the slowest
+iterations, warm start). The solve's limit is set at 2.2 times the slowest
 solve's CPU time on the quiet core (bounded above by its wall time and by its
-label's CPU time): a limit on wall time (which the busy
-loops about triple) would fail solves under load and hand them to the retry
+label's CPU time): a limit on wall time (which three busy
+loops about quadruple) would fail solves under load and hand them to the retry
 and the fallback; a limit on CPU time does not move as far (sharing a core's
 caches with busy loops adds some CPU time: at 1.3 times, one warm solve of 40
-went over in a CI run).
+went over in a CI run, and at 1.7 times one did in a fresh-clone CI run on
+2026-12-24, retried cold: the same command, one iteration more).
 """
 from __future__ import annotations
 
@@ -97,13 +98,13 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     # the whole label (which holds more than the solve: with the fast expert several times more), the smaller.
     slowest_ms = max(_solve_cpu_bound(row) for row in probe)
     # above it: a wall-clock limit would now fail solves on the shared core, a CPU-time limit not
-    limit_s = 1.7 * slowest_ms * 1e-3
+    limit_s = 2.2 * slowest_ms * 1e-3
     config = dataclasses.replace(base, nmpc=dataclasses.replace(base.nmpc, time_limit_s=limit_s))
     expert = Expert(test_board, presets.REAL.model, config, dt=presets.REAL.dt)
     idle = _label_all(expert, states)
 
     burners = [subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
-               for _ in range(2)]
+               for _ in range(3)]
     try:
         for burner in burners:
             os.sched_setaffinity(burner.pid, {one_core})
@@ -115,8 +116,11 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
             burner.wait()
 
     assert all(row[1] == "nmpc" for row in idle), [row[2] for row in idle if row[1] != "nmpc"]
-    assert [row[:5] for row in loaded] == [row[:5] for row in idle]  # commands and provenance, bit for bit
-    # the load was real: the same solves took longer in wall time (about three times, sharing the core), and some went
+    differ = [(i, idle[i][2:5], loaded[i][2:5], round(idle[i][6], 1), round(loaded[i][6], 1))
+              for i in range(len(idle)) if loaded[i][:5] != idle[i][:5]]
+    # commands and provenance, bit for bit (else: which, and the labels' CPU ms idle and loaded, against the limit)
+    assert [row[:5] for row in loaded] == [row[:5] for row in idle], (differ, round(limit_s * 1e3, 1))
+    # the load was real: the same solves took longer in wall time (about four times, sharing the core), and some went
     # past the limit in wall time, so a wall-clock limit would have changed their labels
     # (against the loaded run's own CPU time: on a machine loaded already, the "idle" run is slowed too)
     assert sum(row[5] for row in loaded) > 1.4 * sum(_solve_cpu_bound(row) for row in loaded)
