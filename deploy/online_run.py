@@ -50,10 +50,6 @@ from learner.config import LearnerConfig
 log = logging.getLogger(__name__)
 
 
-FINAL_EPISODES = 3
-"""Held-out episodes of the final network-against-expert table unless told otherwise (the expert's are slow)."""
-
-
 @dataclass(frozen=True)
 class DaggerOptions:
     """One online DAgger run on one machine: when it ends, what it evaluates, and what each role is handed.
@@ -92,8 +88,8 @@ class DaggerOptions:
     """Held-out episodes per evaluated version (the run ends at the first version whose episodes all reach the goal,
     with ``until_distance`` 1: on three, versions that reached the goal in 80-87 % of 15 fresh seeds ended two of
     five runs, docs/results.md)."""
-    final_episodes: int | None = None
-    """Held-out episodes of the final network-against-expert table (default: 3; 0 skips it)."""
+    final_episodes: int = 3
+    """Held-out episodes of the final network-against-expert table (0 skips it; the expert's episodes are slow)."""
     fake_rig: bool = False
     """With the rig on ROS 2: also start labyrinth fake-rig (the simulator behind the real rig's ROS 2 interface),
     to try the physical pipeline without a board."""
@@ -181,11 +177,6 @@ class DaggerOptions:
     def learner_threads(self) -> int:
         """The learner's torch CPU threads: ``threads``, or the cores the labellers leave (at least one)."""
         return self.threads or max(1, (os.cpu_count() or 2) - self.labelers)
-
-    @property
-    def final_table_episodes(self) -> int:
-        """Held-out episodes of the final table (0: none)."""
-        return FINAL_EPISODES if self.final_episodes is None else self.final_episodes
 
     @property
     def recipe(self) -> Recipe:

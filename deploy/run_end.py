@@ -9,7 +9,7 @@
 :func:`finish`, in order:
 
 * copies the newest weights (RUN_DIR/weights/vN.safetensors) to RUN_DIR/final.safetensors;
-* runs the final comparison, the final network against the expert on ``o.final_table_episodes`` held-out
+* runs the final comparison, the final network against the expert on ``o.final_episodes`` held-out
   seeds (:mod:`deploy.report`), into RUN_DIR/comparison.md, when that is above 0 and the run neither failed
   nor was interrupted (an interrupted run is not held up for minutes: ``labyrinth eval`` can compare later);
 * draws the curve, RUN_DIR/dagger_curve.png, when a version was evaluated;
@@ -69,7 +69,7 @@ def finish(o: DaggerOptions, summary: RunSummary) -> Ending:
     final_model = copy_final_model(run_dir)
     summary = dataclasses.replace(summary, final_model=None if final_model is None else str(final_model))
     table = None
-    if o.final_table_episodes and not summary.failure and not summary.interrupted:
+    if o.final_episodes and not summary.failure and not summary.interrupted:
         summary, table = _compare(o, summary, final_model)
     if summary.evals:
         from deploy import report
@@ -95,7 +95,7 @@ def _compare(o: DaggerOptions, summary: RunSummary, final_model: Path | None) ->
     from actors.held_out import eval_seeds
     from deploy import report
 
-    seeds = eval_seeds(o.final_table_episodes)
+    seeds = eval_seeds(o.final_episodes)
     controllers = {"network": ("nn", str(final_model))} if final_model is not None else {}
     controllers["expert"] = ("mpc", None)
     print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)

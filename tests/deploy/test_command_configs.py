@@ -102,7 +102,7 @@ def test_dagger_flags_are_the_run_and_actor_fields_over_the_runs_defaults(capsys
         ["dagger", "--layout", "test", "--beta", "0", "--seed", "4", "--until-distance", "0", "--budget-s", "60",
          "--increments", "2", "--increment", "300", "--final-episodes", "0", "--threads", "3", "--surface", "0"]))
     assert (o.actor.beta, o.seed, o.until_distance, o.budget_s, o.increments) == (0.0, 4, None, 60.0, 2)
-    assert (o.learner.increment_samples, o.final_table_episodes, o.learner_threads, o.rig.surface_deg) == (300, 0, 3, 0.0)
+    assert (o.learner.increment_samples, o.final_episodes, o.learner_threads, o.rig.surface_deg) == (300, 0, 3, 0.0)
     assert o.recipe.beta == 0.0 and o.recipe.increment == 300
 
 
