@@ -181,15 +181,14 @@ class LabelService:
 
     def _republish(self, wanted: Wanted) -> None:
         """Publish once more the batches a learner asked for that this service still holds."""
-        publisher = self._publishers.get(wanted.rig)
         again = not_held = 0
         for seq in wanted.seqs.tolist():
-            held = self._held.get((wanted.rig, seq)) if publisher is not None else None
+            held = self._held.get((wanted.rig, seq))
             if held is None or held[1] >= REPUBLISH_TIMES:
                 not_held += 1
                 continue
             held[1] += 1
-            publisher.put(held[0])
+            self._publishers[wanted.rig].put(held[0])  # held: published, so its rig's publisher exists
             again += 1
         self.report.count(m.REPUBLISHED, again)
         self.report.count(m.NOT_HELD, not_held)
