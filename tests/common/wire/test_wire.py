@@ -150,3 +150,16 @@ def test_keys_live_under_the_run_and_refuse_unsafe_names():
             check_name(bad, "run id")
     with pytest.raises(ValueError):
         Keys("run/1")
+
+
+@pytest.mark.parametrize("seqs, hint", [(np.array([3, -1]), "seqs must be >= 0"),
+                                        (np.zeros(0, np.int64), "rows"),
+                                        (np.arange(1025), "rows")])
+def test_a_wanted_naming_no_batch_or_a_negative_one_or_too_many_is_refused(seqs, hint, caplog):
+    body = _body(Wanted(rig="rig-0", seqs=np.array([1]), time=1.0))
+    body["seqs"] = seqs
+    decoder = wire.Decoder(Wanted)
+    with caplog.at_level(logging.WARNING):
+        assert decoder.decode(codec.encode({"kind": "wanted", "v": 1, "body": body})) is None
+    assert decoder.rejected == {"schema": 1}
+    assert hint in caplog.text
