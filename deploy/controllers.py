@@ -19,7 +19,8 @@ from common.files import mixture
 from common.layout import Layout
 from common.roles import Controller, Labeller
 from deploy.errors import UsageError
-from labeler.config import CLOCKS, TIMING_MODES
+from deploy.options import online_expert_config
+from labeler.config import CLOCKS, TIMING_MODES, ExpertConfig
 
 INFERENCE = ("auto", *PATHS)
 """``--inference`` choices: the fastest measured at start, or one path by name."""
@@ -41,12 +42,15 @@ class ControllerOptions:
     """Emulated extra latency of each MPC plan in the realistic mode, (mean, std) in ms (0: none)."""
     mpc_clock: str = "wall"
     """How the realistic mode times a solve: ``wall`` or ``cpu`` (the process's CPU time)."""
+    mpc_expert: ExpertConfig = ExpertConfig()
+    """The MPC's settings (``--expert-config FILE`` over the online expert's defaults, e.g. deploy/experts/fast.json)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, name: str) -> "ControllerOptions":
         """The options for controller ``name`` from the flags of :func:`add_settings`."""
         return cls(name=name, model=args.model, inference=args.inference, mpc_timing=args.mpc_timing,
-                   mpc_latency_ms=args.mpc_latency_ms or (0.0, 0.0), mpc_clock=args.mpc_clock)
+                   mpc_latency_ms=args.mpc_latency_ms or (0.0, 0.0), mpc_clock=args.mpc_clock,
+                   mpc_expert=online_expert_config(args.expert_config))
 
 
 Factory = Callable[[Layout, RigConfig, ControllerOptions], Controller]
@@ -66,10 +70,10 @@ def _network(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Cont
     return NetworkController(policy, layout=layout, inference=options.inference)
 
 
-def _expert(layout: Layout, rig: RigConfig):
+def _expert(layout: Layout, rig: RigConfig, config: ExpertConfig):
     from labeler.expert import Expert  # CasADi loads only for the MPC
 
-    return Expert(layout, rig.model, dt=rig.dt)
+    return Expert(layout, rig.model, config, dt=rig.dt)
 
 
 def _mpc(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controller:
@@ -77,7 +81,7 @@ def _mpc(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controll
 
     # The expert gets the nominal model (rig.model): the rig's true parameters stay in the rig.
     try:
-        return MpcPolicy(_expert(layout, rig), timing=options.mpc_timing, latency_ms=options.mpc_latency_ms,
+        return MpcPolicy(_expert(layout, rig, options.mpc_expert), timing=options.mpc_timing, latency_ms=options.mpc_latency_ms,
                          clock=options.mpc_clock)
     except ValueError as exc:
         raise UsageError(f"{exc}; check --mpc-timing, --mpc-latency-ms and --mpc-clock") from None
@@ -110,7 +114,7 @@ def make_labeller(options: ControllerOptions, layout: Layout, rig: RigConfig) ->
     """The labeller of that name: for ``mpc`` the expert itself (its label for exactly the state, NMPC
     first, the linear MPC as fallback); a stateless controller answers with its own command."""
     if options.name == "mpc":
-        return _expert(layout, rig)
+        return _expert(layout, rig, options.mpc_expert)
     return ControllerLabeller(make(options, layout, rig))
 
 
@@ -136,6 +140,14 @@ def add_settings(parser: argparse.ArgumentParser) -> None:
                      help="add an emulated latency to every plan in the realistic mode, drawn per plan (gamma, "
                      "seeded by the episode); 46,32 emulates the real rig's expert (default: none)")
     add_mpc_clock(mpc)
+    add_expert_config(mpc)
+
+
+def add_expert_config(parser: argparse._ActionsContainer) -> None:
+    """``--expert-config FILE``: the MPC expert's settings over the online expert's defaults."""
+    parser.add_argument("--expert-config", metavar="FILE",
+                        help="JSON file overriding ExpertConfig fields of the MPC expert (deploy/experts/: reference.json "
+                        "is today's default, fast.json issue 34's faster expert; default: none)")
 
 
 def add_mpc_clock(parser: argparse._ActionsContainer) -> None:

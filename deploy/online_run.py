@@ -38,6 +38,7 @@ from common.wire.keys import Keys
 from common.wire.messages import STOP, Control, EvalResult, Metrics, Weights
 from common.wire.seal import RUN_KEY_FILE, RunSeal
 from common.wire.transport import Bus, TransportConfig, open_session, router_config
+from labeler.config import ExpertConfig
 from deploy import delivery, net, supervision
 from deploy.errors import UsageError
 from deploy.drill import FaultDrill, Outsider
@@ -135,6 +136,8 @@ class DaggerOptions:
     the simulator (one board cannot serve both), and the labellers plan on the rig's model either way."""
     learner: LearnerConfig = LearnerConfig()
     """How the learner retrains."""
+    expert: ExpertConfig = ExpertConfig()
+    """The expert: the labellers' settings, and the MPC of the final comparison (``--expert-config FILE``)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "run_dir", Path(f"runs/{self.run_id}") if self.run_dir is None else Path(self.run_dir))
@@ -478,7 +481,8 @@ class OnlineRun:
             threads=o.learner_threads, supervisor=supervisor))
         self.launcher.start("labeler", LabelerOptions(
             run_id=run, layout=o.layout, rig=o.rig, transport=transport, labelers=o.labelers,
-            max_in_flight=o.max_in_flight, run_dir=run_dir, stand_in_ms=o.stand_in_ms, supervisor=supervisor))
+            max_in_flight=o.max_in_flight, run_dir=run_dir, stand_in_ms=o.stand_in_ms, supervisor=supervisor,
+            expert=o.expert))
         if o.fake_rig:
             self.launcher.start("fake-rig", FakeRigOptions(layout=o.layout, rig=o.rig, ros=o.ros, transport=transport,
                                                            seed=o.seed, supervisor=supervisor))

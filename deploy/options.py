@@ -392,7 +392,20 @@ def expert_config(path: str | None):
     """The offline expert (labeler.config.offline), overridden by the JSON file at ``path``."""
     from labeler.config import offline
 
-    base = offline()
+    return _expert_file(offline(), path)
+
+
+def online_expert_config(path: str | None):
+    """The online expert (labeler.config.ExpertConfig's defaults: the labellers of a DAgger run, the MPC in closed
+    loop), overridden by the JSON file at ``path``."""
+    from labeler.config import ExpertConfig
+
+    return _expert_file(ExpertConfig(), path)
+
+
+def _expert_file(base, path: str | None):
+    """``base`` with the settings of the ``--expert-config`` file at ``path``; a file that is missing, not JSON or
+    names an unknown setting is refused, naming the file."""
     if not path:
         return base
     try:

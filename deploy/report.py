@@ -4,12 +4,13 @@ against its labelled samples.
 
 Episodes run in a small process pool (one controller and seed per task), so
 the expert's slow episodes use both cores. Each task builds its controller
-from plain values, ``("nn", model_path)`` or ``("mpc", None)``, and its rig from the frozen RigConfig (this
+from its frozen ControllerOptions (the network's model file, the MPC's settings) and its rig from the frozen RigConfig (this
 machine's own pool of processes, started here; nothing crosses a wire).
 """
 from __future__ import annotations
 
 import logging
+from typing import TYPE_CHECKING
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -18,27 +19,30 @@ from actors.eval_table import Table
 from actors.sim.config import RigConfig
 from deploy.run_summary import Comparison, Entry, EpisodeRow, Evaluation
 
+if TYPE_CHECKING:
+    from deploy.controllers import ControllerOptions
+
 log = logging.getLogger(__name__)
 
 
 def _episode(task: tuple) -> EpisodeResult:
-    """One episode of one controller (runs in a pool worker; the task is plain values, the controller
-    is built here by the same factory as ``labyrinth sim``'s)."""
-    kind, model, layout_name, rig_cfg, seed = task
+    """One episode of one controller (runs in a pool worker; the task is frozen configs and plain values, the
+    controller is built here by the same factory as ``labyrinth sim``'s)."""
+    options, layout_name, rig_cfg, seed = task
     from actors.episode import run_episode
     from actors.sim.rig import SimRig
     from common import layout as layouts
     from deploy import controllers
 
     board = layouts.load(layout_name)
-    controller = controllers.make(controllers.ControllerOptions(name=kind, model=model), board, rig_cfg)
+    controller = controllers.make(options, board, rig_cfg)
     return run_episode(SimRig(board, rig_cfg), controller, seed)
 
 
-def compare(controllers: dict[str, tuple[str, str | None]], *, layout: str, rig: RigConfig, seeds: list[int],
+def compare(controllers: dict[str, ControllerOptions], *, layout: str, rig: RigConfig, seeds: list[int],
             workers: int = 2) -> dict[str, list[EpisodeResult]]:
     """Per controller name: its episodes on ``seeds`` on the rig ``rig``, in the seeds' order."""
-    tasks = [(name, (kind, model, layout, rig, seed)) for name, (kind, model) in controllers.items() for seed in seeds]
+    tasks = [(name, (options, layout, rig, seed)) for name, options in controllers.items() for seed in seeds]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_episode, [t for _, t in tasks]))
     episodes: dict[str, list[EpisodeResult]] = {}

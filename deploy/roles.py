@@ -21,6 +21,7 @@ from common import config
 from common.wire.transport import DEFAULT_ENDPOINT, TransportConfig
 from deploy import net, options
 from deploy.errors import UsageError
+from labeler.config import ExpertConfig
 from learner.config import LearnerConfig
 
 
@@ -107,6 +108,8 @@ class LabelerOptions:
     """Its restart count (0: a first start, which begins a new journal)."""
     supervisor: str | None = None
     """The liveliness key of the process that started this one (None: none watched)."""
+    expert: ExpertConfig = ExpertConfig()
+    """The experts' settings (``--expert-config FILE`` over the online expert's defaults)."""
 
     def __post_init__(self) -> None:
         options.check_counts(self, at_least_one=("labelers", "max_in_flight"), non_negative=("incarnation",),
@@ -117,8 +120,8 @@ class LabelerOptions:
         return cls(run_id=net.required_run_id(args.run_id), layout=args.layout, rig=options.RigOptions.from_args(args).config(),
                    transport=net.transport_config(args), labelers=args.labelers, max_in_flight=args.max_in_flight,
                    ray_address=args.ray_address, local=args.local, name=args.name, run_dir=args.run_dir,
-                   stand_in_ms=args.stand_in_ms,
-                   incarnation=args.incarnation, supervisor=args.supervisor)
+                   stand_in_ms=args.stand_in_ms, incarnation=args.incarnation, supervisor=args.supervisor,
+                   expert=options.online_expert_config(args.expert_config))
 
 
 ACTOR_FLAGS = options.ConfigFlags(ActorConfig)

@@ -96,8 +96,10 @@ def _compare(o: DaggerOptions, summary: RunSummary, final_model: Path | None) ->
     from deploy import report
 
     seeds = eval_seeds(o.final_episodes)
-    controllers = {"network": ("nn", str(final_model))} if final_model is not None else {}
-    controllers["expert"] = ("mpc", None)
+    from deploy.controllers import ControllerOptions
+
+    controllers = {"network": ControllerOptions(name="nn", model=str(final_model))} if final_model is not None else {}
+    controllers["expert"] = ControllerOptions(name="mpc", mpc_expert=o.expert)
     print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)
     episodes = report.compare(controllers, layout=o.layout, rig=o.rig, seeds=seeds,
                               workers=min(2, os.cpu_count() or 1))

@@ -54,6 +54,9 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
                    help="restart a role whose process dies, up to N times each, with backoff (default: 3; 0: the "
                         "first death ends the run)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--expert-config", metavar="FILE",
+                   help="JSON file overriding ExpertConfig fields of the expert: the labellers and the final comparison's "
+                        "MPC (deploy/experts/, e.g. fast.json; default: none, the online expert's defaults)")
     FLAGS.add(p.add_argument_group("the run (deploy/online_run.py: DaggerOptions)"))
     ACTOR_FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
     g = p.add_argument_group("learner (learner/config.py: LearnerConfig)")
@@ -76,7 +79,8 @@ def dagger_options(args: argparse.Namespace) -> DaggerOptions:
         verbose=args.verbose, progress=not args.quiet, restarts=args.restarts,
         actor=ACTOR_FLAGS.apply(ACTOR_FLAGS.overrides(args), base=DaggerOptions().actor),
         rig=options.RigOptions.from_args(args).config(), ros=physical.config() if physical.rig == "ros" else None,
-        learner=learner_config(args.config, increment=args.increment, device=args.device))
+        learner=learner_config(args.config, increment=args.increment, device=args.device),
+        expert=options.online_expert_config(args.expert_config))
     o = FLAGS.apply(FLAGS.overrides(args), base=base)
     board = layouts.load(o.layout)
     if o.init:

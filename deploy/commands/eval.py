@@ -2,7 +2,9 @@
 
 Each ``--controllers`` SPEC is ``baseline``, ``mpc``, ``mpc@MEAN,STD`` (the MPC
 with an emulated per-plan latency, e.g. ``mpc@46,32`` for the real rig's
-expert), ``nn:MODEL`` or ``moe:POLICY``. Every controller runs ``--runs``
+expert), ``nn:MODEL`` or ``moe:POLICY``; ``mpc:FILE`` (or ``mpc@MEAN,STD:FILE``)
+is the MPC with the settings of an ``--expert-config`` file (``deploy/experts/``), so
+that two experts share one table. Every controller runs ``--runs``
 episodes on the seeds ``--seed`` on, in this one process pinned to one core,
 so that control time (wall time per control step) is measured the same way
 for all. ``--out DIR`` gets ``report.md`` (the table, the real rig's columns
@@ -31,9 +33,9 @@ from common.wire.transport import DEFAULT_ENDPOINT
 from deploy import controllers
 from deploy.controllers import ControllerOptions
 from deploy.errors import UsageError
-from deploy.options import RigOptions, RosOptions, add_layout, non_negative_int, positive_int
+from deploy.options import RigOptions, RosOptions, add_layout, non_negative_int, online_expert_config, positive_int
 
-_SPEC = re.compile(r"^(baseline|mpc(@(?P<mean>[0-9.]+)(,(?P<std>[0-9.]+))?)?|(?P<kind>nn|moe):(?P<model>.+))$")
+_SPEC = re.compile(r"^(baseline|mpc(@(?P<mean>[0-9.]+)(,(?P<std>[0-9.]+))?)?(:(?P<expert>.+))?|(?P<kind>nn|moe):(?P<model>.+))$")
 
 
 @dataclass(frozen=True)
@@ -51,10 +53,10 @@ class Spec:
 
 def split_specs(text: str) -> list[str]:
     """The SPECs of a comma-separated list: ``mpc@46,32`` keeps its own comma (a bare number after an
-    ``mpc@MEAN`` is its STD)."""
+    ``mpc@MEAN`` is its STD, with or without an expert file: ``mpc@46,32:FILE``)."""
     specs: list[str] = []
     for part in (p.strip() for p in text.split(",")):
-        if specs and re.fullmatch(r"mpc@[0-9.]+", specs[-1]) and re.fullmatch(r"[0-9.]+", part):
+        if specs and re.fullmatch(r"mpc@[0-9.]+", specs[-1]) and re.fullmatch(r"[0-9.]+(:.+)?", part):
             specs[-1] += f",{part}"
         elif part:
             specs.append(part)
@@ -64,14 +66,14 @@ def split_specs(text: str) -> list[str]:
 def parse_spec(text: str, mpc_clock: str = "wall") -> Spec:
     m = _SPEC.match(text.strip())
     if not m:
-        raise UsageError(f"--controllers: {text!r} is not a controller; use baseline, mpc, mpc@MEAN,STD, nn:MODEL or moe:POLICY")
+        raise UsageError(f"--controllers: {text!r} is not a controller; use baseline, mpc, mpc@MEAN,STD, mpc:FILE, "
+                         "nn:MODEL or moe:POLICY")
     if m.group("kind"):
         return Spec(text, ControllerOptions(name="nn", model=m.group("model")))
-    if text.startswith("mpc@"):
-        latency = (float(m.group("mean")), float(m.group("std") or 0.0))
-        return Spec(text, ControllerOptions(name="mpc", mpc_latency_ms=latency, mpc_clock=mpc_clock))
-    if text == "mpc":
-        return Spec(text, ControllerOptions(name="mpc", mpc_clock=mpc_clock))
+    if text.startswith("mpc"):
+        latency = (float(m.group("mean")), float(m.group("std") or 0.0)) if m.group("mean") else (0.0, 0.0)
+        expert = online_expert_config(m.group("expert"))
+        return Spec(text, ControllerOptions(name="mpc", mpc_latency_ms=latency, mpc_clock=mpc_clock, mpc_expert=expert))
     return Spec(text, ControllerOptions(name=text))
 
 
@@ -108,7 +110,8 @@ class EvalOptions:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="table 3.1 and figure 3.2 for several controllers on the same seeds", description=__doc__)
     p.add_argument("--controllers", required=True, metavar="SPEC[,SPEC...]",
-                   help="baseline, mpc, mpc@MEAN,STD, nn:MODEL, moe:POLICY, comma-separated")
+                   help="baseline, mpc, mpc@MEAN,STD, mpc:FILE (an --expert-config file), nn:MODEL, moe:POLICY, "
+                   "comma-separated")
     add_layout(p)
     p.add_argument("--runs", type=positive_int, default=15, help="episodes per controller (default: 15)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the first run; run i uses seed+i (default: 0)")

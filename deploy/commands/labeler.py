@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stand-in-ms", type=options.positive_float, metavar="MS",
                    help="benchmarks of the pipeline only (labyrinth bench fleet): stand-in experts that answer each "
                         "state after MS asleep with a zero command, instead of the MPC")
+    p.add_argument("--expert-config", metavar="FILE",
+                   help="JSON file overriding ExpertConfig fields of the experts (deploy/experts/, e.g. fast.json; "
+                        "default: none, the online expert's defaults)")
     p.add_argument("--name", help="process name (default: labeler-HOST-PID)")
     p.add_argument("--run-dir", metavar="DIR", help="keep a journal of the batches labelled and the counters in DIR, so "
                                                     "that a restarted service counts each batch once (labyrinth dagger "
@@ -68,7 +71,7 @@ def main(o: LabelerOptions) -> int:
     from labeler.worker import WorkerSpec
 
     keys = Keys(o.run_id)
-    spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model, stand_in_ms=o.stand_in_ms)
+    spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model, expert=o.expert, stand_in_ms=o.stand_in_ms)
     name = net.process_name(ROLE, o.name)
     journal = None
     if o.run_dir is not None:

@@ -86,6 +86,9 @@ def test_bench_sim_prints_its_figures(capsys):
         (["sim", "--layout", "nowhere.json"], "no such file and no built-in board"),
         (["sim", "--controller", "psychic"], "invalid choice: 'psychic' (choose from 'baseline', 'mpc', 'nn')"),
         (["sim", "--surface", "-1"], "surface_deg must be >= 0"),
+        (["sim", "--controller", "mpc", "--expert-config", "nowhere.json"], "--expert-config nowhere.json: no such file"),
+        (["dagger", "--layout", "test", "--expert-config", "nowhere.json"], "--expert-config nowhere.json: no such file"),
+        (["labeler", "--run-id", "r", "--expert-config", "nowhere.json"], "--expert-config nowhere.json: no such file"),
         (["layout", "nowhere.json"], "no such file"),
     ],
 )

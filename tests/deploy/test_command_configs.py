@@ -90,11 +90,12 @@ def test_dagger_flags_are_the_run_and_actor_fields_over_the_runs_defaults(capsys
     text = _help(capsys, "dagger")
     by_hand = {"layout", "restarts"}  # --layout is every command's; drill reads --restarts
     for f in dataclasses.fields(DaggerOptions):
-        if f.name not in COMMAND_SET and f.name not in ("actor", "rig", "ros", "learner"):
+        if f.name not in COMMAND_SET and f.name not in ("actor", "rig", "ros", "learner", "expert"):
             assert f"--{f.name.replace('_', '-')}" in text
             assert f.name in by_hand or _doc(DaggerOptions, f.name) in text
     assert set(FLAGS.dests) == {f.name for f in dataclasses.fields(DaggerOptions)} - set(COMMAND_SET) - by_hand - {
-        "actor", "rig", "ros", "learner"}
+        "actor", "rig", "ros", "learner", "expert"}
+    assert "--expert-config FILE" in text  # the expert is a file, as `labyrinth label`'s
     assert "--router-process" not in text and "--verbose" not in text  # set by the commands, not flags
     o = dagger_options(build_parser().parse_args(["dagger", "--layout", "test"]))
     assert (o.actor.beta, o.actor.beta_rounds, o.actor.label_every) == (1.0, 15, 2)  # the run's, not the actor's
@@ -159,6 +160,8 @@ def test_each_role_reads_back_exactly_the_options_dagger_hands_it(tmp_path, monk
 
     rig_file = tmp_path / "rig.json"
     rig_file.write_text('{"model": {"damping": 0.31}, "timeout_s": 20}')
+    expert_file = tmp_path / "expert.json"
+    expert_file.write_text('{"nmpc": {"horizon": 38, "warm_solver": "sqp"}}')
     board = layouts.load("test")
     modelfile.save(tmp_path / "start.safetensors", initial_policy(board.name, half_extent=board.half_extent,
                                                                    tilt_max=np.radians([9, 6]), seed=0))
@@ -167,7 +170,7 @@ def test_each_role_reads_back_exactly_the_options_dagger_hands_it(tmp_path, monk
          "--label-every", "3", "--deadline-ms", "45", "--label-timeout-s", "9", "--seed", "11", "--preset", "nominal",
          "--rig-config", str(rig_file), "--surface", "0.2", "--rig", "ros", "--ros-keys", "rmw_zenoh", "--ros-domain",
          "5", "--fake-rig", "--increment", "250", "--device", "cpu", "--max-in-flight", "3", "--threads", "2",
-         "--init", str(tmp_path / "start.safetensors")]))
+         "--init", str(tmp_path / "start.safetensors"), "--expert-config", str(expert_file)]))
     argv, run = _launched(monkeypatch, o)
     assert sorted(argv) == ["actor", "evaluator", "fake-rig", "labeler", "learner"]
     assert sorted(p.name for p in (tmp_path / "run" / "config").iterdir()) == [
@@ -196,6 +199,7 @@ def test_each_role_reads_back_exactly_the_options_dagger_hands_it(tmp_path, monk
     assert (o.learner.increment_samples, o.learner.train.device) == (250, "cpu")
     labeler = parsed("labeler")
     assert (labeler.rig, labeler.max_in_flight, labeler.labelers) == (o.rig, 3, o.labelers)
+    assert labeler.expert == o.expert and (o.expert.nmpc.horizon, o.expert.nmpc.warm_solver) == (38, "sqp")
     fake = parsed("fake-rig")
     assert (fake.rig, fake.ros, fake.seed) == (o.rig, o.ros, 11)
 

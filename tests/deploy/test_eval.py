@@ -55,6 +55,33 @@ def test_spec_lists_keep_the_comma_of_an_emulated_latency():
     assert parse_spec("mpc@46").controller.mpc_latency_ms == (46.0, 0.0)
 
 
+def test_an_mpc_spec_names_its_expert_file(tmp_path):
+    """``mpc:FILE`` (and ``mpc@MEAN,STD:FILE``) is the MPC with that --expert-config file's settings, so that two
+    experts share one table; plain ``mpc`` keeps the defaults."""
+    from deploy.commands.eval import parse_spec, split_specs
+    from labeler.config import ExpertConfig
+
+    fast = tmp_path / "fast.json"
+    fast.write_text('{"nmpc": {"horizon": 38, "warm_solver": "sqp"}, "retry_cold": false}')
+    assert split_specs(f"mpc,mpc:{fast},mpc@46,32:{fast}") == ["mpc", f"mpc:{fast}", f"mpc@46,32:{fast}"]
+    assert parse_spec("mpc").controller.mpc_expert == ExpertConfig()
+    named = parse_spec(f"mpc:{fast}", mpc_clock="cpu").controller
+    assert named.mpc_expert.nmpc.horizon == 38 and named.mpc_expert.nmpc.warm_solver == "sqp"
+    assert not named.mpc_expert.retry_cold and named.mpc_clock == "cpu" and named.mpc_latency_ms == (0.0, 0.0)
+    late = parse_spec(f"mpc@46,32:{fast}").controller
+    assert late.mpc_latency_ms == (46.0, 32.0) and late.mpc_expert == named.mpc_expert
+
+
+@pytest.mark.parametrize("content, hint", [(None, "no such file"), ("{", "JSON"), ('{"nmpc": {"horizn": 3}}', "horizn")])
+def test_a_bad_expert_file_is_refused_naming_it(capsys, tmp_path, content, hint):
+    path = tmp_path / "expert.json"
+    if content is not None:
+        path.write_text(content)
+    assert main(["eval", "--controllers", f"mpc:{path}", "--layout", "test", "--runs", "1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert hint in err and str(path) in err
+
+
 def test_moe_plans_its_map_from_an_eval_report(capsys, tmp_path, test_board, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for name, seed in (("a", 1), ("b", 2)):

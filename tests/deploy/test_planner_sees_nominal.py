@@ -57,3 +57,18 @@ def test_the_filter_and_the_baseline_use_the_nominal_model(test_board):
     np.testing.assert_array_equal(rig.kalman.gains, nominal.kalman.gains)
     baseline = controllers.make(_options("baseline"), test_board, cfg)
     assert baseline.model == PlateModel()
+
+
+def test_the_mpc_and_the_labeller_plan_with_the_expert_they_are_given(test_board):
+    """``--expert-config``: the closed-loop MPC and the labeller of that name are built with the settings given
+    (here a shorter horizon), not the defaults."""
+    from labeler.config import ExpertConfig, NmpcConfig
+
+    cfg = presets.REAL
+    expert = ExpertConfig(nmpc=NmpcConfig(horizon=30), retry_cold=False)
+    options = dataclasses.replace(_options(), mpc_expert=expert)
+    policy = controllers.make(options, test_board, cfg)
+    labeller = controllers.make_labeller(options, test_board, cfg)
+    for built in (policy.expert, labeller):
+        assert built.config == expert and built.nmpc.config.horizon == 30
+    assert controllers.make(_options(), test_board, cfg).expert.config == ExpertConfig()

@@ -53,17 +53,22 @@ def with_weights(run_dir, versions=(2, 10, 9)) -> None:
         (run_dir / "weights" / f"v{v:04d}.safetensors").write_bytes(f"weights of v{v}".encode())
 
 
-def options(run_dir, final_episodes: int = 0) -> DaggerOptions:
-    return DaggerOptions(layout="test", run_dir=run_dir, run_id="ending", final_episodes=final_episodes)
+def options(run_dir, final_episodes: int = 0, **changes) -> DaggerOptions:
+    return DaggerOptions(layout="test", run_dir=run_dir, run_id="ending", final_episodes=final_episodes, **changes)
 
 
 def no_comparison(*args, **kwargs):
     raise AssertionError("the final comparison ran")
 
 
+compared: list = []
+"""The controllers of each fake_compare call."""
+
+
 def fake_compare(controllers, *, layout, rig, seeds, workers):
     """Episodes as report.compare returns them: the network halfway, the expert at the goal."""
     assert layout == "test" and isinstance(rig, RigConfig) and workers >= 1
+    compared.append(controllers)
     score = {"network": ("fell", 0.5, 1.0), "expert": ("goal", 1.0, 30.0)}
     return {name: [EpisodeResult(seed=s, status=score[name][0], steps=100, time_s=2.0, last_waypoint=3,
                                  distance=score[name][1], control_ms=(score[name][2],)) for s in seeds]
@@ -158,6 +163,20 @@ def test_the_final_comparison_goes_into_the_summary_and_comparison_md(tmp_path, 
     assert [e["seed"] for e in written["comparison"]["expert"]["episodes"]] == [1000000, 1000001]
     assert written["comparison_table"] == str(tmp_path / "comparison.md")
     assert ending.table is not None and (tmp_path / "comparison.md").read_text() == ending.table.markdown()
+
+
+def test_the_final_comparison_drives_the_runs_own_expert(tmp_path, monkeypatch):
+    """The expert of the final table is the one that labelled the run (``--expert-config``), not the defaults."""
+    from labeler.config import ExpertConfig, NmpcConfig
+
+    monkeypatch.setattr(report, "compare", fake_compare)
+    with_weights(tmp_path)
+    expert = ExpertConfig(nmpc=NmpcConfig(horizon=38, warm_solver="sqp"))
+    compared.clear()
+    run_end.finish(options(tmp_path, final_episodes=1, expert=expert), finished(tmp_path))
+    (controllers,) = compared
+    assert controllers["expert"].name == "mpc" and controllers["expert"].mpc_expert == expert
+    assert controllers["network"].name == "nn" and controllers["network"].model == str(tmp_path / "final.safetensors")
 
 
 def test_where_the_time_goes_from_the_roles_figures():
