@@ -185,6 +185,12 @@ class PoolTime:
     """Their busy seconds over their active seconds (None: never active)."""
     busy_fraction_after_first_increment: float | None
     """The same from the first version on (None: no version came, or no activity since)."""
+    occupied_fraction: float | None = None
+    """Their seconds with a call in flight over their active seconds: the share of the time the pool was given work
+    (below 1: it waited for states); above ``busy_fraction`` by each call's cost around its solves (None: never
+    active)."""
+    occupied_fraction_after_first_increment: float | None = None
+    """The same from the first version on."""
 
 
 @dataclass(frozen=True)
@@ -219,9 +225,11 @@ class WhereTimeGoes:
         active = labeller.get(m.ACTIVE_S, 0.0)
         workers = max(1.0, labeller.get(m.WORKERS, workers))
 
-        def busy(since: dict) -> float | None:
+        def busy(since: dict, key: str = m.BUSY_S) -> float | None:
             span = active - since.get(m.ACTIVE_S, 0.0)
-            return round((labeller.get(m.BUSY_S, 0.0) - since.get(m.BUSY_S, 0.0)) / (span * workers), 3) if span > 0 else None
+            if span <= 0 or key not in labeller:
+                return None
+            return round((labeller[key] - since.get(key, 0.0)) / (span * workers), 3)
 
         figures: dict[str, dict[str, float]] = {}
         for key, value in actor.items():
@@ -237,7 +245,9 @@ class WhereTimeGoes:
         return cls(rigs=len(per_rig), per_rig=per_rig, driving_s=round(driving, 1),
                    label_wait_s=round(actor.get(m.LABEL_WAIT_S, 0.0), 1),
                    pool=PoolTime(workers=int(workers), busy_fraction=busy({}),
-                                 busy_fraction_after_first_increment=busy(first) if first else None),
+                                 busy_fraction_after_first_increment=busy(first) if first else None,
+                                 occupied_fraction=busy({}, m.OCCUPIED_S),
+                                 occupied_fraction_after_first_increment=busy(first, m.OCCUPIED_S) if first else None),
                    learner=LearnerTime(train_s=tuple(train_s)))
 
 

@@ -88,6 +88,20 @@ class _Worker:
     dead: bool = False
     resume_at: float = 0.0
     """No calls are submitted to it before this time (after a loss, with a backoff)."""
+    occupied_s: float = 0.0
+    """Seconds it had at least one call in flight (closed spans)."""
+    occupied_since: float | None = None
+    """When its current span of calls in flight began (None: nothing in flight)."""
+
+    def occupy(self, now: float) -> None:
+        if self.occupied_since is None:
+            self.occupied_since = now
+
+    def release(self, now: float) -> None:
+        """Close the span of calls in flight if none is left."""
+        if not self.in_flight and self.occupied_since is not None:
+            self.occupied_s += now - self.occupied_since
+            self.occupied_since = None
 
 
 class NoWorkersError(RuntimeError):
@@ -162,6 +176,7 @@ class Dispatcher:
                     log.info("labeller: dropped a late result of a given-up worker (its job was handed on)")
                     continue
                 worker, jobs = owner
+                worker.release(self.clock())
                 if isinstance(result, WorkerLost):
                     self._lost(worker, jobs, result)
                 else:
@@ -200,6 +215,7 @@ class Dispatcher:
             orphans = list(worker.queue) + [job for jobs in worker.in_flight.values() for job in jobs]
             worker.queue.clear()
             worker.in_flight.clear()
+            worker.release(now)
             for key, name in list(self._sticky.items()):
                 if name == worker.name:
                     del self._sticky[key]
@@ -229,6 +245,7 @@ class Dispatcher:
                     else:
                         handle = self.backend.submit_many(worker.name, [job.payload for job in jobs])
                     worker.in_flight[handle] = jobs
+                    worker.occupy(now)
 
     # -- figures ------------------------------------------------------------
     @property
@@ -247,6 +264,17 @@ class Dispatcher:
         with self._lock:
             return sum(len(j.batch.states) for w in self.workers.values()
                        for j in (*w.queue, *(job for jobs in w.in_flight.values() for job in jobs)))
+
+    @property
+    def occupied_s(self) -> float:
+        """Seconds the workers had at least one call in flight, summed over workers: over the pool's active
+        seconds and its workers, the share of the time it was given work (the rest, it waited for states); the
+        solves' own share (``labeler/busy_s``) is lower by each call's cost around its solves (Ray's round trip,
+        decoding, the expert's Python)."""
+        now = self.clock()
+        with self._lock:
+            return sum(w.occupied_s + (now - w.occupied_since if w.occupied_since is not None else 0.0)
+                       for w in self.workers.values())
 
     @property
     def live_workers(self) -> int:

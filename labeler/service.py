@@ -91,6 +91,7 @@ class LabelService:
                                 (m.FALLBACK, done["fallback"]), (m.WARM, done["warm"]), (m.BUSY_S, done["busy_s"])):
                 reporter.set_counter(name, value)
         self._last_active: float | None = None
+        self._occupied_counted = 0.0
         self._publishers: dict[str, object] = {}
         self._held: OrderedDict[tuple[str, int], list] = OrderedDict()
         """(rig, seq) -> [payload, times published again], the newest HELD_BATCHES published."""
@@ -170,6 +171,9 @@ class LabelService:
             self.report.gauge(m.QUEUE, self.dispatcher.queued)
             self.report.gauge(m.RESUBMITTED, self.dispatcher.resubmitted)
             self.report.gauge(m.WORKERS, self.dispatcher.live_workers)
+            occupied = self.dispatcher.occupied_s  # a counter, so that it adds up over restarts as busy_s does
+            self.report.count(m.OCCUPIED_S, occupied - self._occupied_counted)
+            self._occupied_counted = occupied
             if self.stopping.is_set():
                 if self.dispatcher.pending_states == 0:
                     idle_since = idle_since or time.monotonic()

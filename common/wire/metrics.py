@@ -111,7 +111,10 @@ REPUBLISHED = "labeler/republished"
 NOT_HELD = "labeler/not_held"
 """Batch numbers the learner asked for that this service no longer holds (or never published)."""
 BUSY_S = "labeler/busy_s"
-"""Seconds the workers spent labelling (summed over workers)."""
+"""Seconds the workers spent solving: the labels' ``solve_ms`` (planner, fallback, tracker) summed over workers."""
+OCCUPIED_S = "labeler/occupied_s"
+"""Seconds the workers had at least one call in flight, summed over workers (added up over restarts): over ``active_s`` and the workers, the share of the time the pool was given work; ``busy_s`` is lower by each
+call's cost around its solves."""
 BUSY_WORKERS = "labeler/busy_workers"
 """Workers busy on average since the last report (the growth of busy_s per second); over labeler/workers, the
 pool's busy fraction."""

@@ -182,11 +182,15 @@ def test_the_final_comparison_drives_the_runs_own_expert(tmp_path, monkeypatch):
 def test_where_the_time_goes_from_the_roles_figures():
     actor = {"actor/driving_s": 50.0, "actor/label_wait_s": 5.0, "actor/rig/rig-0/states_visited": 100.0,
              "actor/rig/rig-0/wait_s": 5.0, "actor/rig/rig-0/batches_sent": 10.0, "actor/rig/rig-0/states_per_s": 2.0}
-    labeller = {"labeler/active_s": 40.0, "labeler/busy_s": 60.0, "labeler/workers": 2.0}
-    t = WhereTimeGoes.of(actor, labeller, workers=1, first={"labeler/active_s": 20.0, "labeler/busy_s": 20.0},
-                         train_s=(1.5,))
+    labeller = {"labeler/active_s": 40.0, "labeler/busy_s": 60.0, "labeler/occupied_s": 76.0, "labeler/workers": 2.0}
+    t = WhereTimeGoes.of(actor, labeller, workers=1, first={"labeler/active_s": 20.0, "labeler/busy_s": 20.0,
+                                                            "labeler/occupied_s": 38.0}, train_s=(1.5,))
     assert t.per_rig == {"rig-0": RigTime(states_visited=100.0, wait_s=5.0, batches_sent=10.0, states_per_s=2.0,
                                           wait_fraction=0.1)}
     assert (t.rigs, t.driving_s, t.label_wait_s) == (1, 50.0, 5.0)
-    assert t.pool == PoolTime(workers=2, busy_fraction=0.75, busy_fraction_after_first_increment=1.0)
+    assert t.pool == PoolTime(workers=2, busy_fraction=0.75, busy_fraction_after_first_increment=1.0,
+                              occupied_fraction=0.95, occupied_fraction_after_first_increment=0.95)
+    older = WhereTimeGoes.of(actor, {"labeler/active_s": 40.0, "labeler/busy_s": 60.0, "labeler/workers": 2.0},
+                             workers=1, first={}, train_s=())
+    assert older.pool.busy_fraction == 0.75 and older.pool.occupied_fraction is None  # a labeller that never said
     assert WhereTimeGoes.of({}, {}, workers=3, first={}, train_s=()).pool == PoolTime(3, None, None)

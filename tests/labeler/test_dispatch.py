@@ -267,3 +267,41 @@ def test_the_calls_a_worker_held_when_it_died_count_as_one_loss():
         backend.finish("w1")
         done += [j.batch.seq for j, _ in d.pump(0)]
     assert sorted(done) == [0, 1]  # moved to w1, each once
+
+
+def test_occupied_seconds_count_the_time_a_worker_has_a_call_in_flight_not_the_time_it_waits_for_states():
+    """A worker with two calls in flight is occupied once (not twice), from its first submission to its last result;
+    the seconds it waits with nothing in flight are not counted, and a span still open counts up to now."""
+    now = [0.0]
+    backend = FakeBackend(["w0", "w1"])
+    d = Dispatcher(backend, max_in_flight=2, retry_backoff_s=1.0, clock=lambda: now[0])
+    d.pump(0)
+    now[0] = 5.0  # nothing to do for 5 s: not occupied
+    assert d.occupied_s == 0.0
+    d.add(*batch(0))
+    d.pump(0)  # on w0 from 5
+    now[0] = 5.5
+    d.add(*batch(1))
+    d.pump(0)  # the same episode's next batch: w0's second call in flight
+    now[0] = 6.0
+    first = min(backend.calls)
+    backend.outcome[first] = backend.calls[first][1]
+    d.pump(0)  # the first call back at 6: the second still occupies w0
+    now[0] = 7.0
+    backend.finish()
+    d.pump(0)
+    assert d.occupied_s == pytest.approx(2.0)  # 5 to 7, once, though two calls overlapped
+    now[0] = 10.0
+    d.add(*batch(0, episode=2, rig="rig-1"))
+    d.pump(0)  # w1 (fewest episodes) starts a span at 10
+    now[0] = 10.5
+    assert d.occupied_s == pytest.approx(2.5)  # the open span counts up to now
+    backend.finish(lost=True)
+    d.pump(0)  # a lost call closes the span too; the batch waits out the backoff in the queue, occupying nothing
+    now[0] = 11.0
+    assert d.occupied_s == pytest.approx(2.5)
+    d.pump(0)  # submitted again at 11.5 at the earliest: still waiting
+    now[0] = 12.0
+    d.pump(0)  # submitted again: a new span from 12
+    now[0] = 13.0
+    assert d.occupied_s == pytest.approx(3.5)
