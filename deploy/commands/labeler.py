@@ -64,14 +64,20 @@ def build_backend(o: LabelerOptions, spec):
     return RayBackend(spec, o.labelers)
 
 
+def worker_spec(o: LabelerOptions):
+    """What every worker of the pool is built from: the board, the rig's model and step, the expert's settings."""
+    from labeler.worker import WorkerSpec
+
+    return WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model, expert=o.expert, stand_in_ms=o.stand_in_ms)
+
+
 def main(o: LabelerOptions) -> int:
     from labeler.dispatch import Dispatcher
     from labeler.journal import FILE, Journal
     from labeler.service import GIVE_UP_AFTER, RETRY_BACKOFF_S, ROLE, LabelService
-    from labeler.worker import WorkerSpec
 
     keys = Keys(o.run_id)
-    spec = WorkerSpec.for_board(o.layout, o.rig.dt, o.rig.model, expert=o.expert, stand_in_ms=o.stand_in_ms)
+    spec = worker_spec(o)
     name = net.process_name(ROLE, o.name)
     journal = None
     if o.run_dir is not None:

@@ -200,6 +200,10 @@ def test_each_role_reads_back_exactly_the_options_dagger_hands_it(tmp_path, monk
     labeler = parsed("labeler")
     assert (labeler.rig, labeler.max_in_flight, labeler.labelers) == (o.rig, 3, o.labelers)
     assert labeler.expert == o.expert and (o.expert.nmpc.horizon, o.expert.nmpc.warm_solver) == (38, "sqp")
+    from deploy.commands.labeler import worker_spec
+    from labeler.config import ExpertConfig
+
+    assert config.from_dict(ExpertConfig, worker_spec(labeler).expert) == o.expert  # what each worker is built with
     fake = parsed("fake-rig")
     assert (fake.rig, fake.ros, fake.seed) == (o.rig, o.ros, 11)
 
