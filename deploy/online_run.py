@@ -544,9 +544,10 @@ class OnlineRun:
     def progress_line(self, elapsed: float, newest: EvalResult | None) -> str:
         a, lab, lrn = self.watch.latest("actor"), self.watch.latest("labeler"), self.watch.latest("learner")
         ev = f"{newest.distance:.2f} (v{newest.version})" if newest else "-"
-        busy = lab.get(m.BUSY_WORKERS, 0) / max(1.0, lab.get(m.WORKERS, 1))
+        workers = max(1.0, lab.get(m.WORKERS, 1))
+        busy, occupied = lab.get(m.BUSY_WORKERS, 0) / workers, lab.get(m.OCCUPIED_WORKERS, 0) / workers
         return (f"[{elapsed:6.0f} s] v{int(a.get(m.POLICY_VERSION, 0))} samples {int(lrn.get(m.DATASET_SIZE, 0))} "
-                f"labels/s {lab.get(m.LABELS_PER_S, 0):.0f} (pool busy {busy:.0%}) eval distance {ev} "
+                f"labels/s {lab.get(m.LABELS_PER_S, 0):.0f} (pool busy {busy:.0%}, occupied {occupied:.0%}) eval distance {ev} "
                 f"{int(a.get(m.RIGS, 1))} rigs {a.get(m.STATES_PER_S, 0):.0f} st/s, outstanding {int(a.get(m.OUTSTANDING, 0))}, "
                 f"expert late {int(a.get(m.EXPERT_LATE, 0))}/{int(a.get(m.EXPERT_STEPS, 0))}, "
                 f"dropped {int(a.get(m.DROPPED, 0))}, rejected {int(sum(v.get(m.REJECTED, 0) for v in (a, lab, lrn)))}")

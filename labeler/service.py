@@ -103,6 +103,7 @@ class LabelService:
             reporter.rate(m.worker_metric(name, "labels_per_s"), m.worker_metric(name, "labelled"))
         reporter.rate(m.LABELS_PER_S, m.LABELLED)
         reporter.rate(m.BUSY_WORKERS, m.BUSY_S)
+        reporter.rate(m.OCCUPIED_WORKERS, m.OCCUPIED_S)
         reporter.extra = self.rates
 
     def rates(self) -> dict:

@@ -115,6 +115,8 @@ BUSY_S = "labeler/busy_s"
 OCCUPIED_S = "labeler/occupied_s"
 """Seconds the workers had at least one call in flight, summed over workers (added up over restarts): over ``active_s`` and the workers, the share of the time the pool was given work; ``busy_s`` is lower by each
 call's cost around its solves."""
+OCCUPIED_WORKERS = "labeler/occupied_workers"
+"""Workers with a call in flight on average since the last report (the growth of occupied_s per second)."""
 BUSY_WORKERS = "labeler/busy_workers"
 """Workers busy on average since the last report (the growth of busy_s per second); over labeler/workers, the
 pool's busy fraction."""
