@@ -191,6 +191,10 @@ class PoolTime:
     active)."""
     occupied_fraction_after_first_increment: float | None = None
     """The same from the first version on."""
+    call_fraction: float | None = None
+    """The workers' own seconds in calls over their active seconds (decoding, labelling, encoding; read every few
+    seconds, so up to that late): between the busy and the occupied fractions, it tells the calls' cost in the
+    workers (Python around the solves) from the pool's transport (None: not read)."""
 
 
 @dataclass(frozen=True)
@@ -247,7 +251,8 @@ class WhereTimeGoes:
                    pool=PoolTime(workers=int(workers), busy_fraction=busy({}),
                                  busy_fraction_after_first_increment=busy(first) if first else None,
                                  occupied_fraction=busy({}, m.OCCUPIED_S),
-                                 occupied_fraction_after_first_increment=busy(first, m.OCCUPIED_S) if first else None),
+                                 occupied_fraction_after_first_increment=busy(first, m.OCCUPIED_S) if first else None,
+                                 call_fraction=busy({}, m.CALL_S)),
                    learner=LearnerTime(train_s=tuple(train_s)))
 
 

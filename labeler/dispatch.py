@@ -292,6 +292,10 @@ class LocalBackend:
     def workers(self) -> list[str]:
         return list(self._workers)
 
+    def stats(self) -> dict[str, dict]:
+        """Each worker's own figures (``LabelWorker.stats``), as the Ray pool's."""
+        return {name: w.stats() for name, w in self._workers.items() if hasattr(w, "stats")}
+
     def submit(self, worker: str, payload: bytes) -> int:
         handle = next(self._ids)
         self._calls[handle] = (worker, payload)

@@ -63,6 +63,9 @@ GIVE_UP_AFTER = 6
 
 ROLE = "labeler"
 
+CALLS_EVERY_S = 5.0
+"""How often the service reads the workers' seconds in calls (a call of each worker, queued behind its labels)."""
+
 
 class LabelService:
     """Feeds the dispatcher from the bus and publishes what it returns."""
@@ -119,6 +122,9 @@ class LabelService:
         pids = getattr(self.dispatcher.backend, "pids", None)
         if pids is not None:  # the workers' process ids, once they are up (operators and tests use them)
             threading.Thread(target=self._report_pids, args=(pids,), name="labeler-pids", daemon=True).start()
+        stats = getattr(self.dispatcher.backend, "stats", None)
+        if stats is not None:
+            threading.Thread(target=self._report_calls, args=(stats,), name="labeler-calls", daemon=True).start()
         keys = self.bus.keys
         self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states,
                            recover=True, with_payload=True)
@@ -131,6 +137,19 @@ class LabelService:
                 self.report.gauge(m.worker_metric(worker, "pid"), pid)
         except Exception:  # noqa: BLE001 - figures only
             log.debug("labeler: could not read the workers' pids", exc_info=True)
+
+    def _report_calls(self, stats, every_s: float = CALLS_EVERY_S) -> None:
+        """The workers' own seconds in calls (labeler/call_s), every ``every_s`` until stopped."""
+        while not self.stopping.wait(every_s):
+            self._read_calls(stats)
+
+    def _read_calls(self, stats) -> None:
+        try:
+            figures = stats()
+        except Exception:  # noqa: BLE001 - figures only; the pool's calls go on
+            log.debug("labeler: could not read the workers' figures", exc_info=True)
+            return
+        self.report.gauge(m.CALL_S, sum(f.get("call_s", 0.0) for f in figures.values()))
 
     def _on_states(self, batch: StateBatch, payload: bytes) -> None:
         with self._lock:
@@ -182,6 +201,9 @@ class LabelService:
                         break
                 else:
                     idle_since = None
+        stats = getattr(self.dispatcher.backend, "stats", None)
+        if stats is not None:  # the last figures, drained
+            self._read_calls(stats)
         return self.report.snapshot()
 
     def _republish(self, wanted: Wanted) -> None:

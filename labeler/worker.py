@@ -78,6 +78,9 @@ class LabelWorker:
         """Seconds spent labelling."""
         self.cpu_s = 0.0
         """CPU seconds of this process spent labelling (on a shared machine, less than ``busy_s``)."""
+        self.call_s = 0.0
+        """Seconds in calls: ``busy_s`` and each call's decoding and encoding (what a pool's call costs here, less
+        the pool's own transport)."""
         self.labelled = 0
 
     def label(self, batch: StateBatch) -> LabelledBatch:
@@ -117,10 +120,14 @@ class LabelWorker:
 
     def label_payload(self, payload: bytes) -> bytes:
         """:meth:`label` between wire payloads; a payload that does not decode raises ValueError."""
-        batch = self.decoder.decode(payload, f"worker {self.name}")
-        if batch is None:
-            raise ValueError(f"worker {self.name}: the job is not a valid StateBatch payload")
-        return wire.encode(self.label(batch))
+        t0 = time.perf_counter()
+        try:
+            batch = self.decoder.decode(payload, f"worker {self.name}")
+            if batch is None:
+                raise ValueError(f"worker {self.name}: the job is not a valid StateBatch payload")
+            return wire.encode(self.label(batch))
+        finally:
+            self.call_s += time.perf_counter() - t0
 
     def label_payloads(self, payloads: list[bytes]) -> list[bytes]:
         """:meth:`label_payload` of several batches in one call, in order (a dispatcher's coalesced call)."""
@@ -131,5 +138,5 @@ class LabelWorker:
         return os.getpid()
 
     def stats(self) -> dict:
-        return {"busy_s": self.busy_s, "cpu_s": self.cpu_s, "labelled": self.labelled,
+        return {"busy_s": self.busy_s, "cpu_s": self.cpu_s, "call_s": self.call_s, "labelled": self.labelled,
                 "compiled": self.expert.nmpc is not None and self.expert.nmpc.library is not None}

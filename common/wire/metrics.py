@@ -115,6 +115,10 @@ BUSY_S = "labeler/busy_s"
 OCCUPIED_S = "labeler/occupied_s"
 """Seconds the workers had at least one call in flight, summed over workers (added up over restarts): over ``active_s`` and the workers, the share of the time the pool was given work; ``busy_s`` is lower by each
 call's cost around its solves."""
+CALL_S = "labeler/call_s"
+"""Seconds the workers spent in their calls, as each worker counts them (decoding, labelling, encoding), summed
+over the workers' current processes (read from the pool every few seconds): between ``busy_s`` (the solves) and
+``occupied_s`` (the dispatcher's spans, which add the pool's transport and the wait for a result to be collected)."""
 OCCUPIED_WORKERS = "labeler/occupied_workers"
 """Workers with a call in flight on average since the last report (the growth of occupied_s per second)."""
 BUSY_WORKERS = "labeler/busy_workers"

@@ -41,6 +41,25 @@ class Echo:
             policy_version=b.policy_version, sent=b.time, time=time.time(), urgent=b.urgent))
 
 
+class SlowEcho(Echo):
+    """An Echo that takes ``call_s`` per call and counts its seconds in calls as a LabelWorker does."""
+
+    def __init__(self, call_s: float):
+        super().__init__()
+        self.per_call_s = call_s
+        self.call_s = 0.0
+
+    def label_payload(self, payload: bytes) -> bytes:
+        t0 = time.perf_counter()
+        time.sleep(self.per_call_s)
+        out = super().label_payload(payload)
+        self.call_s += time.perf_counter() - t0
+        return out
+
+    def stats(self) -> dict:
+        return {"call_s": self.call_s}
+
+
 def _states(seq: int) -> StateBatch:
     return StateBatch(rig="rig-0", seq=seq, state_ids=np.arange(seq * N, (seq + 1) * N), episode=1,
                       steps=np.arange(N, dtype=np.int32), waypoints=np.zeros(N, np.int32),
@@ -206,3 +225,29 @@ def test_batches_a_learner_asks_for_are_published_again_while_held_and_at_most_a
     assert all(np.array_equal(b.commands, got[1].commands) and b.state_ids.tolist() == got[1].state_ids.tolist()
                for b in got[2:])
     assert report.counters[m.REPUBLISHED] == REPUBLISH_TIMES and report.counters[m.LABELLED] == 2 * N
+
+
+def test_where_the_pools_time_goes_solves_within_calls_within_spans_in_flight():
+    """The service counts the solves (busy_s, from the labels), reads the workers' own seconds in calls (call_s) at
+    the end, and counts the dispatcher's spans with a call in flight (occupied_s): each within the next."""
+    keys = Keys("svc-time")
+    worker = SlowEcho(0.03)
+    got: list[LabelledBatch] = []
+    with Network() as net:
+        service, report = _service(net, keys, worker=worker)
+        thread = _run(service, {})
+        learner = net.bus(keys, role="learner", process="learner-t")
+        learner.subscribe(keys.labels("rig-0"), wire.Decoder(LabelledBatch), got.append)
+        peer = net.bus(keys, role="actor", process="act-t")
+        pub = peer.publisher(keys.states("rig-0"))
+        assert peer.wait_for_subscribers(pub, give_up=lambda: not thread.is_alive())
+        for seq in range(3):
+            peer.put(pub, _states(seq))
+        wait_until(lambda: len(got) == 3, "three batches labelled")
+        service.stopping.set()
+        thread.join(timeout=20)
+    assert not thread.is_alive()
+    busy, call, occupied = report.counters[m.BUSY_S], report.gauges[m.CALL_S], report.counters[m.OCCUPIED_S]
+    assert busy == pytest.approx(3 * N * 1e-3)  # the labels' solve_ms: 1 ms a state
+    assert call == pytest.approx(worker.call_s) and call >= 3 * 0.03  # what the worker counted, read after the drain
+    assert busy < call <= occupied + 1e-3
