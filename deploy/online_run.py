@@ -187,6 +187,22 @@ class DaggerOptions:
         return Recipe.of(self.actor, self.learner)
 
 
+INCREMENTS_EVAL_WAIT_S = 60.0
+"""How long a run of ``--increments K`` waits for version K's evaluation before it ends without it."""
+
+
+def increments_done(published: list[dict], evals: dict, increments: int, elapsed: float,
+                    wait_s: float = INCREMENTS_EVAL_WAIT_S) -> bool:
+    """Whether a run of ``increments`` retrainings is done: the ``increments``-th version published (rows in order,
+    each with its ``version`` and ``wall_s``) and evaluated, or waited for ``wait_s``. The versions the learner
+    publishes meanwhile do not move the end on: waiting on the newest instead ran a 16-increment run with the fast
+    expert on to 18, its learner outrunning the evaluator."""
+    if len(published) < increments:
+        return False
+    kth = published[increments - 1]
+    return kth["version"] in evals or elapsed - kth["wall_s"] > wait_s
+
+
 COMMAND_SET = ("run_dir", "run_id", "connect", "listen", "init", "run_key", "verbose", "progress", "router_process", "faults",
                "fault_gap_s", "settle_s")
 """The fields a command sets itself (its own flags, the drill's), which get no flag of their own."""
@@ -519,12 +535,9 @@ class OnlineRun:
                 published = list(self.watch.weights)
                 evals = dict(self.watch.evals)
             newest = evals[max(evals)] if evals else None
-            if o.increments is not None and len(published) >= o.increments:
-                last = published[-1]
-                waited = elapsed - last["wall_s"]
-                if last["version"] in evals or waited > 60:  # its evaluation in, or given up on
-                    self.end_reason = f"{len(published)} increments"
-                    break
+            if o.increments is not None and increments_done(published, evals, o.increments, elapsed):
+                self.end_reason = f"{o.increments} increments"
+                break
             if o.until_distance is not None and newest is not None and newest.version > 0 \
                     and newest.distance >= o.until_distance - 1e-9:
                 self.end_reason = f"distance {newest.distance:.3f} >= {o.until_distance} at v{newest.version}"

@@ -113,3 +113,16 @@ def test_the_summary_names_what_does_not_add_up():
     assert reconcile(dataclasses.replace(counts, expired=24), checked) == []
     assert reconcile(dataclasses.replace(counts, expired=24), dict(checked, batches_lost=3)) == [
         "batches_lost 3 (the ledger and the shards, batch by batch); the actor wrote off 24 states as lost in transit"]
+
+
+def test_a_run_of_k_increments_ends_on_version_k_evaluated_not_on_the_newest():
+    """With the learner ahead of the evaluator, versions K+1, K+2 ... come before version K's evaluation: the run
+    ends when K's is in (or after the wait), not when the newest's is."""
+    from deploy.online_run import increments_done
+
+    rows = [{"version": v, "wall_s": 10.0 * v} for v in (1, 2, 3, 4)]
+    assert not increments_done(rows[:2], {1: "e", 2: "e"}, 3, elapsed=100.0)  # only two published
+    assert not increments_done(rows, {1: "e", 2: "e"}, 3, elapsed=40.0)  # v3 not evaluated yet, v4 newer
+    assert increments_done(rows, {1: "e", 2: "e", 3: "e"}, 3, elapsed=40.0)  # v3's in; v4's need not be
+    assert increments_done(rows, {1: "e"}, 3, elapsed=30.0 + 61.0)  # v3 waited for long enough
+    assert not increments_done(rows, {1: "e"}, 3, elapsed=30.0 + 59.0)
