@@ -74,6 +74,16 @@ def _service(net: Network, keys: Keys, worker=None, **options) -> tuple[LabelSer
     return service, report
 
 
+def _learner_and_actor(net: Network, keys: Keys, got: list, service_thread: threading.Thread):
+    """A learner whose labels go to ``got``, and an actor's bus with its states publisher, heard by the service."""
+    learner = net.bus(keys, role="learner", process="learner-t")
+    learner.subscribe(keys.labels("rig-0"), wire.Decoder(LabelledBatch), got.append)
+    peer = net.bus(keys, role="actor", process="act-t")
+    pub = peer.publisher(keys.states("rig-0"))
+    assert peer.wait_for_subscribers(pub, give_up=lambda: not service_thread.is_alive())
+    return learner, peer, pub
+
+
 def _run(service: LabelService, result: dict) -> threading.Thread:
     thread = threading.Thread(target=lambda: result.update(service.run(idle_exit_s=0.2)), daemon=True)
     thread.start()
@@ -205,11 +215,7 @@ def test_batches_a_learner_asks_for_are_published_again_while_held_and_at_most_a
     with Network() as net:
         service, report = _service(net, keys)
         thread = _run(service, {})
-        learner = net.bus(keys, role="learner", process="learner-t")
-        learner.subscribe(keys.labels("rig-0"), wire.Decoder(LabelledBatch), got.append)
-        peer = net.bus(keys, role="actor", process="act-t")
-        pub = peer.publisher(keys.states("rig-0"))
-        assert peer.wait_for_subscribers(pub, give_up=lambda: not thread.is_alive())
+        learner, peer, pub = _learner_and_actor(net, keys, got, thread)
         for seq in (0, 1):
             peer.put(pub, _states(seq))
         wait_until(lambda: len(got) == 2, "both batches labelled")
@@ -236,11 +242,7 @@ def test_where_the_pools_time_goes_solves_within_calls_within_spans_in_flight():
     with Network() as net:
         service, report = _service(net, keys, worker=worker)
         thread = _run(service, {})
-        learner = net.bus(keys, role="learner", process="learner-t")
-        learner.subscribe(keys.labels("rig-0"), wire.Decoder(LabelledBatch), got.append)
-        peer = net.bus(keys, role="actor", process="act-t")
-        pub = peer.publisher(keys.states("rig-0"))
-        assert peer.wait_for_subscribers(pub, give_up=lambda: not thread.is_alive())
+        _, peer, pub = _learner_and_actor(net, keys, got, thread)
         for seq in range(3):
             peer.put(pub, _states(seq))
         wait_until(lambda: len(got) == 3, "three batches labelled")
