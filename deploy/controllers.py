@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from actors.baseline import BaselineController
 from actors.mixture import MixtureController
@@ -16,11 +16,15 @@ from actors.collect import ControllerLabeller
 from actors.policy import PATHS, NetworkController
 from actors.sim.config import RigConfig
 from common.files import mixture
+from common.dynamics import PlateModel
 from common.layout import Layout
 from common.roles import Controller, Labeller
 from deploy.errors import UsageError
 from deploy.options import online_expert_config
 from labeler.config import CLOCKS, TIMING_MODES, ExpertConfig
+
+if TYPE_CHECKING:
+    from labeler.privileged import Privilege
 
 INFERENCE = ("auto", *PATHS)
 """``--inference`` choices: the fastest measured at start, or one path by name."""
@@ -31,7 +35,7 @@ class ControllerOptions:
     """Which controller, and the settings of each kind."""
 
     name: str = "baseline"
-    """One of :data:`CONTROLLERS`."""
+    """One of :data:`CONTROLLERS`, or :data:`PRIVILEGED` (``labyrinth eval`` on the simulator only)."""
     model: str | None = None
     """Model file of the network controller (written by ``labyrinth train``)."""
     inference: str = "auto"
@@ -70,10 +74,12 @@ def _network(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Cont
     return NetworkController(policy, layout=layout, inference=options.inference)
 
 
-def _expert(layout: Layout, rig: RigConfig, config: ExpertConfig):
+def _expert(layout: Layout, rig: RigConfig, config: ExpertConfig, model: PlateModel | None = None):
+    """The expert of ``config`` for the rig's period, planning with the nominal model (or ``model``: the privileged
+    MPC's true one)."""
     from labeler.expert import Expert  # CasADi loads only for the MPC
 
-    return Expert(layout, rig.model, config, dt=rig.dt)
+    return Expert(layout, rig.model if model is None else model, config, dt=rig.dt)
 
 
 def _mpc(layout: Layout, rig: RigConfig, options: ControllerOptions) -> Controller:
@@ -101,8 +107,39 @@ def latency_ms(text: str) -> tuple[float, float]:
 CONTROLLERS: dict[str, Factory] = {"baseline": _baseline, "mpc": _mpc, "nn": _network}
 NAMES = tuple(sorted(CONTROLLERS))
 
+PRIVILEGED = "mpc-privileged"
+"""The MPC planning with each episode's true ball (:mod:`labeler.privileged`): it needs the simulator's truth, so
+it is no choice of the commands' ``--controller`` and only ``labyrinth eval`` builds it."""
 
-def make(options: ControllerOptions, layout: Layout, rig: RigConfig) -> Controller:
+Truth = Callable[[], "Privilege"]
+"""What the privileged MPC reads at each reset: the rig's truth of the episode just drawn."""
+
+
+def simulator_truth(rig) -> Truth | None:
+    """The reader of ball 0's drawn truth of a simulated rig (``rig.truth`` after each reset); None for a rig
+    without one (a physical board)."""
+    if not hasattr(rig, "truth"):
+        return None
+    from labeler.privileged import Privilege
+
+    return lambda: Privilege(model=rig.truth.ball_model(0), lean=rig.truth.ball_lean(0))
+
+
+def _privileged(layout: Layout, rig: RigConfig, options: ControllerOptions, truth: Truth | None) -> Controller:
+    if truth is None:
+        raise UsageError(f"{PRIVILEGED} plans with each episode's true rig parameters, which only the simulator "
+                         "draws; run it on the simulated rig (--rig sim, the default), not on a physical board")
+    from labeler.privileged import PrivilegedMpc
+
+    policy = _mpc(layout, rig, options)  # the nominal expert until the first reset tells it the truth
+    return PrivilegedMpc(policy, truth=truth,
+                         expert=lambda model: _expert(layout, rig, options.mpc_expert, model))
+
+
+def make(options: ControllerOptions, layout: Layout, rig: RigConfig, *, truth: Truth | None = None) -> Controller:
+    """The controller ``options`` names; ``truth`` (from :func:`simulator_truth`) only for :data:`PRIVILEGED`."""
+    if options.name == PRIVILEGED:
+        return _privileged(layout, rig, options, truth)
     try:
         factory = CONTROLLERS[options.name]
     except KeyError:

@@ -92,6 +92,13 @@ class MpcPolicy(Controller):
         """Plans whose solve on this machine took longer than their emulated latency (counted, not waited for)."""
         self.reset(0)
 
+    def use_expert(self, expert: Expert) -> None:
+        """Plan with ``expert`` from the next reset on, its model the tracker's too; the counts and times go on
+        (the privileged MPC gives each episode an expert of its own: :mod:`labeler.privileged`)."""
+        self.expert = expert
+        self.dt = expert.dt
+        self.tracker = Tracker(expert.model, expert.config.tracker, dt=expert.dt)
+
     def reset(self, seed: int) -> None:
         self._latency_rng = np.random.default_rng([int(seed), LATENCY_STREAM])
         self.expert.forget()

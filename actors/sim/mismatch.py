@@ -51,6 +51,18 @@ class Truth:
         """Largest true acceleration per unit sin(tilt) over the balls (m/s^2)."""
         return float(np.max(self.model.gain))
 
+    def ball_model(self, i: int = 0) -> PlateModel:
+        """Ball ``i``'s true model with float fields, as a planner is built with (the nominal model itself when
+        nothing was drawn)."""
+        model = self.model
+        if not _per_ball(model):
+            return model
+        return dataclasses.replace(model, **{f: float(getattr(model, f)[i, 0]) for f in _DRAWN})
+
+    def ball_lean(self, i: int = 0) -> np.ndarray:
+        """Ball ``i``'s (2,) lean of the board beyond the sensed tilt (rad; zeros when there is none)."""
+        return np.zeros(2) if self.tilt_offset is None else self.tilt_offset[i].astype(float)
+
     def subset(self, index) -> "Truth":
         """The truth of balls ``index`` (for a step over the balls still running)."""
         model = self.model

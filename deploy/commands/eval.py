@@ -4,7 +4,9 @@ Each ``--controllers`` SPEC is ``baseline``, ``mpc``, ``mpc@MEAN,STD`` (the MPC
 with an emulated per-plan latency, e.g. ``mpc@46,32`` for the real rig's
 expert), ``nn:MODEL`` or ``moe:POLICY``; ``mpc:FILE`` (or ``mpc@MEAN,STD:FILE``)
 is the MPC with the settings of an ``--expert-config`` file (``deploy/experts/``), so
-that two experts share one table. Every controller runs ``--runs``
+that two experts share one table; ``mpc-privileged`` (in the same forms) is the
+MPC told each episode's true ball (:mod:`labeler.privileged`), on the simulator
+only. Every controller runs ``--runs``
 episodes on the seeds ``--seed`` on, in this one process pinned to one core,
 so that control time (wall time per control step) is measured the same way
 for all. ``--out DIR`` gets ``report.md`` (the table, the real rig's columns
@@ -35,7 +37,8 @@ from deploy.controllers import ControllerOptions
 from deploy.errors import UsageError
 from deploy.options import RigOptions, RosOptions, add_layout, non_negative_int, online_expert_config, positive_int
 
-_SPEC = re.compile(r"^(baseline|mpc(@(?P<mean>[0-9.]+)(,(?P<std>[0-9.]+))?)?(:(?P<expert>.+))?|(?P<kind>nn|moe):(?P<model>.+))$")
+_SPEC = re.compile(r"^(baseline|mpc(?P<privileged>-privileged)?(@(?P<mean>[0-9.]+)(,(?P<std>[0-9.]+))?)?(:(?P<expert>.+))?"
+                   r"|(?P<kind>nn|moe):(?P<model>.+))$")
 
 
 @dataclass(frozen=True)
@@ -56,7 +59,7 @@ def split_specs(text: str) -> list[str]:
     ``mpc@MEAN`` is its STD, with or without an expert file: ``mpc@46,32:FILE``)."""
     specs: list[str] = []
     for part in (p.strip() for p in text.split(",")):
-        if specs and re.fullmatch(r"mpc@[0-9.]+", specs[-1]) and re.fullmatch(r"[0-9.]+(:.+)?", part):
+        if specs and re.fullmatch(r"mpc(-privileged)?@[0-9.]+", specs[-1]) and re.fullmatch(r"[0-9.]+(:.+)?", part):
             specs[-1] += f",{part}"
         elif part:
             specs.append(part)
@@ -67,13 +70,14 @@ def parse_spec(text: str, mpc_clock: str = "wall") -> Spec:
     m = _SPEC.match(text.strip())
     if not m:
         raise UsageError(f"--controllers: {text!r} is not a controller; use baseline, mpc, mpc@MEAN,STD, mpc:FILE, "
-                         "nn:MODEL or moe:POLICY")
+                         "mpc-privileged (the same forms), nn:MODEL or moe:POLICY")
     if m.group("kind"):
         return Spec(text, ControllerOptions(name="nn", model=m.group("model")))
     if text.startswith("mpc"):
         latency = (float(m.group("mean")), float(m.group("std") or 0.0)) if m.group("mean") else (0.0, 0.0)
         expert = online_expert_config(m.group("expert"))
-        return Spec(text, ControllerOptions(name="mpc", mpc_latency_ms=latency, mpc_clock=mpc_clock, mpc_expert=expert))
+        name = controllers.PRIVILEGED if m.group("privileged") else "mpc"
+        return Spec(text, ControllerOptions(name=name, mpc_latency_ms=latency, mpc_clock=mpc_clock, mpc_expert=expert))
     return Spec(text, ControllerOptions(name=text))
 
 
@@ -110,7 +114,8 @@ class EvalOptions:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="table 3.1 and figure 3.2 for several controllers on the same seeds", description=__doc__)
     p.add_argument("--controllers", required=True, metavar="SPEC[,SPEC...]",
-                   help="baseline, mpc, mpc@MEAN,STD, mpc:FILE (an --expert-config file), nn:MODEL, moe:POLICY, "
+                   help="baseline, mpc, mpc@MEAN,STD, mpc:FILE (an --expert-config file), mpc-privileged (the MPC "
+                   "planning with each episode's true ball, simulator only; the same forms), nn:MODEL, moe:POLICY, "
                    "comma-separated")
     add_layout(p)
     p.add_argument("--runs", type=positive_int, default=15, help="episodes per controller (default: 15)")
@@ -137,9 +142,11 @@ def main(options: EvalOptions) -> int:
     board = layouts.load(options.layout)
     rig_cfg = options.rig.config()
     seeds = list(range(options.seed, options.seed + options.runs))
-    built = [(s, controllers.make(s.controller, board, rig_cfg)) for s in options.specs]  # every model checked first
+    sim = None if options.physical.rig == "ros" else SimRig(board, rig_cfg)
+    truth = controllers.simulator_truth(sim) if sim is not None else None  # a physical board has none
+    built = [(s, controllers.make(s.controller, board, rig_cfg, truth=truth)) for s in options.specs]  # every model checked first
     with contextlib.ExitStack() as stack:
-        if options.physical.rig == "ros":
+        if sim is None:
             from actors.ros.rig import RosRig
             from common.wire.transport import TransportConfig, open_session
 
@@ -147,7 +154,7 @@ def main(options: EvalOptions) -> int:
             stack.callback(session.close)
             rig = stack.enter_context(RosRig(session, board, rig_cfg, options.physical.config()))
         else:
-            rig = SimRig(board, rig_cfg)
+            rig = sim
         return _run(options, board, rig, rig_cfg, seeds, built, core)
 
 
