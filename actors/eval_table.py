@@ -47,7 +47,8 @@ class Table:
     board: str
     seeds: tuple[int, ...]
     reports: dict
-    """Controller name -> its column (:meth:`actors.episode.Summary.to_json`, plus ``plan_latency_ms``)."""
+    """Controller name -> its column (:meth:`actors.episode.Summary.to_json`, plus ``plan_latency_ms``, and the experts
+    the privileged MPC built, ``privileged``)."""
 
     def markdown(self, *, reference: dict | None = REAL_RIG, runs: bool = True) -> str:
         """The report; ``runs=False`` leaves out its last section, every run seed by seed (what a terminal shows)."""
@@ -77,4 +78,4 @@ class Table:
     def to_json(self) -> dict:
         keep = ("control_ms", "avg_distance", "success_rate", "time_per_waypoint_s", "success_time_s", "last_waypoints",
                 "statuses", "seeds", "runs")
-        return {name: {k: r[k] for k in (*keep, "plan_latency_ms", "solve_over_latency") if k in r} for name, r in self.reports.items()}
+        return {name: {k: r[k] for k in (*keep, "plan_latency_ms", "solve_over_latency", "privileged") if k in r} for name, r in self.reports.items()}

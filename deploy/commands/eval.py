@@ -177,7 +177,7 @@ def _run(options: EvalOptions, board, rig, rig_cfg, seeds, built, core) -> int:
             bar.set_postfix(controller=spec.label, status=results[-1].status)
         reports[spec.label] = Summary.of(results).to_json()
         described = controllers.describe(controller)
-        for key in ("plan_latency_ms", "solve_over_latency"):
+        for key in ("plan_latency_ms", "solve_over_latency", "privileged"):
             if described.get(key):
                 reports[spec.label][key] = described[key]
         trajectories[spec.label] = [{"trajectory": r.trajectory.tolist(), "status": r.status} for r in results]
