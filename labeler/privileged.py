@@ -25,7 +25,9 @@ its tilt, so the plan and the tracker work in the board's true angle, which
 is what the shared model's ``sin(tilt)`` wants. Commands are tilt rates, the
 same in either coordinate; only the tilt bounds move with the lean (by the
 offset, a few tenths of a degree of 9 and 6). The actuators' true lags and the
-servo backlash are not told: the plan's model has neither.
+servo backlash are not told: the plan's model has neither. Nor is what lies
+outside the drawn truth: the board's surface irregularities and dents, and
+the sensing (latency, noise, lost frames) behind the estimate it is given.
 """
 from __future__ import annotations
 
