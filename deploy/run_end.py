@@ -94,10 +94,9 @@ def _compare(o: DaggerOptions, summary: RunSummary, final_model: Path | None) ->
     """The final comparison on the held-out seeds, written to comparison.md and into the summary."""
     from actors.held_out import eval_seeds
     from deploy import report
-
-    seeds = eval_seeds(o.final_episodes)
     from deploy.controllers import ControllerOptions
 
+    seeds = eval_seeds(o.final_episodes)
     controllers = {"network": ControllerOptions(name="nn", model=str(final_model))} if final_model is not None else {}
     controllers["expert"] = ControllerOptions(name="mpc", mpc_expert=o.expert)
     print(f"dagger: final comparison on {len(seeds)} held-out seeds ...", file=sys.stderr, flush=True)

@@ -229,7 +229,8 @@ class WhereTimeGoes:
         active = labeller.get(m.ACTIVE_S, 0.0)
         workers = max(1.0, labeller.get(m.WORKERS, workers))
 
-        def busy(since: dict, key: str = m.BUSY_S) -> float | None:
+        def share(key: str, since: dict) -> float | None:
+            """``key``'s seconds since ``since`` over the active seconds since then and the workers."""
             span = active - since.get(m.ACTIVE_S, 0.0)
             if span <= 0 or key not in labeller:
                 return None
@@ -248,11 +249,11 @@ class WhereTimeGoes:
             per_rig[rig] = RigTime(**f, **rates)
         return cls(rigs=len(per_rig), per_rig=per_rig, driving_s=round(driving, 1),
                    label_wait_s=round(actor.get(m.LABEL_WAIT_S, 0.0), 1),
-                   pool=PoolTime(workers=int(workers), busy_fraction=busy({}),
-                                 busy_fraction_after_first_increment=busy(first) if first else None,
-                                 occupied_fraction=busy({}, m.OCCUPIED_S),
-                                 occupied_fraction_after_first_increment=busy(first, m.OCCUPIED_S) if first else None,
-                                 call_fraction=busy({}, m.CALL_S)),
+                   pool=PoolTime(workers=int(workers), busy_fraction=share(m.BUSY_S, {}),
+                                 busy_fraction_after_first_increment=share(m.BUSY_S, first) if first else None,
+                                 occupied_fraction=share(m.OCCUPIED_S, {}),
+                                 occupied_fraction_after_first_increment=share(m.OCCUPIED_S, first) if first else None,
+                                 call_fraction=share(m.CALL_S, {})),
                    learner=LearnerTime(train_s=tuple(train_s)))
 
 

@@ -95,6 +95,8 @@ class LabelService:
                 reporter.set_counter(name, value)
         self._last_active: float | None = None
         self._occupied_counted = 0.0
+        self._stats = getattr(dispatcher.backend, "stats", None)
+        """The pool's figures of its workers (their seconds in calls), if the backend has them."""
         self._publishers: dict[str, object] = {}
         self._held: OrderedDict[tuple[str, int], list] = OrderedDict()
         """(rig, seq) -> [payload, times published again], the newest HELD_BATCHES published."""
@@ -122,9 +124,8 @@ class LabelService:
         pids = getattr(self.dispatcher.backend, "pids", None)
         if pids is not None:  # the workers' process ids, once they are up (operators and tests use them)
             threading.Thread(target=self._report_pids, args=(pids,), name="labeler-pids", daemon=True).start()
-        stats = getattr(self.dispatcher.backend, "stats", None)
-        if stats is not None:
-            threading.Thread(target=self._report_calls, args=(stats,), name="labeler-calls", daemon=True).start()
+        if self._stats is not None:
+            threading.Thread(target=self._report_calls, name="labeler-calls", daemon=True).start()
         keys = self.bus.keys
         self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states,
                            recover=True, with_payload=True)
@@ -138,14 +139,14 @@ class LabelService:
         except Exception:  # noqa: BLE001 - figures only
             log.debug("labeler: could not read the workers' pids", exc_info=True)
 
-    def _report_calls(self, stats, every_s: float = CALLS_EVERY_S) -> None:
+    def _report_calls(self, every_s: float = CALLS_EVERY_S) -> None:
         """The workers' own seconds in calls (labeler/call_s), every ``every_s`` until stopped."""
         while not self.stopping.wait(every_s):
-            self._read_calls(stats)
+            self._read_calls()
 
-    def _read_calls(self, stats) -> None:
+    def _read_calls(self) -> None:
         try:
-            figures = stats()
+            figures = self._stats()
         except Exception:  # noqa: BLE001 - figures only; the pool's calls go on
             log.debug("labeler: could not read the workers' figures", exc_info=True)
             return
@@ -201,9 +202,8 @@ class LabelService:
                         break
                 else:
                     idle_since = None
-        stats = getattr(self.dispatcher.backend, "stats", None)
-        if stats is not None:  # the last figures, drained
-            self._read_calls(stats)
+        if self._stats is not None:  # the last figures, drained
+            self._read_calls()
         return self.report.snapshot()
 
     def _republish(self, wanted: Wanted) -> None:
