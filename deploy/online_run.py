@@ -74,9 +74,8 @@ class DaggerOptions:
     one core, at some 4-5 ms of CPU per label on this project's machine, so a pool that labels faster than one
     process can drive needs more."""
     rigs: int | None = None
-    """Simulated rigs the actor drives at once, a fleet (default: enough that the labellers never wait, two more
-    than their calls in flight: while the expert drives, each rig waits for one label at a time; a physical rig
-    is one rig)."""
+    """Simulated rigs the actor drives at once, a fleet (default: :func:`default_fleet`, enough that the labellers
+    never wait; a physical rig is one rig)."""
     threads: int | None = None
     """Torch CPU threads of the learner (default: the cores the labellers leave, at least one)."""
     increments: int | None = None
@@ -170,11 +169,10 @@ class DaggerOptions:
 
     @property
     def fleet(self) -> int:
-        """Rigs the actor drives: ``rigs``, or one on a physical board, or two more than the labellers' calls in
-        flight (each rig waits for one label at a time on the expert's turns)."""
+        """Rigs the actor drives: ``rigs``, or one on a physical board, or :func:`default_fleet`."""
         if self.ros is not None:
             return 1
-        return self.rigs or self.labelers * self.max_in_flight + 2
+        return self.rigs or default_fleet(self.labelers, self.max_in_flight)
 
     @property
     def learner_threads(self) -> int:
@@ -650,6 +648,19 @@ class OnlineRun:
             all_recovered=self.drill.all_recovered if self.drill is not None else None,
             rss_mb=tuple(self.rss),
         )
+
+
+def default_fleet(labelers: int, max_in_flight: int) -> int:
+    """Simulated rigs that keep ``labelers`` workers busy: each worker's calls in flight and two more, plus two.
+
+    On the expert's turns each rig waits for one label at a time, so a worker needs a rig for each of its calls in
+    flight; the two more a worker are states that wait while its calls run and go together in its next call, since
+    every Ray call costs its worker some 1.5-2.9 ms on this project's 2-core machine whatever it carries, and a
+    second or third call in flight does not hide it (tools/probe_ray_calls.py). With only the calls' own rigs (the
+    earlier default) two labellers were busy 0.875 and 0.894 of the time from the first version, one 0.882 and
+    0.883; with two more rigs a worker, 0.908 and 0.906, and 0.917 and 0.903 (docs/results.md, 2026-12-24, fourth
+    sitting). The fleet bench's 64 stand-ins reached 0.9 of their capacity with three rigs a stand-in."""
+    return labelers * (max_in_flight + 2) + 2
 
 
 def share(rigs: int, processes: int) -> list[int]:

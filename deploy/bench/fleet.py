@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--labelers", default="8,32,64", help="pool sizes, comma-separated (default: 8,32,64)")
     p.add_argument("--rigs", default=AUTO,
                    help="fleet sizes to run each pool with, comma-separated numbers or auto (the dagger's default: "
-                        "two more than the pool's calls in flight) (default: auto)")
+                        "deploy.online_run.default_fleet) (default: auto)")
     p.add_argument("--stand-in-ms", type=options.positive_float, default=20.0, metavar="MS",
                    help="each stand-in's service time per state (default: 20)")
     p.add_argument("--nodes", type=options.positive_int, default=4, help="Ray worker nodes (default: 4)")
@@ -77,12 +77,14 @@ def _sizes(text: str, what: str, *, auto: bool = False) -> list:
 
 
 def main(args: argparse.Namespace) -> int:
+    from deploy.online_run import DaggerOptions, default_fleet
+
     pools = _sizes(args.labelers, "labelers")
     fleets = _sizes(args.rigs, "rigs", auto=True)
     rows = []
     for n in pools:
         for rigs in fleets:
-            k = n * 2 + 2 if rigs == AUTO else rigs
+            k = default_fleet(n, DaggerOptions.max_in_flight) if rigs == AUTO else rigs
             row = measure(n, k, args)
             rows.append(row)
             if not args.json:

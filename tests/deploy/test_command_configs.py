@@ -224,3 +224,22 @@ def test_a_fleets_actors_each_get_a_file_and_a_restart_its_next_incarnation(tmp_
     again = run.launcher.restart(learner, run._restart_options(learner))
     assert again.options.resume == str(o.run_dir) and again.argv[-1].endswith("learner.1.json")
     assert again.options == dataclasses.replace(learner.options, resume=str(o.run_dir))
+
+
+@pytest.mark.parametrize("labelers, rigs", [(1, 6), (2, 10), (8, 34)])
+def test_the_default_fleet_gives_each_labeller_two_rigs_beyond_its_calls_in_flight(tmp_path, monkeypatch, labelers,
+                                                                                  rigs):
+    """Two rigs a worker beyond its calls in flight: their states wait while the calls run and go together in the
+    worker's next call (each Ray call costs the worker CPU whatever it carries); the calls' own rigs alone kept two
+    labellers 0.875 busy (docs/results.md)."""
+    from deploy.commands.dagger import dagger_options
+
+    o = dagger_options(build_parser().parse_args(
+        ["dagger", "--layout", "test", "--run-dir", str(tmp_path / "run"), "--labelers", str(labelers)]))
+    _, run = _launched(monkeypatch, o)
+    actor = next(c for c in run.launcher.children if c.role == "actor")
+    assert actor.options.rigs == rigs
+    many = dagger_options(build_parser().parse_args(
+        ["dagger", "--layout", "test", "--run-dir", str(tmp_path / "many"), "--labelers", str(labelers),
+         "--max-in-flight", "3"]))
+    assert many.fleet == rigs + labelers  # one more call in flight a worker: one more rig a worker
