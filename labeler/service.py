@@ -96,6 +96,9 @@ class LabelService:
         self._last_active: float | None = None
         self._occupied_counted = 0.0
         self._stats = getattr(dispatcher.backend, "stats", None)
+        self._calls_read: dict[str, float] = {}
+        """Each worker's seconds in calls at the last read (labeler/call_s counts what they added since)."""
+        self._calls_lock = threading.Lock()
         """The pool's figures of its workers (their seconds in calls), if the backend has them."""
         self._publishers: dict[str, object] = {}
         self._held: OrderedDict[tuple[str, int], list] = OrderedDict()
@@ -145,12 +148,21 @@ class LabelService:
             self._read_calls()
 
     def _read_calls(self) -> None:
+        """Count the seconds in calls each worker added since the last read (a worker whose figure fell was
+        restarted: its new process's seconds are new), so that labeler/call_s adds up over the workers' restarts, as
+        busy_s and occupied_s do."""
         try:
             figures = self._stats()
         except Exception:  # noqa: BLE001 - figures only; the pool's calls go on
             log.debug("labeler: could not read the workers' figures", exc_info=True)
             return
-        self.report.gauge(m.CALL_S, sum(f.get("call_s", 0.0) for f in figures.values()))
+        with self._calls_lock:
+            added = 0.0
+            for worker, f in figures.items():
+                now, before = f.get("call_s", 0.0), self._calls_read.get(worker, 0.0)
+                added += now - before if now >= before else now
+                self._calls_read[worker] = now
+            self.report.count(m.CALL_S, added)
 
     def _on_states(self, batch: StateBatch, payload: bytes) -> None:
         with self._lock:

@@ -117,7 +117,7 @@ OCCUPIED_S = "labeler/occupied_s"
 call's cost around its solves."""
 CALL_S = "labeler/call_s"
 """Seconds the workers spent in their calls, as each worker counts them (decoding, labelling, encoding), summed
-over the workers' current processes (read from the pool every few seconds): between ``busy_s`` (the solves) and
+over the workers (read from the pool every few seconds, added up over their restarts): between ``busy_s`` (the solves) and
 ``occupied_s`` (the dispatcher's spans, which add the pool's transport and the wait for a result to be collected)."""
 OCCUPIED_WORKERS = "labeler/occupied_workers"
 """Workers with a call in flight on average since the last report (the growth of occupied_s per second)."""

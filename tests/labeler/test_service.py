@@ -249,7 +249,25 @@ def test_where_the_pools_time_goes_solves_within_calls_within_spans_in_flight():
         service.stopping.set()
         thread.join(timeout=20)
     assert not thread.is_alive()
-    busy, call, occupied = report.counters[m.BUSY_S], report.gauges[m.CALL_S], report.counters[m.OCCUPIED_S]
+    busy, call, occupied = report.counters[m.BUSY_S], report.counters[m.CALL_S], report.counters[m.OCCUPIED_S]
     assert busy == pytest.approx(3 * N * 1e-3)  # the labels' solve_ms: 1 ms a state
     assert call == pytest.approx(worker.call_s) and call >= 3 * 0.03  # what the worker counted, read after the drain
     assert busy < call <= occupied + 1e-3
+
+
+def test_the_seconds_in_calls_add_up_over_a_workers_restart():
+    """A restarted worker counts its seconds in calls from 0 again: the service adds what each worker added since
+    the last read, so the pool's call_s keeps the seconds of the worker's first life (it read the current
+    figure alone, and a restart took them off)."""
+    keys = Keys("svc-restart")
+    figures = {"w0": {"call_s": 2.0}, "w1": {"call_s": 1.0}}
+    with Network() as net:
+        service, report = _service(net, keys, worker=SlowEcho(0.0))
+        service._stats = lambda: figures
+        service._read_calls()
+        figures["w0"]["call_s"], figures["w1"]["call_s"] = 3.5, 1.25
+        service._read_calls()
+        figures["w0"]["call_s"] = 0.5  # w0 restarted
+        service._read_calls()
+        service.stopping.set()
+    assert report.counters[m.CALL_S] == pytest.approx(3.5 + 1.25 + 0.5)
