@@ -58,3 +58,22 @@ def test_a_silent_process_counts_as_gone():
     assert not board.rows(stale_s=5.0)[0][-1]
     assert board.rows(stale_s=0.0)[0][-1]
     assert render(board, 5.0).row_count == 1
+
+
+def test_the_pools_row_shows_busy_workers_beside_occupied_ones_and_the_learners_its_time_and_backlog():
+    """Where the pool's time goes, live: workers solving, workers with a call in flight (the rest of those is each
+    call's cost around its solves); and the learner's time per increment and backlog (issue 33)."""
+    from rich.console import Console
+
+    from common.wire.messages import Metrics
+
+    board = Board()
+    board.update("r", Metrics(role="labeler", process="lab", lineage="labeler", time=0.0, final=False,
+                              values={m.BUSY_WORKERS: 1.74, m.OCCUPIED_WORKERS: 1.98, m.LABELS_PER_S: 51.0}))
+    board.update("r", Metrics(role="learner", process="learn", lineage="learner", time=0.0, final=False,
+                              values={m.TRAIN_S: 3.4, m.BACKLOG: 120.0}))
+    console = Console(width=300, record=True)
+    console.print(render(board, 5.0))
+    text = console.export_text()
+    assert "busy workers 1.7" in text and "occupied 2.0" in text and "labels/s 51" in text
+    assert "train s 3.4" in text and "backlog 120" in text
