@@ -99,23 +99,24 @@ def load(cls: type[T], path: str | Path | None, base: T | None = None) -> T:
     return merge(base, read_json(path), str(path))
 
 
-def read_json(path: str | Path) -> Any:
-    """The JSON in the file at ``path``; what keeps it from being read is a :class:`ConfigError` naming the file."""
+def read_json(path: str | Path, what: str = "config") -> Any:
+    """The JSON in the file at ``path``; what keeps it from being read is a :class:`ConfigError` naming the file (as
+    ``what``: the flag that gave it, say)."""
     path = Path(path)
     try:
         return json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"config {path}: no such file") from None
+        raise ConfigError(f"{what} {path}: no such file") from None
     except IsADirectoryError:
-        raise ConfigError(f"config {path}: is a directory; pass a JSON file") from None
+        raise ConfigError(f"{what} {path}: is a directory; pass a JSON file") from None
     except OSError as exc:
-        raise ConfigError(f"config {path}: cannot read the file ({exc.strerror})") from None
+        raise ConfigError(f"{what} {path}: cannot read the file ({exc.strerror})") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(
-            f"config {path}: not a text file (byte {exc.start} is not UTF-8); pass a JSON file of config fields"
+            f"{what} {path}: not a text file (byte {exc.start} is not UTF-8); pass a JSON file of config fields"
         ) from None
     except json.JSONDecodeError as exc:
-        raise ConfigError(f"config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
+        raise ConfigError(f"{what} {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
 
 
 def to_dict(config: Any) -> dict:

@@ -408,10 +408,4 @@ def _expert_file(base, path: str | None):
     names an unknown setting is refused, naming the file."""
     if not path:
         return base
-    try:
-        raw = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UsageError(f"--expert-config {path}: no such file") from None
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"--expert-config {path}: invalid JSON at line {exc.lineno} ({exc.msg})") from None
-    return config.merge(base, raw, path)
+    return config.merge(base, config.read_json(path, what="--expert-config"), path)
