@@ -305,6 +305,7 @@ class RigActor:
         reporter.rate(m.STATES_PER_S, m.STATES_VISITED)
         for lane in self.lanes:
             reporter.rate(lane.metric("states_per_s"), lane.metric("states_visited"))
+            reporter.rate(lane.metric("wait_fraction"), lane.metric("wait_s"))  # seconds waited a second
         reporter.gauge(m.RIGS, len(self.lanes))
         self._started: float | None = None
         reporter.extra = self._figures

@@ -151,7 +151,7 @@ EVAL_VERSION = "evaluator/version"
 def rig_metric(rig: str, name: str) -> str:
     """A per-rig metric of a fleet such as ``actor/rig/rig-3/states_per_s``; ``batches_sent`` is the batches the rig
     numbered and sent, 0 to it minus one (what the learner's ledger is checked against); ``wait_s`` the time it
-    waited for labels."""
+    waited for labels, and ``wait_fraction`` its rate (the share of the last report's interval it waited)."""
     return f"actor/rig/{rig}/{name}"
 
 

@@ -136,7 +136,7 @@ class Numbers(Spec):
     """A map from names to finite numbers (metrics)."""
 
     max_items: int = 4096
-    """A fleet of 512 rigs reports 4 figures each besides its own few dozen (512 refused a fleet of 130 rigs'
+    """A fleet of 512 rigs reports 5 figures each besides its own few dozen (512 refused a fleet of 130 rigs'
     reports: the run's summary then held its counts of a minute before)."""
 
     def check(self, name, value, sizes):

@@ -106,7 +106,34 @@ def render(board: Board, stale_s: float):
                 figures.append(f"{key} {values[key]:.0f}")
         status = "[red]gone[/red]" if gone else f"[green]up[/green] {age:.1f} s"
         table.add_row(run, role, process, status, ", ".join(figures))
+        for rig, line in rig_lines(values):
+            table.add_row("", "", f"  {rig}", "", line)
     return table
+
+
+RIG_ROWS = 8
+"""A fleet of up to this many rigs gets a row a rig in the monitor; a larger one, one row of their spread."""
+
+
+def rig_lines(values: dict) -> list[tuple[str, str]]:
+    """Where each rig of an actor's fleet spends its time: states a second and its share waiting for labels, a row
+    a rig (the slowest and the fastest, and the spread, for a fleet of more than ``RIG_ROWS``)."""
+    rigs: dict[str, dict[str, float]] = {}
+    for key, value in values.items():
+        parts = key.split("/")
+        if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] in ("states_per_s", "wait_fraction"):
+            rigs.setdefault(parts[2], {})[parts[3]] = value
+
+    def line(f: dict[str, float]) -> str:
+        return ", ".join(text for key, text in (("states_per_s", "states/s {:.1f}"), ("wait_fraction", "waiting {:.0%}"))
+                         if key in f for text in [text.format(f[key])])
+
+    if len(rigs) <= RIG_ROWS:
+        return [(rig, line(f)) for rig, f in sorted(rigs.items())]
+    rates = sorted(f.get("states_per_s", 0.0) for f in rigs.values())
+    waits = sorted(f.get("wait_fraction", 0.0) for f in rigs.values())
+    return [(f"{len(rigs)} rigs", f"states/s {rates[0]:.1f}-{rates[-1]:.1f} (median {rates[len(rates) // 2]:.1f}), "
+                                   f"waiting {waits[0]:.0%}-{waits[-1]:.0%}")]
 
 
 def main(args: argparse.Namespace) -> int:

@@ -77,3 +77,29 @@ def test_the_pools_row_shows_busy_workers_beside_occupied_ones_and_the_learners_
     text = console.export_text()
     assert "busy workers 1.7" in text and "occupied 2.0" in text and "labels/s 51" in text
     assert "train s 3.4" in text and "backlog 120" in text
+
+
+def test_each_rig_of_a_fleet_gets_a_row_of_its_states_and_waits_and_a_large_fleet_one_of_their_spread():
+    """Per rig: states a second and the share of the time it waits for labels (issue 33), a row each; a fleet of
+    more than RIG_ROWS rigs would bury the table, so it gets one row: the slowest, the fastest, the median."""
+    from rich.console import Console
+
+    from common.wire.messages import Metrics
+    from deploy.commands.monitor import RIG_ROWS
+
+    def shown(rigs: int) -> str:
+        values = {m.RIGS: float(rigs), m.STATES_PER_S: 9.0}
+        for k in range(rigs):
+            values[m.rig_metric(f"rig-{k}", "states_per_s")] = 5.0 + k
+            values[m.rig_metric(f"rig-{k}", "wait_fraction")] = 0.9 - 0.01 * k
+        board = Board()
+        board.update("r", Metrics(role="actor", process="rig", lineage="rig", time=0.0, final=False, values=values))
+        console = Console(width=300, record=True)
+        console.print(render(board, 5.0))
+        return console.export_text()
+
+    few = shown(2)
+    assert "rig-0" in few and "states/s 5.0, waiting 90%" in few and "states/s 6.0, waiting 89%" in few
+    many = shown(RIG_ROWS + 2)
+    assert "rig-0 " not in many and f"{RIG_ROWS + 2} rigs" in many
+    assert "states/s 5.0-14.0 (median 10.0), waiting 81%-90%" in many
