@@ -74,8 +74,8 @@ class DaggerOptions:
     one core, at some 4-5 ms of CPU per label on this project's machine, so a pool that labels faster than one
     process can drive needs more."""
     rigs: int | None = None
-    """Simulated rigs the actor drives at once, a fleet (default: :func:`default_fleet`, enough that the labellers
-    never wait; a physical rig is one rig)."""
+    """Simulated rigs the actor drives at once, a fleet (default: enough that the labellers never wait, each
+    labeller's calls in flight and two more, plus two; a physical rig is one rig)."""
     threads: int | None = None
     """Torch CPU threads of the learner (default: the cores the labellers leave, at least one)."""
     increments: int | None = None
