@@ -108,6 +108,10 @@ class RayBackend:
             for i in range(n)
         }
         self._refs: dict = {}
+        self._asked: dict = {}
+        """Each worker's figures asked for and not yet back: ref -> worker (:meth:`poll_stats`)."""
+        self._figures: dict[str, dict] = {}
+        """Each worker's newest figures that came back."""
 
     @property
     def address(self) -> str:
@@ -153,6 +157,8 @@ class RayBackend:
         return {name: self.ray.get(actor.pid.remote()) for name, actor in self.actors.items()}
 
     def stats(self) -> dict[str, dict]:
+        """Each worker's figures (``LabelWorker.stats``), waiting up to 5 s for each: for a pool with nothing in
+        flight (a call for figures waits behind the worker's labels)."""
         out = {}
         for name, actor in self.actors.items():
             try:
@@ -160,6 +166,25 @@ class RayBackend:
             except Exception:  # noqa: BLE001 - a dead or restarting worker has no figures
                 out[name] = {}
         return out
+
+    def poll_stats(self) -> dict[str, dict]:
+        """The workers' newest figures, without waiting: what came back of the last asks, and a new ask of every
+        worker not still asked. For the labeller service's own loop while labels flow, where each ask waits behind
+        the worker's labels: a read that waited for each worker in turn took a minute for 64 workers of 1 s
+        calls, and needed a thread of its own beside the loop that talks to Ray."""
+        if self._asked:
+            ready, _ = self.ray.wait(list(self._asked), num_returns=len(self._asked), timeout=0, fetch_local=True)
+            for ref in ready:
+                name = self._asked.pop(ref)
+                try:
+                    self._figures[name] = self.ray.get(ref, timeout=0)
+                except Exception:  # noqa: BLE001 - a dead or restarting worker has no figures; asked again next time
+                    pass
+        waiting = set(self._asked.values())
+        for name, actor in self.actors.items():
+            if name not in waiting:
+                self._asked[actor.stats.remote()] = name
+        return dict(self._figures)
 
     def close(self) -> None:
         for actor in self.actors.values():

@@ -64,7 +64,8 @@ GIVE_UP_AFTER = 6
 ROLE = "labeler"
 
 CALLS_EVERY_S = 5.0
-"""How often the service reads the workers' seconds in calls (a call of each worker, queued behind its labels)."""
+"""How often the service asks the workers for their seconds in calls (a call of each worker, queued behind its
+labels, collected by the service's loop without waiting)."""
 
 
 class LabelService:
@@ -96,9 +97,11 @@ class LabelService:
         self._last_active: float | None = None
         self._occupied_counted = 0.0
         self._stats = getattr(dispatcher.backend, "stats", None)
+        self._poll_stats = getattr(dispatcher.backend, "poll_stats", self._stats)
+        """The workers' figures without waiting (a pool's), or at once (workers in this process)."""
+        self._calls_due = 0.0
         self._calls_read: dict[str, float] = {}
         """Each worker's seconds in calls at the last read (labeler/call_s counts what they added since)."""
-        self._calls_lock = threading.Lock()
         """The pool's figures of its workers (their seconds in calls), if the backend has them."""
         self._publishers: dict[str, object] = {}
         self._held: OrderedDict[tuple[str, int], list] = OrderedDict()
@@ -127,8 +130,6 @@ class LabelService:
         pids = getattr(self.dispatcher.backend, "pids", None)
         if pids is not None:  # the workers' process ids, once they are up (operators and tests use them)
             threading.Thread(target=self._report_pids, args=(pids,), name="labeler-pids", daemon=True).start()
-        if self._stats is not None:
-            threading.Thread(target=self._report_calls, name="labeler-calls", daemon=True).start()
         keys = self.bus.keys
         self.bus.subscribe(keys.all_states, wire.Decoder(StateBatch, where="labeler states"), self._on_states,
                            recover=True, with_payload=True)
@@ -142,27 +143,21 @@ class LabelService:
         except Exception:  # noqa: BLE001 - figures only
             log.debug("labeler: could not read the workers' pids", exc_info=True)
 
-    def _report_calls(self, every_s: float = CALLS_EVERY_S) -> None:
-        """The workers' own seconds in calls (labeler/call_s), every ``every_s`` until stopped."""
-        while not self.stopping.wait(every_s):
-            self._read_calls()
-
-    def _read_calls(self) -> None:
+    def _read_calls(self, read=None) -> None:
         """Count the seconds in calls each worker added since the last read (a worker whose figure fell was
         restarted: its new process's seconds are new), so that labeler/call_s adds up over the workers' restarts, as
-        busy_s and occupied_s do."""
+        busy_s and occupied_s do. ``read``: how (default: waiting for every worker, once the pool is drained)."""
         try:
-            figures = self._stats()
+            figures = (read or self._stats)()
         except Exception:  # noqa: BLE001 - figures only; the pool's calls go on
             log.debug("labeler: could not read the workers' figures", exc_info=True)
             return
-        with self._calls_lock:
-            added = 0.0
-            for worker, f in figures.items():
-                now, before = f.get("call_s", 0.0), self._calls_read.get(worker, 0.0)
-                added += now - before if now >= before else now
-                self._calls_read[worker] = now
-            self.report.count(m.CALL_S, added)
+        added = 0.0
+        for worker, f in figures.items():
+            now, before = f.get("call_s", 0.0), self._calls_read.get(worker, 0.0)
+            added += now - before if now >= before else now
+            self._calls_read[worker] = now
+        self.report.count(m.CALL_S, added)
 
     def _on_states(self, batch: StateBatch, payload: bytes) -> None:
         with self._lock:
@@ -207,6 +202,9 @@ class LabelService:
             occupied = self.dispatcher.occupied_s  # a counter, so that it adds up over restarts as busy_s does
             self.report.count(m.OCCUPIED_S, occupied - self._occupied_counted)
             self._occupied_counted = occupied
+            if self._poll_stats is not None and time.monotonic() >= self._calls_due:
+                self._calls_due = time.monotonic() + CALLS_EVERY_S
+                self._read_calls(self._poll_stats)
             if self.stopping.is_set():
                 if self.dispatcher.pending_states == 0:
                     idle_since = idle_since or time.monotonic()

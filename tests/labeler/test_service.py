@@ -271,3 +271,48 @@ def test_the_seconds_in_calls_add_up_over_a_workers_restart():
         service._read_calls()
         service.stopping.set()
     assert report.counters[m.CALL_S] == pytest.approx(3.5 + 1.25 + 0.5)
+
+
+class PolledBackend(LocalBackend):
+    """Workers in this process with a pool's two ways to their figures: one that waits (for a drained pool) and
+    one that does not (for the service's loop)."""
+
+    def __init__(self, workers: dict):
+        super().__init__(workers)
+        self.waited = self.polled = 0
+
+    def stats(self):
+        self.waited += 1
+        return super().stats()
+
+    def poll_stats(self):
+        self.polled += 1
+        return super().stats()
+
+
+def test_while_labels_flow_the_service_reads_the_workers_figures_without_waiting(monkeypatch):
+    """The service's own loop reads the pool's figures by the way that does not wait, and waits for them only
+    once drained (a read that waits for each worker in turn, behind its labels, takes a minute for 64 workers of
+    1 s calls)."""
+    import labeler.service as service_module
+
+    monkeypatch.setattr(service_module, "CALLS_EVERY_S", 0.0)
+    keys = Keys("svc-poll")
+    worker = SlowEcho(0.02)
+    backend = PolledBackend({"w0": worker})
+    got: list[LabelledBatch] = []
+    with Network() as net:
+        bus = net.bus(keys, role="labeler", process="lab-t")
+        report = m.Reporter(bus, interval_s=3600)
+        service = LabelService(bus, Dispatcher(backend), report)
+        service.start()
+        thread = _run(service, {})
+        _, peer, pub = _learner_and_actor(net, keys, got, thread)
+        for seq in range(3):
+            peer.put(pub, _states(seq))
+        wait_until(lambda: len(got) == 3, "three batches labelled")
+        assert backend.waited == 0 and backend.polled >= 1
+        service.stopping.set()
+        thread.join(timeout=20)
+    assert backend.waited == 1  # the last figures, drained
+    assert report.counters[m.CALL_S] == pytest.approx(worker.call_s)
