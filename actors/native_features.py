@@ -1,4 +1,4 @@
-"""The ``path`` input set for one control step in compiled C, equal to :meth:`Features.one` bit for bit.
+"""The ``path`` and ``relative`` input sets for one control step in compiled C, equal to :meth:`Features.one` bit for bit.
 
 :meth:`common.features.Features.one` computes the network's inputs on plain
 Python floats in about 15 us; in the rig's paced loop, under the other
@@ -7,7 +7,8 @@ control step. This module computes the same numbers in one ctypes call: the
 same float64 operations in the same order (no fused multiply-adds), then
 float32. On the development machine it equalled ``Features.one`` bit for
 bit; the tests hold it within 1e-6 m on every board, at every waypoint. Without a C compiler it is unavailable and the actor keeps
-``Features.one``.
+``Features.one``. The kernel always writes the whole estimate first; a board-free set's row is the same buffer
+from its third entry on (x, y left out).
 """
 from __future__ import annotations
 
@@ -106,8 +107,8 @@ def _kernel():
 
 
 def compiled_inputs(features: F.Features) -> Callable[[np.ndarray, int], np.ndarray]:
-    """``features.one``, compiled for the ``path`` input set where a C compiler is found (else itself)."""
-    if features.name != F.PATH:
+    """``features.one``, compiled for the ``path`` and ``relative`` input sets where a C compiler is found (else itself)."""
+    if features.name not in COMPILED:
         return features.one
     try:
         return CompiledPathInputs(features)
@@ -115,26 +116,31 @@ def compiled_inputs(features: F.Features) -> Callable[[np.ndarray, int], np.ndar
         return features.one
 
 
+COMPILED = (F.PATH, F.RELATIVE)
+"""The input sets the kernel computes."""
+
+
 class CompiledPathInputs:
-    """``features.one`` for the ``path`` input set, in one C call into preallocated buffers."""
+    """``features.one`` for the ``path`` or ``relative`` input set, in one C call into preallocated buffers."""
 
     def __init__(self, features: F.Features):
         kernel = _kernel()
         if kernel is None:
             raise Unavailable("the compiled path inputs need a C compiler (set $CC)")
-        if features.name != F.PATH or F.NEAREST_HOLES > 8:
-            raise ValueError(f"features: only the {F.PATH!r} input set with up to 8 holes is compiled")
+        if features.name not in COMPILED or F.NEAREST_HOLES > 8:
+            raise ValueError(f"features: only the {list(COMPILED)} input sets with up to 8 holes are compiled")
         g = features.geometry
         self._seg = np.ascontiguousarray(g._segment_rows, np.float64)
         self._arcs = np.ascontiguousarray(g._arc_list, np.float64)
-        self._ahead = np.asarray(F.PATH_AHEAD_M, np.float64)
+        self._ahead = np.asarray(features.ahead, np.float64)
         grid = features._grid
         cells = [hole for column in grid for cell in column for hole in cell]
         self._cells = np.ascontiguousarray(cells or [(0.0, 0.0)], np.float64)
         self._cell_start = np.cumsum([0] + [len(cell) for column in grid for cell in column]).astype(np.int32)
         self._holes = np.ascontiguousarray(features._holes, np.float64)
         self.state = np.empty(F.STATE_DIM, np.float32)
-        self.out = np.empty(features.dim, np.float32)
+        self.out = np.empty(features.dim + features.first, np.float32)
+        self._first = features.first
         origin = features._grid_origin
         self._kernel = kernel
         self._head = (self.state.ctypes.data,)
@@ -147,4 +153,4 @@ class CompiledPathInputs:
     def __call__(self, state: np.ndarray, waypoint: int) -> np.ndarray:
         self.state[:] = state
         self._kernel(*self._head, int(waypoint), *self._tail)
-        return self.out.copy()
+        return self.out[self._first :].copy()

@@ -4,14 +4,21 @@ The expert's command depends on more than the 6-d estimate: on where the path
 goes from the ball and on the holes it steers around (labeler/scene.py). A
 hole a few millimetres off the path is a sharp feature in board coordinates,
 which an MLP on normalised positions learns slowly; relative to the ball it
-is a plain input. Two input sets (``Architecture.features``):
+is a plain input. Three input sets (``Architecture.features``):
 
 * ``estimate``: the 6-d Kalman estimate (x, y, vx, vy, alpha, beta), the
   method's own network;
 * ``path``: the estimate, then the ball-relative offsets of the path points
   ``PATH_AHEAD_M`` further along the path than the ball's projection (on the
   segments around the last waypoint reached, as the expert projects it),
-  then the offsets of the ``NEAREST_HOLES`` nearest holes, nearest first.
+  then the offsets of the ``NEAREST_HOLES`` nearest holes, nearest first;
+* ``relative``: what does not name a board (issue 36): the estimate without
+  the absolute position (vx, vy, alpha, beta), the ball-relative offsets of
+  the path points ``RELATIVE_AHEAD_M`` ahead (0 is the ball's projection on
+  the path, its offset from the path; 10 cm shows where the path turns), then
+  the ``NEAREST_HOLES`` nearest holes. A network on these inputs can drive a
+  board it was not trained on (:func:`board_free`); the other two sets hold
+  absolute board coordinates and drive only their own board.
 
 Both the learner (on a whole dataset) and the actor (one state per control
 step, in a few microseconds on plain floats) compute them from the estimate
@@ -31,10 +38,15 @@ from common.layout import Layout
 
 ESTIMATE = "estimate"
 PATH = "path"
-NAMES = (ESTIMATE, PATH)
+RELATIVE = "relative"
+NAMES = (ESTIMATE, PATH, RELATIVE)
+BOARD_FREE = (RELATIVE,)
+"""Input sets that hold no absolute board coordinate: their networks may drive any board."""
 
 PATH_AHEAD_M = (0.02, 0.05)
-"""Arc lengths ahead of the ball's projection whose path points are inputs (m)."""
+"""Arc lengths ahead of the ball's projection whose path points are inputs of ``path`` (m)."""
+RELATIVE_AHEAD_M = (0.0, 0.02, 0.05, 0.10)
+"""The same for ``relative`` (m): the projection itself first (the ball's offset from the path)."""
 NEAREST_HOLES = 2
 """Holes whose offsets are inputs, nearest first."""
 GRID_M = 0.01
@@ -52,7 +64,24 @@ CHUNK = 65536
 def dim(name: str) -> int:
     """Inputs of the network for the input set ``name``."""
     check(name)
-    return STATE_DIM if name == ESTIMATE else STATE_DIM + 2 * len(PATH_AHEAD_M) + 2 * NEAREST_HOLES
+    if name == ESTIMATE:
+        return STATE_DIM
+    return STATE_DIM - _dropped(name) + 2 * len(ahead_m(name)) + 2 * NEAREST_HOLES
+
+
+def ahead_m(name: str) -> tuple[float, ...]:
+    """Arc lengths ahead of the ball's projection whose path points are inputs of ``name`` (m; none for ``estimate``)."""
+    return {ESTIMATE: (), PATH: PATH_AHEAD_M, RELATIVE: RELATIVE_AHEAD_M}[check(name)]
+
+
+def board_free(name: str) -> bool:
+    """Whether the input set ``name`` names no board (no absolute position), so that its network may drive any."""
+    return check(name) in BOARD_FREE
+
+
+def _dropped(name: str) -> int:
+    """Leading estimate entries an input set leaves out: the absolute x, y for a board-free one."""
+    return 2 if name in BOARD_FREE else 0
 
 
 def check(name: str) -> str:
@@ -68,6 +97,10 @@ class Features:
         """``layout`` defaults to the built-in board called ``board``."""
         self.name = check(name)
         self.dim = dim(name)
+        self.ahead = ahead_m(name)
+        """Arc lengths ahead whose path points are inputs (m)."""
+        self.first = _dropped(name)
+        """Estimate entries left out at the front (2: x, y for a board-free set)."""
         if name == ESTIMATE:
             return
         if layout is None and board is not None:
@@ -109,8 +142,8 @@ class Features:
         if (~known).any():
             cand = np.broadcast_to(np.arange(last), ((~known).sum(), last))
             s0[~known] = self._nearest_arc(pos[~known], cand, np.ones(cand.shape, bool))
-        out = [states.astype(np.float64)]
-        for ahead in PATH_AHEAD_M:
+        out = [states[:, self.first :].astype(np.float64)]
+        for ahead in self.ahead:
             out.append(g.point_at(s0 + ahead) - pos)
         holes = np.asarray(self._holes)
         rel = holes[None] - pos[:, None]
@@ -137,8 +170,8 @@ class Features:
             first = min(max(waypoint - BEHIND, 0), self._n_segments - 1)
             end = min(waypoint + AHEAD, self._n_segments)
         s0 = self.geometry.nearest_arc_length((x, y), first, end)
-        out = [*state.tolist()]
-        for ahead in PATH_AHEAD_M:
+        out = state.tolist()[self.first :]
+        for ahead in self.ahead:
             px, py = self.geometry.point_at_arc_length(s0 + ahead)
             out += (px - x, py - y)
         best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._candidates(x, y))[:NEAREST_HOLES]

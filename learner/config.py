@@ -33,8 +33,9 @@ class TrainConfig:
     features: str = "path"
     """The network's inputs (common/features.py): ``path``, the 6-d estimate with the path ahead and the
     nearest holes relative to the ball (issue 18: on brio under ``real``, behaviour cloning on one expert
-    episode drove 57 % of the path where the estimate alone drove 1 %; docs/learning.md), or ``estimate``,
-    the method's 6-d estimate alone."""
+    episode drove 57 % of the path where the estimate alone drove 1 %; docs/learning.md), ``estimate``,
+    the method's 6-d estimate alone, or ``relative``, the board-free set (no absolute x, y: its network may
+    drive any board and train on several, issue 36)."""
     seed: int = 0
     """Seed of the weight initialisation, the validation split and the shuffles."""
     device: str = "auto"

@@ -21,10 +21,11 @@ from learner.network import PolicyNet
 pytestmark = pytest.mark.skipif(native.compiler() is None, reason="no C compiler on this machine")
 
 
+@pytest.mark.parametrize("name", ["path", "relative"])
 @pytest.mark.parametrize("board", layouts.builtin_boards())
-def test_the_compiled_inputs_equal_the_python_ones(board):
+def test_the_compiled_inputs_equal_the_python_ones(board, name):
     lay = layouts.load(board)
-    features = Features(lay, "path")
+    features = Features(lay, name)
     compiled = CompiledPathInputs(features)
     rng = np.random.default_rng(7)
     n = len(lay.waypoints)
@@ -36,7 +37,7 @@ def test_the_compiled_inputs_equal_the_python_ones(board):
             state[0] = features._grid_origin[0] + 0.01 * rng.integers(1, 20)
         waypoint = int(rng.integers(-1, n + 2))
         np.testing.assert_allclose(compiled(state, waypoint), features.one(state, waypoint), rtol=0, atol=1e-6,
-                                      err_msg=f"{board}: state {state.tolist()}, waypoint {waypoint}")
+                                      err_msg=f"{board} {name}: state {state.tolist()}, waypoint {waypoint}")
 
 
 def test_the_controller_uses_them_and_keeps_python_without_a_compiler(monkeypatch):

@@ -78,3 +78,38 @@ def test_model_files_keep_their_input_set_and_old_files_read_as_the_estimate(tmp
     assert Architecture.from_dict(raw).features == features.ESTIMATE
     with pytest.raises(ValueError, match="has 14 inputs, not 6"):
         Architecture(inputs=6, features=features.PATH)
+
+
+def test_the_relative_inputs_are_the_same_in_batch_and_one_state_and_name_no_board(brio):
+    f = Features(brio, features.RELATIVE)
+    states, waypoints = _states(brio, 500, seed=3)
+    waypoints = waypoints.copy()
+    waypoints[::5] = -1
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (500, features.dim(features.RELATIVE)) == (500, 16)
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(got[:, :4], states[:, 2:])  # velocity and tilts; no x, y
+    # The path 2 and 5 cm ahead and the holes are the path set's, without the absolute position.
+    path = Features(brio, features.PATH).batch(states, waypoints)
+    np.testing.assert_array_equal(got[:, 6:10], path[:, 6:10])
+    np.testing.assert_array_equal(got[:, 12:], path[:, 10:])
+    assert features.board_free(features.RELATIVE)
+    assert not features.board_free(features.PATH) and not features.board_free(features.ESTIMATE)
+
+
+def test_the_relative_inputs_do_not_move_with_the_board(brio):
+    """The same board shifted by 7 mm, with the ball shifted along: the row is the same (the path set's is not)."""
+    from dataclasses import replace
+
+    d = np.array([0.007, -0.004])
+    shifted = replace(brio, waypoints=brio.waypoints + d, holes=brio.holes + d,
+                      walls_h=brio.walls_h + [d[0], d[0], d[1]], walls_v=brio.walls_v + [d[1], d[1], d[0]])
+    states, waypoints = _states(brio, 200, seed=5)
+    moved = states.copy()
+    moved[:, :2] += d.astype(np.float32)
+    here = Features(brio, features.RELATIVE).batch(states, waypoints)
+    there = Features(shifted, features.RELATIVE).batch(moved, waypoints)
+    np.testing.assert_allclose(here, there, rtol=0, atol=2e-6)
+    path_here = Features(brio, features.PATH).batch(states, waypoints)
+    assert np.abs(path_here[:, :2] - Features(shifted, features.PATH).batch(moved, waypoints)[:, :2]).max() > 0.003
