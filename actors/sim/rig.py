@@ -57,11 +57,16 @@ class SimRig:
         """Camera frames lost since the last reset."""
 
     def reset(self, seed: int, positions: np.ndarray | None = None) -> RigStep:
-        """Start every ball near the first waypoint (or at ``positions``), at rest."""
+        """Start every ball near the first waypoint (or at ``positions``), at rest.
+
+        A drawn start is kept on the board: ``cyberrunner_easy`` starts 3 mm from its wall, 1.5 times the start
+        noise, so about one seed in fourteen drew a start off the board and ended the episode (or the run)."""
         c = self.config
         self.rng = np.random.default_rng(seed)
         if positions is None:
-            positions = self.layout.start + self.rng.normal(0.0, c.start_noise_m, (self.n, 2))
+            limit = self.layout.centre_limit
+            drawn = self.layout.start + self.rng.normal(0.0, c.start_noise_m, (self.n, 2))
+            positions = np.clip(drawn, -limit, limit)
         positions = np.asarray(positions, dtype=float).reshape(self.n, 2)
         self.sensing_rng = np.random.default_rng([seed, SENSING_STREAM])
         self.physics.set_truth(draw_truth(c, self.n, truth_rng(seed)))

@@ -105,3 +105,20 @@ def test_wrong_command_shape_is_refused(test_board):
 def test_start_off_the_board_is_refused(test_board, start):
     with pytest.raises(ValueError, match="is not on the board"):
         SimRig(test_board).reset(0, positions=np.array([start]))
+
+
+
+def test_a_drawn_start_near_a_wall_stays_on_the_board():
+    """cyberrunner_easy starts 3 mm from its wall; the start noise (2 mm) used to draw some seeds off the board."""
+    from common import layout as layouts
+
+    easy = layouts.load("cyberrunner_easy")
+    cfg = RigConfig()
+    rig, limit = SimRig(easy, cfg), easy.centre_limit
+    drawn_off = 0
+    for seed in range(60):
+        drawn = easy.start + np.random.default_rng(seed).normal(0.0, cfg.start_noise_m, (1, 2))
+        drawn_off += int(np.any(np.abs(drawn) > limit))
+        rig.reset(seed)  # raised "not on the board" for those
+        assert np.all(np.abs(rig.physics.pos) <= limit)
+    assert drawn_off > 0
