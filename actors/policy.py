@@ -32,7 +32,7 @@ from actors.native_features import CompiledPathInputs, compiled_inputs
 from actors.folded import folded_layers
 from actors.native_policy import CPath, Unavailable
 from actors.threads import limit_blas_threads
-from common.features import Features
+from common.features import Features, board_free
 from common.geometry import BoardGeometry
 from common.layout import Layout
 from common.files.modelfile import PolicyWeights
@@ -264,7 +264,12 @@ class NetworkController(Controller):
     def __init__(self, policy: PolicyWeights, *, layout: Layout | None = None, inference: str = "auto",
                  probe_states: np.ndarray | None = None):
         self.policy = policy
-        self.features = Features(layout, policy.architecture.features, board=policy.meta.board)
+        name, trained_on = policy.architecture.features, policy.meta.trained_on
+        if layout is not None and name != "estimate" and not board_free(name) and layout.name not in trained_on:
+            raise ValueError(f"nn: the network's {name!r} inputs hold the absolute coordinates of board {policy.meta.board!r}"
+                             f"; it cannot drive board {layout.name!r} (a board-free model, "
+                             "--features relative, can)")
+        self.features = Features(layout, name, board=policy.meta.board)
         self.inputs = compiled_inputs(self.features)
         """The network's inputs for one state and its waypoint: ``features.one``, compiled where it can be."""
         limit_blas_threads(1)

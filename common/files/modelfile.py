@@ -77,7 +77,7 @@ class ModelMeta:
     """Where a model came from."""
 
     board: str
-    """Name of the board the training data was collected on."""
+    """Name of the board the training data was collected on (the boards joined by ``+`` for several)."""
     dataset_size: int
     """Labelled samples the model was trained on (training split plus validation)."""
     policy_version: int = 0
@@ -86,6 +86,16 @@ class ModelMeta:
     """Unix time the model was written."""
     training: dict = field(default_factory=dict)
     """The training config and results (losses, epochs), as plain JSON."""
+    boards: tuple[str, ...] = ()
+    """Every board the training data came from, where there were several (empty: ``board`` alone)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "boards", tuple(str(b) for b in self.boards))
+
+    @property
+    def trained_on(self) -> tuple[str, ...]:
+        """The boards of the training data."""
+        return self.boards or (self.board,)
 
 
 @dataclass(frozen=True)
@@ -133,7 +143,11 @@ def save(path: str | Path, policy: PolicyWeights) -> Path:
 
 
 def load(path: str | Path, *, board: str | None = None, architecture: Architecture | None = None) -> PolicyWeights:
-    """Read and verify a model file; refuse it with a reason if it is not what was asked for."""
+    """Read and verify a model file; refuse it with a reason if it is not what was asked for.
+
+    ``board`` is the board the model is to drive: a model on board-bound inputs (``estimate``, ``path``) is
+    refused on any board but its own; a board-free one (``relative``) drives any, its inputs computed from the
+    board it drives."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -162,9 +176,11 @@ def loads(data: bytes, *, source: str = "<bytes>", board: str | None = None,
         raise ModelFileError(f"model {path}: activation {arch.activation!r} is not supported (only relu)")
     if architecture is not None and arch != architecture:
         raise ModelFileError(f"model {path}: architecture {arch} does not match the expected {architecture}")
-    if board is not None and meta.board != board:
+    if board is not None and board not in meta.trained_on and not features.board_free(arch.features):
         raise ModelFileError(
-            f"model {path}: trained on board {meta.board!r}, not {board!r}; pass the matching --layout or retrain"
+            f"model {path}: trained on board {meta.board!r}, not {board!r}, and its {arch.features!r} inputs hold "
+            f"that board's absolute coordinates, so it drives that board only; pass --layout {meta.board}, or "
+            f"train a board-free model (`labyrinth train --features {features.RELATIVE}`) to drive any board"
         )
     _check_shapes(arch, tensors, f"model {path}")
     n = len(arch.layer_shapes)

@@ -17,8 +17,8 @@ def _policy(arch: Architecture = SMALL, board: str = "test") -> PolicyWeights:
         architecture=arch,
         weights=tuple(rng.normal(size=s).astype(np.float32) for s in shapes),
         biases=tuple(rng.normal(size=s[0]).astype(np.float32) for s in shapes),
-        mean=rng.normal(size=6).astype(np.float32),
-        std=rng.uniform(0.1, 1.0, 6).astype(np.float32),
+        mean=rng.normal(size=arch.inputs).astype(np.float32),
+        std=rng.uniform(0.1, 1.0, arch.inputs).astype(np.float32),
         meta=ModelMeta(board=board, dataset_size=123, policy_version=4, training={"epochs": 3}),
     )
 
@@ -78,3 +78,28 @@ def test_foreign_or_inconsistent_files_are_refused(tmp_path):
     path.write_bytes(st_save(tensors, metadata={"labyrinth": json.dumps(header)}))
     with pytest.raises(ModelFileError, match="format version 99"):
         modelfile.load(path)
+
+
+def test_a_board_free_model_loads_for_any_board_and_a_board_bound_one_only_for_its_own(tmp_path):
+    from common import features
+
+    free = modelfile.save(tmp_path / "free.safetensors",
+                          _policy(Architecture(inputs=16, hidden=(8,), features=features.RELATIVE), board="brio"))
+    assert modelfile.load(free, board="cyberrunner_hard").meta.board == "brio"
+    bound = modelfile.save(tmp_path / "bound.safetensors",
+                           _policy(Architecture(inputs=14, hidden=(8,), features=features.PATH), board="brio"))
+    with pytest.raises(ModelFileError, match=r"trained on board 'brio', not 'test'.*'path' inputs hold that board's "
+                       r"absolute coordinates.*pass --layout brio.*--features relative"):
+        modelfile.load(bound, board="test")
+
+
+def test_the_boards_of_a_model_trained_on_several_are_kept(tmp_path):
+    from dataclasses import replace
+
+    from common import features
+
+    p = _policy(Architecture(inputs=16, hidden=(8,), features=features.RELATIVE), board="brio+test")
+    p = replace(p, meta=replace(p.meta, boards=["brio", "test"]))
+    back = modelfile.load(modelfile.save(tmp_path / "m.safetensors", p), board="cyberrunner_easy")
+    assert back.meta.boards == ("brio", "test") == back.meta.trained_on
+    assert _policy().meta.trained_on == ("test",)  # one board: its name
