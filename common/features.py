@@ -148,7 +148,7 @@ class Features:
         holes = np.asarray(self._holes)
         rel = holes[None] - pos[:, None]
         nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_HOLES]
-        out.append(np.take_along_axis(rel, nearest[..., None], axis=1).reshape(n, -1))
+        out.append(np.take_along_axis(rel, nearest[..., None], axis=1).reshape(n, 2 * NEAREST_HOLES))
         return np.concatenate(out, axis=1).astype(np.float32)
 
     def _nearest_arc(self, pos: np.ndarray, cand: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -8,6 +8,9 @@ sample::
     for epoch in range(config.epochs):
         loss = trainer.epoch(x_train, y_train)      # shuffled batches, Adam steps
         val = trainer.evaluate(x_val, y_val)
+
+:func:`fit` trains on one board's samples, or on several boards' (:class:`BoardSamples`), each sample's inputs
+computed with its own board; only a board-free input set (``relative``) trains over several boards.
 """
 from __future__ import annotations
 
@@ -18,14 +21,15 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 from tqdm import tqdm
 
-from common.files.dataset import Samples
+from common import features as feature_sets
+from common.files.dataset import Samples, concat
 from common.features import Features
 from common.layout import Layout
 from common.files.modelfile import Architecture, ModelMeta, PolicyWeights
@@ -146,6 +150,45 @@ class TrainResult:
     device: str
 
 
+@dataclass(frozen=True)
+class BoardSamples:
+    """One board's labelled samples, for training over several boards."""
+
+    board: str
+    """The board's name, as its shards name it."""
+    samples: Samples
+    layout: Layout | None = None
+    """Its layout (None: the built-in board called ``board``)."""
+
+
+def board_inputs(parts: Sequence[BoardSamples], name: str) -> tuple[Samples, np.ndarray, dict[str, int]]:
+    """The usable samples of every board, one after the other, their (n, dim) inputs, each computed with its
+    own board's layout, and the usable samples per board; several boards need a board-free input set."""
+    boards = [p.board for p in parts]
+    if len(set(boards)) != len(boards):
+        raise TrainingError(f"train: boards {boards} are named twice; merge each board's samples into one part")
+    if len(parts) > 1 and not feature_sets.board_free(name):
+        raise TrainingError(f"train: the {name!r} input set holds each board's absolute coordinates, so one network "
+                            f"cannot learn boards {boards} on it; train with --features {feature_sets.RELATIVE} (the "
+                            "board-free inputs), or on one board's data")
+    kept, inputs = [], []
+    for part in parts:
+        samples = part.samples
+        usable = samples.trainable
+        if not usable.all():
+            log.info("train: %d of %d samples of %s have no label (solver none) and are not trained on",
+                     int((~usable).sum()), len(samples), part.board)
+            samples = samples.take(usable)
+        try:
+            features = Features(part.layout, name, board=part.board)
+        except ValueError as exc:
+            raise TrainingError(f"train: {exc}") from None
+        kept.append(samples)
+        inputs.append(features.batch(samples.states, samples.waypoint))
+    rows = {b: len(k) for b, k in zip(boards, kept)}
+    return concat(kept), np.concatenate(inputs), rows
+
+
 def split(samples: Samples, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Training and validation row indices; whole episodes are held out when there are several."""
     n = len(samples)
@@ -162,10 +205,10 @@ def split(samples: Samples, fraction: float, rng: np.random.Generator) -> tuple[
 
 
 def fit(
-    samples: Samples,
+    samples: Samples | Sequence[BoardSamples],
     config: TrainConfig,
     *,
-    board: str,
+    board: str | None = None,
     init: PolicyWeights | None = None,
     policy_version: int | None = None,
     log_path: str | Path | None = None,
@@ -186,15 +229,25 @@ def fit(
     ``renormalise`` takes the training split's, its first layer refolded so
     that it computes the same function before training goes on
     (:func:`learner.network.renormalised`). ``stop`` is asked after every
-    epoch; training ends early when it says so. The ``path`` input set
-    (``config.features``) needs the board's ``layout`` (default: the
-    built-in board called ``board``).
+    epoch; training ends early when it says so. The ``path`` and ``relative``
+    input sets (``config.features``) need the board's ``layout`` (default:
+    the built-in board called ``board``).
+
+    ``samples`` is one board's (``board``, ``layout``), or a sequence of :class:`BoardSamples`, each board's
+    inputs computed with its own layout (several boards: a board-free input set only). The model records the
+    boards (``ModelMeta.boards``, and ``board`` their names joined by ``+``).
     """
-    usable = samples.trainable
-    if not usable.all():
-        log.info("train: %d of %d samples have no label (solver none) and are not trained on",
-                 int((~usable).sum()), len(samples))
-        samples = samples.take(usable)
+    if isinstance(samples, Samples):
+        if board is None:
+            raise TypeError("fit: name the samples' board (board=...)")
+        parts: Sequence[BoardSamples] = (BoardSamples(board, samples, layout),)
+    else:
+        parts = tuple(samples)
+        if not parts:
+            raise TrainingError("train: no board's samples to train on")
+    boards = tuple(p.board for p in parts)
+    board = "+".join(boards)
+    samples, states, rows = board_inputs(parts, config.features)
     if len(samples) == 0:
         raise TrainingError("train: the dataset holds no labelled samples (every row is unlabelled or non-finite); "
                             "collect with a labeller that answers, e.g. `labyrinth collect --controller mpc`")
@@ -202,12 +255,8 @@ def fit(
     rng = np.random.default_rng(config.seed)
     generator = torch.Generator(device=device).manual_seed(config.seed)
     train_idx, val_idx = split(samples, config.validation_fraction, rng)
-    try:
-        inputs = Features(layout, config.features, board=board)
-    except ValueError as exc:
-        raise TrainingError(f"train: {exc}") from None
-    states, commands = inputs.batch(samples.states, samples.waypoint), samples.commands
-    architecture = Architecture(inputs=inputs.dim, hidden=config.hidden, features=config.features)
+    commands = samples.commands
+    architecture = Architecture(inputs=states.shape[1], hidden=config.hidden, features=config.features)
     if init is None:
         mean, std = state_statistics(states[train_idx], config.std_floor)
         net = PolicyNet(architecture, mean, std).initialize(torch.Generator().manual_seed(config.seed))
@@ -236,7 +285,7 @@ def fit(
         history.append(dict(zip(LOG_FIELDS, (0, train_loss, val_loss, steps * config.batch_size / (t2 - t0), t2 - t0,
                                              t1 - t0, t2 - t1))))
         return _result(trainer, config, samples, init, policy_version, train_loss, val_loss, train_idx, val_idx, history,
-                       device, board, steps=steps)
+                       device, rows, steps=steps)
     writer, log_file = _csv_log(log_path)
     bar = tqdm(range(config.epochs), desc=f"train {board}", unit="epoch", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()))
@@ -264,17 +313,21 @@ def fit(
         if log_file:
             log_file.close()
     return _result(trainer, config, samples, init, policy_version, train_loss, val_loss, train_idx, val_idx, history,
-                   device, board)
+                   device, rows)
 
 
 def _result(trainer, config, samples, init, policy_version, train_loss, val_loss, train_idx, val_idx, history, device,
-            board, steps: int | None = None) -> TrainResult:
+            rows: dict[str, int], steps: int | None = None) -> TrainResult:
     version = policy_version if policy_version is not None else (init.meta.policy_version + 1 if init else 0)
     training = dict(asdict(config), train_loss=train_loss, val_loss=val_loss, train_samples=len(train_idx),
                     val_samples=len(val_idx), device=str(device), fine_tuned=init is not None)
     if steps is not None:
         training["steps"] = steps
-    meta = ModelMeta(board=board, dataset_size=len(samples), policy_version=version, training=training)
+    boards = tuple(rows)
+    if len(boards) > 1:
+        training["samples_per_board"] = rows
+    meta = ModelMeta(board="+".join(boards), dataset_size=len(samples), policy_version=version, training=training,
+                     boards=boards if len(boards) > 1 else ())
     return TrainResult(trainer.net.to_weights(meta), train_loss, val_loss, tuple(history), str(device))
 
 

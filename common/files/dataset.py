@@ -215,6 +215,17 @@ def read(paths: Iterable[str | Path]) -> Samples:
     return concat(parts)
 
 
+def read_by_board(paths: Iterable[str | Path]) -> dict[str | None, Samples]:
+    """The samples of the shards named by ``paths``, per the board their header names (None: a shard naming none),
+    in the order the boards are first met: each sample's board is its shard's."""
+    parts: dict[str | None, list[Samples]] = {}
+    for path in shard_paths(paths):
+        header, chunks = read_shard(path)
+        board = header.get("meta", {}).get("board")
+        parts.setdefault(None if board is None else str(board), []).extend(chunks)
+    return {board: concat(chunks) for board, chunks in parts.items()}
+
+
 @dataclass(frozen=True)
 class _Damage:
     """Bytes of a shard that could not be read."""

@@ -3,6 +3,11 @@
 Defaults come from learner/config.py (``TrainConfig``), then ``--config FILE``,
 then the flags (one per TrainConfig field). Writes the model file and a
 per-epoch CSV loss log next to it.
+
+Datasets of several boards train one network together (issue 36): each
+shard's header names its board, and each sample's inputs are computed with
+that board's layout, so only the board-free input set (``--features
+relative``) is accepted over several boards; the model records them all.
 """
 from __future__ import annotations
 
@@ -35,20 +40,21 @@ class TrainOptions:
     log: Path | None = None
     """Per-epoch CSV loss log (None: the model's path with .csv)."""
     board: str | None = None
-    """Board name to record (None: the one in the shards' metadata)."""
+    """Board name of shards that name none (None: the ones in the shards' metadata)."""
     region: tuple[int, int] | None = None
     """Train only on states whose waypoint lies in [first, last) (a region of a mixture of experts)."""
     threads: int | None = None
     """Torch CPU threads (None: torch's choice, one per core)."""
-    layout: str | None = None
-    """Board name or layout file for the path input set (None: the built-in board of the data's name)."""
+    layouts: tuple[str, ...] = ()
+    """Board names or layout files for the path inputs, matched to the data's boards by name (none: the built-in
+    boards of the data's names)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "TrainOptions":
         return cls(data=tuple(args.data), out=Path(args.out),
                    config=TRAIN_FLAGS.apply(TRAIN_FLAGS.overrides(args), path=args.config), init=args.init,
                    log=Path(args.log) if args.log else None, board=args.board, region=args.region,
-                   threads=args.threads, layout=args.layout)
+                   threads=args.threads, layouts=tuple(args.layout or ()))
 
 
 def region(text: str) -> tuple[int, int]:
@@ -72,10 +78,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (safetensors)")
     p.add_argument("--init", metavar="MODEL", help="start from this model's weights and normalisation (fine-tuning)")
     p.add_argument("--log", metavar="CSV", help="per-epoch loss log (default: MODEL with .csv)")
-    p.add_argument("--board", help="board name to record (default: the one in the shards' metadata)")
-    p.add_argument("--layout", metavar="BOARD|FILE",
-                   help="the board's layout, for the path input set (--features path; default: the built-in board "
-                   "named by --board or the shards)")
+    p.add_argument("--board", help="board of shards that name none (default: the ones in the shards' metadata); "
+                   "shards of several boards train one network on the board-free inputs (--features relative)")
+    p.add_argument("--layout", metavar="BOARD|FILE", action="append",
+                   help="a board's layout, for the path inputs (--features path or relative; default: the built-in "
+                   "boards named by --board or the shards); repeat it for data of several boards")
     p.add_argument("--threads", type=positive_int, metavar="N",
                    help="torch CPU threads (default: torch's, one per core; on a machine busy with other jobs, such as "
                    "labellers, 1 is several times faster: measured 1.5k against 11k samples/s beside two labellers)")
@@ -86,26 +93,37 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(options: TrainOptions) -> int:
-    from learner.train import TrainingError, fit  # torch loads only when training
+    from learner.train import BoardSamples, TrainingError, fit  # torch loads only when training
 
     if options.threads:
         import torch
 
         torch.set_num_threads(options.threads)
     cfg = options.config
-    board = options.board or _board(options.data)
-    samples = dataset.read(options.data)
+    by_board = _by_board(options.data, options.board)
+    boards = tuple(by_board)
+    board = "+".join(boards)
     if options.region is not None:
-        samples = in_region(samples, *options.region)
-    init = modelfile.load(options.init, board=board) if options.init else None
+        by_board = {b: in_region(samples, *options.region) for b, samples in by_board.items()}
+    init = modelfile.load(options.init, board=boards[0]) if options.init else None
     log_path = options.log or options.out.with_suffix(".csv")
-    layout = _layout(options.layout or board) if cfg.features != features.ESTIMATE else None
+    given = {lay.name: lay for lay in map(_layout, options.layouts)} if cfg.features != features.ESTIMATE else {}
+    if len(boards) == 1 and len(given) == 1:  # one board's data: its --layout, whatever the file's name
+        given = {boards[0]: next(iter(given.values()))}
+    unused = sorted(set(given) - set(boards))
+    if unused:
+        raise UsageError(f"--layout: boards {unused} are not in the data, which holds {list(boards)}; name each "
+                         "board's layout once, or leave --layout out for the built-in boards")
+    layout_of = {b: given.get(b) or (_layout(b) if cfg.features != features.ESTIMATE else None) for b in boards}
+    parts = [BoardSamples(b, samples, layout_of[b]) for b, samples in by_board.items()]
     try:
-        result = fit(samples, cfg, board=board, init=init, log_path=log_path, layout=layout)
+        result = fit(parts, cfg, init=init, log_path=log_path)
     except TrainingError as exc:  # what the data or settings make impossible; anything else is a bug
         raise UsageError(str(exc)) from None
+    samples = sum(len(s) for s in by_board.values())
     modelfile.save(options.out, result.policy)
-    print(json.dumps({"out": str(options.out), "log": str(log_path), "board": board, "samples": len(samples),
+    print(json.dumps({"out": str(options.out), "log": str(log_path), "board": board, "boards": list(boards),
+                      "samples": samples,
                       "epochs": cfg.epochs, "device": result.device, "policy_version": result.policy.meta.policy_version,
                       "learner/loss": result.train_loss, "learner/val_loss": result.val_loss}))
     return 0
@@ -130,9 +148,19 @@ def in_region(samples: dataset.Samples, first: int, last: int) -> dataset.Sample
     return samples.take(keep)
 
 
-def _board(paths: tuple[str, ...]) -> str:
-    boards = {h.get("meta", {}).get("board") for h in dataset.headers(paths)}
-    boards.discard(None)
-    if len(boards) != 1:
-        raise UsageError(f"the shards name boards {sorted(boards) or 'none'}; pass --board NAME to say which one this model drives")
-    return boards.pop()
+def _by_board(paths: tuple[str, ...], board: str | None) -> dict[str, dataset.Samples]:
+    """The data's samples per board, as the shards name them; ``board`` names the shards that name none."""
+    by_board = dataset.read_by_board(paths)
+    unnamed = by_board.pop(None, None)
+    if board is not None and len(by_board) > 1:
+        raise UsageError(f"--board {board}: the shards name boards {sorted(by_board)}; leave --board out to train on "
+                         "each shard's own board")
+    if board is not None and by_board:  # one board's shards, recorded under the name given
+        by_board = {board: next(iter(by_board.values()))}
+    if unnamed is not None:
+        if board is None:
+            raise UsageError("some shards name no board; pass --board NAME to say which one they were collected on")
+        by_board[board] = dataset.concat([by_board.pop(board), unnamed]) if board in by_board else unnamed
+    if not by_board:
+        raise UsageError("the data holds no shard; pass dataset directories or shard files with --data")
+    return by_board

@@ -149,3 +149,100 @@ def test_train_threads_sets_torch_s_cpu_threads(capsys, tmp_path):
             main([*args, "--threads", "0"])
     finally:
         torch.set_num_threads(before)
+
+
+def _board_shards(root, boards, rng):
+    """A small labelled dataset per board, its states on that board's path."""
+    from common import layout as layouts
+    from common.files import dataset
+
+    for board in boards:
+        lay = layouts.load(board)
+        at = rng.integers(0, len(lay.waypoints), 60)
+        states = np.concatenate([lay.waypoints[at] + rng.normal(0, 0.005, (60, 2)), rng.normal(0, 0.05, (60, 4))], 1)
+        with dataset.ShardWriter(root / board, meta={"board": board}) as w:
+            w.append(dataset.Samples.build(states, rng.normal(size=(60, 2)), episode=1, step=np.arange(60),
+                                           source="offline", solver="nmpc", waypoint=at))
+
+
+def test_train_on_several_boards_needs_the_board_free_inputs_and_records_the_boards(capsys, tmp_path):
+    from common.files import modelfile
+
+    _board_shards(tmp_path, ("brio", "cyberrunner_easy"), np.random.default_rng(1))
+    data = ["--data", str(tmp_path / "brio"), "--data", str(tmp_path / "cyberrunner_easy")]
+    small = ["--epochs", "1", "--hidden-units", "8"]
+    joint = tmp_path / "joint.safetensors"
+    assert main(["train", *data, *small, "--features", "relative", "--out", str(joint)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["boards"] == ["brio", "cyberrunner_easy"] and printed["samples"] == 120
+    meta = modelfile.load(joint).meta
+    assert meta.boards == ("brio", "cyberrunner_easy") and meta.board == "brio+cyberrunner_easy"
+    assert meta.training["samples_per_board"] == {"brio": 60, "cyberrunner_easy": 60}
+    assert main(["train", *data, *small, "--features", "path", "--out", str(tmp_path / "p.safetensors")]) == 2
+    err = capsys.readouterr().err
+    assert "the 'path' input set holds each board's absolute coordinates" in err and "--features relative" in err
+    assert main(["train", *data, *small, "--features", "relative", "--board", "brio", "--out", str(joint)]) == 2
+    assert "leave --board out" in capsys.readouterr().err
+
+
+def test_each_board_s_samples_get_their_own_board_s_inputs():
+    from common import features, layout as layouts
+    from common.features import Features
+    from common.files import dataset
+    from learner.train import BoardSamples, board_inputs
+
+    rng = np.random.default_rng(2)
+    parts = []
+    for board in ("brio", "cyberrunner_medium"):
+        lay = layouts.load(board)
+        at = rng.integers(0, len(lay.waypoints), 30)
+        states = np.concatenate([lay.waypoints[at], rng.normal(0, 0.05, (30, 4))], 1)
+        parts.append(BoardSamples(board, dataset.Samples.build(states, rng.normal(size=(30, 2)), episode=1,
+                                                               step=np.arange(30), source="offline", solver="nmpc",
+                                                               waypoint=at), lay))
+    samples, inputs, rows = board_inputs(parts, features.RELATIVE)
+    want = np.concatenate([Features(p.layout, features.RELATIVE).batch(p.samples.states, p.samples.waypoint)
+                           for p in parts])
+    np.testing.assert_array_equal(inputs, want)
+    assert rows == {"brio": 30, "cyberrunner_medium": 30} and len(samples) == 60
+    wrong = Features(parts[0].layout, features.RELATIVE).batch(parts[1].samples.states, parts[1].samples.waypoint)
+    assert np.abs(wrong - inputs[30:]).max() > 0.01  # the other board's geometry would give other inputs
+
+
+def test_a_board_free_model_drives_another_board_and_a_board_bound_one_is_refused(capsys, tmp_path):
+    _board_shards(tmp_path, ("brio",), np.random.default_rng(3))
+    small = ["--data", str(tmp_path / "brio"), "--epochs", "1", "--hidden-units", "8"]
+    free, bound = tmp_path / "free.safetensors", tmp_path / "bound.safetensors"
+    assert main(["train", *small, "--features", "relative", "--out", str(free)]) == 0
+    assert main(["train", *small, "--features", "path", "--out", str(bound)]) == 0
+    capsys.readouterr()
+    run = ["eval", "--layout", "test", "--runs", "1", "--timeout", "1", "--json"]
+    assert main([*run, "--controllers", f"nn:{free}", "--out", str(tmp_path / "e1")]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["board"] == "test" and len(report["controllers"][f"nn:{free}"]["last_waypoints"]) == 1
+    assert main([*run, "--controllers", f"nn:{bound}", "--out", str(tmp_path / "e2")]) == 2
+    err = capsys.readouterr().err
+    assert "trained on board 'brio', not 'test'" in err and "pass --layout brio" in err and "--features relative" in err
+
+
+def test_the_controller_computes_a_board_free_model_s_inputs_with_the_board_it_drives():
+    import torch
+
+    from actors.policy import NetworkController
+    from common import features, layout as layouts
+    from common.features import Features
+    from common.files.modelfile import Architecture, ModelMeta
+    from learner.network import PolicyNet
+
+    def net(name, board):
+        n = features.dim(name)
+        return PolicyNet(Architecture(inputs=n, hidden=(8,), features=name), np.zeros(n, np.float32),
+                         np.ones(n, np.float32)).initialize(torch.Generator().manual_seed(0)).to_weights(
+                             ModelMeta(board=board, dataset_size=0))
+
+    hard = layouts.load("cyberrunner_hard")
+    controller = NetworkController(net(features.RELATIVE, "brio"), layout=hard, inference="numpy")
+    state = np.array([*hard.waypoints[3], 0.01, 0, 0, 0], np.float32)
+    np.testing.assert_allclose(controller.inputs(state, 3), Features(hard, features.RELATIVE).one(state, 3), atol=1e-6)
+    with pytest.raises(ValueError, match=f"cannot drive board '{hard.name}'"):
+        NetworkController(net(features.PATH, "brio"), layout=hard, inference="numpy")
