@@ -113,3 +113,26 @@ def test_the_relative_inputs_do_not_move_with_the_board(brio):
     np.testing.assert_allclose(here, there, rtol=0, atol=2e-6)
     path_here = Features(brio, features.PATH).batch(states, waypoints)
     assert np.abs(path_here[:, :2] - Features(shifted, features.PATH).batch(moved, waypoints)[:, :2]).max() > 0.003
+
+
+def test_a_mirrored_board_gives_the_mirrored_relative_inputs(tmp_path):
+    """tools/transform_board.py's copy of a board flipped left to right: the path and hole offsets flip with it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "hard-x.json"
+    subprocess.run([sys.executable, str(root / "tools" / "transform_board.py"), "cyberrunner_hard", "--mirror", "x",
+                    "--out", str(out)], check=True, cwd=root, capture_output=True,
+                   env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
+    hard, mirrored = layouts.load("cyberrunner_hard"), layouts.load(out)
+    assert mirrored.name == "cyberrunner-hard-mirror-x"
+    states, waypoints = _states(hard, 200, seed=9)
+    flipped = states.copy()
+    flipped[:, 0] *= -1
+    here = Features(hard, features.RELATIVE).batch(states, waypoints)
+    there = Features(mirrored, features.RELATIVE).batch(flipped, waypoints)
+    x_parts = np.arange(4, 16, 2)  # the x of every offset (path points, then holes)
+    np.testing.assert_allclose(there[:, x_parts], -here[:, x_parts], atol=2e-6)
+    np.testing.assert_allclose(there[:, x_parts + 1], here[:, x_parts + 1], atol=2e-6)
