@@ -18,7 +18,12 @@ is a plain input. Three input sets (``Architecture.features``):
   the path, its offset from the path; 10 cm shows where the path turns), then
   the ``NEAREST_HOLES`` nearest holes. A network on these inputs can drive a
   board it was not trained on (:func:`board_free`); the other two sets hold
-  absolute board coordinates and drive only their own board.
+  absolute board coordinates and drive only their own board;
+* ``relative-walls``: ``relative``, then the ball-relative offsets of the
+  nearest points of the ``NEAREST_WALLS`` nearest walls (the board's edges
+  among them), nearest first: the expert plans around the nearest walls too
+  (labeler/scene.py). Computed in numpy for one state as for a batch (not
+  compiled).
 
 Both the learner (on a whole dataset) and the actor (one state per control
 step, in a few microseconds on plain floats) compute them from the estimate
@@ -39,8 +44,9 @@ from common.layout import Layout
 ESTIMATE = "estimate"
 PATH = "path"
 RELATIVE = "relative"
-NAMES = (ESTIMATE, PATH, RELATIVE)
-BOARD_FREE = (RELATIVE,)
+RELATIVE_WALLS = "relative-walls"
+NAMES = (ESTIMATE, PATH, RELATIVE, RELATIVE_WALLS)
+BOARD_FREE = (RELATIVE, RELATIVE_WALLS)
 """Input sets that hold no absolute board coordinate: their networks may drive any board."""
 
 PATH_AHEAD_M = (0.02, 0.05)
@@ -49,6 +55,8 @@ RELATIVE_AHEAD_M = (0.0, 0.02, 0.05, 0.10)
 """The same for ``relative`` (m): the projection itself first (the ball's offset from the path)."""
 NEAREST_HOLES = 2
 """Holes whose offsets are inputs, nearest first."""
+NEAREST_WALLS = 2
+"""Walls (the board's edges among them) whose nearest points are inputs of ``relative-walls``, nearest first."""
 GRID_M = 0.01
 """Cell size of the grid that keeps, per cell, the holes that can be the nearest (m)."""
 NO_HOLE_M = 1.0
@@ -66,12 +74,13 @@ def dim(name: str) -> int:
     check(name)
     if name == ESTIMATE:
         return STATE_DIM
-    return STATE_DIM - _dropped(name) + 2 * len(ahead_m(name)) + 2 * NEAREST_HOLES
+    walls = 2 * NEAREST_WALLS if name == RELATIVE_WALLS else 0
+    return STATE_DIM - _dropped(name) + 2 * len(ahead_m(name)) + 2 * NEAREST_HOLES + walls
 
 
 def ahead_m(name: str) -> tuple[float, ...]:
     """Arc lengths ahead of the ball's projection whose path points are inputs of ``name`` (m; none for ``estimate``)."""
-    return {ESTIMATE: (), PATH: PATH_AHEAD_M, RELATIVE: RELATIVE_AHEAD_M}[check(name)]
+    return {ESTIMATE: (), PATH: PATH_AHEAD_M, RELATIVE: RELATIVE_AHEAD_M, RELATIVE_WALLS: RELATIVE_AHEAD_M}[check(name)]
 
 
 def board_free(name: str) -> bool:
@@ -118,6 +127,7 @@ class Features:
         self._grid_origin = -np.asarray(layout.half_extent, float) - GRID_M
         self._grid = self._hole_grid()
         self._n_segments = len(g.path)
+        self._walls = _wall_rows(layout) if name == RELATIVE_WALLS else None
 
     # -- a whole dataset ---------------------------------------------------
     def batch(self, states: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
@@ -149,7 +159,17 @@ class Features:
         rel = holes[None] - pos[:, None]
         nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_HOLES]
         out.append(np.take_along_axis(rel, nearest[..., None], axis=1).reshape(n, 2 * NEAREST_HOLES))
+        if self._walls is not None:
+            out.append(self._nearest_walls(pos))
         return np.concatenate(out, axis=1).astype(np.float32)
+
+    def _nearest_walls(self, pos: np.ndarray) -> np.ndarray:
+        """(n, 2 * NEAREST_WALLS) offsets from each point to the nearest points of its nearest walls, nearest first."""
+        a, d, length_sq = self._walls
+        t = np.clip(((pos[:, None, :] - a[None]) * d[None]).sum(axis=2) / length_sq[None], 0.0, 1.0)
+        rel = a[None] + t[..., None] * d[None] - pos[:, None, :]
+        nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_WALLS]
+        return np.take_along_axis(rel, nearest[..., None], axis=1).reshape(len(pos), 2 * NEAREST_WALLS)
 
     def _nearest_arc(self, pos: np.ndarray, cand: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Arc length of each point's nearest projection on its valid candidate segments (first of equals)."""
@@ -177,6 +197,8 @@ class Features:
         best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._candidates(x, y))[:NEAREST_HOLES]
         for _, dx, dy in best:
             out += (dx, dy)
+        if self._walls is not None:
+            out += self._nearest_walls(np.array([[x, y]])).ravel().tolist()
         return np.asarray(out, np.float32)
 
     def _hole_grid(self) -> list[list[list[tuple[float, float]]]]:
@@ -207,3 +229,12 @@ class Features:
         if 0 <= i < len(self._grid) and 0 <= j < len(self._grid[0]):
             return self._grid[i][j]
         return self._holes
+
+
+def _wall_rows(layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every wall's centre line and the board's four edges as (start, direction, squared length) rows."""
+    hx, hy = (float(v) for v in layout.half_extent)
+    edges = np.array([[-hx, -hy, hx, -hy], [-hx, hy, hx, hy], [-hx, -hy, -hx, hy], [hx, -hy, hx, hy]])
+    seg = np.concatenate([np.asarray(layout.wall_segments, float).reshape(-1, 4), edges])
+    a, d = seg[:, :2], seg[:, 2:] - seg[:, :2]
+    return a, d, np.maximum((d**2).sum(axis=1), 1e-18)

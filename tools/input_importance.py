@@ -37,6 +37,9 @@ def groups(name: str) -> list[tuple[str, list[int]]]:
     for k in range(F.NEAREST_HOLES):
         out.append((f"hole {k + 1}", [col, col + 1]))
         col += 2
+    for k in range(F.NEAREST_WALLS if name == F.RELATIVE_WALLS else 0):
+        out.append((f"wall {k + 1}", [col, col + 1]))
+        col += 2
     return out
 
 

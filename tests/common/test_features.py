@@ -136,3 +136,23 @@ def test_a_mirrored_board_gives_the_mirrored_relative_inputs(tmp_path):
     x_parts = np.arange(4, 16, 2)  # the x of every offset (path points, then holes)
     np.testing.assert_allclose(there[:, x_parts], -here[:, x_parts], atol=2e-6)
     np.testing.assert_allclose(there[:, x_parts + 1], here[:, x_parts + 1], atol=2e-6)
+
+
+def test_the_wall_inputs_are_the_nearest_wall_points_the_same_in_batch_and_one_state(brio):
+    f = Features(brio, features.RELATIVE_WALLS)
+    states, waypoints = _states(brio, 300, seed=11)
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (300, features.dim(features.RELATIVE_WALLS)) == (300, 20)
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(got[:, :16], Features(brio, features.RELATIVE).batch(states, waypoints))
+    # The nearest wall point, found by brute force on a fine sampling of every wall and edge.
+    from common.features import _wall_rows
+
+    a, d, _ = _wall_rows(brio)
+    points = (a[:, None] + np.linspace(0, 1, 2001)[None, :, None] * d[:, None]).reshape(-1, 2)
+    for row, s in zip(got[:20], states[:20]):
+        dist = np.linalg.norm(points - s[:2].astype(float), axis=1)
+        assert abs(np.linalg.norm(row[16:18]) - dist.min()) < 2e-4
+        assert np.linalg.norm(row[18:20]) >= np.linalg.norm(row[16:18])
+    assert features.board_free(features.RELATIVE_WALLS)
