@@ -51,7 +51,7 @@ class Architecture:
     features: str = "estimate"
     """Which inputs (common/features.py): ``estimate``, the 6-d estimate; ``path``, with the path ahead
     and the nearest holes relative to the ball; ``relative``, those without the absolute x, y, which name
-    no board (a file without the field is ``estimate``)."""
+    no board, and ``relative-walls``, with the nearest walls too (a file without the field is ``estimate``)."""
 
     def __post_init__(self) -> None:
         want = features.dim(self.features)
