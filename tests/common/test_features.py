@@ -78,3 +78,81 @@ def test_model_files_keep_their_input_set_and_old_files_read_as_the_estimate(tmp
     assert Architecture.from_dict(raw).features == features.ESTIMATE
     with pytest.raises(ValueError, match="has 14 inputs, not 6"):
         Architecture(inputs=6, features=features.PATH)
+
+
+def test_the_relative_inputs_are_the_same_in_batch_and_one_state_and_name_no_board(brio):
+    f = Features(brio, features.RELATIVE)
+    states, waypoints = _states(brio, 500, seed=3)
+    waypoints = waypoints.copy()
+    waypoints[::5] = -1
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (500, features.dim(features.RELATIVE)) == (500, 16)
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(got[:, :4], states[:, 2:])  # velocity and tilts; no x, y
+    # The path 2 and 5 cm ahead and the holes are the path set's, without the absolute position.
+    path = Features(brio, features.PATH).batch(states, waypoints)
+    np.testing.assert_array_equal(got[:, 6:10], path[:, 6:10])
+    np.testing.assert_array_equal(got[:, 12:], path[:, 10:])
+    assert features.board_free(features.RELATIVE)
+    assert not features.board_free(features.PATH) and not features.board_free(features.ESTIMATE)
+
+
+def test_the_relative_inputs_do_not_move_with_the_board(brio):
+    """The same board shifted by 7 mm, with the ball shifted along: the row is the same (the path set's is not)."""
+    from dataclasses import replace
+
+    d = np.array([0.007, -0.004])
+    shifted = replace(brio, waypoints=brio.waypoints + d, holes=brio.holes + d,
+                      walls_h=brio.walls_h + [d[0], d[0], d[1]], walls_v=brio.walls_v + [d[1], d[1], d[0]])
+    states, waypoints = _states(brio, 200, seed=5)
+    moved = states.copy()
+    moved[:, :2] += d.astype(np.float32)
+    here = Features(brio, features.RELATIVE).batch(states, waypoints)
+    there = Features(shifted, features.RELATIVE).batch(moved, waypoints)
+    np.testing.assert_allclose(here, there, rtol=0, atol=2e-6)
+    path_here = Features(brio, features.PATH).batch(states, waypoints)
+    assert np.abs(path_here[:, :2] - Features(shifted, features.PATH).batch(moved, waypoints)[:, :2]).max() > 0.003
+
+
+def test_a_mirrored_board_gives_the_mirrored_relative_inputs(tmp_path):
+    """tools/transform_board.py's copy of a board flipped left to right: the path and hole offsets flip with it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "hard-x.json"
+    subprocess.run([sys.executable, str(root / "tools" / "transform_board.py"), "cyberrunner_hard", "--mirror", "x",
+                    "--out", str(out)], check=True, cwd=root, capture_output=True,
+                   env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
+    hard, mirrored = layouts.load("cyberrunner_hard"), layouts.load(out)
+    assert mirrored.name == "cyberrunner-hard-mirror-x"
+    states, waypoints = _states(hard, 200, seed=9)
+    flipped = states.copy()
+    flipped[:, 0] *= -1
+    here = Features(hard, features.RELATIVE).batch(states, waypoints)
+    there = Features(mirrored, features.RELATIVE).batch(flipped, waypoints)
+    x_parts = np.arange(4, 16, 2)  # the x of every offset (path points, then holes)
+    np.testing.assert_allclose(there[:, x_parts], -here[:, x_parts], atol=2e-6)
+    np.testing.assert_allclose(there[:, x_parts + 1], here[:, x_parts + 1], atol=2e-6)
+
+
+def test_the_wall_inputs_are_the_nearest_wall_points_the_same_in_batch_and_one_state(brio):
+    f = Features(brio, features.RELATIVE_WALLS)
+    states, waypoints = _states(brio, 300, seed=11)
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (300, features.dim(features.RELATIVE_WALLS)) == (300, 20)
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(got[:, :16], Features(brio, features.RELATIVE).batch(states, waypoints))
+    # The nearest wall point, found by brute force on a fine sampling of every wall and edge.
+    from common.features import _wall_rows
+
+    a, d, _ = _wall_rows(brio)
+    points = (a[:, None] + np.linspace(0, 1, 2001)[None, :, None] * d[:, None]).reshape(-1, 2)
+    for row, s in zip(got[:20], states[:20]):
+        dist = np.linalg.norm(points - s[:2].astype(float), axis=1)
+        assert abs(np.linalg.norm(row[16:18]) - dist.min()) < 2e-4
+        assert np.linalg.norm(row[18:20]) >= np.linalg.norm(row[16:18])
+    assert features.board_free(features.RELATIVE_WALLS)
