@@ -133,7 +133,8 @@ def _layout(name: str) -> layouts.Layout:
     try:
         return layouts.load(name)
     except layouts.LayoutError as exc:
-        raise UsageError(f"{exc}; the path input set needs the board's layout: pass --layout BOARD|FILE") from None
+        raise UsageError(f"{exc}; inputs relative to the board need each board's layout: pass --layout BOARD|FILE "
+                         "(once for each board that is not built in)") from None
 
 
 def in_region(samples: dataset.Samples, first: int, last: int) -> dataset.Samples:
