@@ -236,11 +236,8 @@ class WhereTimeGoes:
                 return None
             return round((labeller[key] - since.get(key, 0.0)) / (span * workers), 3)
 
-        figures: dict[str, dict[str, float]] = {}
-        for key, value in actor.items():
-            parts = key.split("/")
-            if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] in ("states_visited", "wait_s", "batches_sent"):
-                figures.setdefault(parts[2], {})[parts[3]] = round(value, 3)
+        figures = {rig: {name: round(value, 3) for name, value in f.items()}
+                   for rig, f in m.rig_figures(actor, ("states_visited", "wait_s", "batches_sent")).items()}
         driving = actor.get(m.DRIVING_S, 0.0)
         per_rig = {}
         for rig, f in figures.items():

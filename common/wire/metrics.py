@@ -155,6 +155,17 @@ def rig_metric(rig: str, name: str) -> str:
     return f"actor/rig/{rig}/{name}"
 
 
+def rig_figures(values: dict[str, float], names: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """The per-rig figures among ``values`` (:func:`rig_metric`) whose name is one of ``names``: rig -> name ->
+    value."""
+    figures: dict[str, dict[str, float]] = {}
+    for key, value in values.items():
+        parts = key.split("/")
+        if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] in names:
+            figures.setdefault(parts[2], {})[parts[3]] = value
+    return figures
+
+
 def worker_metric(worker: str, name: str) -> str:
     """A per-worker metric such as ``labeler/worker/w0/labels_per_s``."""
     return f"labeler/worker/{worker}/{name}"

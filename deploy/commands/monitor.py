@@ -118,15 +118,15 @@ RIG_ROWS = 8
 def rig_lines(values: dict) -> list[tuple[str, str]]:
     """Where each rig of an actor's fleet spends its time: states a second and its share waiting for labels, a row
     a rig (the slowest and the fastest, and the spread, for a fleet of more than ``RIG_ROWS``)."""
-    rigs: dict[str, dict[str, float]] = {}
-    for key, value in values.items():
-        parts = key.split("/")
-        if len(parts) == 4 and parts[:2] == ["actor", "rig"] and parts[3] in ("states_per_s", "wait_fraction"):
-            rigs.setdefault(parts[2], {})[parts[3]] = value
+    rigs = m.rig_figures(values, ("states_per_s", "wait_fraction"))
 
     def line(f: dict[str, float]) -> str:
-        return ", ".join(text for key, text in (("states_per_s", "states/s {:.1f}"), ("wait_fraction", "waiting {:.0%}"))
-                         if key in f for text in [text.format(f[key])])
+        parts = []
+        if "states_per_s" in f:
+            parts.append(f"states/s {f['states_per_s']:.1f}")
+        if "wait_fraction" in f:
+            parts.append(f"waiting {f['wait_fraction']:.0%}")
+        return ", ".join(parts)
 
     if len(rigs) <= RIG_ROWS:
         return [(rig, line(f)) for rig, f in sorted(rigs.items())]
