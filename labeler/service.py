@@ -97,12 +97,12 @@ class LabelService:
         self._last_active: float | None = None
         self._occupied_counted = 0.0
         self._stats = getattr(dispatcher.backend, "stats", None)
+        """The pool's figures of its workers (their seconds in calls), waiting for them, if the backend has them."""
         self._poll_stats = getattr(dispatcher.backend, "poll_stats", self._stats)
         """The workers' figures without waiting (a pool's), or at once (workers in this process)."""
         self._calls_due = 0.0
         self._calls_read: dict[str, float] = {}
         """Each worker's seconds in calls at the last read (labeler/call_s counts what they added since)."""
-        """The pool's figures of its workers (their seconds in calls), if the backend has them."""
         self._publishers: dict[str, object] = {}
         self._held: OrderedDict[tuple[str, int], list] = OrderedDict()
         """(rig, seq) -> [payload, times published again], the newest HELD_BATCHES published."""

@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--labelers", default="8,32,64", help="pool sizes, comma-separated (default: 8,32,64)")
     p.add_argument("--rigs", default=AUTO,
                    help="fleet sizes to run each pool with, comma-separated numbers or auto (the dagger's default: "
-                        "deploy.online_run.default_fleet) (default: auto)")
+                        "each labeller's calls in flight and two more, plus two) (default: auto)")
     p.add_argument("--stand-in-ms", type=options.positive_float, default=20.0, metavar="MS",
                    help="each stand-in's service time per state (default: 20)")
     p.add_argument("--nodes", type=options.positive_int, default=4, help="Ray worker nodes (default: 4)")
