@@ -120,13 +120,19 @@ class Difficulty:
     """Least distance from a hole's centre to the path (m); a hole closer than this is left out."""
     wall_clearance_m: float
     """Least distance from the path to a wall's face (m): the ball's radius and a margin."""
+    door_chance: float
+    """Chance that a doorway between two cells of the path is narrowed by a wall from one side."""
+    min_door_m: float
+    """Narrowest doorway a narrowing wall leaves (m)."""
 
 
 DIFFICULTIES = {
     "medium": Difficulty(cols=6, rows=5, min_cell_m=0.040, hole_chance=0.85, path_offset_m=0.007,
-                         hole_offset_m=0.010, corner_cut_m=0.004, hole_clearance_m=0.015, wall_clearance_m=0.009),
+                         hole_offset_m=0.010, corner_cut_m=0.004, hole_clearance_m=0.015, wall_clearance_m=0.009,
+                         door_chance=0.6, min_door_m=0.030),
     "hard": Difficulty(cols=7, rows=5, min_cell_m=0.036, hole_chance=1.0, path_offset_m=0.007,
-                       hole_offset_m=0.009, corner_cut_m=0.003, hole_clearance_m=0.013, wall_clearance_m=0.008),
+                       hole_offset_m=0.009, corner_cut_m=0.003, hole_clearance_m=0.013, wall_clearance_m=0.008,
+                       door_chance=0.8, min_door_m=0.028),
 }
 """The check boards' difficulties: ``medium`` lies between cyberrunner_medium (16 holes, 30 waypoints) and
 cyberrunner_hard (40 holes, 71 waypoints)."""
@@ -142,8 +148,9 @@ def check_board(seed: int, difficulty: str = "medium") -> dict:
 
     The board is cut into a grid of cells of random widths and heights; a random path visits every cell once
     (a Hamiltonian path, mixed by backbite moves); a wall stands between every two neighbouring cells that the
-    path does not join, as the corridors of the measured CyberRunner boards are formed by short walls. The
-    reference path runs through the middle of each doorway; in a straight cell it steps aside from a hole on
+    path does not join, as the corridors of the measured CyberRunner boards are formed by short walls, and
+    some doorways are narrowed by a wall from one side. The reference path runs through the middle of each
+    doorway; in a straight cell it steps aside from a hole on
     the other side of the corridor, in a turn it cuts the corner, with a hole in the turn's outer corner.
     """
     if difficulty not in DIFFICULTIES:
@@ -154,7 +161,8 @@ def check_board(seed: int, difficulty: str = "medium") -> dict:
     ys = _cuts(H, d.rows, d.min_cell_m, rng)
     cells = _random_path(d.cols, d.rows, rng)
     walls_h, walls_v = _walls(cells, xs, ys)
-    waypoints, holes = _course(cells, xs, ys, d, rng)
+    doors = _doors(cells, xs, ys, d, rng, walls_h, walls_v)
+    waypoints, holes = _course(cells, xs, ys, doors, d, rng)
     holes = _clear_of_path(holes, waypoints, d.hole_clearance_m)
     board = {
         "name": f"check-{difficulty}-{seed}",
@@ -222,15 +230,37 @@ def _merged(pieces: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
     return [tuple(run) for run in runs]
 
 
-def _course(cells: list[tuple[int, int]], xs: np.ndarray, ys: np.ndarray, d: Difficulty,
-            rng: np.random.Generator) -> tuple[list, list]:
+def _doors(cells: list[tuple[int, int]], xs: np.ndarray, ys: np.ndarray, d: Difficulty,
+           rng: np.random.Generator, walls_h: list, walls_v: list) -> list[np.ndarray]:
+    """The middle of each doorway along the path; a narrowing wall, where one is drawn, goes into the walls."""
+    doors = []
+    for (c0, r0), (c1, r1) in zip(cells, cells[1:]):
+        if r0 == r1:  # side by side: the doorway is a piece of the vertical line between them
+            line, lo, hi, walls = xs[max(c0, c1)], ys[r0], ys[r0 + 1], walls_v
+        else:
+            line, lo, hi, walls = ys[max(r0, r1)], xs[c0], xs[c0 + 1], walls_h
+        if rng.random() < d.door_chance and hi - lo > d.min_door_m:
+            length = rng.uniform(0.5, 1.0) * (hi - lo - d.min_door_m)
+            if rng.random() < 0.5:
+                walls.append([lo, lo + length, line])
+                lo += length
+            else:
+                walls.append([hi - length, hi, line])
+                hi -= length
+        middle = (lo + hi) / 2
+        doors.append(np.array([line, middle] if r0 == r1 else [middle, line]))
+    return doors
+
+
+def _course(cells: list[tuple[int, int]], xs: np.ndarray, ys: np.ndarray, doors: list[np.ndarray],
+            d: Difficulty, rng: np.random.Generator) -> tuple[list, list]:
     """The reference path (doorways, and each cell's point beside its hole) and the holes."""
     centre = np.array([[(xs[c] + xs[c + 1]) / 2, (ys[r] + ys[r + 1]) / 2] for c, r in cells])
     half = np.array([[(xs[c + 1] - xs[c]) / 2, (ys[r + 1] - ys[r]) / 2] for c, r in cells])
     waypoints, holes = [centre[0]], []
     for k in range(1, len(cells)):
         step = np.sign(centre[k] - centre[k - 1])
-        waypoints.append(centre[k - 1] + step * half[k - 1])  # the doorway's middle
+        waypoints.append(doors[k - 1])
         if k == len(cells) - 1:
             waypoints.append(centre[k])
             break
