@@ -127,8 +127,8 @@ class Difficulty:
 
 
 DIFFICULTIES = {
-    "medium": Difficulty(cols=6, rows=5, min_cell_m=0.040, hole_chance=0.85, path_offset_m=0.007,
-                         hole_offset_m=0.010, corner_cut_m=0.004, hole_clearance_m=0.015, wall_clearance_m=0.009,
+    "medium": Difficulty(cols=6, rows=5, min_cell_m=0.040, hole_chance=0.95, path_offset_m=0.007,
+                         hole_offset_m=0.010, corner_cut_m=0.004, hole_clearance_m=0.0145, wall_clearance_m=0.009,
                          door_chance=0.6, min_door_m=0.030),
     "hard": Difficulty(cols=7, rows=5, min_cell_m=0.036, hole_chance=1.0, path_offset_m=0.007,
                        hole_offset_m=0.009, corner_cut_m=0.003, hole_clearance_m=0.013, wall_clearance_m=0.008,
