@@ -23,7 +23,13 @@ is a plain input. Three input sets (``Architecture.features``):
   nearest points of the ``NEAREST_WALLS`` nearest walls (the board's edges
   among them), nearest first: the expert plans around the nearest walls too
   (labeler/scene.py). Computed in numpy for one state as for a batch (not
-  compiled).
+  compiled);
+* ``relative-rays``: board-free as well, for a path that turns round the end
+  of a wall: the estimate without x, y; the path points ``DENSE_AHEAD_M``
+  ahead (0-15 cm, closer together near the ball); the four nearest holes; and
+  the free distance from the ball to the first wall or board edge along
+  ``RAYS`` directions, capped at ``RAY_MAX_M`` (what a range finder on the
+  ball would read: where the walls are, not where their centre lines end).
 
 Both the learner (on a whole dataset) and the actor (one state per control
 step, in a few microseconds on plain floats) compute them from the estimate
@@ -35,6 +41,8 @@ and the last waypoint reached, with the same arithmetic::
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from common import layout as layouts
@@ -45,22 +53,26 @@ ESTIMATE = "estimate"
 PATH = "path"
 RELATIVE = "relative"
 RELATIVE_WALLS = "relative-walls"
-NAMES = (ESTIMATE, PATH, RELATIVE, RELATIVE_WALLS)
-BOARD_FREE = (RELATIVE, RELATIVE_WALLS)
-"""Input sets that hold no absolute board coordinate: their networks may drive any board."""
+RELATIVE_RAYS = "relative-rays"
 
 PATH_AHEAD_M = (0.02, 0.05)
 """Arc lengths ahead of the ball's projection whose path points are inputs of ``path`` (m)."""
 RELATIVE_AHEAD_M = (0.0, 0.02, 0.05, 0.10)
 """The same for ``relative`` (m): the projection itself first (the ball's offset from the path)."""
+DENSE_AHEAD_M = (0.0, 0.01, 0.02, 0.03, 0.05, 0.075, 0.10, 0.15)
+"""The same for ``relative-rays`` (m): the path's shape close to the ball (where it turns round a wall end)."""
 NEAREST_HOLES = 2
-"""Holes whose offsets are inputs, nearest first."""
+"""Holes whose offsets are inputs of ``path``, ``relative`` and ``relative-walls``, nearest first."""
 NEAREST_WALLS = 2
 """Walls (the board's edges among them) whose nearest points are inputs of ``relative-walls``, nearest first."""
+RAYS = 8
+"""Directions in which ``relative-rays`` measures the free distance to the first wall or edge."""
+RAY_MAX_M = 0.10
+"""Free distances are capped here (m): a wall farther off does not steer the ball."""
 GRID_M = 0.01
 """Cell size of the grid that keeps, per cell, the holes that can be the nearest (m)."""
 NO_HOLE_M = 1.0
-"""Where a board with fewer holes than ``NEAREST_HOLES`` has the missing ones (m, far off any board)."""
+"""Where a board with fewer holes than an input set takes has the missing ones (m, far off any board)."""
 BEHIND, AHEAD = 2, 3
 """Path segments before and after the last waypoint reached on which the ball is projected (as the expert)."""
 
@@ -69,33 +81,57 @@ CHUNK = 65536
 """Rows per vectorised pass of :meth:`Features.batch` (bounds its memory on a million states)."""
 
 
+@dataclass(frozen=True)
+class InputSet:
+    """What one input set holds, in the row's order: estimate, path points, holes, walls, free distances."""
+
+    board_free: bool
+    """No absolute position: the estimate's x, y are left out and every other input is relative to the ball."""
+    ahead_m: tuple[float, ...] = ()
+    holes: int = 0
+    walls: int = 0
+    rays: int = 0
+
+    @property
+    def dim(self) -> int:
+        first = 2 if self.board_free else 0
+        return STATE_DIM - first + 2 * len(self.ahead_m) + 2 * self.holes + 2 * self.walls + self.rays
+
+
+SETS = {
+    ESTIMATE: InputSet(board_free=False),
+    PATH: InputSet(board_free=False, ahead_m=PATH_AHEAD_M, holes=NEAREST_HOLES),
+    RELATIVE: InputSet(board_free=True, ahead_m=RELATIVE_AHEAD_M, holes=NEAREST_HOLES),
+    RELATIVE_WALLS: InputSet(board_free=True, ahead_m=RELATIVE_AHEAD_M, holes=NEAREST_HOLES, walls=NEAREST_WALLS),
+    RELATIVE_RAYS: InputSet(board_free=True, ahead_m=DENSE_AHEAD_M, holes=4, rays=RAYS),
+}
+NAMES = tuple(SETS)
+BOARD_FREE = tuple(n for n, spec in SETS.items() if spec.board_free)
+"""Input sets that hold no absolute board coordinate: their networks may drive any board."""
+
+
 def dim(name: str) -> int:
     """Inputs of the network for the input set ``name``."""
-    check(name)
-    if name == ESTIMATE:
-        return STATE_DIM
-    walls = 2 * NEAREST_WALLS if name == RELATIVE_WALLS else 0
-    return STATE_DIM - _dropped(name) + 2 * len(ahead_m(name)) + 2 * NEAREST_HOLES + walls
+    return SETS[check(name)].dim
 
 
 def ahead_m(name: str) -> tuple[float, ...]:
     """Arc lengths ahead of the ball's projection whose path points are inputs of ``name`` (m; none for ``estimate``)."""
-    return {ESTIMATE: (), PATH: PATH_AHEAD_M, RELATIVE: RELATIVE_AHEAD_M, RELATIVE_WALLS: RELATIVE_AHEAD_M}[check(name)]
+    return SETS[check(name)].ahead_m
 
 
 def board_free(name: str) -> bool:
     """Whether the input set ``name`` names no board (no absolute position), so that its network may drive any."""
-    return check(name) in BOARD_FREE
+    return SETS[check(name)].board_free
 
 
-def _dropped(name: str) -> int:
-    """Leading estimate entries an input set leaves out: the absolute x, y for a board-free one."""
-    return 2 if name in BOARD_FREE else 0
+def spec(name: str) -> InputSet:
+    return SETS[check(name)]
 
 
 def check(name: str) -> str:
-    if name not in NAMES:
-        raise ValueError(f"features: unknown input set {name!r}; choose one of {list(NAMES)}")
+    if name not in SETS:
+        raise ValueError(f"features: unknown input set {name!r}; choose one of {list(SETS)}")
     return name
 
 
@@ -105,11 +141,13 @@ class Features:
     def __init__(self, layout: Layout | None, name: str = ESTIMATE, *, board: str | None = None):
         """``layout`` defaults to the built-in board called ``board``."""
         self.name = check(name)
-        self.dim = dim(name)
-        self.ahead = ahead_m(name)
+        self.spec = SETS[name]
+        self.dim = self.spec.dim
+        self.ahead = self.spec.ahead_m
         """Arc lengths ahead whose path points are inputs (m)."""
-        self.first = _dropped(name)
+        self.first = 2 if self.spec.board_free else 0
         """Estimate entries left out at the front (2: x, y for a board-free set)."""
+        self.n_holes = self.spec.holes
         if name == ESTIMATE:
             return
         if layout is None and board is not None:
@@ -122,12 +160,13 @@ class Features:
             raise ValueError(f"features: the {name!r} input set needs the board's layout")
         self.geometry = BoardGeometry(layout)
         g = self.geometry
-        far = [(NO_HOLE_M, NO_HOLE_M)] * max(0, NEAREST_HOLES - len(layout.holes))
+        far = [(NO_HOLE_M, NO_HOLE_M)] * max(0, self.n_holes - len(layout.holes))
         self._holes = [tuple(map(float, h)) for h in layout.holes] + far
         self._grid_origin = -np.asarray(layout.half_extent, float) - GRID_M
         self._grid = self._hole_grid()
         self._n_segments = len(g.path)
-        self._walls = _wall_rows(layout) if name == RELATIVE_WALLS else None
+        self._walls = _wall_rows(layout) if self.spec.walls else None
+        self._boxes = _obstacle_boxes(layout) if self.spec.rays else None
 
     # -- a whole dataset ---------------------------------------------------
     def batch(self, states: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
@@ -157,19 +196,21 @@ class Features:
             out.append(g.point_at(s0 + ahead) - pos)
         holes = np.asarray(self._holes)
         rel = holes[None] - pos[:, None]
-        nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_HOLES]
-        out.append(np.take_along_axis(rel, nearest[..., None], axis=1).reshape(n, 2 * NEAREST_HOLES))
+        nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, : self.n_holes]
+        out.append(np.take_along_axis(rel, nearest[..., None], axis=1).reshape(n, 2 * self.n_holes))
         if self._walls is not None:
             out.append(self._nearest_walls(pos))
+        if self._boxes is not None:
+            out.append(free_distances(pos, self._boxes))
         return np.concatenate(out, axis=1).astype(np.float32)
 
     def _nearest_walls(self, pos: np.ndarray) -> np.ndarray:
-        """(n, 2 * NEAREST_WALLS) offsets from each point to the nearest points of its nearest walls, nearest first."""
+        """(n, 2 * walls) offsets from each point to the nearest points of its nearest walls, nearest first."""
         a, d, length_sq = self._walls
         t = np.clip(((pos[:, None, :] - a[None]) * d[None]).sum(axis=2) / length_sq[None], 0.0, 1.0)
         rel = a[None] + t[..., None] * d[None] - pos[:, None, :]
-        nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, :NEAREST_WALLS]
-        return np.take_along_axis(rel, nearest[..., None], axis=1).reshape(len(pos), 2 * NEAREST_WALLS)
+        nearest = np.argsort((rel**2).sum(axis=2), axis=1, kind="stable")[:, : self.spec.walls]
+        return np.take_along_axis(rel, nearest[..., None], axis=1).reshape(len(pos), 2 * self.spec.walls)
 
     def _nearest_arc(self, pos: np.ndarray, cand: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Arc length of each point's nearest projection on its valid candidate segments (first of equals)."""
@@ -194,11 +235,13 @@ class Features:
         for ahead in self.ahead:
             px, py = self.geometry.point_at_arc_length(s0 + ahead)
             out += (px - x, py - y)
-        best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._candidates(x, y))[:NEAREST_HOLES]
+        best = sorted(((hx - x) ** 2 + (hy - y) ** 2, hx - x, hy - y) for hx, hy in self._candidates(x, y))[: self.n_holes]
         for _, dx, dy in best:
             out += (dx, dy)
         if self._walls is not None:
             out += self._nearest_walls(np.array([[x, y]])).ravel().tolist()
+        if self._boxes is not None:
+            out += free_distances(np.array([[x, y]]), self._boxes).ravel().tolist()
         return np.asarray(out, np.float32)
 
     def _hole_grid(self) -> list[list[list[tuple[float, float]]]]:
@@ -206,7 +249,7 @@ class Features:
 
         For a point within ``r`` (half the cell's diagonal) of the cell's centre every hole's distance is
         its distance from the centre within ``r``, so a hole more than ``2 r`` farther from the centre than
-        the ``NEAREST_HOLES``-th nearest is never among the point's nearest.
+        the set's last nearest hole (its ``holes``-th) is never among the point's nearest.
         """
         holes = np.asarray(self._holes)
         cells = np.ceil((-2 * self._grid_origin) / GRID_M).astype(int) + 1
@@ -217,7 +260,7 @@ class Features:
             for j in range(cells[1]):
                 centre = self._grid_origin + (np.array([i, j]) + 0.5) * GRID_M
                 d = np.linalg.norm(holes - centre, axis=1)
-                bound = np.sort(d)[NEAREST_HOLES - 1] + 2 * r
+                bound = np.sort(d)[self.n_holes - 1] + 2 * r
                 column.append([self._holes[k] for k in np.flatnonzero(d <= bound + 1e-12)])
             grid.append(column)
         return grid
@@ -238,3 +281,42 @@ def _wall_rows(layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     seg = np.concatenate([np.asarray(layout.wall_segments, float).reshape(-1, 4), edges])
     a, d = seg[:, :2], seg[:, 2:] - seg[:, :2]
     return a, d, np.maximum((d**2).sum(axis=1), 1e-18)
+
+
+def _obstacle_boxes(layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """Every wall's rectangle and four slabs beyond the board's edges, as (lo, hi) corners, each (m, 2)."""
+    hx, hy = (float(v) for v in layout.half_extent)
+    far = 1.0
+    edges = np.array([[-hx - far, -hy - far, -hx, hy + far], [hx, -hy - far, hx + far, hy + far],
+                      [-hx - far, -hy - far, hx + far, -hy], [-hx - far, hy, hx + far, hy + far]])
+    boxes = np.concatenate([np.asarray(layout.wall_boxes, float).reshape(-1, 4), edges])
+    return boxes[:, :2], boxes[:, 2:]
+
+
+RAY_ROWS = 2048
+"""Rows per block of :func:`free_distances` (bounds its memory)."""
+RAY_DIRECTIONS = np.stack([np.cos(np.pi / RAYS * (2 * np.arange(RAYS) + 1)),
+                           np.sin(np.pi / RAYS * (2 * np.arange(RAYS) + 1))], axis=1)
+"""Unit directions of the free-distance rays: half a step off the board's axes (no component is zero), so
+that the set maps onto itself under a mirror image or a quarter turn of the board."""
+
+
+def free_distances(pos: np.ndarray, boxes: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """(n, RAYS) distance from each point along each ray to the first wall or edge, capped at ``RAY_MAX_M``.
+
+    A ray from p along d meets the box [lo, hi] for t in [max over axes of the entry, min of the exit]
+    (slab test); a point inside a box is at distance 0. Rows go in blocks of ``RAY_ROWS``, each against
+    every box at once (one control step is one small block).
+    """
+    lo, hi = boxes
+    inv = 1.0 / RAY_DIRECTIONS  # (RAYS, 2), no zero component
+    out = np.empty((len(pos), RAYS))
+    for i in range(0, len(pos), RAY_ROWS):
+        p = pos[i : i + RAY_ROWS, None, None, :]  # (n, 1, 1, 2) against (1, RAYS, m, 2)
+        t0 = (lo[None, None] - p) * inv[None, :, None]
+        t1 = (hi[None, None] - p) * inv[None, :, None]
+        enter = np.minimum(t0, t1).max(axis=3)
+        leave = np.maximum(t0, t1).min(axis=3)
+        t = np.where((enter <= leave) & (leave >= 0.0), np.maximum(enter, 0.0), np.inf)
+        out[i : i + RAY_ROWS] = np.minimum(t.min(axis=2), RAY_MAX_M)
+    return out

@@ -35,8 +35,9 @@ class TrainConfig:
     nearest holes relative to the ball (issue 18: on brio under ``real``, behaviour cloning on one expert
     episode drove 57 % of the path where the estimate alone drove 1 %; docs/learning.md), ``estimate``,
     the method's 6-d estimate alone, or ``relative``, the board-free set (no absolute x, y: its network may
-    drive any board and train on several, issue 36), or ``relative-walls``, the same with the two nearest
-    walls."""
+    drive any board and train on several, issue 36), ``relative-walls``, the same with the two nearest
+    walls, or ``relative-rays``, board-free with a denser path ahead, four holes and the free distance
+    to the walls in eight directions."""
     seed: int = 0
     """Seed of the weight initialisation, the validation split and the shuffles."""
     device: str = "auto"

@@ -26,20 +26,19 @@ STATE_NAMES = ("x", "y", "vx", "vy", "alpha", "beta")
 
 def groups(name: str) -> list[tuple[str, list[int]]]:
     """(label, columns) of each input group of the input set ``name``, in the row's order."""
-    first = 2 if F.board_free(name) else 0
+    spec = F.spec(name)
+    first = 2 if spec.board_free else 0
     out = [(STATE_NAMES[i], [i - first]) for i in range(first, F.STATE_DIM)]
     col = F.STATE_DIM - first
-    if name == F.ESTIMATE:
-        return out
-    for ahead in F.ahead_m(name):
-        out.append((f"path {ahead * 100:g} cm ahead", [col, col + 1]))
+    pairs = [f"path {ahead * 100:g} cm ahead" for ahead in spec.ahead_m]
+    pairs += [f"hole {k + 1}" for k in range(spec.holes)] + [f"wall {k + 1}" for k in range(spec.walls)]
+    for label in pairs:
+        out.append((label, [col, col + 1]))
         col += 2
-    for k in range(F.NEAREST_HOLES):
-        out.append((f"hole {k + 1}", [col, col + 1]))
-        col += 2
-    for k in range(F.NEAREST_WALLS if name == F.RELATIVE_WALLS else 0):
-        out.append((f"wall {k + 1}", [col, col + 1]))
-        col += 2
+    if spec.rays:
+        out.append(("free distances", list(range(col, col + spec.rays))))
+        col += spec.rays
+    assert col == spec.dim, (name, col, spec.dim)
     return out
 
 

@@ -51,7 +51,8 @@ class Architecture:
     features: str = "estimate"
     """Which inputs (common/features.py): ``estimate``, the 6-d estimate; ``path``, with the path ahead
     and the nearest holes relative to the ball; ``relative``, those without the absolute x, y, which name
-    no board, and ``relative-walls``, with the nearest walls too (a file without the field is ``estimate``)."""
+    no board; ``relative-walls``, with the nearest walls too; and ``relative-rays``, with a denser path, four
+    holes and the free distance to the walls in eight directions (a file without the field is ``estimate``)."""
 
     def __post_init__(self) -> None:
         want = features.dim(self.features)

@@ -156,3 +156,70 @@ def test_the_wall_inputs_are_the_nearest_wall_points_the_same_in_batch_and_one_s
         assert abs(np.linalg.norm(row[16:18]) - dist.min()) < 2e-4
         assert np.linalg.norm(row[18:20]) >= np.linalg.norm(row[16:18])
     assert features.board_free(features.RELATIVE_WALLS)
+
+
+def _free_distance_by_marching(lay, point, direction, step=5e-6):
+    """Independent of the slab test: walk along the ray and stop at the first point inside a wall or off the board."""
+    boxes = lay.wall_boxes
+    hx, hy = lay.half_extent
+    t = np.arange(0.0, features.RAY_MAX_M + step, step)
+    q = point[None] + t[:, None] * direction[None]
+    blocked = ((q[:, None, :] >= boxes[None, :, :2]) & (q[:, None, :] <= boxes[None, :, 2:])).all(axis=2).any(axis=1)
+    blocked |= (np.abs(q[:, 0]) >= hx) | (np.abs(q[:, 1]) >= hy)
+    return min(t[np.argmax(blocked)] if blocked.any() else np.inf, features.RAY_MAX_M)
+
+
+def test_the_ray_inputs_are_the_dense_path_four_holes_and_the_free_distance_to_the_walls():
+    hard = layouts.load("cyberrunner_hard")
+    f = Features(hard, features.RELATIVE_RAYS)
+    states, waypoints = _states(hard, 300, seed=13)
+    waypoints = waypoints.copy()
+    waypoints[::6] = -1
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    spec = features.spec(features.RELATIVE_RAYS)
+    assert got.shape == (300, features.dim(features.RELATIVE_RAYS)) == (300, 4 + 16 + 8 + 8)
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    assert features.board_free(features.RELATIVE_RAYS)
+    np.testing.assert_array_equal(got[:, :4], states[:, 2:])
+    # The path points the relative set has (0, 2, 5, 10 cm) are the same numbers here.
+    rel = Features(hard, features.RELATIVE).batch(states, waypoints)
+    for k, ahead in enumerate(features.RELATIVE_AHEAD_M):
+        j = spec.ahead_m.index(ahead)
+        np.testing.assert_array_equal(got[:, 4 + 2 * j : 6 + 2 * j], rel[:, 4 + 2 * k : 6 + 2 * k])
+    holes = got[:, 20:28].reshape(-1, 4, 2)
+    for row, s in zip(holes[:30], states[:30]):
+        d = np.sort(np.linalg.norm(hard.holes - s[:2].astype(float), axis=1))[:4]
+        np.testing.assert_allclose(np.linalg.norm(row, axis=1), d, atol=1e-6)
+    rays = got[:, 28:]
+    assert rays.min() >= 0 and rays.max() <= features.RAY_MAX_M + 1e-7
+    assert (rays < features.RAY_MAX_M).mean() > 0.5  # on the hard board most rays meet a wall within 10 cm
+    for row, s in zip(rays[:25], states[:25]):
+        want = [_free_distance_by_marching(hard, s[:2].astype(float), d) for d in features.RAY_DIRECTIONS]
+        np.testing.assert_allclose(row, want, atol=2e-5)
+
+
+def test_a_mirrored_board_permutes_the_rays_and_flips_the_offsets(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "hard-x.json"
+    subprocess.run([sys.executable, str(root / "tools" / "transform_board.py"), "cyberrunner_hard", "--mirror", "x",
+                    "--out", str(out)], check=True, cwd=root, capture_output=True,
+                   env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
+    hard, mirrored = layouts.load("cyberrunner_hard"), layouts.load(out)
+    states, waypoints = _states(hard, 200, seed=17)
+    flipped = states.copy()
+    flipped[:, 0] *= -1
+    here = Features(hard, features.RELATIVE_RAYS).batch(states, waypoints)
+    there = Features(mirrored, features.RELATIVE_RAYS).batch(flipped, waypoints)
+    x_parts = np.arange(4, 28, 2)
+    np.testing.assert_allclose(there[:, x_parts], -here[:, x_parts], atol=2e-6)
+    np.testing.assert_allclose(there[:, x_parts + 1], here[:, x_parts + 1], atol=2e-6)
+    # Ray k's mirror image is the ray whose direction has the x flipped.
+    d = features.RAY_DIRECTIONS
+    image = [int(np.argmin(np.linalg.norm(d - [-dx, dy], axis=1))) for dx, dy in d]
+    assert sorted(image) == list(range(features.RAYS)) and image != list(range(features.RAYS))
+    np.testing.assert_allclose(there[:, 28:][:, image], here[:, 28:], atol=2e-6)
