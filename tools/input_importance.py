@@ -1,6 +1,6 @@
 """Which of a network's inputs matter: the loss on labelled data with each group of inputs shuffled (issue 36).
 
-    python tools/input_importance.py --model joint.safetensors --data runs/A/data --data runs/B/data
+    python tools/input_importance.py --model joint.safetensors --data runs/A/data --data runs/B/data [--layout FILE]
 
 Each sample's inputs are computed with its own shard's board (as ``labyrinth train`` does); then, group by
 group (a state entry, or the x and y of one offset), the group's rows are permuted across the samples and the
@@ -19,6 +19,7 @@ import numpy as np
 from actors.policy import forward_batch
 from common import features as F
 from common.features import Features
+from common import layout as layouts
 from common.files import dataset, modelfile
 
 STATE_NAMES = ("x", "y", "vx", "vy", "alpha", "beta")
@@ -46,15 +47,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True)
     p.add_argument("--data", action="append", required=True, help="dataset directories or shards (repeat)")
+    p.add_argument("--layout", action="append", default=[],
+                   help="a board's layout file, for shards of a board that is not built in (repeat)")
     p.add_argument("--seed", type=int, default=0, help="seed of the permutations")
     p.add_argument("--repeats", type=int, default=3, help="permutations per group (mean reported)")
     args = p.parse_args()
     policy = modelfile.load(args.model)
     name = policy.architecture.features
+    given = {lay.name: lay for lay in map(layouts.load, args.layout)}
     xs, ys = [], []
     for board, samples in dataset.read_by_board(args.data).items():
         samples = samples.take(samples.trainable)
-        xs.append(Features(None, name, board=board).batch(samples.states, samples.waypoint))
+        xs.append(Features(given.get(board), name, board=board).batch(samples.states, samples.waypoint))
         ys.append(samples.commands.astype(np.float32))
     x, y = np.concatenate(xs), np.concatenate(ys)
     rng = np.random.default_rng(args.seed)
