@@ -24,12 +24,15 @@ is a plain input. Three input sets (``Architecture.features``):
   among them), nearest first: the expert plans around the nearest walls too
   (labeler/scene.py). Computed in numpy for one state as for a batch (not
   compiled);
-* ``relative-rays``: board-free as well, for a path that turns round the end
-  of a wall: the estimate without x, y; the path points ``DENSE_AHEAD_M``
-  ahead (0-15 cm, closer together near the ball); the four nearest holes; and
-  the free distance from the ball to the first wall or board edge along
-  ``RAYS`` directions, capped at ``RAY_MAX_M`` (what a range finder on the
-  ball would read: where the walls are, not where their centre lines end).
+* ``relative-dense``: board-free as well, for a path that turns round the
+  end of a wall: the estimate without x, y; the path points ``DENSE_AHEAD_M``
+  ahead (0-15 cm, closer together near the ball); the four nearest holes. The
+  set for boards a network never saw (docs/results.md, issue 36: the path 1
+  and 2 cm ahead are the inputs its network leans on most);
+* ``relative-rays``: ``relative-dense``, then the free distance from the ball
+  to the first wall or board edge along ``RAYS`` directions, capped at
+  ``RAY_MAX_M`` (what a range finder on the ball would read). Its feature
+  time in the actor is about twice ``relative-dense``'s.
 
 Both the learner (on a whole dataset) and the actor (one state per control
 step, in a few microseconds on plain floats) compute them from the estimate
@@ -53,6 +56,7 @@ ESTIMATE = "estimate"
 PATH = "path"
 RELATIVE = "relative"
 RELATIVE_WALLS = "relative-walls"
+RELATIVE_DENSE = "relative-dense"
 RELATIVE_RAYS = "relative-rays"
 
 PATH_AHEAD_M = (0.02, 0.05)
@@ -60,9 +64,12 @@ PATH_AHEAD_M = (0.02, 0.05)
 RELATIVE_AHEAD_M = (0.0, 0.02, 0.05, 0.10)
 """The same for ``relative`` (m): the projection itself first (the ball's offset from the path)."""
 DENSE_AHEAD_M = (0.0, 0.01, 0.02, 0.03, 0.05, 0.075, 0.10, 0.15)
-"""The same for ``relative-rays`` (m): the path's shape close to the ball (where it turns round a wall end)."""
+"""The same for ``relative-dense`` and ``relative-rays`` (m): the path's shape close to the ball, where it turns
+round a wall end."""
 NEAREST_HOLES = 2
 """Holes whose offsets are inputs of ``path``, ``relative`` and ``relative-walls``, nearest first."""
+NEAREST_HOLES_DENSE = 4
+"""The same for ``relative-dense`` and ``relative-rays``."""
 NEAREST_WALLS = 2
 """Walls (the board's edges among them) whose nearest points are inputs of ``relative-walls``, nearest first."""
 RAYS = 8
@@ -103,7 +110,8 @@ SETS = {
     PATH: InputSet(board_free=False, ahead_m=PATH_AHEAD_M, holes=NEAREST_HOLES),
     RELATIVE: InputSet(board_free=True, ahead_m=RELATIVE_AHEAD_M, holes=NEAREST_HOLES),
     RELATIVE_WALLS: InputSet(board_free=True, ahead_m=RELATIVE_AHEAD_M, holes=NEAREST_HOLES, walls=NEAREST_WALLS),
-    RELATIVE_RAYS: InputSet(board_free=True, ahead_m=DENSE_AHEAD_M, holes=4, rays=RAYS),
+    RELATIVE_DENSE: InputSet(board_free=True, ahead_m=DENSE_AHEAD_M, holes=NEAREST_HOLES_DENSE),
+    RELATIVE_RAYS: InputSet(board_free=True, ahead_m=DENSE_AHEAD_M, holes=NEAREST_HOLES_DENSE, rays=RAYS),
 }
 NAMES = tuple(SETS)
 BOARD_FREE = tuple(n for n, spec in SETS.items() if spec.board_free)

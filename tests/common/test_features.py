@@ -223,3 +223,23 @@ def test_a_mirrored_board_permutes_the_rays_and_flips_the_offsets(tmp_path):
     image = [int(np.argmin(np.linalg.norm(d - [-dx, dy], axis=1))) for dx, dy in d]
     assert sorted(image) == list(range(features.RAYS)) and image != list(range(features.RAYS))
     np.testing.assert_allclose(there[:, 28:][:, image], here[:, 28:], atol=2e-6)
+
+
+def test_the_dense_inputs_are_the_ray_set_without_its_rays_the_same_in_batch_and_one_state():
+    hard = layouts.load("cyberrunner_hard")
+    f = Features(hard, features.RELATIVE_DENSE)
+    states, waypoints = _states(hard, 300, seed=19)
+    waypoints = waypoints.copy()
+    waypoints[::4] = -1
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (300, features.dim(features.RELATIVE_DENSE)) == (300, 28)
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(got, Features(hard, features.RELATIVE_RAYS).batch(states, waypoints)[:, :28])
+    assert features.board_free(features.RELATIVE_DENSE)
+    # The path 1 cm ahead of the ball's projection, from the geometry itself.
+    g = f.geometry
+    for row, s, w in list(zip(got, states, waypoints))[:20]:
+        first, end = (0, len(g.path)) if w < 0 else (max(min(w - 2, len(g.path) - 1), 0), min(w + 3, len(g.path)))
+        s0 = g.nearest_arc_length((float(s[0]), float(s[1])), first, end)
+        np.testing.assert_allclose(row[6:8], np.asarray(g.point_at_arc_length(s0 + 0.01)) - s[:2], atol=1e-6)
