@@ -122,6 +122,10 @@ class NmpcConfig:
     counts as failed and the expert retries cold (0: none, it fails at once)."""
     sqp_max_iter: int = 10
     """Steps of a warm ``sqp`` solve before it counts as failed (and the expert retries cold)."""
+    cold_guess_moving: bool = False
+    """The cold guess moves along the reference at the reference's own speed (its centred difference at each
+    stage boundary), instead of resting on it: on ``cyberrunner_hard`` a cold SQP of ``fast.json`` then takes 2.9 steps where
+    it took 3.4 (mean over the 114-116 cold starts among 603 labels of rollouts of 6 states)."""
     sqp_line_search: int = 3
     """Backtracking trials of each ``sqp`` step on sqpmethod's merit function (0: every step taken whole)."""
     max_iter: int = 60

@@ -251,9 +251,13 @@ class PlanProblem:
                                 walls_h=scene.walls_h, walls_v=scene.walls_v)
 
     def cold_guess(self, state: np.ndarray, scene: Scene) -> np.ndarray:
-        """A start with no previous solution: the reference positions, at rest, no slack."""
+        """A start with no previous solution: the reference positions, at rest (or with ``cold_guess_moving``
+        at the reference's own speed, its centred difference at each stage boundary), no slack."""
         w = np.zeros((self.N + 1, self.stage_width))
         w[:, :2] = scene.reference
+        if self.config.cold_guess_moving:
+            times = np.asarray(self.boundaries, float) * self.dt
+            w[1:, 2:4] = np.gradient(np.asarray(scene.reference, float), times, axis=0)[1:]
         w[0, :NX] = state
         w[:, NX + NU :] = 1e-3
         return w.reshape(-1)[: self.n_w]

@@ -173,3 +173,29 @@ def test_a_failed_sqp_solve_is_carried_on_by_fatrop_from_where_it_stopped(fast, 
 def test_sqp_cold_starts_need_the_sqp_warm_solver():
     with pytest.raises(config.ConfigError, match="cold_by_sqp needs warm_solver 'sqp'"):
         config.merge(NmpcConfig(), {"cold_by_sqp": True})
+
+
+def test_a_moving_cold_guess_runs_at_the_reference_speed_and_plans_the_same(test_board):
+    model = Expert(test_board, dt=DT).model
+    at_rest = NonlinearMpc(test_board, model, replace(FAST, cold_by_sqp=True), dt=DT)
+    moving = NonlinearMpc(test_board, model, replace(FAST, cold_by_sqp=True, cold_guess_moving=True), dt=DT)
+    s0 = _state(test_board)
+    scene = moving.scene(s0, 2)
+    pb = moving.problem
+    rest_w = at_rest.problem.cold_guess(s0, scene).copy()
+    w = pb.cold_guess(s0, scene)
+    full = np.concatenate([w, np.zeros(pb.stage_width * (pb.N + 1) - len(w))]).reshape(pb.N + 1, pb.stage_width)
+    rest = np.concatenate([rest_w, np.zeros(len(full.ravel()) - len(rest_w))]).reshape(full.shape)
+    np.testing.assert_array_equal(full[0, :NX], s0)  # the first stage is the state itself
+    np.testing.assert_array_equal(full[:, :2], rest[:, :2])  # the same positions
+    assert not rest[1:, 2:4].any()  # the default rests on the reference
+    # Its velocity at a boundary is the reference's centred difference there, from the stage times.
+    t = np.asarray(pb.boundaries, float) * DT
+    k = 5
+    want = (scene.reference[k + 1] - scene.reference[k - 1]) / (t[k + 1] - t[k - 1])
+    np.testing.assert_allclose(full[k, 2:4], want, rtol=1e-9)
+    assert np.linalg.norm(want) > 0.01  # the reference moves
+    a, b = at_rest.solve(s0, 2), moving.solve(s0, 2)
+    assert a.success and b.success and not b.warm
+    assert b.iterations <= a.iterations
+    np.testing.assert_allclose(b.commands[0], a.commands[0], atol=2e-3)
