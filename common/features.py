@@ -31,8 +31,9 @@ is a plain input. Three input sets (``Architecture.features``):
   and 2 cm ahead are the inputs its network leans on most);
 * ``relative-rays``: ``relative-dense``, then the free distance from the ball
   to the first wall or board edge along ``RAYS`` directions, capped at
-  ``RAY_MAX_M`` (what a range finder on the ball would read). Its feature
-  time in the actor is about twice ``relative-dense``'s.
+  ``RAY_MAX_M`` (what a range finder on the ball would read). Measured
+  (issue 36): the rays did not add to ``relative-dense`` on the unseen hard
+  board and lost on its mirror image, at three times its feature time.
 
 Both the learner (on a whole dataset) and the actor (one state per control
 step, in a few microseconds on plain floats) compute them from the estimate
