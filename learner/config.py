@@ -36,8 +36,9 @@ class TrainConfig:
     episode drove 57 % of the path where the estimate alone drove 1 %; docs/learning.md), ``estimate``,
     the method's 6-d estimate alone, or ``relative``, the board-free set (no absolute x, y: its network may
     drive any board and train on several, issue 36), ``relative-walls``, the same with the two nearest
-    walls, or ``relative-rays``, board-free with a denser path ahead, four holes and the free distance
-    to the walls in eight directions."""
+    walls, ``relative-dense``, board-free with a denser path ahead and four holes (the set that drives boards
+    its network never saw, issue 36), or ``relative-rays``, those and the free distance to the walls in
+    eight directions."""
     seed: int = 0
     """Seed of the weight initialisation, the validation split and the shuffles."""
     device: str = "auto"

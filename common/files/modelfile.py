@@ -51,8 +51,9 @@ class Architecture:
     features: str = "estimate"
     """Which inputs (common/features.py): ``estimate``, the 6-d estimate; ``path``, with the path ahead
     and the nearest holes relative to the ball; ``relative``, those without the absolute x, y, which name
-    no board; ``relative-walls``, with the nearest walls too; and ``relative-rays``, with a denser path, four
-    holes and the free distance to the walls in eight directions (a file without the field is ``estimate``)."""
+    no board; ``relative-walls``, with the nearest walls too; ``relative-dense``, with a denser path and four
+    holes; and ``relative-rays``, those and the free distance to the walls in eight directions (a file without
+    the field is ``estimate``)."""
 
     def __post_init__(self) -> None:
         want = features.dim(self.features)

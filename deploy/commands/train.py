@@ -6,8 +6,9 @@ per-epoch CSV loss log next to it.
 
 Datasets of several boards train one network together (issue 36): each
 shard's header names its board, and each sample's inputs are computed with
-that board's layout, so only the board-free input set (``--features
-relative``) is accepted over several boards; the model records them all.
+that board's layout, so only the board-free input sets (``--features
+relative``, ``relative-dense``, ...; ``relative-dense`` for boards the network
+will not see) are accepted over several boards; the model records them all.
 """
 from __future__ import annotations
 
@@ -79,9 +80,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", metavar="MODEL", help="start from this model's weights and normalisation (fine-tuning)")
     p.add_argument("--log", metavar="CSV", help="per-epoch loss log (default: MODEL with .csv)")
     p.add_argument("--board", help="board of shards that name none (default: the ones in the shards' metadata); "
-                   "shards of several boards train one network on the board-free inputs (--features relative)")
+                   "shards of several boards train one network on board-free inputs (--features relative-dense)")
     p.add_argument("--layout", metavar="BOARD|FILE", action="append",
-                   help="a board's layout, for the path inputs (--features path or relative; default: the built-in "
+                   help="a board's layout, for the inputs relative to the board (every set but estimate; default: the built-in "
                    "boards named by --board or the shards); repeat it for data of several boards")
     p.add_argument("--threads", type=positive_int, metavar="N",
                    help="torch CPU threads (default: torch's, one per core; on a machine busy with other jobs, such as "
