@@ -115,18 +115,24 @@ def test_the_relative_inputs_do_not_move_with_the_board(brio):
     assert np.abs(path_here[:, :2] - Features(shifted, features.PATH).batch(moved, waypoints)[:, :2]).max() > 0.003
 
 
-def test_a_mirrored_board_gives_the_mirrored_relative_inputs(tmp_path):
-    """tools/transform_board.py's copy of a board flipped left to right: the path and hole offsets flip with it."""
+@pytest.fixture(scope="module")
+def hard_mirrored(tmp_path_factory):
+    """tools/transform_board.py's copy of the hard board flipped left to right, and the board itself."""
     import subprocess
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
-    out = tmp_path / "hard-x.json"
+    out = tmp_path_factory.mktemp("boards") / "hard-x.json"
     subprocess.run([sys.executable, str(root / "tools" / "transform_board.py"), "cyberrunner_hard", "--mirror", "x",
                     "--out", str(out)], check=True, cwd=root, capture_output=True,
                    env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
-    hard, mirrored = layouts.load("cyberrunner_hard"), layouts.load(out)
+    return layouts.load("cyberrunner_hard"), layouts.load(out)
+
+
+def test_a_mirrored_board_gives_the_mirrored_relative_inputs(hard_mirrored):
+    """The board flipped left to right: the path and hole offsets flip with it."""
+    hard, mirrored = hard_mirrored
     assert mirrored.name == "cyberrunner-hard-mirror-x"
     states, waypoints = _states(hard, 200, seed=9)
     flipped = states.copy()
@@ -158,6 +164,20 @@ def test_the_wall_inputs_are_the_nearest_wall_points_the_same_in_batch_and_one_s
     assert features.board_free(features.RELATIVE_WALLS)
 
 
+def _batch_and_one(lay, name, n, seed, unknown_every):
+    """A set's rows for n states, by batch and one state at a time (every ``unknown_every``-th waypoint unknown):
+    the two agree within float32 rounding."""
+    f = Features(lay, name)
+    states, waypoints = _states(lay, n, seed=seed)
+    waypoints = waypoints.copy()
+    waypoints[::unknown_every] = -1
+    got = f.batch(states, waypoints)
+    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    assert got.shape == (n, features.dim(name))
+    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    return f, states, waypoints, got
+
+
 def _free_distance_by_marching(lay, point, direction, step=5e-6):
     """Independent of the slab test: walk along the ray and stop at the first point inside a wall or off the board."""
     boxes = lay.wall_boxes
@@ -171,15 +191,9 @@ def _free_distance_by_marching(lay, point, direction, step=5e-6):
 
 def test_the_ray_inputs_are_the_dense_path_four_holes_and_the_free_distance_to_the_walls():
     hard = layouts.load("cyberrunner_hard")
-    f = Features(hard, features.RELATIVE_RAYS)
-    states, waypoints = _states(hard, 300, seed=13)
-    waypoints = waypoints.copy()
-    waypoints[::6] = -1
-    got = f.batch(states, waypoints)
-    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
+    f, states, waypoints, got = _batch_and_one(hard, features.RELATIVE_RAYS, 300, seed=13, unknown_every=6)
     spec = features.spec(features.RELATIVE_RAYS)
-    assert got.shape == (300, features.dim(features.RELATIVE_RAYS)) == (300, 4 + 16 + 8 + 8)
-    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    assert got.shape == (300, 4 + 16 + 8 + 8)
     assert features.board_free(features.RELATIVE_RAYS)
     np.testing.assert_array_equal(got[:, :4], states[:, 2:])
     # The path points the relative set has (0, 2, 5, 10 cm) are the same numbers here.
@@ -199,17 +213,8 @@ def test_the_ray_inputs_are_the_dense_path_four_holes_and_the_free_distance_to_t
         np.testing.assert_allclose(row, want, atol=2e-5)
 
 
-def test_a_mirrored_board_permutes_the_rays_and_flips_the_offsets(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[2]
-    out = tmp_path / "hard-x.json"
-    subprocess.run([sys.executable, str(root / "tools" / "transform_board.py"), "cyberrunner_hard", "--mirror", "x",
-                    "--out", str(out)], check=True, cwd=root, capture_output=True,
-                   env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
-    hard, mirrored = layouts.load("cyberrunner_hard"), layouts.load(out)
+def test_a_mirrored_board_permutes_the_rays_and_flips_the_offsets(hard_mirrored):
+    hard, mirrored = hard_mirrored
     states, waypoints = _states(hard, 200, seed=17)
     flipped = states.copy()
     flipped[:, 0] *= -1
@@ -227,14 +232,8 @@ def test_a_mirrored_board_permutes_the_rays_and_flips_the_offsets(tmp_path):
 
 def test_the_dense_inputs_are_the_ray_set_without_its_rays_the_same_in_batch_and_one_state():
     hard = layouts.load("cyberrunner_hard")
-    f = Features(hard, features.RELATIVE_DENSE)
-    states, waypoints = _states(hard, 300, seed=19)
-    waypoints = waypoints.copy()
-    waypoints[::4] = -1
-    got = f.batch(states, waypoints)
-    one = np.stack([f.one(s, int(w)) for s, w in zip(states, waypoints)])
-    assert got.shape == (300, features.dim(features.RELATIVE_DENSE)) == (300, 28)
-    np.testing.assert_allclose(got, one, rtol=0, atol=1e-7)
+    f, states, waypoints, got = _batch_and_one(hard, features.RELATIVE_DENSE, 300, seed=19, unknown_every=4)
+    assert got.shape == (300, 28)
     np.testing.assert_array_equal(got, Features(hard, features.RELATIVE_RAYS).batch(states, waypoints)[:, :28])
     assert features.board_free(features.RELATIVE_DENSE)
     # The path 1 cm ahead of the ball's projection, from the geometry itself.
