@@ -4,7 +4,7 @@ The expert's command depends on more than the 6-d estimate: on where the path
 goes from the ball and on the holes it steers around (labeler/scene.py). A
 hole a few millimetres off the path is a sharp feature in board coordinates,
 which an MLP on normalised positions learns slowly; relative to the ball it
-is a plain input. Three input sets (``Architecture.features``):
+is a plain input. The input sets (``Architecture.features``):
 
 * ``estimate``: the 6-d Kalman estimate (x, y, vx, vy, alpha, beta), the
   method's own network;
@@ -80,7 +80,7 @@ RAY_MAX_M = 0.10
 GRID_M = 0.01
 """Cell size of the grid that keeps, per cell, the holes that can be the nearest (m)."""
 NO_HOLE_M = 1.0
-"""Where a board with fewer holes than an input set takes has the missing ones (m, far off any board)."""
+"""Where the missing holes lie of a board with fewer holes than an input set takes (m, far off any board)."""
 BEHIND, AHEAD = 2, 3
 """Path segments before and after the last waypoint reached on which the ball is projected (as the expert)."""
 
@@ -135,6 +135,7 @@ def board_free(name: str) -> bool:
 
 
 def spec(name: str) -> InputSet:
+    """What the input set ``name`` holds."""
     return SETS[check(name)]
 
 
