@@ -101,9 +101,13 @@ class InputSet:
     rays: int = 0
 
     @property
+    def first(self) -> int:
+        """Estimate entries left out at the front (2: x, y for a board-free set)."""
+        return 2 if self.board_free else 0
+
+    @property
     def dim(self) -> int:
-        first = 2 if self.board_free else 0
-        return STATE_DIM - first + 2 * len(self.ahead_m) + 2 * self.holes + 2 * self.walls + self.rays
+        return STATE_DIM - self.first + 2 * len(self.ahead_m) + 2 * self.holes + 2 * self.walls + self.rays
 
 
 SETS = {
@@ -155,7 +159,7 @@ class Features:
         self.dim = self.spec.dim
         self.ahead = self.spec.ahead_m
         """Arc lengths ahead whose path points are inputs (m)."""
-        self.first = 2 if self.spec.board_free else 0
+        self.first = self.spec.first
         """Estimate entries left out at the front (2: x, y for a board-free set)."""
         self.n_holes = self.spec.holes
         if name == ESTIMATE:

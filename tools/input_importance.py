@@ -28,7 +28,7 @@ STATE_NAMES = ("x", "y", "vx", "vy", "alpha", "beta")
 def groups(name: str) -> list[tuple[str, list[int]]]:
     """(label, columns) of each input group of the input set ``name``, in the row's order."""
     spec = F.spec(name)
-    first = 2 if spec.board_free else 0
+    first = spec.first
     out = [(STATE_NAMES[i], [i - first]) for i in range(first, F.STATE_DIM)]
     col = F.STATE_DIM - first
     pairs = [f"path {ahead * 100:g} cm ahead" for ahead in spec.ahead_m]
