@@ -52,14 +52,17 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the permutations")
     p.add_argument("--repeats", type=int, default=3, help="permutations per group (mean reported)")
     args = p.parse_args()
-    policy = modelfile.load(args.model)
-    name = policy.architecture.features
-    given = {lay.name: lay for lay in map(layouts.load, args.layout)}
-    xs, ys = [], []
-    for board, samples in dataset.read_by_board(args.data).items():
-        samples = samples.take(samples.trainable)
-        xs.append(Features(given.get(board), name, board=board).batch(samples.states, samples.waypoint))
-        ys.append(samples.commands.astype(np.float32))
+    try:
+        policy = modelfile.load(args.model)
+        name = policy.architecture.features
+        given = {lay.name: lay for lay in map(layouts.load, args.layout)}
+        xs, ys = [], []
+        for board, samples in dataset.read_by_board(args.data).items():
+            samples = samples.take(samples.trainable)
+            xs.append(Features(given.get(board), name, board=board).batch(samples.states, samples.waypoint))
+            ys.append(samples.commands.astype(np.float32))
+    except ValueError as exc:  # a broken model, layout or dataset file, or a board without its layout
+        p.error(str(exc))
     x, y = np.concatenate(xs), np.concatenate(ys)
     rng = np.random.default_rng(args.seed)
     base = float(((forward_batch(policy, x) - y) ** 2).mean())
