@@ -26,6 +26,7 @@ import numpy as np
 
 from common.rig import Rig
 from common.files.dataset import NO_POLICY, UNLABELLED, Samples, ShardWriter, episode_id
+from common import teachers
 from common.roles import Controller, Label, Labeller, StateRefused, StepContext
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,7 @@ class ControllerLabeller:
     def __init__(self, controller: Controller):
         self.controller = controller
         self.name = controller.name
+        self.teacher = teachers.controller(controller.name)
 
     def label(self, state: np.ndarray, context: StepContext) -> Label:
         t0 = time.perf_counter()
@@ -111,7 +113,7 @@ def collect(
             if noise > 0:
                 u = np.clip(u + rng.normal(0.0, noise, 2), -limit, limit)
             obs = rig.step(u)
-        writer.append(rows.samples(episode, source=source, policy_version=policy_version))
+        writer.append(rows.samples(episode, source=source, policy_version=policy_version, teacher=labeller.teacher))
         status = str(obs.status[0])
         statuses[status] = statuses.get(status, 0) + 1
         for solver in rows.solvers:
@@ -157,8 +159,8 @@ class _Rows:
         self.solve_ms.append(label.solve_ms)
         self.warm.append(label.warm)
 
-    def samples(self, episode: int, *, source: str, policy_version: int) -> Samples:
+    def samples(self, episode: int, *, source: str, policy_version: int, teacher: str) -> Samples:
         return Samples.build(np.array(self.states), np.array(self.commands), episode=episode, step=np.array(self.steps),
                              source=source, solver=self.solvers, status=self.statuses,
                              solve_ms=np.array(self.solve_ms), warm=np.array(self.warm), policy_version=policy_version,
-                             waypoint=np.array(self.waypoints))
+                             waypoint=np.array(self.waypoints), teacher=teacher)

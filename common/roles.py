@@ -118,6 +118,9 @@ class StateRefused(ValueError):
 class Labeller(Protocol):
     """Labels visited states (the MPC expert is one)."""
 
+    teacher: str
+    """Who the labels are from, as each dataset row names it (:mod:`common.teachers`)."""
+
     def label(self, state: np.ndarray, context: StepContext) -> Label:
         """The expert's command for ``state``; a state it will not label raises :class:`StateRefused`."""
 

@@ -14,10 +14,11 @@ from typing import Sequence
 
 import numpy as np
 
+from common import teachers
 from common.solvers import NONE
 
-SCHEMA_VERSION = 2
-"""Version of the columns below (and of the shards that hold them)."""
+SCHEMA_VERSION = 3
+"""Version of the columns below (and of the shards that hold them): 3 added ``teacher``."""
 SOURCES = ("offline", "online")
 """How the visited state was produced: by the expert's own rollouts, or by the learner's policy (DAgger)."""
 NO_POLICY = -1
@@ -26,6 +27,8 @@ NO_STATE_ID = -1
 """``state_id`` of rows that were not numbered."""
 UNLABELLED = NONE
 """The solver name of a state that no solver could label: kept, never trained on."""
+UNKNOWN_TEACHER = teachers.UNKNOWN
+"""The teacher of rows written before datasets named it (schema versions 1 and 2)."""
 
 # Columns: name -> (dtype, trailing shape). Vocabulary columns index a per-frame tuple of names.
 COLUMNS = {
@@ -41,9 +44,14 @@ COLUMNS = {
     "warm": (np.bool_, ()),
     "state_id": (np.int64, ()),
     "waypoint": (np.int32, ()),
+    "teacher": (np.uint8, ()),
 }
 V2_COLUMNS = ("status", "solve_ms", "warm", "state_id", "waypoint")
 """Columns version 1 shards lack (filled with their defaults)."""
+V3_COLUMNS = ("teacher",)
+"""Columns version 1 and 2 shards lack (their teacher is UNKNOWN_TEACHER)."""
+_VOCABULARIES = (("solvers", "solver"), ("statuses", "status"), ("teachers", "teacher"))
+"""Each vocabulary (a per-frame tuple of names) and the column of codes into it."""
 
 
 def episode_id(run: str, seed: int) -> int:
@@ -101,12 +109,18 @@ class Samples:
     states from 0, so in a fleet's data a state is named by (episode, state_id): see ``state_keys``."""
     waypoint: np.ndarray | None = None
     """(n,) int32 the last waypoint reached, as the labeller was told (its reference depends on it; -1: unknown)."""
+    teacher: np.ndarray | None = None
+    """(n,) uint8 index into ``teachers``: which expert labelled the row (:mod:`common.teachers`: its kind and a
+    digest of its settings, model and period), so that labels of different teachers (a privileged expert's, another
+    expert config's) are told apart in one dataset."""
+    teachers: tuple[str, ...] = (UNKNOWN_TEACHER,)
+    """Names that ``teacher`` indexes."""
 
     def __post_init__(self) -> None:
         n = len(self.states)
         defaults = {"status": np.zeros(n, np.uint8), "solve_ms": np.full(n, np.nan, np.float32),
                     "warm": np.zeros(n, bool), "state_id": np.full(n, NO_STATE_ID, np.int64),
-                    "waypoint": np.full(n, -1, np.int32)}
+                    "waypoint": np.full(n, -1, np.int32), "teacher": np.zeros(n, np.uint8)}
         for name, value in defaults.items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
@@ -118,10 +132,10 @@ class Samples:
             if column.dtype != dtype:
                 raise DatasetError(f"samples: column {name} must be {np.dtype(dtype)}, got {column.dtype}")
         if n and (int(self.source.max()) >= len(SOURCES) or int(self.solver.max()) >= len(self.solvers)
-                  or int(self.status.max()) >= len(self.statuses)):
+                  or int(self.status.max()) >= len(self.statuses) or int(self.teacher.max()) >= len(self.teachers)):
             raise DatasetError(
-                f"samples: source, solver or status code out of range (sources {SOURCES}, solvers {self.solvers}, "
-                f"statuses {self.statuses})")
+                f"samples: source, solver, status or teacher code out of range (sources {SOURCES}, solvers "
+                f"{self.solvers}, statuses {self.statuses}, teachers {self.teachers})")
 
     def __len__(self) -> int:
         return len(self.states)
@@ -142,6 +156,7 @@ class Samples:
         policy_version: np.ndarray | int = NO_POLICY,
         state_id: np.ndarray | int = NO_STATE_ID,
         waypoint: np.ndarray | int = -1,
+        teacher: str | Sequence[str] = UNKNOWN_TEACHER,
     ) -> "Samples":
         """Samples from plain values; scalars broadcast to every row, names are encoded as vocabularies."""
         if source not in SOURCES:
@@ -149,6 +164,7 @@ class Samples:
         n = len(states)
         solver_codes, solvers = _vocabulary(solver, n)
         status_codes, statuses = _vocabulary(status, n)
+        teacher_codes, teachers = _vocabulary(teacher, n)
         full = lambda v, dtype: np.broadcast_to(np.asarray(v, dtype), (n,)).copy()  # noqa: E731
         return cls(
             states=np.asarray(states, np.float32).reshape(n, 6),
@@ -165,6 +181,8 @@ class Samples:
             warm=full(warm, bool),
             state_id=full(state_id, np.int64),
             waypoint=full(waypoint, np.int32),
+            teacher=teacher_codes,
+            teachers=teachers,
         )
 
     @classmethod
@@ -184,6 +202,11 @@ class Samples:
         """(n,) the labelling solver of each row, by name."""
         return np.asarray(self.solvers, dtype=object)[self.solver] if len(self) else np.zeros(0, object)
 
+    def teacher_counts(self) -> dict[str, int]:
+        """Rows per teacher, by name (:mod:`common.teachers`), in the order the names first appear."""
+        counts = np.bincount(self.teacher, minlength=len(self.teachers))
+        return {name: int(c) for name, c in zip(self.teachers, counts) if c}
+
     @property
     def trainable(self) -> np.ndarray:
         """(n,) mask of rows a network may learn from: labelled by some solver, with finite commands."""
@@ -193,11 +216,11 @@ class Samples:
     def take(self, index: np.ndarray) -> "Samples":
         """The rows ``index`` (a mask or integer indices), with the same vocabularies."""
         return Samples(**{name: getattr(self, name)[index] for name in COLUMNS},
-                       solvers=self.solvers, statuses=self.statuses)
+                       solvers=self.solvers, statuses=self.statuses, teachers=self.teachers)
 
     def to_columns(self) -> dict:
         columns = {name: getattr(self, name) for name in COLUMNS}
-        columns.update(solvers=list(self.solvers), statuses=list(self.statuses))
+        columns.update(solvers=list(self.solvers), statuses=list(self.statuses), teachers=list(self.teachers))
         return columns
 
     @classmethod
@@ -205,7 +228,8 @@ class Samples:
         """Samples from a decoded frame; a column of the wrong dtype or shape raises DatasetError."""
         if not isinstance(columns, dict):
             raise DatasetError(f"samples frame is a {type(columns).__name__}, not a table of columns")
-        names = [n for n in COLUMNS if n not in V2_COLUMNS or (version >= 2 and n in columns)]
+        names = [n for n in COLUMNS
+                 if not (n in V2_COLUMNS and (version < 2 or n not in columns) or n in V3_COLUMNS and version < 3)]
         missing = [n for n in names + ["solvers"] if n not in columns]
         if missing:
             raise DatasetError(f"samples frame lacks the column(s) {missing}")
@@ -219,10 +243,9 @@ class Samples:
             values[name] = column.astype(dtype, copy=False)
         try:
             vocab = {"solvers": tuple(str(v) for v in columns["solvers"])}
-            if version >= 2:
-                vocab["statuses"] = tuple(str(v) for v in columns["statuses"])
-            else:
-                vocab["statuses"] = ("unknown",)
+            vocab["statuses"] = tuple(str(v) for v in columns["statuses"]) if version >= 2 else ("unknown",)
+            if version >= 3:
+                vocab["teachers"] = tuple(str(v) for v in columns["teachers"])
         except (KeyError, TypeError) as exc:
             raise DatasetError(f"samples frame lacks or mistypes a vocabulary ({exc})") from None
         return cls(**values, **vocab)
@@ -237,7 +260,7 @@ def _vocabulary(names: str | Sequence[str], n: int) -> tuple[np.ndarray, tuple[s
         raise DatasetError(f"samples: {len(names)} names for {n} rows")
     vocab = tuple(dict.fromkeys(names))
     if len(vocab) > 255:
-        raise DatasetError("samples: more than 255 distinct solver or status names in one batch")
+        raise DatasetError("samples: more than 255 distinct solver, status or teacher names in one batch")
     index = {v: i for i, v in enumerate(vocab)}
     return np.fromiter((index[v] for v in names), np.uint8, n), vocab
 
@@ -249,9 +272,10 @@ def concat(parts: Sequence[Samples]) -> Samples:
         return Samples.build(np.zeros((0, 6)), np.zeros((0, 2)), episode=0, step=np.zeros(0), source=SOURCES[0],
                              solver=())
     merged = {}
-    for vocab, codes in (("solvers", "solver"), ("statuses", "status")):
+    for vocab, codes in _VOCABULARIES:
         names = tuple(dict.fromkeys(name for p in parts for name in getattr(p, vocab)))
         remapped = [np.asarray([names.index(s) for s in getattr(p, vocab)], np.uint8)[getattr(p, codes)] for p in parts]
         merged[vocab], merged[codes] = names, np.concatenate(remapped).astype(np.uint8)
-    columns = {name: np.concatenate([getattr(p, name) for p in parts]) for name in COLUMNS if name not in ("solver", "status")}
+    coded = {codes for _, codes in _VOCABULARIES}
+    columns = {name: np.concatenate([getattr(p, name) for p in parts]) for name in COLUMNS if name not in coded}
     return Samples(**columns, **merged)

@@ -109,7 +109,7 @@ NAMES = tuple(sorted(CONTROLLERS))
 
 PRIVILEGED = "mpc-privileged"
 """The MPC planning with each episode's true ball (:mod:`labeler.privileged`): it needs the simulator's truth, so
-it is no choice of the commands' ``--controller`` and only ``labyrinth eval`` builds it."""
+only ``labyrinth eval`` (a column) and ``labyrinth collect`` (a labeller or driver) build it."""
 
 Truth = Callable[[], "Privilege"]
 """What the privileged MPC reads at each reset: the rig's truth of the episode just drawn."""
@@ -147,19 +147,30 @@ def make(options: ControllerOptions, layout: Layout, rig: RigConfig, *, truth: T
     return factory(layout, rig, options)
 
 
-def make_labeller(options: ControllerOptions, layout: Layout, rig: RigConfig) -> Labeller:
+def make_labeller(options: ControllerOptions, layout: Layout, rig: RigConfig, *, truth: Truth | None = None) -> Labeller:
     """The labeller of that name: for ``mpc`` the expert itself (its label for exactly the state, NMPC
-    first, the linear MPC as fallback); a stateless controller answers with its own command."""
+    first, the linear MPC as fallback); for :data:`PRIVILEGED` that expert built for each episode's truth
+    (``truth`` from :func:`simulator_truth`); a stateless controller answers with its own command."""
     if options.name == "mpc":
         return _expert(layout, rig, options.mpc_expert)
-    return ControllerLabeller(make(options, layout, rig))
+    if options.name == PRIVILEGED:
+        if truth is None:
+            raise UsageError(f"{PRIVILEGED} labels with each episode's true rig parameters, which only the simulator "
+                             "draws; collect on the simulated rig")
+        from labeler.privileged import PrivilegedLabeller
+
+        return PrivilegedLabeller(_expert(layout, rig, options.mpc_expert), truth=truth,
+                                  build=lambda model: _expert(layout, rig, options.mpc_expert, model))
+    return ControllerLabeller(make(options, layout, rig, truth=truth))
 
 
 def add_choice(parser: argparse.ArgumentParser, flag: str = "--controller", *, default: str | None = "baseline",
-               help: str = "controller") -> None:
-    """A flag that names a controller, with the names as choices."""
+               help: str = "controller", privileged: bool = False) -> None:
+    """A flag that names a controller, with the names as choices (and :data:`PRIVILEGED` with ``privileged``: a
+    command on the simulated rig that passes :func:`simulator_truth`)."""
+    names = (*NAMES, PRIVILEGED) if privileged else NAMES
     shown = f" (default: {default})" if default else ""
-    parser.add_argument(flag, choices=NAMES, default=default, help=f"{help}: one of {', '.join(NAMES)}{shown}")
+    parser.add_argument(flag, choices=names, default=default, help=f"{help}: one of {', '.join(names)}{shown}")
 
 
 def add_settings(parser: argparse.ArgumentParser) -> None:

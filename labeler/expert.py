@@ -22,13 +22,14 @@ skips the state rather than learn a made-up command.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from collections import OrderedDict, deque
 from dataclasses import replace
 
 import numpy as np
 
-from common import dynamics
+from common import dynamics, teachers
 from common.dynamics import NX, PlateModel
 from common.geometry import BoardGeometry
 from common.layout import Layout
@@ -43,6 +44,12 @@ PLAN_MEMORY = 16
 EPISODE_MEMORY = 256
 """Episodes whose warm start and plans are kept (the least recently labelled goes first): more than the rigs a
 worker serves at once. With one memory for all, four interleaved rigs warm-started 0.6 % of their labels."""
+
+
+def settings(config: ExpertConfig, model: PlateModel, dt: float) -> dict:
+    """What an expert's labels depend on besides the states and their episodes: its settings, the model it plans
+    with and its stages' period (the digest in its teacher's name, :mod:`common.teachers`)."""
+    return {"expert": dataclasses.asdict(config), "model": dataclasses.asdict(model), "dt": float(dt)}
 
 
 class _Memory:
@@ -70,6 +77,8 @@ class Expert:
         if self.config.plan_delay_steps < 0:  # before the solvers' build (seconds)
             raise ValueError(f"expert: plan_delay_steps must be >= 0, got {self.config.plan_delay_steps}")
         self.dt = dt
+        self.teacher = teachers.name(teachers.MPC, settings(self.config, self.model, dt))
+        """Who these labels are from (``mpc@DIGEST``, :mod:`common.teachers`): each dataset row names it."""
         self.geometry = BoardGeometry(layout)
         self.nmpc = NonlinearMpc(layout, self.model, self.config.nmpc, dt=dt, geometry=self.geometry)
         self.lmpc = LinearMpc(self.nmpc.scenes, self.model, self.config.lmpc, dt=dt)

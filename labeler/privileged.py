@@ -3,7 +3,9 @@
 The simulator draws every episode's true rig (``actors.sim.mismatch``); the
 ordinary expert plans with the nominal model and never sees it. This one is
 told it, for evaluation (issue 36: how much of the expert's falls are its
-model's)::
+model's), and as a labeller (:class:`PrivilegedLabeller`, ``labyrinth
+collect --controller mpc-privileged``), whose rows name their teacher
+``mpc-privileged@DIGEST``, another teacher than the nominal expert::
 
     policy = PrivilegedMpc(MpcPolicy(expert), truth=read, expert=build)
     obs = rig.reset(seed)          # the rig draws the episode's truth first,
@@ -38,9 +40,10 @@ from typing import Callable
 
 import numpy as np
 
+from common import teachers
 from common.dynamics import PlateModel
-from common.roles import Controller, StepContext
-from labeler.expert import Expert
+from common.roles import Controller, Label, StepContext
+from labeler.expert import Expert, settings
 from labeler.policy import MpcPolicy
 
 log = logging.getLogger(__name__)
@@ -54,6 +57,15 @@ class Privilege:
     """The true ball model (float fields): what the expert plans with."""
     lean: np.ndarray
     """(2,) the board's lean beyond the sensed tilt (rad), added to each state's tilt."""
+
+
+def _read(truth: Callable[[], Privilege]) -> tuple[Privilege, np.ndarray]:
+    """The episode's truth, and its lean checked: two finite angles."""
+    told = truth()
+    lean = np.asarray(told.lean, dtype=float)
+    if lean.shape != (2,) or not np.all(np.isfinite(lean)):
+        raise ValueError(f"mpc-privileged: the episode's lean must be two finite angles (rad), got {lean!r}")
+    return told, lean
 
 
 class PrivilegedMpc(Controller):
@@ -75,10 +87,7 @@ class PrivilegedMpc(Controller):
         return self.policy.expert.model
 
     def reset(self, seed: int) -> None:
-        told = self._truth()
-        lean = np.asarray(told.lean, dtype=float)
-        if lean.shape != (2,) or not np.all(np.isfinite(lean)):
-            raise ValueError(f"mpc-privileged: the episode's lean must be two finite angles (rad), got {lean!r}")
+        told, lean = _read(self._truth)
         if told.model != self.policy.expert.model:
             t0 = time.perf_counter()
             self.policy.use_expert(self._expert(told.model))
@@ -97,3 +106,39 @@ class PrivilegedMpc(Controller):
         built = np.asarray(self.build_s) if self.build_s else np.zeros(1)
         return dict(self.policy.describe(), privileged={"experts_built": len(self.build_s),
                                                         "build_s_mean": round(float(built.mean()), 3)})
+
+
+class PrivilegedLabeller:
+    """The privileged expert as a labeller (:class:`common.roles.Labeller`; ``labyrinth collect --controller
+    mpc-privileged``): each episode's states are labelled by an expert built for its true ball, each told the
+    board's true lean. The rows keep the estimates as the rig gave them (what a network sees) and name their
+    teacher ``mpc-privileged@DIGEST`` (:mod:`common.teachers`), never the nominal expert's name.
+
+    The truth is read at the first label after :meth:`forget`, which the collection calls after each reset."""
+
+    def __init__(self, expert: Expert, *, truth: Callable[[], Privilege], build: Callable[[PlateModel], Expert]):
+        self.expert = expert
+        self.teacher = teachers.name(teachers.PRIVILEGED, settings(expert.config, expert.model, expert.dt))
+        self._truth = truth
+        self._build = build
+        self._told = False
+        self.lean = np.zeros(2)
+        self.build_s: list[float] = []
+        """Seconds of each expert built for an episode's true model."""
+
+    def forget(self) -> None:
+        """A new episode: drop the expert's memory and read the truth again at the next label."""
+        self.expert.forget()
+        self._told = False
+
+    def label(self, state: np.ndarray, context: StepContext) -> Label:
+        if not self._told:
+            told, self.lean = _read(self._truth)
+            if told.model != self.expert.model:
+                t0 = time.perf_counter()
+                self.expert = self._build(told.model)
+                self.build_s.append(time.perf_counter() - t0)
+            self._told = True
+        seen = np.array(state, dtype=float)
+        seen[4:6] += self.lean
+        return self.expert.label(seen, context)

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from common.roles import NMPC, Label, StepContext
+from common.teachers import STAND_IN
 
 STATUS = "stand-in"
 
@@ -26,6 +27,8 @@ class StandInExpert:
         self.service_s = service_s
         self.nmpc = None
         """No solver (what LabelWorker.stats reads of a real expert)."""
+        self.teacher = STAND_IN
+        """No expert's labels (:mod:`common.teachers`)."""
 
     def label(self, state: np.ndarray, context: StepContext) -> Label:  # noqa: ARG002 - a fixed answer
         time.sleep(self.service_s)  # the service time itself: asleep, so that a pool of them uses no CPU

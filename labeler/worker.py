@@ -110,7 +110,7 @@ class LabelWorker:
         self.cpu_s += time.process_time() - c0
         self.labelled += n
         return LabelledBatch(
-            rig=batch.rig, seq=batch.seq, episode=batch.episode, worker=self.name,
+            rig=batch.rig, seq=batch.seq, episode=batch.episode, worker=self.name, teacher=self.expert.teacher,
             state_ids=np.asarray(batch.state_ids, np.int64),
             steps=np.asarray(batch.steps, np.int32), waypoints=np.asarray(batch.waypoints, np.int32),
             states=np.asarray(batch.states, np.float32),

@@ -70,6 +70,7 @@ def to_samples(labels: LabelledBatch) -> Samples:
         labels.states, labels.commands, episode=labels.episode, step=labels.steps, source=SOURCES[1],
         solver=list(labels.solvers), status=list(labels.statuses), solve_ms=labels.solve_ms, warm=labels.warm,
         policy_version=labels.policy_version, state_id=labels.state_ids, waypoint=labels.waypoints,
+        teacher=labels.teacher,
     )
 
 

@@ -320,7 +320,8 @@ def _result(trainer, config, samples, init, policy_version, train_loss, val_loss
             rows: dict[str, int], steps: int | None = None) -> TrainResult:
     version = policy_version if policy_version is not None else (init.meta.policy_version + 1 if init else 0)
     training = dict(asdict(config), train_loss=train_loss, val_loss=val_loss, train_samples=len(train_idx),
-                    val_samples=len(val_idx), device=str(device), fine_tuned=init is not None)
+                    val_samples=len(val_idx), device=str(device), fine_tuned=init is not None,
+                    teachers=samples.teacher_counts())
     if steps is not None:
         training["steps"] = steps
     boards = tuple(rows)

@@ -86,7 +86,7 @@ def collect_round(rig, expert, policy, *, seeds, min_labels, beta, noise, label_
         if rows["s"]:
             parts.append(Samples.build(np.array(rows["s"]), np.array(rows["u"]), episode=episode,
                                        step=np.array(rows["step"]), source="online", solver=rows["solver"],
-                                       waypoint=np.array(rows["wp"])))
+                                       waypoint=np.array(rows["wp"]), teacher=expert.teacher))
             labels += len(rows["s"])
     return parts, labels, statuses
 

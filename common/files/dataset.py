@@ -6,7 +6,8 @@ is ``MAGIC`` followed by frames; a frame is ``u32 length, u32 crc32`` and a
 version, creation time, the writer's metadata); every later frame is one
 chunk of samples as columns: the visited states, the labels, and each row's
 provenance (episode, step, source, the policy version that visited the state,
-the labelling solver, its status, solve time and warm start, a state number).
+the labelling solver, its status, solve time and warm start, a state number,
+and the teacher: which expert, by its settings, gave the label).
 A state no solver could label is kept with NaN commands and solver ``none``,
 and never trained on (:attr:`Samples.trainable`).
 
@@ -44,8 +45,9 @@ from common.samples import (  # noqa: F401  (re-exported: the shards' row type a
 log = logging.getLogger(__name__)
 
 SCHEMA = "labyrinth-dataset"
-READABLE_VERSIONS = (1, 2)
-"""Version 1 shards (no per-row provenance) still read, with unknown status and solve time."""
+READABLE_VERSIONS = (1, 2, 3)
+"""Version 1 shards (no per-row provenance) still read, with unknown status and solve time; version 1 and 2
+shards with an unknown teacher."""
 MAGIC = b"LABYDS\x00\x01"
 SUFFIX = ".lds"
 _MAX_FRAME = 1 << 30
@@ -294,7 +296,8 @@ def _header(path: Path, payload: bytes) -> dict:
 
 
 def summary(paths: Iterable[str | Path]) -> dict:
-    """What a dataset holds: samples, distinct states (by episode and state id), counts by solver and source, boards.
+    """What a dataset holds: samples, distinct states (by episode and state id), counts by solver, source and
+    teacher, boards.
 
     Where the shards name the states file they label (``labyrinth label``), also
     how many of its states are missing and how many rows repeat a state id.
@@ -309,7 +312,8 @@ def summary(paths: Iterable[str | Path]) -> dict:
     solvers.update({str(k): int(v) for k, v in zip(names, counts)})
     sources = {name: int((samples.source == i).sum()) for i, name in enumerate(SOURCES)}
     out = {"samples": len(samples), "unique_states": int(len(unique)), "repeated_state_ids": int(len(numbered) - len(unique)),
-           "solvers": solvers, "sources": sources, "trainable": int(samples.trainable.sum()),
+           "solvers": solvers, "sources": sources, "teachers": samples.teacher_counts(),
+           "trainable": int(samples.trainable.sum()),
            "boards": sorted({str(m["board"]) for m in metas if "board" in m}), "shards": len(shards)}
     expected = {(m.get("states_digest"), m.get("states")) for m in metas if "states_digest" in m}
     if len(expected) == 1:

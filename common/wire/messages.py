@@ -28,6 +28,8 @@ from common.wire.schema import Blob, Numbers, TextList, array, flag, integer, re
 
 NAME = r"[A-Za-z0-9_.-]{1,64}"
 """Process, rig and worker names: they appear in key expressions."""
+TEACHER = r"[A-Za-z0-9_.:@-]{1,80}"
+"""A teacher's name (common/teachers.py): ``mpc@3fa2c1d09b``, ``mpc-privileged@...``, ``stand-in``."""
 MAX_ROWS = 4096
 
 
@@ -56,13 +58,15 @@ class LabelledBatch:
     """The expert's labels for one state batch, row by row with their provenance."""
 
     KIND: ClassVar[str] = "labels"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    """2: ``teacher``, the expert that gave the labels (issue 36: a privileged expert's labels are another teacher's)."""
     ROWS: ClassVar[tuple[int, int]] = (1, MAX_ROWS)
 
     rig: str = text(NAME, doc="the actor that visited the states")
     seq: int = integer(0, doc="the state batch's number")
     episode: int = integer(0, doc="episode id")
     worker: str = text(NAME, doc="the labelling worker")
+    teacher: str = text(TEACHER, doc="the expert that gave the labels, KIND@DIGEST of its settings (common/teachers.py)")
     state_ids: np.ndarray = array(np.int64, ("n",), doc="state id of each row")
     steps: np.ndarray = array(np.int32, ("n",), doc="control step of each state")
     waypoints: np.ndarray = array(np.int32, ("n",), doc="last waypoint reached at each state, as the expert was told")

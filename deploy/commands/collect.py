@@ -5,7 +5,10 @@
 labels are the MPC expert's (``labeler.expert.Expert.label``: the nonlinear
 MPC, the linear MPC as fallback, each row with its solver, status, solve time
 and warm start; a state neither could label is kept with NaN commands), and
-``--driver mpc`` lets the closed-loop MPC drive. Behaviour cloning lets the
+``--driver mpc`` lets the closed-loop MPC drive. ``mpc-privileged`` (labeller
+or driver) is the expert told each episode's true ball and lean
+(``labeler.privileged``): its rows name another teacher
+(``mpc-privileged@DIGEST``, ``labyrinth data info``). Behaviour cloning lets the
 expert drive and label; DAgger lets the network drive (``--driver nn --model
 M``) and the expert label. Samples go to append-only shards in ``--out`` (see
 common/files/dataset.py); ``--run`` names the run, so that the episode ids of runs
@@ -68,8 +71,10 @@ class CollectOptions:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("collect", help="write labelled states from simulated episodes to dataset shards", description=__doc__)
     add_layout(p)
-    controllers.add_choice(p, help="labeller of every visited state (mpc: the expert's label)")
-    controllers.add_choice(p, "--driver", default=None, help="controller that steers the ball (default: the labeller)")
+    controllers.add_choice(p, help="labeller of every visited state (mpc: the expert's label; mpc-privileged: the "
+                           "expert told each episode's true ball and lean, another teacher)", privileged=True)
+    controllers.add_choice(p, "--driver", default=None, help="controller that steers the ball (default: the labeller)",
+                           privileged=True)
     Episodes.add(p, default=10)
     p.add_argument("--noise", type=non_negative_float, default=0.0, metavar="RAD_S",
                    help="std of Gaussian noise on the executed command, never on the label (default: 0)")
@@ -87,16 +92,18 @@ def main(options: CollectOptions) -> int:
                          "episode seeds are 32-bit, pass a smaller --seed")
     layout = layouts.load(options.layout)
     rig_cfg = options.rig.config()
-    driver = controllers.make(options.driver, layout, rig_cfg)
-    if options.labeller == options.driver and options.labeller.name != "mpc":
+    rig = SimRig(layout, rig_cfg)
+    truth = controllers.simulator_truth(rig)
+    driver = controllers.make(options.driver, layout, rig_cfg, truth=truth)
+    if options.labeller == options.driver and options.labeller.name not in ("mpc", controllers.PRIVILEGED):
         labeller = ControllerLabeller(driver)  # a stateless controller labels what it drives with
     else:
-        labeller = controllers.make_labeller(options.labeller, layout, rig_cfg)
+        labeller = controllers.make_labeller(options.labeller, layout, rig_cfg, truth=truth)
     version = controllers.describe(driver).get("policy_version", NO_POLICY)
     meta = {"board": layout.name, "run": options.run, "labeller": options.labeller.name, "driver": options.driver.name,
-            "noise": options.noise, "rig": config.to_dict(rig_cfg)}
+            "noise": options.noise, "rig": config.to_dict(rig_cfg), "teacher": labeller.teacher}
     with ShardWriter(options.out, meta=meta) as writer:
-        stats = collect(SimRig(layout, rig_cfg), driver=driver, labeller=labeller, seeds=options.episodes.seeds,
+        stats = collect(rig, driver=driver, labeller=labeller, seeds=options.episodes.seeds,
                         writer=writer, run=options.run, source=options.source, policy_version=version,
                         noise=options.noise, rng=np.random.default_rng(options.episodes.seed))
     print(json.dumps({"out": options.out, "run": options.run, "shards": [str(p) for p in writer.paths],

@@ -254,7 +254,8 @@ def to_samples(labels: LabelledBatch, states: StateFile) -> Samples:
     first = np.searchsorted(states.records["path"], path)  # ids are ordered along the path
     return Samples.build(labels.states, labels.commands, episode=episodes, step=(ids - first).astype(np.int32),
                          source="offline", solver=labels.solvers, status=labels.statuses, solve_ms=labels.solve_ms,
-                         warm=labels.warm, policy_version=NO_POLICY, state_id=ids, waypoint=labels.waypoints)
+                         warm=labels.warm, policy_version=NO_POLICY, state_id=ids, waypoint=labels.waypoints,
+                         teacher=labels.teacher)
 
 
 class DirectoryLock:

@@ -23,6 +23,7 @@ class _Spy:
 
     def __init__(self, inner):
         self.inner, self.asked = inner, []
+        self.teacher = inner.teacher
 
     def label(self, state, context):
         self.asked.append((state.copy(), context))
@@ -95,6 +96,8 @@ def test_two_runs_into_one_dataset_keep_their_episodes_apart(test_board, tmp_pat
 
 class _Refusing:
     """Refuses every state right of x = 0, labels the others with zeros."""
+
+    teacher = "controller:refusing"
 
     def label(self, state, context):
         if state[0] > -0.05:

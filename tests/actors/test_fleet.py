@@ -51,7 +51,7 @@ class Pool:
             self.in_flight -= 1
             publisher = self._publishers[batch.rig]
         self.bus.put(publisher, LabelledBatch(
-            rig=batch.rig, seq=batch.seq, episode=batch.episode, worker="w0", state_ids=batch.state_ids,
+            rig=batch.rig, seq=batch.seq, episode=batch.episode, worker="w0", teacher="mpc@0123456789", state_ids=batch.state_ids,
             steps=batch.steps, waypoints=batch.waypoints, states=batch.states, commands=np.full((n, 2), 0.1, np.float32),
             solvers=("nmpc",) * n, statuses=("ok",) * n, solve_ms=np.full(n, self.delay_s * 1e3, np.float32),
             warm=np.ones(n, bool), policy_version=batch.policy_version, sent=batch.time, time=time.time(),

@@ -61,7 +61,7 @@ class ScriptedLabeller:
         time.sleep(delay_s)  # the behaviour under test: a labeller this slow to answer
         n = len(batch.states)
         self.bus.put(self._pub, LabelledBatch(
-            rig=batch.rig, seq=batch.seq, episode=batch.episode, worker="w0", state_ids=batch.state_ids,
+            rig=batch.rig, seq=batch.seq, episode=batch.episode, worker="w0", teacher="mpc@0123456789", state_ids=batch.state_ids,
             steps=batch.steps, waypoints=batch.waypoints, states=batch.states, commands=np.tile(self.command, (n, 1)),
             solvers=("nmpc",) * n, statuses=("ok",) * n, solve_ms=np.ones(n, np.float32), warm=np.ones(n, bool),
             policy_version=batch.policy_version, sent=batch.time, time=time.time(), urgent=batch.urgent))

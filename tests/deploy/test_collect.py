@@ -36,3 +36,21 @@ def test_collect_runs_into_one_dataset_get_their_own_episode_ids(tmp_path, capsy
     rows = dataset.read([out])
     assert runs[0] != runs[1] and len(np.unique(rows.episode)) == 2
     assert [h["meta"]["run"] for h in dataset.headers([out])] == runs
+
+
+def test_collect_with_the_privileged_labeller_names_its_own_teacher_and_labels_otherwise(tmp_path, capsys):
+    runs = {}
+    for name in ("mpc", "mpc-privileged"):  # the same episodes (seeds, rig and baseline driver), two labellers
+        out = tmp_path / name
+        assert main(["collect", "--layout", "test", "--controller", name, "--driver", "baseline", "--episodes", "2",
+                     "--timeout", "0.5", "--run", "r1", "--out", str(out)]) == 0
+        assert main(["data", "info", str(out), "--json"]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        runs[name] = (dataset.read([out]), json.loads(lines[-1]), dataset.headers([out])[0]["meta"])
+    (nominal, nominal_info, _), (privileged, info, meta) = runs["mpc"], runs["mpc-privileged"]
+    [teacher] = info["teachers"]
+    assert teacher.startswith("mpc-privileged@") and info["teachers"][teacher] == len(privileged) == 56
+    assert list(nominal_info["teachers"]) != [teacher] and list(nominal_info["teachers"])[0].startswith("mpc@")
+    assert meta["teacher"] == teacher and meta["labeller"] == "mpc-privileged"
+    np.testing.assert_array_equal(privileged.states, nominal.states)  # the rows keep the estimates as given
+    assert np.abs(privileged.commands - nominal.commands).max() > 1e-3  # labelled by an expert told the truth

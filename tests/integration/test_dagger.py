@@ -76,7 +76,7 @@ def _nan_states() -> bytes:
 
 def _nan_labels() -> bytes:
     return wire.encode(LabelledBatch(
-        rig="rig-0", seq=0, episode=1, worker="w9", state_ids=np.arange(1), steps=np.zeros(1, np.int32), waypoints=np.zeros(1, np.int32),
+        rig="rig-0", seq=0, episode=1, worker="w9", teacher="mpc@0123456789", state_ids=np.arange(1), steps=np.zeros(1, np.int32), waypoints=np.zeros(1, np.int32),
         states=np.full((1, 6), np.nan, np.float32), commands=np.zeros((1, 2), np.float32), solvers=("nmpc",),
         statuses=("ok",), solve_ms=np.ones(1, np.float32), warm=np.zeros(1, bool), policy_version=0, sent=0.0,
         time=0.0, urgent=False))

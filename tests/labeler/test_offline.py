@@ -123,6 +123,7 @@ def test_every_state_is_labelled_once_and_the_shards_keep_provenance(tmp_path, s
     np.testing.assert_array_equal(samples.waypoint[order], states.records["waypoint"])
     assert set(samples.solver_names()) <= {"nmpc", "lmpc"} and samples.warm.sum() >= N - N // CHUNK
     assert np.all(samples.source == dataset.SOURCES.index("offline"))
+    assert samples.teacher_counts() == {workers["w0"].expert.teacher: N}  # the offline expert names itself
     meta = dataset.headers([out])[0]["meta"]
     assert meta["states_digest"] == states.digest and meta["expert"]["warm_shift"] is False
     again = label_states(states, LocalBackend(workers), out, OfflineConfig(chunk=CHUNK))

@@ -1,5 +1,6 @@
 """The privileged MPC reads the episode's truth at each reset, builds an expert only for a new true model, and
-hands every state on with the board's lean added to its tilt."""
+hands every state on with the board's lean added to its tilt; as a labeller it does the same per episode and names
+its own teacher."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -7,9 +8,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from common import teachers
 from common.dynamics import PlateModel
-from common.roles import StepContext
-from labeler.privileged import Privilege, PrivilegedMpc
+from common.roles import Label, StepContext
+from labeler.config import ExpertConfig
+from labeler.expert import settings
+from labeler.privileged import Privilege, PrivilegedLabeller, PrivilegedMpc
 
 
 class _Recorder:
@@ -75,3 +79,44 @@ def test_a_lean_that_is_not_two_finite_angles_is_refused(lean):
     policy, _ = _privileged([Privilege(PlateModel(), lean)])
     with pytest.raises(ValueError, match="two finite angles"):
         policy.reset(0)
+
+
+class _Labels:
+    """An expert's labelling surface that records the states it labels (its commands are the state's tilt)."""
+
+    def __init__(self, model: PlateModel):
+        self.model, self.config, self.dt = model, ExpertConfig(), 1 / 55
+        self.states: list[np.ndarray] = []
+        self.forgotten = 0
+
+    def label(self, state, context):
+        self.states.append(np.array(state))
+        return Label(commands=np.array(state[4:6]), solver="nmpc", status="ok", solve_ms=1.0, iterations=1, warm=False,
+                     nmpc_ms=1.0)
+
+    def forget(self):
+        self.forgotten += 1
+
+
+def test_the_privileged_labeller_reads_each_episode_s_truth_after_forget_and_names_another_teacher():
+    damp, lean = PlateModel(damping=0.31), np.array([0.003, -0.002])
+    told = iter([Privilege(damp, lean), Privilege(PlateModel(), np.zeros(2))])
+    built: list[PlateModel] = []
+
+    def build(model):
+        built.append(model)
+        return _Labels(model)
+
+    labeller = PrivilegedLabeller(_Labels(PlateModel()), truth=lambda: next(told), build=build)
+    state = np.array([0.01, -0.02, 0.1, 0.2, 0.05, -0.04])
+    labeller.forget()
+    first = labeller.label(state, StepContext(0, 0, 0))
+    labeller.label(state, StepContext(1, 0, 0))  # the same episode: the truth is not read again
+    assert built == [damp] and labeller.expert.model == damp
+    np.testing.assert_allclose(first.commands, state[4:6] + lean)  # the expert saw the board's true tilt
+    labeller.forget()
+    labeller.label(state, StepContext(0, 0, 1))
+    assert built == [damp, PlateModel()]
+    np.testing.assert_array_equal(labeller.expert.states[-1], state)  # no lean in the second episode
+    nominal = teachers.name(teachers.MPC, settings(ExpertConfig(), PlateModel(), 1 / 55))
+    assert labeller.teacher.startswith("mpc-privileged@") and labeller.teacher.split("@")[1] == nominal.split("@")[1]

@@ -35,7 +35,7 @@ class Echo:
         b = self.decoder.decode(payload, "states")
         n = len(b.states)
         return wire.encode(LabelledBatch(
-            rig=b.rig, seq=b.seq, episode=b.episode, worker="echo", state_ids=b.state_ids, steps=b.steps,
+            rig=b.rig, seq=b.seq, episode=b.episode, worker="echo", teacher="mpc@0123456789", state_ids=b.state_ids, steps=b.steps,
             waypoints=b.waypoints, states=b.states, commands=np.zeros((n, 2), np.float32), solvers=("nmpc",) * n,
             statuses=("ok",) * n, solve_ms=np.ones(n, np.float32), warm=np.zeros(n, bool),
             policy_version=b.policy_version, sent=b.time, time=time.time(), urgent=b.urgent))

@@ -30,7 +30,7 @@ N = 8
 def _labels(seq: int, rig: str = "rig-0") -> LabelledBatch:
     rng = np.random.default_rng(seq)
     states = rng.normal(0, 0.05, (N, 6)).astype(np.float32)
-    return LabelledBatch(rig=rig, seq=seq, episode=7, worker="w0", state_ids=np.arange(seq * N, (seq + 1) * N),
+    return LabelledBatch(rig=rig, seq=seq, episode=7, worker="w0", teacher="mpc@0123456789", state_ids=np.arange(seq * N, (seq + 1) * N),
                          steps=np.arange(N, dtype=np.int32), waypoints=np.zeros(N, np.int32), states=states,
                          commands=np.tanh(states[:, :2]).astype(np.float32), solvers=("nmpc",) * N,
                          statuses=("ok",) * N, solve_ms=np.ones(N, np.float32), warm=np.ones(N, bool), policy_version=0,

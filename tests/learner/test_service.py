@@ -26,7 +26,7 @@ def _labels(seq: int, n: int = 20, failed: int = 0) -> LabelledBatch:
     commands = np.tanh(states[:, :2] * 10).astype(np.float32)
     solvers = ["nmpc"] * (n - failed) + ["none"] * failed
     commands[n - failed:] = np.nan
-    return LabelledBatch(rig="rig-0", seq=seq, episode=1, worker="w0", state_ids=np.arange(seq * n, (seq + 1) * n),
+    return LabelledBatch(rig="rig-0", seq=seq, episode=1, worker="w0", teacher="mpc@0123456789", state_ids=np.arange(seq * n, (seq + 1) * n),
                          steps=np.arange(n, dtype=np.int32), waypoints=np.zeros(n, np.int32), states=states,
                          commands=commands, solvers=tuple(solvers), statuses=("ok",) * n, solve_ms=np.ones(n, np.float32),
                          warm=np.ones(n, bool), policy_version=0, sent=0.0, time=time.time(), urgent=False)
@@ -75,6 +75,7 @@ def test_store_train_publish_and_serve(tmp_path, kind):
     stored = dataset.read([tmp_path / "data"])
     assert len(stored) == 120 and int((~stored.trainable).sum()) == 5
     np.testing.assert_array_equal(np.sort(stored.state_id), np.arange(120))
+    assert stored.teacher_counts() == {"mpc@0123456789": 120}  # each row names the labels' teacher
     versions = [w.version for w in received.weights]
     assert versions[:2] == [1, 2]
     assert latest is not None and latest.version == versions[-1]

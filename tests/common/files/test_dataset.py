@@ -166,6 +166,26 @@ def test_a_version_1_shard_still_reads(tmp_path):
     assert [back.statuses[k] for k in back.status] == ["unknown", "unknown"] and np.isnan(back.solve_ms).all()
 
 
+def test_each_row_names_its_teacher_through_concat_and_shards_and_a_version_2_shard_reads_unknown(tmp_path):
+    from common import codec
+
+    nominal = Samples.build(np.zeros((2, 6)), np.ones((2, 2)), episode=1, step=np.arange(2), source="online",
+                            solver="nmpc", teacher="mpc@0123456789")
+    privileged = Samples.build(np.zeros((3, 6)), np.ones((3, 2)), episode=2, step=np.arange(3), source="online",
+                               solver="nmpc", teacher="mpc-privileged@0123456789")
+    with ShardWriter(tmp_path / "new") as w:
+        w.append(dataset.concat([nominal, privileged]))
+    back = dataset.read([tmp_path / "new"])
+    assert [back.teachers[k] for k in back.teacher] == ["mpc@0123456789"] * 2 + ["mpc-privileged@0123456789"] * 3
+    v2 = {k: v for k, v in nominal.to_columns().items() if k not in ("teacher", "teachers")}
+    header = {"schema": dataset.SCHEMA, "version": 2, "created": 0.0, "meta": {}}
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "shard-000000.lds").write_bytes(
+        dataset.MAGIC + dataset._frame(codec.encode(header)) + dataset._frame(codec.encode(v2)))
+    summary = dataset.summary([tmp_path / "new", tmp_path / "old"])
+    assert summary["teachers"] == {"mpc@0123456789": 2, "mpc-privileged@0123456789": 3, "unknown": 2}
+
+
 def test_a_frame_with_a_wrong_column_dtype_is_a_dataset_error():
     columns = _samples(3, 1).to_columns()
     columns["step"] = np.array(["a", "b", "c"])

@@ -21,7 +21,7 @@ def states(n: int = 3, **changes) -> StateBatch:
 
 
 def labels(n: int = 2, **changes) -> LabelledBatch:
-    values = dict(rig="rig-0", seq=4, episode=7, worker="w0", state_ids=np.arange(n), steps=np.arange(n, dtype=np.int32),
+    values = dict(rig="rig-0", seq=4, episode=7, worker="w0", teacher="mpc@0123456789", state_ids=np.arange(n), steps=np.arange(n, dtype=np.int32),
                   waypoints=np.zeros(n, np.int32), states=np.zeros((n, 6), np.float32), commands=np.zeros((n, 2), np.float32), solvers=("nmpc",) * n,
                   statuses=("ok",) * n, solve_ms=np.ones(n, np.float32), warm=np.zeros(n, bool), policy_version=1,
                   sent=1.0, time=2.0, urgent=False)

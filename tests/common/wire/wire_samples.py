@@ -23,7 +23,7 @@ def example(kind: str, **changes):
                               steps=np.arange(n, dtype=np.int32), waypoints=np.ones(n, np.int32),
                               states=np.linspace(-0.1, 0.1, 6 * n, dtype=np.float32).reshape(n, 6), policy_version=2,
                               time=1.0e9, urgent=False),
-        LabelledBatch.KIND: dict(rig="rig-x", seq=4, episode=7, worker="w0", state_ids=np.arange(n),
+        LabelledBatch.KIND: dict(rig="rig-x", seq=4, episode=7, worker="w0", teacher="mpc@0123456789", state_ids=np.arange(n),
                                  steps=np.arange(n, dtype=np.int32), waypoints=np.zeros(n, np.int32),
                                  states=np.zeros((n, 6), np.float32),
                                  commands=np.array([[0.1, 0.2]] * (n - 1) + [[np.nan, np.nan]], np.float32),

@@ -1,0 +1,29 @@
+"""A teacher's name tells apart experts whose labels differ (settings, model, period) and nothing else."""
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+
+import pytest
+
+from common import teachers
+from common.dynamics import PlateModel
+from labeler.config import ExpertConfig, NmpcConfig
+from labeler.expert import settings
+
+
+def _name(config=ExpertConfig(), model=PlateModel(), dt=1 / 55):
+    return teachers.name(teachers.MPC, settings(config, model, dt))
+
+
+def test_the_same_expert_is_one_teacher_and_any_change_of_what_its_labels_depend_on_is_another():
+    assert re.fullmatch(r"mpc@[0-9a-f]{10}", _name())
+    assert _name() == _name(ExpertConfig(), PlateModel(), 1 / 55)
+    others = {_name(ExpertConfig(nmpc=NmpcConfig(hole_margin_m=0.004))), _name(model=PlateModel(damping=0.3)),
+              _name(dt=1 / 50), _name(replace(ExpertConfig(), plan_delay_steps=0))}
+    assert len(others) == 4 and _name() not in others
+
+
+def test_an_unknown_kind_is_refused():
+    with pytest.raises(ValueError, match="unknown expert kind"):
+        teachers.name("lqr", {})
