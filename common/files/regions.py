@@ -89,7 +89,9 @@ def from_dict(raw: object, *, board: str, waypoints: int, half_extent: np.ndarra
     if not isinstance(raw, dict) or not isinstance(raw.get("regions"), list) or not raw["regions"]:
         raise RegionError(f"{where}: expected an object with a non-empty list \"regions\"")
     if raw.get("board", board) != board:
-        raise RegionError(f"{where}: made for board {raw.get('board')!r}, not {board!r}; pass the matching --layout")
+        raise RegionError(f"{where}: made for board {raw.get('board')!r}, but the layout's name is {board!r}; write "
+                          f"\"board\": \"{board}\" in the map (a layout's own name, which for a built-in board may "
+                          "differ from the name --layout takes) or pass the layout it was made for (--layout)")
     regions = []
     for i, item in enumerate(raw["regions"]):
         label = f"{where}: region {i}"
