@@ -124,7 +124,7 @@ def main(options: TrainOptions) -> int:
     samples = sum(len(s) for s in by_board.values())
     modelfile.save(options.out, result.policy)
     print(json.dumps({"out": str(options.out), "log": str(log_path), "board": board, "boards": list(boards),
-                      "samples": samples,
+                      "samples": samples, "teachers": result.policy.meta.training.get("teachers", {}),
                       "epochs": cfg.epochs, "device": result.device, "policy_version": result.policy.meta.policy_version,
                       "learner/loss": result.train_loss, "learner/val_loss": result.val_loss}))
     return 0

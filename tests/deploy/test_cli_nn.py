@@ -151,6 +151,10 @@ def test_train_threads_sets_torch_s_cpu_threads(capsys, tmp_path):
         torch.set_num_threads(before)
 
 
+TEACHERS = {"brio": "mpc@0123456789", "cyberrunner_easy": "mpc-privileged@0123456789"}
+"""The teacher of each board's rows in :func:`_board_shards` (two teachers, so that a count cannot be right by chance)."""
+
+
 def _board_shards(root, boards, rng):
     """A small labelled dataset per board, its states on that board's path."""
     from common import layout as layouts
@@ -162,7 +166,7 @@ def _board_shards(root, boards, rng):
         states = np.concatenate([lay.waypoints[at] + rng.normal(0, 0.005, (60, 2)), rng.normal(0, 0.05, (60, 4))], 1)
         with dataset.ShardWriter(root / board, meta={"board": board}) as w:
             w.append(dataset.Samples.build(states, rng.normal(size=(60, 2)), episode=1, step=np.arange(60),
-                                           source="offline", solver="nmpc", waypoint=at))
+                                           source="offline", solver="nmpc", waypoint=at, teacher=TEACHERS[board]))
 
 
 def test_train_on_several_boards_needs_the_board_free_inputs_and_records_the_boards(capsys, tmp_path):
@@ -175,7 +179,9 @@ def test_train_on_several_boards_needs_the_board_free_inputs_and_records_the_boa
     assert main(["train", *data, *small, "--features", "relative", "--out", str(joint)]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["boards"] == ["brio", "cyberrunner_easy"] and printed["samples"] == 120
+    assert printed["teachers"] == {"mpc@0123456789": 60, "mpc-privileged@0123456789": 60}  # the rows it learnt from
     meta = modelfile.load(joint).meta
+    assert meta.training["teachers"] == printed["teachers"]
     assert meta.boards == ("brio", "cyberrunner_easy") and meta.board == "brio+cyberrunner_easy"
     assert meta.training["samples_per_board"] == {"brio": 60, "cyberrunner_easy": 60}
     assert main(["train", *data, *small, "--features", "path", "--out", str(tmp_path / "p.safetensors")]) == 2
