@@ -8,7 +8,8 @@ started with ``--resume`` (the supervisor restarts it so) reads them back::
     state.numbers.first(rig, seq)      # False for a batch it had stored (a labeller's cache sends it again)
 
 A crash between the frame and its ledger line leaves a batch stored but not in the ledger; ``recent`` (the
-state ids of the last rows stored) catches its repeat. A torn last frame or line (the crash mid-write) is cut.
+state ids of the last rows stored) catches its repeat, which is not stored again but writes the missing ledger
+line, so that the ledger lists every batch the shards hold. A torn last frame or line (the crash mid-write) is cut.
 """
 from __future__ import annotations
 
@@ -41,7 +42,20 @@ class Ledger:
     def __init__(self, data_dir: Path):
         self.path = Path(data_dir) / LEDGER
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._cut_torn_line()
         self._file = open(self.path, "a")
+
+    def _cut_torn_line(self) -> None:
+        """Cut a last line a crash left without its newline, so that the next line starts a line of its own (else
+        it would be glued to the fragment and unreadable)."""
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        end = data.rfind(b"\n") + 1
+        if end < len(data):
+            log.warning("learner: %s ended in a torn line (a crash mid-write); cut %d bytes", self.path, len(data) - end)
+            with open(self.path, "r+b") as f:
+                f.truncate(end)
 
     def append(self, rig: str, seq: int, rows: int) -> None:
         self._file.write(json.dumps([rig, int(seq), int(rows)]) + "\n")

@@ -145,7 +145,11 @@ class LearnerService:
 
     def _store(self, labels: LabelledBatch) -> None:
         self._received_at = time.monotonic()
-        if not self._numbers.first(labels.rig, labels.seq) or self._stored_before(labels):  # again: stored once
+        if not self._numbers.first(labels.rig, labels.seq):  # again: stored once
+            self.report.count(m.DUPLICATES_IGNORED, len(labels.states))
+            return
+        if self._stored_before(labels):  # a dead learner stored its frame but not its ledger line: write the line
+            self._ledger.append(labels.rig, labels.seq, len(labels.states))
             self.report.count(m.DUPLICATES_IGNORED, len(labels.states))
             return
         samples = to_samples(labels)

@@ -75,7 +75,8 @@ def test_a_resumed_learner_holds_what_it_stored_and_its_version(tmp_path):
 
 
 def test_a_batch_stored_but_not_in_the_ledger_is_not_stored_again(tmp_path):
-    """The learner died between a batch's shard frame and its ledger line: the shards' state ids catch the repeat."""
+    """The learner died between a batch's shard frame and its ledger line: the shards' state ids catch the repeat,
+    which writes the missing line (else the run's accounting, batch by batch, finds the batch lost)."""
     _serve(tmp_path, [_labels(s) for s in range(3)], resume_run=False)
     ledger = tmp_path / "data" / LEDGER
     lines = ledger.read_text().splitlines()
@@ -84,6 +85,7 @@ def test_a_batch_stored_but_not_in_the_ledger_is_not_stored_again(tmp_path):
     assert totals[m.STORED] == 4 * N and totals[m.DUPLICATES_IGNORED] == N
     stored = dataset.read([tmp_path / "data"])
     assert len(stored) == 4 * N and len(np.unique(stored.state_id)) == 4 * N
+    assert [(seq, rows) for _, seq, rows in read_ledger(tmp_path / "data")] == [(0, N), (1, N), (2, N), (3, N)]
 
 
 def test_without_resume_a_new_learner_starts_empty(tmp_path):
