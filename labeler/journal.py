@@ -5,7 +5,7 @@ recovery caches still hold, some of which the dead one had answered. With a jour
 (``RUN_DIR/labeler/labelled.jsonl``) it knows which: it counts each batch once across incarnations (its
 ``labelled``, ``failed``, ``fallback``, ``warm`` and ``busy_s``), and counts as gaps only the numbers that no
 incarnation has seen. The line is written, flushed, before the labels go out; a line torn by the kill is
-skipped when read.
+cut before the next incarnation appends, and skipped when read (:mod:`common.files.jsonlines`).
 
 ::
 
@@ -20,6 +20,8 @@ import json
 import logging
 from dataclasses import astuple, dataclass, fields
 from pathlib import Path
+
+from common.files import jsonlines
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +49,7 @@ class Journal:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.entries: dict[tuple[str, int], Entry] = {(e.rig, e.seq): e for e in read(self.path)}
         """(rig, seq) -> the first entry of each batch, earlier incarnations' included."""
-        self._file = open(self.path, "a")
+        self._file = jsonlines.open_append(self.path, who="labeler")
 
     def first(self, rig: str, seq: int) -> bool:
         """Whether no incarnation has journaled this batch yet."""
@@ -73,15 +75,9 @@ class Journal:
 
 def read(path: Path) -> list[Entry]:
     """Every entry of the journal at ``path``; a torn or unreadable line is skipped (logged)."""
-    try:
-        lines = Path(path).read_text().splitlines()
-    except FileNotFoundError:
-        return []
-    out = []
-    for number, line in enumerate(lines, 1):
-        try:
-            rig, seq, rows, failed, fallback, warm, busy_s = json.loads(line)
-            out.append(Entry(str(rig), int(seq), int(rows), int(failed), int(fallback), int(warm), float(busy_s)))
-        except (ValueError, TypeError):
-            log.warning("labeler: %s line %d unreadable (a torn write); skipped", path, number)
-    return out
+    return jsonlines.read(path, _entry, who="labeler")
+
+
+def _entry(value) -> Entry:
+    rig, seq, rows, failed, fallback, warm, busy_s = value
+    return Entry(str(rig), int(seq), int(rows), int(failed), int(fallback), int(warm), float(busy_s))

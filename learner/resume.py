@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.files import dataset, modelfile
+from common.files import dataset, jsonlines, modelfile
 from common.files.dataset import Samples
 from common.files.modelfile import PolicyWeights
 from common.wire.sequence import BatchNumbers
@@ -42,20 +42,7 @@ class Ledger:
     def __init__(self, data_dir: Path):
         self.path = Path(data_dir) / LEDGER
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._cut_torn_line()
-        self._file = open(self.path, "a")
-
-    def _cut_torn_line(self) -> None:
-        """Cut a last line a crash left without its newline, so that the next line starts a line of its own (else
-        it would be glued to the fragment and unreadable)."""
-        if not self.path.exists():
-            return
-        data = self.path.read_bytes()
-        end = data.rfind(b"\n") + 1
-        if end < len(data):
-            log.warning("learner: %s ended in a torn line (a crash mid-write); cut %d bytes", self.path, len(data) - end)
-            with open(self.path, "r+b") as f:
-                f.truncate(end)
+        self._file = jsonlines.open_append(self.path, who="learner")
 
     def append(self, rig: str, seq: int, rows: int) -> None:
         self._file.write(json.dumps([rig, int(seq), int(rows)]) + "\n")
@@ -67,17 +54,12 @@ class Ledger:
 
 def read_ledger(data_dir: Path) -> list[tuple[str, int, int]]:
     """(rig, seq, rows) of every batch the ledger in ``data_dir`` lists; a torn last line is skipped."""
-    path = Path(data_dir) / LEDGER
-    if not path.exists():
-        return []
-    out = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
-        try:
-            rig, seq, rows = json.loads(line)
-            out.append((str(rig), int(seq), int(rows)))
-        except (ValueError, TypeError):
-            log.warning("learner: %s line %d unreadable (a torn write); skipped", path, number)
-    return out
+    return jsonlines.read(Path(data_dir) / LEDGER, _ledger_line, who="learner")
+
+
+def _ledger_line(value) -> tuple[str, int, int]:
+    rig, seq, rows = value
+    return str(rig), int(seq), int(rows)
 
 
 @dataclass
