@@ -68,6 +68,21 @@ def _read(truth: Callable[[], Privilege]) -> tuple[Privilege, np.ndarray]:
     return told, lean
 
 
+def _built(build: Callable[[PlateModel], Expert], model: PlateModel, seconds: list[float]) -> Expert:
+    """``build(model)``, its seconds appended to ``seconds``."""
+    t0 = time.perf_counter()
+    expert = build(model)
+    seconds.append(time.perf_counter() - t0)
+    return expert
+
+
+def _leaning(state: np.ndarray, lean: np.ndarray) -> np.ndarray:
+    """A copy of ``state`` with the board's lean added to its tilt (the caller's estimate is left as it was)."""
+    seen = np.array(state, dtype=float)
+    seen[4:6] += lean
+    return seen
+
+
 class PrivilegedMpc(Controller):
     """:class:`MpcPolicy` with each episode's true ball: see the module docstring."""
 
@@ -89,17 +104,13 @@ class PrivilegedMpc(Controller):
     def reset(self, seed: int) -> None:
         told, lean = _read(self._truth)
         if told.model != self.policy.expert.model:
-            t0 = time.perf_counter()
-            self.policy.use_expert(self._expert(told.model))
-            self.build_s.append(time.perf_counter() - t0)
+            self.policy.use_expert(_built(self._expert, told.model, self.build_s))
             log.debug("mpc-privileged: episode %d: expert built for its true model in %.2f s", seed, self.build_s[-1])
         self.lean = lean
         self.policy.reset(seed)
 
     def act(self, state: np.ndarray, context: StepContext) -> np.ndarray:
-        seen = np.array(state, dtype=float)
-        seen[4:6] += self.lean
-        return self.policy.act(seen, context)
+        return self.policy.act(_leaning(state, self.lean), context)
 
     def describe(self) -> dict:
         """The MPC's summary fields, and how many experts were built per true model and how long each took."""
@@ -135,10 +146,6 @@ class PrivilegedLabeller:
         if not self._told:
             told, self.lean = _read(self._truth)
             if told.model != self.expert.model:
-                t0 = time.perf_counter()
-                self.expert = self._build(told.model)
-                self.build_s.append(time.perf_counter() - t0)
+                self.expert = _built(self._build, told.model, self.build_s)
             self._told = True
-        seen = np.array(state, dtype=float)
-        seen[4:6] += self.lean
-        return self.expert.label(seen, context)
+        return self.expert.label(_leaning(state, self.lean), context)
