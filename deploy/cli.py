@@ -14,13 +14,14 @@ from common.files.statefile import StateFileError
 from actors.native_policy import Unavailable
 from actors.ros.config import RigError
 from common.wire.transport import TransportError
-from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, drill, eval, fake_rig, label, labeler,
-                             layout, learner, moe, monitor, record, replay, router, run, show, sim, train)
+from labeler.kernels import KernelError
+from deploy.commands import (actor, augment, bench, certs, collect, dagger, data, drill, eval, fake_rig, kernels, label,
+                             labeler, layout, learner, moe, monitor, record, replay, router, run, show, sim, train)
 from deploy.errors import UsageError
 from deploy.stopping import Terminated, unwinding
 
 SUBCOMMANDS = (run, dagger, router, certs, actor, labeler, learner, monitor, sim, eval, layout, show, collect, augment,
-               label, data, train, moe, bench, fake_rig, record, replay, drill)
+               label, data, train, moe, bench, fake_rig, record, replay, drill, kernels)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"labyrinth {args.command}: stopped by {exc.name}", file=sys.stderr)
         return 128 + exc.signum
     except (LayoutError, ConfigError, UsageError, ModelFileError, DatasetError, RecordingError, StateFileError,
-            TransportError, RigError, Unavailable) as exc:
+            TransportError, RigError, Unavailable, KernelError) as exc:
         print(f"labyrinth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

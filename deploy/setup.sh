@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up the project on a fresh machine: a virtual environment in .venv with the
-# project (editable) and its test extras. Safe to run again; it only installs
-# what is missing. TORCH_SPEC picks the torch build (default torch==2.13.0).
+# project (editable) and its test extras, and BLASFEO's AVX2 build where the CPU
+# runs it. Safe to run again; it only installs what is missing. TORCH_SPEC picks
+# the torch build (default torch==2.13.0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
@@ -10,3 +11,8 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q "${TORCH_SPEC:-torch==2.13.0}" -e ".[test]"
+# BLASFEO's AVX2 build for the expert's solvers (labeler/kernels.py), where the CPU runs it.
+if .venv/bin/python -c "import sys; from labeler.kernels import cpu_supports; sys.exit(0 if cpu_supports() else 1)"; then
+    [ -e "$(.venv/bin/python -c 'from labeler.kernels import library_path; print(library_path())')" ] \
+        || .venv/bin/labyrinth kernels --install
+fi

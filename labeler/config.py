@@ -147,6 +147,10 @@ class NmpcConfig:
     compile_flags: str = "-O1"
     """C compiler flags (-O1: a few minutes to compile; -O0 compiles in seconds but runs slower than the
     virtual machine)."""
+    blasfeo: str = "casadi"
+    """The BLASFEO under hpipm and fatrop (:mod:`labeler.kernels`): ``casadi``, the casadi wheel's generic build,
+    or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), a quarter to a
+    third less time per label. One per process; the two round differently, so labels name it."""
 
     def __post_init__(self) -> None:
         if self.cold_by_sqp and self.warm_solver != "sqp":

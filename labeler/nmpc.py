@@ -32,7 +32,7 @@ import numpy as np
 from common.dynamics import PlateModel
 from common.geometry import BoardGeometry
 from common.layout import Layout
-from labeler import compiled
+from labeler import compiled, kernels
 from labeler.buffered import Buffered
 from labeler.config import NLP_SOLVERS, WARM_SOLVERS, NmpcConfig
 from labeler.problem import PlanProblem
@@ -68,6 +68,7 @@ class NonlinearMpc:
             raise ValueError(f"nmpc: unknown solver {c.solver!r}; choose one of {NLP_SOLVERS}")
         if c.warm_solver not in WARM_SOLVERS:
             raise ValueError(f"nmpc: unknown warm_solver {c.warm_solver!r}; choose one of {WARM_SOLVERS}")
+        kernels.use(c.blasfeo)  # before CasADi loads hpipm and fatrop, which take the first BLASFEO loaded
         self.dt = dt
         self.problem = PlanProblem(layout, model, c, dt=dt)
         self.scenes = SceneBuilder(geometry or BoardGeometry(layout), n_holes=c.n_holes, n_walls_h=c.n_walls_h, n_walls_v=c.n_walls_v)
