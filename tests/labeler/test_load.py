@@ -81,11 +81,16 @@ FAST = Path(__file__).resolve().parents[2] / "deploy" / "experts" / "fast.json"
 """The fast expert (issue 34), on CasADi's virtual machine here (compiling takes a minute on a clean machine)."""
 
 
+BLASFEO_ENV = "LABYRINTH_TEST_BLASFEO"
+"""The fast expert's BLASFEO in a child test process (:func:`test_the_avx2_blasfeo_gives_the_same_labels_busy_and_idle`)."""
+
+
 def _config(name: str) -> ExpertConfig:
     if name == "default":
         return ExpertConfig()
     fast = config.load(ExpertConfig, FAST)
-    return dataclasses.replace(fast, nmpc=dataclasses.replace(fast.nmpc, compiled=False))
+    return dataclasses.replace(fast, nmpc=dataclasses.replace(fast.nmpc, compiled=False,
+                                                               blasfeo=os.environ.get(BLASFEO_ENV, fast.nmpc.blasfeo)))
 
 
 @pytest.mark.slow
@@ -101,6 +106,10 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     limit_s = 2.2 * slowest_ms * 1e-3
     config = dataclasses.replace(base, nmpc=dataclasses.replace(base.nmpc, time_limit_s=limit_s))
     expert = Expert(test_board, presets.REAL.model, config, dt=presets.REAL.dt)
+    if config.nmpc.blasfeo == "haswell":  # the child process of the AVX2 test: its solvers run on that build
+        from labeler import kernels
+
+        assert kernels.mapped() == [kernels.library_path()]
     idle = _label_all(expert, states)
 
     burners = [subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
@@ -125,3 +134,21 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     # (against the loaded run's own CPU time: on a machine loaded already, the "idle" run is slowed too)
     assert sum(row[5] for row in loaded) > 1.4 * sum(_solve_cpu_bound(row) for row in loaded)
     assert any(row[5] > limit_s * 1e3 for row in loaded)
+
+
+@pytest.mark.slow
+def test_the_avx2_blasfeo_gives_the_same_labels_busy_and_idle():
+    """The fast expert on BLASFEO's AVX2 build (``fast-haswell.json``), in a child process: this one has loaded
+    CasADi's own build, and a process runs on one."""
+    from labeler import kernels
+
+    if not kernels.cpu_supports() or not kernels.library_path().exists():
+        if os.environ.get("CI") and kernels.cpu_supports():
+            pytest.fail(f"{kernels.library_path()} is missing after deploy/setup.sh")
+        pytest.skip("BLASFEO's AVX2 build is not available here")
+    root = Path(__file__).resolve().parents[2]
+    test = f"{Path(__file__).relative_to(root)}::test_a_busy_core_gives_the_same_labels_as_an_idle_one[fast]"
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "slow", test],
+                          cwd=root, env=dict(os.environ, **{BLASFEO_ENV: "haswell"}), capture_output=True, text=True,
+                          timeout=900)
+    assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-3000:] + done.stderr[-2000:]
