@@ -18,6 +18,8 @@ WARM_SOLVERS = NLP_SOLVERS + ("sqp",)
 """NLP solvers of the warm-started solves: also ``sqp``, CasADi's sqpmethod with a Gauss-Newton Hessian and hpipm."""
 QP_SOLVERS = ("daqp", "qpoases")
 """CasADi conic solvers of the condensed linear MPCs."""
+BLASFEO_BUILDS = ("casadi", "haswell")
+"""The BLASFEO builds the solvers can run on (:mod:`labeler.kernels`): the casadi wheel's own, or the AVX2 one."""
 TIMING_MODES = ("realistic", "ideal")
 """How the closed loop counts computation time (see :mod:`labeler.policy`)."""
 CLOCKS = ("wall", "cpu")
@@ -150,9 +152,11 @@ class NmpcConfig:
     blasfeo: str = "casadi"
     """The BLASFEO under hpipm and fatrop (:mod:`labeler.kernels`): ``casadi``, the casadi wheel's generic build,
     or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), a quarter to a
-    third less time per label. One per process; the two round differently, so labels name it."""
+    half less time per label. One per process; the two round differently, so labels name it."""
 
     def __post_init__(self) -> None:
+        if self.blasfeo not in BLASFEO_BUILDS:
+            raise ValueError(f"nmpc: unknown blasfeo {self.blasfeo!r}; choose one of {BLASFEO_BUILDS}")
         if self.cold_by_sqp and self.warm_solver != "sqp":
             raise ValueError(f"nmpc: cold_by_sqp needs warm_solver 'sqp' (the solver it uses), got {self.warm_solver!r}")
         if self.sqp_feasibility_steps < 0:

@@ -48,8 +48,12 @@ worker serves at once. With one memory for all, four interleaved rigs warm-start
 
 def settings(config: ExpertConfig, model: PlateModel, dt: float) -> dict:
     """What an expert's labels depend on besides the states and their episodes: its settings, the model it plans
-    with and its stages' period (the digest in its teacher's name, :mod:`common.teachers`)."""
-    return {"expert": dataclasses.asdict(config), "model": dataclasses.asdict(model), "dt": float(dt)}
+    with and its stages' period (the digest in its teacher's name, :mod:`common.teachers`). ``nmpc.blasfeo`` is
+    left out at ``casadi``, the build every expert ran on before the setting came: its teachers keep their names."""
+    expert = dataclasses.asdict(config)
+    if config.nmpc.blasfeo == "casadi":
+        del expert["nmpc"]["blasfeo"]
+    return {"expert": expert, "model": dataclasses.asdict(model), "dt": float(dt)}
 
 
 class _Memory:

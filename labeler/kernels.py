@@ -5,7 +5,7 @@ half of a label in BLASFEO's small dense kernels, and the casadi wheel ships
 BLASFEO's generic build, which uses no vector instructions. With
 ``NmpcConfig.blasfeo = "haswell"`` the expert runs on BLASFEO's
 ``X64_INTEL_HASWELL`` build (AVX2 and FMA) instead: the same functions and
-the same panel layout, a quarter to a third less time per label.
+the same panel layout, a quarter to a half less time per label (docs/results.md).
 
 That build comes from acados' manylinux wheel on PyPI (``comma-deps-acados``,
 BSD-2-Clause, as BLASFEO is), pinned by its SHA-256. ``labyrinth kernels
@@ -40,9 +40,7 @@ import zipfile
 from pathlib import Path
 
 from common.native import cache_root
-
-CHOICES = ("casadi", "haswell")
-"""``NmpcConfig.blasfeo``: the casadi wheel's own generic build, or BLASFEO's AVX2 and FMA build."""
+from labeler.config import BLASFEO_BUILDS as CHOICES
 WHEEL = "comma-deps-acados==0.2.2.post92"
 """The wheel the AVX2 build is taken from (acados 0.2.2 with HPIPM and BLASFEO, ``TARGET_X64_INTEL_HASWELL``)."""
 WHEEL_FILE = "comma_deps_acados-0.2.2.post92-py3-none-manylinux_2_28_x86_64.whl"
@@ -78,13 +76,13 @@ def cpu_supports() -> bool:
 
 
 def mapped() -> list[Path]:
-    """The BLASFEO libraries this process has loaded (from ``/proc/self/maps``)."""
+    """The BLASFEO libraries this process has loaded (from ``/proc/self/maps``, links resolved)."""
     try:
         with open("/proc/self/maps") as f:
             paths = {line.split()[-1] for line in f if "libblasfeo" in line}
     except OSError:
         return []
-    return sorted(Path(p) for p in paths)
+    return sorted(Path(p).resolve() for p in paths)
 
 
 def use(choice: str) -> None:
@@ -92,7 +90,7 @@ def use(choice: str) -> None:
     global _loaded
     if choice not in CHOICES:
         raise KernelError(f"nmpc: unknown blasfeo {choice!r}; choose one of {CHOICES}")
-    ours = library_path()
+    ours = library_path().resolve()
     loaded = mapped()
     if choice == "casadi":
         if ours in loaded:

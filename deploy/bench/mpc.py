@@ -13,7 +13,9 @@ of ``--expert-config FILE``. With ``--reference FILE`` (another such file, as
 ``deploy/experts/reference.json``, the expert before issue 34) every state is
 labelled by both, one after the other, so that both are timed in one sitting
 on the same core; the rollouts then move on under the reference's labels (the
-states are those the reference alone would see with this seed).
+states are those the reference alone would see with this seed). Both run in
+this one process, so both must name the same ``blasfeo`` (labeler/kernels.py):
+to compare ``fast-haswell.json`` with ``fast.json``, run the bench once per file.
 
 Prints JSON: ``label_ms`` (the whole label call, wall time: median, p90 and
 p99), ``label_cpu_ms`` (the same calls' CPU time, of the labelling thread: on

@@ -74,7 +74,7 @@ def _avx2_build_or_skip() -> None:
 def test_the_avx2_build_replaces_casadis_own_and_labels_as_it_does():
     _avx2_build_or_skip()
     ours, theirs = _child("haswell"), _child("casadi")
-    assert ours["mapped"] == [str(kernels.library_path())]  # the only BLASFEO in the process: hpipm and fatrop use it
+    assert ours["mapped"] == [str(kernels.library_path().resolve())]  # the only BLASFEO in the process: hpipm and fatrop use it
     assert len(theirs["mapped"]) == 1 and "casadi" in theirs["mapped"][0]
     assert all(c is not None for c in ours["commands"]) and all(c is not None for c in theirs["commands"])
     worst = max(abs(x - y) for a, b in zip(ours["commands"], theirs["commands"]) for x, y in zip(a, b))
@@ -115,7 +115,7 @@ def test_the_other_build_loaded_first_is_refused(monkeypatch, tmp_path):
     with pytest.raises(kernels.KernelError, match="one BLASFEO per process"):
         kernels.use("haswell")
     kernels.use("casadi")  # the same build again: nothing to do
-    monkeypatch.setattr(kernels, "mapped", lambda: [kernels.library_path()])
+    monkeypatch.setattr(kernels, "mapped", lambda: [kernels.library_path().resolve()])
     with pytest.raises(kernels.KernelError, match="one BLASFEO per process"):
         kernels.use("casadi")
 
@@ -153,3 +153,19 @@ def test_install_refuses_a_wheel_that_is_not_the_pinned_one(tmp_path):
     with pytest.raises(kernels.KernelError, match="not the pinned"):
         kernels.install(wheel, target=target)  # the real pin: this wheel is another
     assert not target.exists()
+
+
+def test_an_expert_file_naming_an_unknown_build_is_refused_when_read(tmp_path):
+    from common import config
+
+    path = tmp_path / "expert.json"
+    path.write_text(json.dumps({"nmpc": {"blasfeo": "mkl"}}))
+    with pytest.raises(config.ConfigError, match="choose one of"):
+        config.load(ExpertConfig, path)
+
+
+def test_the_default_build_leaves_the_teachers_names_as_they_were():
+    from actors.sim.config import RigConfig
+
+    rig = RigConfig()  # the default online expert's name before the setting came (seventh sitting, aeb845d)
+    assert teachers.name(teachers.MPC, settings(ExpertConfig(), rig.model, rig.dt)) == "mpc@deb8a0e774"
