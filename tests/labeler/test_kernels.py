@@ -94,18 +94,16 @@ def test_an_unknown_choice_is_refused_with_the_choices():
         kernels.use("openblas")
 
 
-def test_a_cpu_without_avx2_is_told_to_use_casadis_build(monkeypatch):
-    monkeypatch.setattr(kernels, "mapped", lambda: [])
-    monkeypatch.setattr(kernels, "cpu_supports", lambda: False)
-    with pytest.raises(kernels.KernelError, match="use blasfeo 'casadi'"):
-        kernels.use("haswell")
-
-
-def test_a_missing_build_names_the_install_command(monkeypatch, tmp_path):
+@pytest.mark.parametrize("cpu, installed, fix", [(False, True, "use blasfeo 'casadi'"),
+                                                  (True, False, "labyrinth kernels --install")])
+def test_a_build_that_cannot_be_had_is_refused_with_the_way_out(monkeypatch, tmp_path, cpu, installed, fix):
     monkeypatch.setenv("LABYRINTH_CACHE", str(tmp_path))
+    if installed:
+        kernels.library_path().parent.mkdir(parents=True)
+        kernels.library_path().write_bytes(b"")
     monkeypatch.setattr(kernels, "mapped", lambda: [])
-    monkeypatch.setattr(kernels, "cpu_supports", lambda: True)
-    with pytest.raises(kernels.KernelError, match="labyrinth kernels --install"):
+    monkeypatch.setattr(kernels, "cpu_supports", lambda: cpu)
+    with pytest.raises(kernels.KernelError, match=fix):
         kernels.use("haswell")
 
 
