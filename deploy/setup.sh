@@ -11,8 +11,12 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q "${TORCH_SPEC:-torch==2.13.0}" -e ".[test]"
-# BLASFEO's AVX2 build for the expert's solvers (labeler/kernels.py), where the CPU runs it.
-if .venv/bin/python -c "import sys; from labeler.kernels import cpu_supports; sys.exit(0 if cpu_supports() else 1)"; then
+# BLASFEO's AVX2 build for the expert's solvers (labeler/kernels.py), where the CPU runs it. Without it the
+# experts that ask for it are refused, saying how to install it; the others run on CasADi's own BLASFEO.
+if .venv/bin/python -c "import sys; from labeler.kernels import cpu_supports; sys.exit(0 if cpu_supports() else 3)"; then
     [ -e "$(.venv/bin/python -c 'from labeler.kernels import library_path; print(library_path())')" ] \
-        || .venv/bin/labyrinth kernels --install
+        || .venv/bin/labyrinth kernels --install \
+        || echo "setup: BLASFEO's AVX2 build was not installed (see above); \`labyrinth kernels --install\` later" >&2
+else
+    [ $? -eq 3 ] || exit 1  # not a CPU without AVX2: the check itself failed
 fi

@@ -151,8 +151,8 @@ class NmpcConfig:
     virtual machine)."""
     blasfeo: str = "casadi"
     """The BLASFEO under hpipm and fatrop (:mod:`labeler.kernels`): ``casadi``, the casadi wheel's generic build,
-    or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), a quarter to a
-    half less time per label. One per process; the two round differently, so labels name it."""
+    or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), 0.5-0.8 of the
+    time per label. One per process; the two round differently, so labels name it."""
 
     def __post_init__(self) -> None:
         if self.blasfeo not in BLASFEO_BUILDS:

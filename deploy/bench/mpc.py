@@ -51,6 +51,7 @@ import numpy as np
 from actors.sim.config import RigConfig
 from common import layout as layouts
 from common.roles import LMPC, NMPC, NONE, StepContext
+from deploy.errors import UsageError
 from deploy.options import add_layout, non_negative_int, positive_int
 from labeler.config import NLP_SOLVERS
 
@@ -79,6 +80,8 @@ def main(args: argparse.Namespace) -> int:
         os.sched_setaffinity(0, {args.core})
     layout = layouts.load(args.layout)
     rig = RigConfig()
+    if args.reference:
+        _same_blasfeo(args.expert_config, args.reference)
     experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver), args.repeat)}
     if args.reference:
         experts["reference"] = _Timed(_expert(layout, rig, args.reference, None), args.repeat)
@@ -107,6 +110,18 @@ def main(args: argparse.Namespace) -> int:
         result["labels_by_nmpc"] = command_differences(np.asarray(ours.commands)[both], np.asarray(theirs.commands)[both])
     print(json.dumps(result))
     return 0
+
+
+def _same_blasfeo(path: str | None, reference: str) -> None:
+    """UsageError unless both experts run on the same BLASFEO (one per process, labeler/kernels.py)."""
+    from common import config
+    from labeler.config import ExpertConfig
+
+    ours, theirs = (config.load(ExpertConfig, p).nmpc.blasfeo for p in (path, reference))
+    if ours != theirs:
+        raise UsageError(f"bench mpc: the expert runs on blasfeo {ours!r} and --reference on {theirs!r}, and one "
+                         "process runs on one BLASFEO: run `bench mpc` once per file, or compare with "
+                         "`bench label --reference`, whose reference labels in other processes")
 
 
 def _expert(layout, rig: RigConfig, path: str | None, solver: str | None):

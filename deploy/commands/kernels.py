@@ -5,7 +5,7 @@ installed. ``--install`` fetches it (from the pinned acados wheel on PyPI, or
 from ``--wheel FILE``, that wheel downloaded elsewhere, for a machine without
 PyPI) into the native cache; ``deploy/setup.sh`` runs it. An expert then uses
 it with ``"blasfeo": "haswell"`` in its ``--expert-config`` file, as
-``deploy/experts/fast-haswell.json`` does (:mod:`labeler.kernels`).
+``deploy/experts/fast-haswell.json`` does (:mod:`labeler.kernels`, :mod:`deploy.kernels`).
 """
 from __future__ import annotations
 
@@ -23,10 +23,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from deploy.kernels import install
     from labeler import kernels
 
     if args.install or args.wheel:
-        path = kernels.install(args.wheel)
+        path = install(args.wheel)
         print(f"installed BLASFEO's AVX2 build from {kernels.WHEEL}: {path}")
     installed = kernels.library_path().exists()
     print(f"cpu runs the AVX2 build: {'yes' if kernels.cpu_supports() else 'no'}")

@@ -4,7 +4,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from deploy import cli
+from deploy.bench import mpc as bench
 
 REFERENCE = Path(__file__).resolve().parents[2] / "deploy" / "experts" / "reference.json"
 
@@ -53,3 +56,12 @@ def test_bench_mpc_repeats_each_label_from_the_same_memory(capsys):
     assert out["repeat"] == 3 and out["repeats_differing"] == 0  # the same labels each time: a function of the memory
     assert out["nmpc_cold_ms"]["labels"] == out["rollouts"] == 2  # rewound, not one more state of the rollout
     assert out["label_cpu_ms"]["median"] <= out["label_ms"]["median"] + 0.05
+
+
+def test_bench_mpc_refuses_a_reference_on_another_blasfeo_before_building_either(tmp_path, monkeypatch, capsys):
+    haswell = tmp_path / "haswell.json"
+    haswell.write_text('{"nmpc": {"blasfeo": "haswell"}}')
+    monkeypatch.setattr(bench, "_expert", lambda *a: pytest.fail("an expert was built"))
+    code = cli.main(["bench", "mpc", "--layout", "test", "--states", "2", "--expert-config", str(haswell),
+                     "--reference", str(REFERENCE)])
+    assert code == 2 and "run `bench mpc` once per file" in capsys.readouterr().err

@@ -1,29 +1,30 @@
 """The BLASFEO under the expert's solvers (labeler/kernels.py): the AVX2 build loaded in place of CasADi's own,
-one per process, refused with a way out where it cannot be had, installed from a pinned wheel only.
+one per process, refused with a way out where it cannot be had.
 
 The loading tests run in child processes: CasADi binds hpipm and fatrop to the first BLASFEO a process loads,
-and this test process has loaded CasADi's own already.
+and this test process may have loaded CasADi's own already.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
+import casadi
 import pytest
 
-from common import teachers
+from actors.sim.config import RigConfig
+from common import config, teachers
 from common.dynamics import PlateModel
 from labeler import kernels
 from labeler.config import ExpertConfig, NmpcConfig
 from labeler.expert import settings
 
 ROOT = Path(__file__).resolve().parents[2]
+REQUIRE_ENV = "LABYRINTH_REQUIRE_AVX2_BLASFEO"
+"""Set by .ci/run: where the CPU runs the AVX2 build, its tests fail rather than skip when it is missing."""
 
 CHILD = r"""
 import json, sys
@@ -62,19 +63,22 @@ def _child(blasfeo: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def _avx2_build_or_skip() -> None:
+def avx2_build_or_skip() -> None:
+    """Skip where the AVX2 build cannot run here; fail where it could but is missing and .ci/run asks for it."""
     if not kernels.cpu_supports():
         pytest.skip("this CPU does not run BLASFEO's AVX2 build")
+    if casadi.__version__ not in kernels.CASADI_CHECKED:
+        pytest.skip(f"BLASFEO's AVX2 build is not checked against CasADi {casadi.__version__}")
     if not kernels.library_path().exists():
-        if os.environ.get("CI"):  # deploy/setup.sh installs it where the CPU runs it: missing is a broken setup
+        if os.environ.get(REQUIRE_ENV):
             pytest.fail(f"{kernels.library_path()} is missing after deploy/setup.sh")
         pytest.skip(f"BLASFEO's AVX2 build is not installed (`{kernels.INSTALL}`)")
 
 
 def test_the_avx2_build_replaces_casadis_own_and_labels_as_it_does():
-    _avx2_build_or_skip()
+    avx2_build_or_skip()
     ours, theirs = _child("haswell"), _child("casadi")
-    assert ours["mapped"] == [str(kernels.library_path().resolve())]  # the only BLASFEO in the process: hpipm and fatrop use it
+    assert ours["mapped"] == [str(kernels.library_path())]  # the only BLASFEO in the process: hpipm and fatrop use it
     assert len(theirs["mapped"]) == 1 and "casadi" in theirs["mapped"][0]
     assert all(c is not None for c in ours["commands"]) and all(c is not None for c in theirs["commands"])
     worst = max(abs(x - y) for a, b in zip(ours["commands"], theirs["commands"]) for x, y in zip(a, b))
@@ -89,81 +93,70 @@ def test_the_setting_is_part_of_the_teachers_name():
     assert len(names) == 2
 
 
+def test_the_default_build_leaves_the_teachers_names_as_they_were():
+    rig = RigConfig()  # the default online expert's name before the setting came (seventh sitting, aeb845d)
+    assert teachers.name(teachers.MPC, settings(ExpertConfig(), rig.model, rig.dt)) == "mpc@deb8a0e774"
+
+
 def test_an_unknown_choice_is_refused_with_the_choices():
     with pytest.raises(kernels.KernelError, match="choose one of"):
         kernels.use("openblas")
 
 
-@pytest.mark.parametrize("cpu, installed, fix", [(False, True, "use blasfeo 'casadi'"),
-                                                  (True, False, "labyrinth kernels --install")])
-def test_a_build_that_cannot_be_had_is_refused_with_the_way_out(monkeypatch, tmp_path, cpu, installed, fix):
-    monkeypatch.setenv("LABYRINTH_CACHE", str(tmp_path))
-    if installed:
-        kernels.library_path().parent.mkdir(parents=True)
-        kernels.library_path().write_bytes(b"")
-    monkeypatch.setattr(kernels, "mapped", lambda: [])
-    monkeypatch.setattr(kernels, "cpu_supports", lambda: cpu)
-    with pytest.raises(kernels.KernelError, match=fix):
-        kernels.use("haswell")
-
-
-def test_the_other_build_loaded_first_is_refused(monkeypatch, tmp_path):
-    monkeypatch.setenv("LABYRINTH_CACHE", str(tmp_path))
-    monkeypatch.setattr(kernels, "mapped", lambda: [Path("/venv/site-packages/casadi/libblasfeo.so.0")])
-    with pytest.raises(kernels.KernelError, match="one BLASFEO per process"):
-        kernels.use("haswell")
-    kernels.use("casadi")  # the same build again: nothing to do
-    monkeypatch.setattr(kernels, "mapped", lambda: [kernels.library_path().resolve()])
-    with pytest.raises(kernels.KernelError, match="one BLASFEO per process"):
-        kernels.use("casadi")
-
-
-def _wheel_with_a_library(tmp_path: Path) -> Path:
-    """A wheel holding a real shared library (soname libblasfeo.so, as acados' is) where the pinned one holds BLASFEO."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None or shutil.which("patchelf", path=os.pathsep.join([str(Path(sys.executable).parent), os.environ["PATH"]])) is None:
-        pytest.skip("needs a C compiler and patchelf")
-    source = tmp_path / "k.c"
-    source.write_text("int kernel_answer(void) { return 42; }\n")
-    built = tmp_path / "libblasfeo.so"
-    subprocess.run([cc, "-shared", "-fPIC", "-Wl,-soname,libblasfeo.so", "-o", str(built), str(source)], check=True)
-    wheel = tmp_path / kernels.WHEEL_FILE
-    with zipfile.ZipFile(wheel, "w") as z:
-        z.write(built, kernels.MEMBER)
-    return wheel
-
-
-def test_install_takes_the_library_out_of_the_wheel_under_the_name_casadi_asks_for(tmp_path):
-    wheel = _wheel_with_a_library(tmp_path)
-    target = tmp_path / "cache" / kernels.SONAME
-    digest = hashlib.sha256(wheel.read_bytes()).hexdigest()
-    assert kernels.install(wheel, expected_sha256=digest, target=target) == target
-    soname = subprocess.run([kernels._patchelf(), "--print-soname", str(target)], capture_output=True, text=True, check=True)
-    assert soname.stdout.strip() == kernels.SONAME
-    import ctypes
-
-    assert ctypes.CDLL(str(target)).kernel_answer() == 42  # the library itself, loadable
-
-
-def test_install_refuses_a_wheel_that_is_not_the_pinned_one(tmp_path):
-    wheel = _wheel_with_a_library(tmp_path)
-    target = tmp_path / "cache" / kernels.SONAME
-    with pytest.raises(kernels.KernelError, match="not the pinned"):
-        kernels.install(wheel, target=target)  # the real pin: this wheel is another
-    assert not target.exists()
-
-
 def test_an_expert_file_naming_an_unknown_build_is_refused_when_read(tmp_path):
-    from common import config
-
     path = tmp_path / "expert.json"
     path.write_text(json.dumps({"nmpc": {"blasfeo": "mkl"}}))
     with pytest.raises(config.ConfigError, match="choose one of"):
         config.load(ExpertConfig, path)
 
 
-def test_the_default_build_leaves_the_teachers_names_as_they_were():
-    from actors.sim.config import RigConfig
+@pytest.mark.parametrize("cpu, version, installed, fix", [
+    (False, "3.8.2", True, "needs an x86-64 CPU with AVX2"),
+    (True, "3.9.0", True, "pip install casadi=="),
+    (True, "3.8.2", False, "labyrinth kernels --install"),
+])
+def test_a_build_that_cannot_be_had_is_refused_with_the_way_out(monkeypatch, tmp_path, cpu, version, installed, fix):
+    monkeypatch.setenv("LABYRINTH_CACHE", str(tmp_path))
+    if installed:
+        kernels.library_path().parent.mkdir(parents=True)
+        kernels.library_path().write_bytes(b"")
+    monkeypatch.setattr(kernels, "_loaded", None)
+    monkeypatch.setattr(kernels, "mapped", lambda: [])
+    monkeypatch.setattr(kernels, "cpu_supports", lambda: cpu)
+    monkeypatch.setattr(casadi, "__version__", version)
+    with pytest.raises(kernels.KernelError, match=fix):
+        kernels.use("haswell")
 
-    rig = RigConfig()  # the default online expert's name before the setting came (seventh sitting, aeb845d)
-    assert teachers.name(teachers.MPC, settings(ExpertConfig(), rig.model, rig.dt)) == "mpc@deb8a0e774"
+
+def test_a_build_that_does_not_load_says_to_install_it_again(monkeypatch, tmp_path):
+    monkeypatch.setenv("LABYRINTH_CACHE", str(tmp_path))
+    kernels.library_path().parent.mkdir(parents=True)
+    kernels.library_path().write_bytes(b"not a library")
+    monkeypatch.setattr(kernels, "_loaded", None)
+    monkeypatch.setattr(kernels, "mapped", lambda: [])
+    monkeypatch.setattr(kernels, "cpu_supports", lambda: True)
+    monkeypatch.setattr(casadi, "__version__", kernels.CASADI_CHECKED[0])
+    with pytest.raises(kernels.KernelError, match="does not load.*--install` again"):
+        kernels.use("haswell")
+
+
+def test_the_other_build_loaded_first_is_refused(monkeypatch):
+    monkeypatch.setattr(kernels, "_loaded", None)
+    monkeypatch.setattr(kernels, "mapped", lambda: [Path("/venv/site-packages/casadi/libblasfeo.so.0")])
+    with pytest.raises(kernels.KernelError, match="one BLASFEO per process.*once per setting"):
+        kernels.use("haswell")
+    kernels.use("casadi")  # the same build again: nothing to do
+    monkeypatch.setattr(kernels, "_loaded", Path("/cache/libblasfeo.so.0"))
+    with pytest.raises(kernels.KernelError, match="one BLASFEO per process"):
+        kernels.use("casadi")
+    kernels.use("haswell")  # loaded already: nothing to do
+
+
+def test_the_maps_name_blasfeo_by_the_path_it_was_loaded_from():
+    maps = [
+        "7f00-7f10 r-xp 00000000 08:01 123 /usr/lib/libc.so.6\n",
+        "7f10-7f20 r-xp 00000000 08:01 456 /home/a user/.cache/blasfeo/libblasfeo.so.0 (deleted)\n",
+        "7f20-7f30 r--p 00010000 08:01 456 /home/a user/.cache/blasfeo/libblasfeo.so.0 (deleted)\n",
+        "7f30-7f40 rw-p 00000000 00:00 0\n",
+    ]
+    assert kernels.blasfeo_paths(maps) == [Path("/home/a user/.cache/blasfeo/libblasfeo.so.0")]

@@ -31,6 +31,7 @@ from common import config
 from common.roles import StepContext
 from labeler.config import ExpertConfig
 from labeler.expert import Expert
+from tests.labeler.test_kernels import avx2_build_or_skip
 
 BURN = "import time\nend = time.monotonic() + {seconds}\nprint('busy', flush=True)\nwhile time.monotonic() < end:\n    pass\n"
 
@@ -109,7 +110,7 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     if config.nmpc.blasfeo == "haswell":  # the child process of the AVX2 test: its solvers run on that build
         from labeler import kernels
 
-        assert kernels.mapped() == [kernels.library_path().resolve()]
+        assert kernels.mapped() == [kernels.library_path()]
     idle = _label_all(expert, states)
 
     burners = [subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
@@ -138,17 +139,12 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
 
 @pytest.mark.slow
 def test_the_avx2_blasfeo_gives_the_same_labels_busy_and_idle():
-    """The fast expert on BLASFEO's AVX2 build (``fast-haswell.json``), in a child process: this one has loaded
-    CasADi's own build, and a process runs on one."""
-    from labeler import kernels
-
-    if not kernels.cpu_supports() or not kernels.library_path().exists():
-        if os.environ.get("CI") and kernels.cpu_supports():
-            pytest.fail(f"{kernels.library_path()} is missing after deploy/setup.sh")
-        pytest.skip("BLASFEO's AVX2 build is not available here")
+    """The fast expert on BLASFEO's AVX2 build (``fast-haswell.json``), in a child process: this one may have
+    loaded CasADi's own build, and a process runs on one."""
+    avx2_build_or_skip()
     root = Path(__file__).resolve().parents[2]
     test = f"{Path(__file__).relative_to(root)}::test_a_busy_core_gives_the_same_labels_as_an_idle_one[fast]"
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "slow", test],
                           cwd=root, env=dict(os.environ, **{BLASFEO_ENV: "haswell"}), capture_output=True, text=True,
-                          timeout=900)
+                          timeout=500)  # under the test's own 600 s
     assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-3000:] + done.stderr[-2000:]
