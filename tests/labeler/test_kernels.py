@@ -78,7 +78,8 @@ def avx2_build_or_skip() -> None:
 def test_the_avx2_build_replaces_casadis_own_and_labels_as_it_does():
     avx2_build_or_skip()
     ours, theirs = _child("haswell"), _child("casadi")
-    assert ours["mapped"] == [str(kernels.library_path())]  # the only BLASFEO in the process: hpipm and fatrop use it
+    # the only BLASFEO in the process: hpipm and fatrop use it
+    assert [Path(p).resolve() for p in ours["mapped"]] == [kernels.library_path().resolve()]
     assert len(theirs["mapped"]) == 1 and "casadi" in theirs["mapped"][0]
     assert all(c is not None for c in ours["commands"]) and all(c is not None for c in theirs["commands"])
     worst = max(abs(x - y) for a, b in zip(ours["commands"], theirs["commands"]) for x, y in zip(a, b))

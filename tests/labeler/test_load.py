@@ -110,7 +110,7 @@ def test_a_busy_core_gives_the_same_labels_as_an_idle_one(test_board, one_core, 
     if config.nmpc.blasfeo == "haswell":  # the child process of the AVX2 test: its solvers run on that build
         from labeler import kernels
 
-        assert kernels.mapped() == [kernels.library_path()]
+        assert [p.resolve() for p in kernels.mapped()] == [kernels.library_path().resolve()]
     idle = _label_all(expert, states)
 
     burners = [subprocess.Popen([sys.executable, "-c", BURN.format(seconds=300)], stdout=subprocess.PIPE, text=True)
