@@ -104,7 +104,7 @@ command again (its own router, the run's run dir), and one that would listen on 
 def start_twins(run_id: str, layout: str, endpoint: str, run_dir: Path) -> dict[str, subprocess.Popen]:
     """Second daggers of the same run id (:data:`TWINS`). Each must be refused, in one line (exit 2), before it
     starts anything; their stderr goes to RUN_DIR/twins/NAME.txt."""
-    env = {**os.environ, "RAY_AUTH_MODE": "disabled"}
+    env = dict(os.environ)
     env.pop("LABYRINTH_RUN_KEY", None)  # an outsider: it has no key of the run
     base = [sys.executable, "-m", "deploy.cli", "dagger", "--layout", layout, "--run-id", run_id, "--labelers", "1",
             "--quiet", "--final-episodes", "0", "--budget-s", "60"]

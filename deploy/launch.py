@@ -94,7 +94,6 @@ class Launcher:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.verbose = verbose
         self.env = dict(os.environ, **(env or {}))
-        self.env.setdefault("RAY_AUTH_MODE", "disabled")
         self.env["PYTHONUNBUFFERED"] = "1"
         self.children: list[Child] = []
         """The current process of each role started."""

@@ -41,13 +41,19 @@ def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "lab
     its session directory, which on a shared machine may be someone else's.
     A cluster is named explicitly, by ``address`` or ``$RAY_ADDRESS``.
 
-    A local Ray runs without token authentication (``RAY_AUTH_MODE=disabled``)
-    unless the environment says otherwise; a shared cluster should keep Ray's
-    token authentication on (see the README's cluster section). Ray reads
-    ``RAY_AUTH_MODE`` once, when ``ray`` is first imported, so it is set here
-    before that import; in a process that imported ``ray`` earlier, the mode
-    it read stands and the local cluster is started in the same mode (a client
-    and a cluster that disagree refuse each other).
+    A local Ray runs with Ray's token authentication (``RAY_AUTH_MODE=token``,
+    unless the environment says otherwise; Ray's own default for a local Ray
+    only since 2.59): its GCS and raylets listen on every
+    interface of the machine, not on loopback alone (``ray.init``'s
+    ``_node_ip_address`` does not change that, with Ray 2.61), so without a
+    token anyone who can reach the machine could run code in the run
+    (tests/deploy/test_ray_outsider.py). Ray makes the token, once, in ``~/.ray/auth_token`` (mode
+    0600) where none is given (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``);
+    every process of this user on this machine then shares it. Ray reads
+    ``RAY_AUTH_MODE`` once, when ``ray`` is first imported; in a process that
+    imported ``ray`` earlier, the mode it read stands and the local cluster is
+    started in the same mode (a client and a cluster that disagree refuse each
+    other).
 
     A local Ray's workers run at normal priority (``RAY_worker_niceness=0``,
     unless the environment says otherwise): Ray nices them to 15 by default,
@@ -70,12 +76,13 @@ def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "lab
 
 
 def _local_environment() -> None:
-    """The environment a local Ray is started with: no token authentication and workers at normal priority,
-    unless the environment says otherwise, and one authentication mode for this client and its cluster."""
+    """The environment a local Ray is started with: workers at normal priority unless the environment says
+    otherwise, and one authentication mode for this client and its cluster (token, unless ``RAY_AUTH_MODE``
+    names another)."""
     os.environ.setdefault(NICENESS_ENV, "0")
     os.environ.setdefault(TASK_EVENTS_ENV, "0")
     if "ray" not in sys.modules:
-        os.environ.setdefault(AUTH_ENV, "disabled")
+        os.environ.setdefault(AUTH_ENV, "token")  # Ray's default for a local Ray only since 2.59
         return
     try:
         from ray._raylet import AuthenticationMode, get_authentication_mode

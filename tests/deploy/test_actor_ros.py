@@ -3,7 +3,6 @@ and the last command the rig hears is zero velocity."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -35,7 +34,7 @@ def test_the_last_command_after_a_signal_is_zero_velocity(sig):
             proc = subprocess.Popen(
                 [sys.executable, "-m", "deploy.cli", "actor", "--rig", "ros", "--ros-keys", "rmw_zenoh", "--ros-settle-frames",
                  "3", "--layout", "test", "--run-id", "sig", "--connect", endpoint],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "RAY_AUTH_MODE": "disabled"})
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             def driving() -> bool:  # the random network's commands
                 assert proc.poll() is None, proc.stderr.read()
                 return sum(v.any() for _, v in fake.commands) >= 20

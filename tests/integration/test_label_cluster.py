@@ -30,7 +30,6 @@ def node_of_each(backend) -> dict[str, str]:
 
 def scenario(out: Path) -> dict:
     """Run the cluster, label, remove a node mid-run; the figures the test checks."""
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
     import ray
     from ray.cluster_utils import Cluster
 
