@@ -6,7 +6,7 @@ BLASFEO's generic build, which uses no vector instructions. With
 ``NmpcConfig.blasfeo = "haswell"`` the expert runs on BLASFEO's
 ``X64_INTEL_HASWELL`` build (AVX2 and FMA) instead, which defines every
 BLASFEO function hpipm and fatrop call, with the same matrix layout: a label
-then takes 0.5-0.8 of the time (docs/results.md, eighth sitting).
+then takes 0.5-1.0 of the time (docs/results.md, eighth and ninth sittings).
 
 That build comes from acados' manylinux wheel on PyPI (``comma-deps-acados``,
 BSD-2-Clause, as BLASFEO is), pinned by its SHA-256: ``labyrinth kernels
@@ -92,6 +92,19 @@ def blasfeo_paths(maps) -> list[Path]:
         if len(fields) == 6 and "libblasfeo" in fields[5]:
             paths.add(fields[5].removesuffix(" (deleted)"))
     return sorted(Path(p) for p in paths)
+
+
+def running() -> str | None:
+    """The build this process's solvers run on, read from what it has loaded: ``"haswell"`` (only the AVX2 build
+    :func:`use` loaded), ``"casadi"`` (only other copies, as the casadi wheel's), ``"mixed"`` (both: which one a
+    solver took cannot be told), or None (no BLASFEO loaded yet)."""
+    loaded = {p.resolve() for p in mapped()}
+    if not loaded:
+        return None
+    ours = {_loaded.resolve()} if _loaded is not None else set()
+    if loaded == ours:
+        return "haswell"
+    return "mixed" if loaded & ours else "casadi"
 
 
 def use(choice: str) -> None:

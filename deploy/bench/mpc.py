@@ -17,8 +17,9 @@ states are those the reference alone would see with this seed). Both run in
 this one process, so both must name the same ``blasfeo`` (labeler/kernels.py):
 to compare ``fast-haswell.json`` with ``fast.json``, run the bench once per file.
 
-Prints JSON: ``label_ms`` (the whole label call, wall time: median, p90 and
-p99), ``label_cpu_ms`` (the same calls' CPU time, of the labelling thread: on
+Prints JSON: ``blasfeo`` (the BLASFEO build the solvers ran on, as the
+libraries this process loaded say: ``casadi`` or ``haswell``), ``label_ms``
+(the whole label call, wall time: median, p90 and p99), ``label_cpu_ms`` (the same calls' CPU time, of the labelling thread: on
 a machine that other processes load, nearer what a quiet core gives than the
 wall time, which counts their turns on the core), ``nmpc_warm_ms`` and ``nmpc_cold_ms`` (the nonlinear MPC's part,
 retries included, with the number of labels and their median iterations),
@@ -53,6 +54,7 @@ from common import layout as layouts
 from common.roles import LMPC, NMPC, NONE, StepContext
 from deploy.errors import UsageError
 from deploy.options import add_layout, non_negative_int, positive_int
+from labeler import kernels
 from labeler.config import NLP_SOLVERS
 
 
@@ -181,6 +183,7 @@ class _Timed:
             "warm_solver": c.nmpc.warm_solver,
             "horizon": c.nmpc.horizon,
             "compiled": self.expert.nmpc.library is not None,
+            "blasfeo": kernels.running(),
             "qp_solver": c.lmpc.solver,
             "label_ms": _stats(self.label_ms),
             "label_cpu_ms": _stats(self.label_cpu_ms),

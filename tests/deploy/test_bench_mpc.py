@@ -16,6 +16,7 @@ def test_bench_mpc_labels_each_rollout_cold_then_warm(capsys):
     assert cli.main(["bench", "mpc", "--layout", "test", "--states", "24", "--rollout", "6"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["states"] == 24
+    assert out["blasfeo"] == "casadi"  # what the solvers ran on, read from the process's libraries
     warm, cold = out["nmpc_warm_ms"], out["nmpc_cold_ms"]
     # The first state of each rollout is labelled cold, the rest warm from the state before.
     assert cold["labels"] == out["rollouts"] >= 4

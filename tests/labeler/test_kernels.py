@@ -52,7 +52,8 @@ try:
     refused = None
 except kernels.KernelError as exc:
     refused = str(exc)
-print(json.dumps({"mapped": [str(p) for p in kernels.mapped()], "commands": commands, "refused": refused}))
+print(json.dumps({"mapped": [str(p) for p in kernels.mapped()], "running": kernels.running(), "commands": commands,
+                  "refused": refused}))
 """
 
 
@@ -81,6 +82,7 @@ def test_the_avx2_build_replaces_casadis_own_and_labels_as_it_does():
     # the only BLASFEO in the process: hpipm and fatrop use it
     assert [Path(p).resolve() for p in ours["mapped"]] == [kernels.library_path().resolve()]
     assert len(theirs["mapped"]) == 1 and "casadi" in theirs["mapped"][0]
+    assert (ours["running"], theirs["running"]) == ("haswell", "casadi")
     assert all(c is not None for c in ours["commands"]) and all(c is not None for c in theirs["commands"])
     worst = max(abs(x - y) for a, b in zip(ours["commands"], theirs["commands"]) for x, y in zip(a, b))
     assert worst < 1e-4  # rounding apart, the same plans
@@ -161,3 +163,15 @@ def test_the_maps_name_blasfeo_by_the_path_it_was_loaded_from():
         "7f30-7f40 rw-p 00000000 00:00 0\n",
     ]
     assert kernels.blasfeo_paths(maps) == [Path("/home/a user/.cache/blasfeo/libblasfeo.so.0")]
+
+
+@pytest.mark.parametrize("maps, loaded, build", [
+    ([], None, None),
+    (["/venv/site-packages/casadi/libblasfeo.so.0"], None, "casadi"),
+    (["/cache/libblasfeo.so.0"], "/cache/libblasfeo.so.0", "haswell"),
+    (["/cache/libblasfeo.so.0", "/venv/site-packages/casadi/libblasfeo.so.0"], "/cache/libblasfeo.so.0", "mixed"),
+])
+def test_the_build_running_is_read_from_the_libraries_loaded(monkeypatch, maps, loaded, build):
+    monkeypatch.setattr(kernels, "mapped", lambda: [Path(p) for p in maps])
+    monkeypatch.setattr(kernels, "_loaded", Path(loaded) if loaded else None)
+    assert kernels.running() == build
