@@ -94,6 +94,8 @@ class Launcher:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.verbose = verbose
         self.env = dict(os.environ, **(env or {}))
+        # a role's local Ray keeps token authentication (deploy/ray_pool.py), whichever Ray it imports first
+        self.env.setdefault("RAY_AUTH_MODE", "token")
         self.env["PYTHONUNBUFFERED"] = "1"
         self.children: list[Child] = []
         """The current process of each role started."""

@@ -89,3 +89,13 @@ def test_an_outsider_cannot_run_code_on_a_local_ray(tmp_path):
             run.kill()
         end_processes(str(tmp), grace_s=(10.0, 10.0))
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def test_role_processes_start_with_token_authentication_unless_told(tmp_path, monkeypatch):
+    """A role imports Ray before its pool starts one, and a Ray before 2.59 reads no token mode by default."""
+    from deploy.launch import Launcher
+
+    monkeypatch.delenv("RAY_AUTH_MODE", raising=False)
+    assert Launcher(tmp_path / "a").env["RAY_AUTH_MODE"] == "token"
+    monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
+    assert Launcher(tmp_path / "b").env["RAY_AUTH_MODE"] == "disabled"  # the user's own choice stands
