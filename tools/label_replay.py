@@ -25,10 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from actors.sim.config import RigConfig  # noqa: E402
 from common import config, layout as layouts  # noqa: E402
 from common.roles import NMPC, StepContext  # noqa: E402
-from deploy.bench.mpc import command_differences  # noqa: E402
+from deploy.bench.mpc import command_differences, drive_rollouts  # noqa: E402
 from labeler.config import ExpertConfig  # noqa: E402
 from labeler.expert import Expert  # noqa: E402
-from labeler.offline.sampling import Perturbation, PerturbedStates  # noqa: E402
 
 
 def _label(expert: Expert, seen: np.ndarray, step: int, waypoint: int, episode: int) -> tuple[np.ndarray, str]:
@@ -37,21 +36,16 @@ def _label(expert: Expert, seen: np.ndarray, step: int, waypoint: int, episode: 
 
 
 def draw(expert: Expert, layout, rig: RigConfig, n: int, rollout: int, seed: int, out: Path) -> None:
-    sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(seed), dt=rig.dt)
     rows, commands, solvers = [], [], []
-    episode = 0
-    while len(rows) < n:
-        state, waypoint = sampler.start()
-        for step in range(rollout):
-            seen = sampler.observe(state)
-            command, solver = _label(expert, seen, step, waypoint, episode)
-            rows.append((*seen, step, waypoint, episode))
-            commands.append(command)
-            solvers.append(solver)
-            state = sampler.advance(state, command if np.all(np.isfinite(command)) else np.zeros(2))
-            if len(rows) >= n or not sampler.on_board(state):
-                break
-        episode += 1
+
+    def label(seen: np.ndarray, context: StepContext) -> np.ndarray:
+        command, solver = _label(expert, seen, context.step, context.waypoint, context.episode)
+        rows.append((*seen, context.step, context.waypoint, context.episode))
+        commands.append(command)
+        solvers.append(solver)
+        return command
+
+    drive_rollouts(layout, rig, seed, n, rollout, label)
     np.savez(out, rows=np.array(rows), commands=np.array(commands), solvers=np.array(solvers))
 
 

@@ -76,33 +76,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from labeler.offline.sampling import Perturbation, PerturbedStates
-
     if args.core is not None:
         os.sched_setaffinity(0, {args.core})
     layout = layouts.load(args.layout)
     rig = RigConfig()
+    configs = {"expert": _config(args.expert_config, args.solver)}
     if args.reference:
-        _same_blasfeo(args.expert_config, args.reference)
-    experts = {"expert": _Timed(_expert(layout, rig, args.expert_config, args.solver), args.repeat)}
-    if args.reference:
-        experts["reference"] = _Timed(_expert(layout, rig, args.reference, None), args.repeat)
+        configs["reference"] = _config(args.reference, None)
+        _same_blasfeo(configs["expert"], configs["reference"])
+    experts = {name: _Timed(_expert(layout, rig, cfg), args.repeat) for name, cfg in configs.items()}
     driver = experts["reference" if args.reference else "expert"]
-    sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(args.seed), dt=rig.dt)
-    episode = labelled = 0
-    while labelled < args.states:
-        state, waypoint = sampler.start()
-        for step in range(min(args.rollout, args.states - labelled)):
-            seen = sampler.observe(state)
-            context = StepContext(step=step, waypoint=waypoint, episode=episode)
-            for timed in experts.values():
-                timed.label(seen, context)
-            labelled += 1
-            command = driver.commands[-1]
-            state = sampler.advance(state, command if np.all(np.isfinite(command)) else np.zeros(2))
-            if not sampler.on_board(state):
-                break
-        episode += 1
+
+    def label(seen: np.ndarray, context: StepContext) -> np.ndarray:
+        for timed in experts.values():
+            timed.label(seen, context)
+        return driver.commands[-1]
+
+    labelled, episode = drive_rollouts(layout, rig, args.seed, args.states, args.rollout, label)
     result = {"layout": layout.name, "states": labelled, "rollouts": episode, **experts["expert"].figures()}
     if args.reference:
         result["reference"] = experts["reference"].figures()
@@ -114,28 +104,48 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _same_blasfeo(path: str | None, reference: str) -> None:
-    """UsageError unless both experts run on the same BLASFEO (one per process, labeler/kernels.py)."""
-    from common import config
-    from labeler.config import ExpertConfig
+def drive_rollouts(layout, rig: RigConfig, seed: int, states: int, rollout: int, label) -> tuple[int, int]:
+    """Label ``states`` states sampled as DAgger visits them (the module docstring): rollouts of up to ``rollout``
+    consecutive states, each moved on under the command ``label(seen, context)`` returns (zeros where it is not
+    finite) and ended early when the ball leaves the board. Returns (states labelled, rollouts)."""
+    from labeler.offline.sampling import Perturbation, PerturbedStates
 
-    ours, theirs = (config.load(ExpertConfig, p).nmpc.blasfeo for p in (path, reference))
-    if ours != theirs:
-        raise UsageError(f"bench mpc: the expert runs on blasfeo {ours!r} and --reference on {theirs!r}, and one "
-                         "process runs on one BLASFEO: run `bench mpc` once per file, or compare with "
-                         "`bench label --reference`, whose reference labels in other processes")
+    sampler = PerturbedStates(layout, rig.model, Perturbation(), np.random.default_rng(seed), dt=rig.dt)
+    episode = labelled = 0
+    while labelled < states:
+        state, waypoint = sampler.start()
+        for step in range(min(rollout, states - labelled)):
+            command = label(sampler.observe(state), StepContext(step=step, waypoint=waypoint, episode=episode))
+            labelled += 1
+            state = sampler.advance(state, command if np.all(np.isfinite(command)) else np.zeros(2))
+            if not sampler.on_board(state):
+                break
+        episode += 1
+    return labelled, episode
 
 
-def _expert(layout, rig: RigConfig, path: str | None, solver: str | None):
+def _same_blasfeo(ours, theirs) -> None:
+    """UsageError unless both expert configs run on the same BLASFEO (one per process, labeler/kernels.py)."""
+    if ours.nmpc.blasfeo != theirs.nmpc.blasfeo:
+        raise UsageError(f"bench mpc: the expert runs on blasfeo {ours.nmpc.blasfeo!r} and --reference on "
+                         f"{theirs.nmpc.blasfeo!r}, and one process runs on one BLASFEO: run `bench mpc` once per "
+                         "file, or compare with `bench label --reference`, whose reference labels in other processes")
+
+
+def _config(path: str | None, solver: str | None):
+    """The online expert's config with the fields of the file at ``path``, its cold solver ``solver`` if given."""
     from dataclasses import replace
 
     from common import config
     from labeler.config import ExpertConfig
-    from labeler.expert import Expert
 
     cfg = config.load(ExpertConfig, path)
-    if solver:
-        cfg = replace(cfg, nmpc=replace(cfg.nmpc, solver=solver))
+    return replace(cfg, nmpc=replace(cfg.nmpc, solver=solver)) if solver else cfg
+
+
+def _expert(layout, rig: RigConfig, cfg):
+    from labeler.expert import Expert
+
     return Expert(layout, rig.model, cfg, dt=rig.dt)
 
 
