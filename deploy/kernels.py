@@ -48,12 +48,13 @@ def install(wheel: Path | None = None, *, expected_sha256: str = WHEEL_SHA256, m
         library = Path(tmp) / SONAME
         library.write_bytes(data)
         _run([patchelf(), "--set-soname", SONAME, str(library)], "patchelf")
-        if target.exists() and target.read_bytes() == library.read_bytes():
+        patched = library.read_bytes()
+        if target.exists() and target.read_bytes() == patched:
             return target
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, staged = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
         with os.fdopen(fd, "wb") as out:
-            out.write(library.read_bytes())
+            out.write(patched)
         os.replace(staged, target)
     return target
 
