@@ -43,17 +43,16 @@ def init_ray(*, address: str | None, num_cpus: int | None, namespace: str = "lab
 
     A local Ray runs with Ray's token authentication (``RAY_AUTH_MODE=token``,
     unless the environment says otherwise; Ray's own default for a local Ray
-    only since 2.59): its GCS and raylets listen on every
-    interface of the machine, not on loopback alone (``ray.init``'s
-    ``_node_ip_address`` does not change that, with Ray 2.61), so without a
-    token anyone who can reach the machine could run code in the run
-    (tests/deploy/test_ray_outsider.py). Ray makes the token, once, in ``~/.ray/auth_token`` (mode
-    0600) where none is given (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``);
-    every process of this user on this machine then shares it. Ray reads
-    ``RAY_AUTH_MODE`` once, when ``ray`` is first imported; in a process that
-    imported ``ray`` earlier, the mode it read stands and the local cluster is
-    started in the same mode (a client and a cluster that disagree refuse each
-    other).
+    only since 2.59): its GCS and raylets listen on every interface of the
+    machine, not on loopback alone (``ray.init``'s ``_node_ip_address`` does
+    not change that, with Ray 2.61), so without a token anyone who can reach
+    the machine could run code in the run (tests/deploy/test_ray_outsider.py).
+    Ray makes the token, once, in ``~/.ray/auth_token`` (mode 0600) where none
+    is given (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``); every process of
+    this user on this machine then shares it. Ray reads ``RAY_AUTH_MODE`` once,
+    when ``ray`` is first imported; in a process that imported ``ray`` earlier,
+    the mode it read stands and the local cluster is started in the same mode
+    (a client and a cluster that disagree refuse each other).
 
     A local Ray's workers run at normal priority (``RAY_worker_niceness=0``,
     unless the environment says otherwise): Ray nices them to 15 by default,

@@ -151,7 +151,7 @@ class NmpcConfig:
     virtual machine)."""
     blasfeo: str = "casadi"
     """The BLASFEO under hpipm and fatrop (:mod:`labeler.kernels`): ``casadi``, the casadi wheel's generic build,
-    or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), 0.5-0.8 of the
+    or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), 0.5-1.0 of the
     time per label. One per process; the two round differently, so labels name it."""
 
     def __post_init__(self) -> None:
