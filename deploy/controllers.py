@@ -7,7 +7,7 @@ labeller's code) as a :class:`common.roles.Labeller`.
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
 from actors.baseline import BaselineController
@@ -21,7 +21,7 @@ from common.layout import Layout
 from common.roles import Controller, Labeller
 from deploy.errors import UsageError
 from deploy.options import online_expert_config
-from labeler.config import CLOCKS, TIMING_MODES, ExpertConfig
+from labeler.config import CLOCKS, TIMING_MODES, ExpertConfig, online
 
 if TYPE_CHECKING:
     from labeler.privileged import Privilege
@@ -46,8 +46,9 @@ class ControllerOptions:
     """Emulated extra latency of each MPC plan in the realistic mode, (mean, std) in ms (0: none)."""
     mpc_clock: str = "wall"
     """How the realistic mode times a solve: ``wall`` or ``cpu`` (the process's CPU time)."""
-    mpc_expert: ExpertConfig = ExpertConfig()
-    """The MPC's settings (``--expert-config FILE`` over the online expert's defaults, e.g. deploy/experts/fast.json)."""
+    mpc_expert: ExpertConfig = field(default_factory=online)
+    """The MPC's settings (default ``labeler.config.online()``; ``--expert-config FILE``: the reference expert's
+    defaults overridden by the file, e.g. deploy/experts/reference.json)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, name: str) -> "ControllerOptions":
@@ -194,8 +195,9 @@ def add_settings(parser: argparse.ArgumentParser) -> None:
 def add_expert_config(parser: argparse._ActionsContainer) -> None:
     """``--expert-config FILE``: the MPC expert's settings over the online expert's defaults."""
     parser.add_argument("--expert-config", metavar="FILE",
-                        help="JSON file overriding ExpertConfig fields of the MPC expert (deploy/experts/: reference.json "
-                        "is today's default, fast.json issue 34's faster expert; default: none)")
+                        help="JSON file of the MPC expert's settings over the reference expert's (ExpertConfig; "
+                        "deploy/experts/: reference.json, fast.json, fast-haswell.json; default: none, the default "
+                        "expert, labeler.config.online())")
 
 
 def add_mpc_clock(parser: argparse._ActionsContainer) -> None:

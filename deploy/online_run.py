@@ -38,7 +38,7 @@ from common.wire.keys import Keys
 from common.wire.messages import STOP, Control, EvalResult, Metrics, Weights
 from common.wire.seal import RUN_KEY_FILE, RunSeal
 from common.wire.transport import Bus, TransportConfig, open_session, router_config
-from labeler.config import ExpertConfig
+from labeler.config import ExpertConfig, online
 from deploy import delivery, net, supervision
 from deploy.errors import UsageError
 from deploy.drill import FaultDrill, Outsider
@@ -135,8 +135,9 @@ class DaggerOptions:
     the simulator (one board cannot serve both), and the labellers plan on the rig's model either way."""
     learner: LearnerConfig = LearnerConfig()
     """How the learner retrains."""
-    expert: ExpertConfig = ExpertConfig()
-    """The expert: the labellers' settings, and the MPC of the final comparison (``--expert-config FILE``)."""
+    expert: ExpertConfig = field(default_factory=online)
+    """The expert: the labellers' settings, and the MPC of the final comparison (``--expert-config FILE``; default
+    the default expert, ``labeler.config.online()``)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "run_dir", Path(f"runs/{self.run_id}") if self.run_dir is None else Path(self.run_dir))

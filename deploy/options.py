@@ -389,23 +389,23 @@ def write_settings(path: Path, command: str, options: Any, *, verbose: int = 0) 
 
 
 def expert_config(path: str | None):
-    """The offline expert (labeler.config.offline), overridden by the JSON file at ``path``."""
-    from labeler.config import offline
+    """The offline expert: ``labeler.config.offline(online())`` without a file; with one, the reference expert
+    (``ExpertConfig``'s defaults) as ``offline`` sets it, overridden by the JSON file at ``path``."""
+    from labeler.config import offline, online
 
-    return _expert_file(offline(), path)
+    return offline(online()) if not path else _expert_file(offline(), path)
 
 
 def online_expert_config(path: str | None):
-    """The online expert (labeler.config.ExpertConfig's defaults: the labellers of a DAgger run, the MPC in closed
-    loop), overridden by the JSON file at ``path``."""
-    from labeler.config import ExpertConfig
+    """The online expert (the labellers of a DAgger run, the MPC in closed loop): ``labeler.config.online()``
+    without a file; with one, ``ExpertConfig``'s defaults (the reference expert) overridden by the JSON file at
+    ``path``, so that a file in deploy/experts/ names the same expert whatever the default is."""
+    from labeler.config import ExpertConfig, online
 
-    return _expert_file(ExpertConfig(), path)
+    return online() if not path else _expert_file(ExpertConfig(), path)
 
 
-def _expert_file(base, path: str | None):
+def _expert_file(base, path: str):
     """``base`` with the settings of the ``--expert-config`` file at ``path``; a file that is missing, not JSON or
     names an unknown setting is refused, naming the file."""
-    if not path:
-        return base
     return config.merge(base, config.read_json(path, what="--expert-config"), path)

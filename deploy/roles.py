@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from actors.rig_actor import ActorConfig
 from actors.ros.config import RosRigConfig
@@ -21,7 +21,7 @@ from common import config
 from common.wire.transport import DEFAULT_ENDPOINT, TransportConfig
 from deploy import net, options
 from deploy.errors import UsageError
-from labeler.config import ExpertConfig
+from labeler.config import ExpertConfig, online
 from learner.config import LearnerConfig
 
 
@@ -108,8 +108,9 @@ class LabelerOptions:
     """Its restart count (0: a first start, which begins a new journal)."""
     supervisor: str | None = None
     """The liveliness key of the process that started this one (None: none watched)."""
-    expert: ExpertConfig = ExpertConfig()
-    """The experts' settings (``--expert-config FILE`` over the online expert's defaults)."""
+    expert: ExpertConfig = field(default_factory=online)
+    """The experts' settings (default ``labeler.config.online()``; ``--expert-config FILE``: the reference expert's
+    defaults overridden by the file)."""
 
     def __post_init__(self) -> None:
         options.check_counts(self, at_least_one=("labelers", "max_in_flight"), non_negative=("incarnation",),

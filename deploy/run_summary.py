@@ -61,9 +61,9 @@ class Recipe:
     def of(cls, actor: ActorConfig, learner: LearnerConfig) -> Recipe:
         """The recipe of a run whose actor and learner are handed these configs (and whose labellers run the
         default expert)."""
-        from labeler.config import ExpertConfig
+        from labeler.config import online
 
-        delay = ExpertConfig().plan_delay_steps
+        delay = online().plan_delay_steps
         train = learner.train
         return cls(features=train.features,
                    label=f"tracker along the plan of {delay} steps before" if delay else "the plan's first command",

@@ -10,7 +10,7 @@ each solver by whoever builds it (from the rig's configuration).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 NLP_SOLVERS = ("fatrop", "ipopt")
 """NLP solvers the nonlinear MPC can be built with."""
@@ -20,6 +20,8 @@ QP_SOLVERS = ("daqp", "qpoases")
 """CasADi conic solvers of the condensed linear MPCs."""
 BLASFEO_BUILDS = ("casadi", "haswell")
 """The BLASFEO builds the solvers can run on (:mod:`labeler.kernels`): the casadi wheel's own, or the AVX2 one."""
+BLASFEO_CHOICES = BLASFEO_BUILDS + ("auto",)
+"""What ``NmpcConfig.blasfeo`` may say: a build, or ``auto`` (the AVX2 build where this process can have it)."""
 TIMING_MODES = ("realistic", "ideal")
 """How the closed loop counts computation time (see :mod:`labeler.policy`)."""
 CLOCKS = ("wall", "cpu")
@@ -28,7 +30,8 @@ CLOCKS = ("wall", "cpu")
 
 @dataclass(frozen=True)
 class NmpcConfig:
-    """The nonlinear MPC: horizon, obstacles, reference, cost and solver."""
+    """The nonlinear MPC: horizon, obstacles, reference, cost and solver. The defaults are the reference expert's
+    (``deploy/experts/reference.json``); the commands run :func:`online`'s unless told otherwise."""
 
     horizon: int = 100
     """Stages of the plan."""
@@ -151,12 +154,14 @@ class NmpcConfig:
     virtual machine)."""
     blasfeo: str = "casadi"
     """The BLASFEO under hpipm and fatrop (:mod:`labeler.kernels`): ``casadi``, the casadi wheel's generic build,
-    or ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), 0.5-1.0 of the
-    time per label. One per process; the two round differently, so labels name it."""
+    ``haswell``, BLASFEO's AVX2 and FMA build (installed by ``labyrinth kernels --install``), 0.5-1.0 of the
+    time per label, or ``auto``: ``haswell`` where this process can have it, else ``casadi``
+    (:func:`labeler.kernels.resolve`). One per process; the two round differently, so labels name the build
+    they ran on, never ``auto``."""
 
     def __post_init__(self) -> None:
-        if self.blasfeo not in BLASFEO_BUILDS:
-            raise ValueError(f"nmpc: unknown blasfeo {self.blasfeo!r}; choose one of {BLASFEO_BUILDS}")
+        if self.blasfeo not in BLASFEO_CHOICES:
+            raise ValueError(f"nmpc: unknown blasfeo {self.blasfeo!r}; choose one of {BLASFEO_CHOICES}")
         if self.cold_by_sqp and self.warm_solver != "sqp":
             raise ValueError(f"nmpc: cold_by_sqp needs warm_solver 'sqp' (the solver it uses), got {self.warm_solver!r}")
         if self.sqp_feasibility_steps < 0:
@@ -213,7 +218,8 @@ def _tracker() -> QpConfig:
 
 @dataclass(frozen=True)
 class ExpertConfig:
-    """The expert: the nonlinear MPC with the linear MPC as its fallback."""
+    """The expert: the nonlinear MPC with the linear MPC as its fallback (the defaults: the reference expert;
+    :func:`online` is the default one)."""
 
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
     """The nonlinear planner."""
@@ -258,13 +264,30 @@ OFFLINE_PLAN_AHEAD_STEPS = 2
 """How far ahead the offline expert plans from (see ``ExpertConfig.plan_ahead_steps``)."""
 
 
-def offline() -> ExpertConfig:
-    """The expert as ``labyrinth label`` runs it on the offline tube: consecutive states of a chunk
+def online() -> ExpertConfig:
+    """The expert the commands run when no ``--expert-config`` names another (``labyrinth run``, ``dagger``,
+    ``eval``'s ``mpc``, the labellers; issue 34): the plan of :class:`NmpcConfig`'s defaults (the reference
+    expert, ``deploy/experts/reference.json``) on 38 stages whose last 14 last 2 and 10 periods (the same 100
+    periods), kept clear of the obstacles nearest to the plan's path, warm-started by SQP steps of hpipm,
+    its functions compiled, on the AVX2 BLASFEO where the host has it. Its labels are the reference's within
+    0.005 rad/s (median) in 0.1-0.2 of the time per label, and it drives in closed loop as well
+    (docs/results.md, seventh to ninth sittings). ``deploy/experts/fast.json`` is this expert on the
+    casadi wheel's BLASFEO, ``fast-haswell.json`` on the AVX2 one."""
+    return ExpertConfig(nmpc=NmpcConfig(
+        horizon=38, coarse=((8, 2), (6, 10)), obstacle_stride=1, obstacles_along_reference=True,
+        n_holes=3, n_walls_h=3, n_walls_v=3, warm_solver="sqp", sqp_step_tol=0.01, compiled=True,
+        sqp_feasibility_steps=2, cold_by_sqp=True, sqp_rescue=True, sqp_max_iter=6, sqp_qp_mu0=30.0, blasfeo="auto"))
+
+
+def offline(base: ExpertConfig | None = None) -> ExpertConfig:
+    """``base`` (default: the reference, ``ExpertConfig()``) as ``labyrinth label`` runs it on the offline tube,
+    whose default is ``offline(online())``: consecutive states of a chunk
     are neighbours, not time successors, so a warm start reuses the neighbour's plan unshifted; the
     problem's functions run compiled (the same plans, faster); no solve is rejected for its wall time
     (iteration limits bound the work). The tube's states have no past, so each label is its own plan's
     first command (``plan_delay_steps`` 0), never a neighbour's plan tracked; the plan starts from the
     state the model predicts ``OFFLINE_PLAN_AHEAD_STEPS`` periods ahead (``plan_ahead_steps``)."""
-    return ExpertConfig(nmpc=NmpcConfig(compiled=True, time_limit_s=OFFLINE_TIME_LIMIT_S),
-                        lmpc=QpConfig(time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False, plan_delay_steps=0,
-                        plan_ahead_steps=OFFLINE_PLAN_AHEAD_STEPS)
+    base = base or ExpertConfig()
+    return replace(base, nmpc=replace(base.nmpc, compiled=True, time_limit_s=OFFLINE_TIME_LIMIT_S),
+                   lmpc=replace(base.lmpc, time_limit_s=OFFLINE_TIME_LIMIT_S), warm_shift=False, plan_delay_steps=0,
+                   plan_ahead_steps=OFFLINE_PLAN_AHEAD_STEPS)

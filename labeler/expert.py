@@ -34,6 +34,7 @@ from common.dynamics import NX, PlateModel
 from common.geometry import BoardGeometry
 from common.layout import Layout
 from common.roles import LMPC, NMPC, NONE, Label, StateRefused, StepContext
+from labeler import kernels
 from labeler.config import ExpertConfig
 from labeler.lmpc import LinearMpc
 from labeler.nmpc import NonlinearMpc, Plan
@@ -49,11 +50,20 @@ worker serves at once. With one memory for all, four interleaved rigs warm-start
 def settings(config: ExpertConfig, model: PlateModel, dt: float) -> dict:
     """What an expert's labels depend on besides the states and their episodes: its settings, the model it plans
     with and its stages' period (the digest in its teacher's name, :mod:`common.teachers`). ``nmpc.blasfeo`` is
-    left out at ``casadi``, the build every expert ran on before the setting came: its teachers keep their names."""
+    left out at ``casadi``, the build every expert ran on before the setting came: its teachers keep their names;
+    ``auto`` is resolved first (:func:`resolved`), so that a name says which build its labels ran on."""
+    config = resolved(config)
     expert = dataclasses.asdict(config)
     if config.nmpc.blasfeo == "casadi":
         del expert["nmpc"]["blasfeo"]
     return {"expert": expert, "model": dataclasses.asdict(model), "dt": float(dt)}
+
+
+def resolved(config: ExpertConfig) -> ExpertConfig:
+    """``config`` with ``nmpc.blasfeo`` the build it names in this process (``auto`` resolved), so that its teacher's
+    name says which build its labels ran on."""
+    build = kernels.resolve(config.nmpc.blasfeo)
+    return config if build == config.nmpc.blasfeo else replace(config, nmpc=replace(config.nmpc, blasfeo=build))
 
 
 class _Memory:
@@ -77,7 +87,8 @@ class Expert:
     def __init__(self, layout: Layout, model: PlateModel | None = None, config: ExpertConfig | None = None, *, dt: float):
         self.layout = layout
         self.model = model or PlateModel()
-        self.config = config or ExpertConfig()
+        self.config = resolved(config or ExpertConfig())
+        """The settings, ``nmpc.blasfeo`` resolved to the build this process runs (:func:`labeler.kernels.resolve`)."""
         if self.config.plan_delay_steps < 0:  # before the solvers' build (seconds)
             raise ValueError(f"expert: plan_delay_steps must be >= 0, got {self.config.plan_delay_steps}")
         self.dt = dt

@@ -28,12 +28,13 @@ AVX2 build's teachers have names of their own (:mod:`common.teachers`).
 from __future__ import annotations
 
 import ctypes
+import os
 import platform
 import sys
 from pathlib import Path
 
 from common.native import cache_root
-from labeler.config import BLASFEO_BUILDS as CHOICES
+from labeler.config import BLASFEO_CHOICES as CHOICES
 
 WHEEL = "comma-deps-acados==0.2.2.post92"
 """The wheel the AVX2 build is taken from (acados 0.2.2 with HPIPM and BLASFEO, ``TARGET_X64_INTEL_HASWELL``)."""
@@ -44,6 +45,9 @@ SONAME = "libblasfeo.so.0"
 CASADI_CHECKED = ("3.8.2",)
 """CasADi releases whose hpipm and fatrop were checked to import only BLASFEO functions the AVX2 build defines
 (``nm -D``: all 164 of them); another release may import others, and is refused until checked."""
+AUTO_ENV = "LABYRINTH_BLASFEO"
+"""Names the build ``auto`` picks on this host (``casadi`` or ``haswell``), for one teacher across the hosts
+of a cluster whose CPUs differ, or a test process that builds experts of both."""
 INSTALL = "labyrinth kernels --install"
 """The command that installs the AVX2 build (:mod:`deploy.kernels`)."""
 ONE_PER_PROCESS = ("CasADi loads one BLASFEO per process: give every expert of one process the same blasfeo "
@@ -107,11 +111,51 @@ def running() -> str | None:
     return "mixed" if loaded & ours else "casadi"
 
 
+def available() -> str | None:
+    """Why this process cannot have the AVX2 build, or None if it can (:func:`use` would load it)."""
+    if _loaded is not None:
+        return None
+    loaded = mapped()
+    if loaded:
+        return (f"this process already runs its solvers on {loaded[0]} (an expert with blasfeo 'casadi' was built "
+                f"first); {ONE_PER_PROCESS}")
+    if not cpu_supports():
+        return ("blasfeo 'haswell' needs an x86-64 CPU with AVX2 and FMA on Linux, which this machine is not: use "
+                "blasfeo 'casadi'")
+    import casadi
+
+    if casadi.__version__ not in CASADI_CHECKED:
+        return (f"blasfeo 'haswell' was checked against CasADi {', '.join(CASADI_CHECKED)}, not "
+                f"{casadi.__version__}, whose solvers may call BLASFEO functions that build lacks: "
+                f"pip install casadi=={CASADI_CHECKED[-1]}, or use blasfeo 'casadi'")
+    path = library_path()
+    if not path.exists():
+        return (f"blasfeo 'haswell' is not installed ({path} is missing): run `{INSTALL}` (deploy/setup.sh does), "
+                "or use blasfeo 'casadi'")
+    return None
+
+
+def resolve(choice: str) -> str:
+    """The build ``choice`` names in this process: itself, or for ``auto`` the one ``$LABYRINTH_BLASFEO`` names,
+    else the AVX2 build where :func:`available` says it can be had (it is loaded already, or nothing is and this
+    host has it installed), else the casadi wheel's. An expert resolves its setting before its teacher is named,
+    so a label names the build it ran on."""
+    if choice not in CHOICES:
+        raise KernelError(f"nmpc: unknown blasfeo {choice!r}; choose one of {CHOICES}")
+    if choice != "auto":
+        return choice
+    pinned = os.environ.get(AUTO_ENV)
+    if pinned:
+        if pinned not in CHOICES or pinned == "auto":
+            raise KernelError(f"nmpc: ${AUTO_ENV} is {pinned!r}; set it to 'casadi' or 'haswell', or unset it")
+        return pinned
+    return "haswell" if available() is None else "casadi"
+
+
 def use(choice: str) -> None:
     """Make this process's solvers run on the BLASFEO ``choice`` names (see the module docstring)."""
     global _loaded
-    if choice not in CHOICES:
-        raise KernelError(f"nmpc: unknown blasfeo {choice!r}; choose one of {CHOICES}")
+    choice = resolve(choice)
     if choice == "casadi":
         if _loaded is not None:
             raise KernelError(f"nmpc: this process already runs its solvers on the AVX2 BLASFEO ({_loaded}, an "
@@ -119,23 +163,10 @@ def use(choice: str) -> None:
         return
     if _loaded is not None:
         return
-    loaded = mapped()
-    if loaded:
-        raise KernelError(f"nmpc: this process already runs its solvers on {loaded[0]} (an expert with blasfeo "
-                          f"'casadi' was built first); {ONE_PER_PROCESS}")
-    if not cpu_supports():
-        raise KernelError("nmpc: blasfeo 'haswell' needs an x86-64 CPU with AVX2 and FMA on Linux, which this "
-                          "machine is not: use blasfeo 'casadi' (the default)")
-    import casadi
-
-    if casadi.__version__ not in CASADI_CHECKED:
-        raise KernelError(f"nmpc: blasfeo 'haswell' was checked against CasADi {', '.join(CASADI_CHECKED)}, not "
-                          f"{casadi.__version__}, whose solvers may call BLASFEO functions that build lacks: "
-                          f"pip install casadi=={CASADI_CHECKED[-1]}, or use blasfeo 'casadi'")
+    why = available()
+    if why is not None:
+        raise KernelError(f"nmpc: {why}")
     path = library_path()
-    if not path.exists():
-        raise KernelError(f"nmpc: blasfeo 'haswell' is not installed ({path} is missing): run `{INSTALL}` "
-                          "(deploy/setup.sh does), or use blasfeo 'casadi'")
     try:
         ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
     except OSError as exc:

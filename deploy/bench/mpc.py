@@ -8,14 +8,15 @@ each state seen through estimation noise. The first state of a rollout is
 labelled cold, the following ones warm (consecutive states of one episode).
 The linear MPC is timed on every state as well.
 
-The expert is the online one (``labeler.config.ExpertConfig``) with the fields
-of ``--expert-config FILE``. With ``--reference FILE`` (another such file, as
+The expert is the online one (``labeler.config.online()``), or with
+``--expert-config FILE`` the reference (``ExpertConfig``'s defaults) with the
+file's fields. With ``--reference FILE`` (another such file, as
 ``deploy/experts/reference.json``, the expert before issue 34) every state is
 labelled by both, one after the other, so that both are timed in one sitting
 on the same core; the rollouts then move on under the reference's labels (the
 states are those the reference alone would see with this seed). Both run in
-this one process, so both must name the same ``blasfeo`` (labeler/kernels.py):
-to compare ``fast-haswell.json`` with ``fast.json``, run the bench once per file.
+this one process, so both must run on the same BLASFEO (labeler/kernels.py):
+to compare ``fast-haswell.json`` with ``fast.json`` or ``reference.json``, run the bench once per file.
 
 Prints JSON: ``blasfeo`` (the BLASFEO build the solvers ran on, as the
 libraries this process loaded say: ``casadi`` or ``haswell``), ``label_ms``
@@ -126,20 +127,23 @@ def drive_rollouts(layout, rig: RigConfig, seed: int, states: int, rollout: int,
 
 def _same_blasfeo(ours, theirs) -> None:
     """UsageError unless both expert configs run on the same BLASFEO (one per process, labeler/kernels.py)."""
-    if ours.nmpc.blasfeo != theirs.nmpc.blasfeo:
-        raise UsageError(f"bench mpc: the expert runs on blasfeo {ours.nmpc.blasfeo!r} and --reference on "
-                         f"{theirs.nmpc.blasfeo!r}, and one process runs on one BLASFEO: run `bench mpc` once per "
+    from labeler import kernels
+
+    mine, other = kernels.resolve(ours.nmpc.blasfeo), kernels.resolve(theirs.nmpc.blasfeo)
+    if mine != other:
+        raise UsageError(f"bench mpc: the expert runs on blasfeo {mine!r} and --reference on "
+                         f"{other!r}, and one process runs on one BLASFEO: run `bench mpc` once per "
                          "file, or compare with `bench label --reference`, whose reference labels in other processes")
 
 
 def _config(path: str | None, solver: str | None):
-    """The online expert's config with the fields of the file at ``path``, its cold solver ``solver`` if given."""
+    """The online expert's config (``labeler.config.online()``, or the reference overridden by the file at
+    ``path``), its cold solver ``solver`` if given."""
     from dataclasses import replace
 
-    from common import config
-    from labeler.config import ExpertConfig
+    from deploy.options import online_expert_config
 
-    cfg = config.load(ExpertConfig, path)
+    cfg = online_expert_config(path)
     return replace(cfg, nmpc=replace(cfg.nmpc, solver=solver)) if solver else cfg
 
 

@@ -55,8 +55,9 @@ def add_dagger_options(p: argparse.ArgumentParser, *, layout_default: str = "bri
                         "first death ends the run)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--expert-config", metavar="FILE",
-                   help="JSON file overriding ExpertConfig fields of the expert: the labellers and the final comparison's "
-                        "MPC (deploy/experts/, e.g. fast.json; default: none, the online expert's defaults)")
+                   help="JSON file of the expert's settings (the labellers and the final comparison's MPC) over the "
+                        "reference expert's (ExpertConfig; deploy/experts/, e.g. reference.json; default: none, the "
+                        "default expert, labeler.config.online())")
     FLAGS.add(p.add_argument_group("the run (deploy/online_run.py: DaggerOptions)"))
     ACTOR_FLAGS.add(p.add_argument_group("rig actor (actors/rig_actor.py: ActorConfig)"))
     g = p.add_argument_group("learner (learner/config.py: LearnerConfig)")

@@ -82,7 +82,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="expert workers, one CPU each (default: this machine's cores; with --ray-address, the cluster's CPUs)")
     p.add_argument("--ray-address", metavar="ADDR", help="join this Ray cluster (default: start a local Ray)")
     p.add_argument("--expert-config", metavar="FILE",
-                   help="JSON file overriding ExpertConfig fields of the offline expert (labeler/config.py: offline)")
+                   help="JSON file of the expert's settings over the reference expert's, as offline sets it "
+                        "(labeler/config.py; default: none, offline(online()), the default expert)")
     p.add_argument("--layout", metavar="L", help="check that the states were made for this board")
     p.add_argument("--local", action="store_true", help="label in this process, without Ray (debugging)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")

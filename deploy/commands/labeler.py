@@ -35,8 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="benchmarks of the pipeline only (labyrinth bench fleet): stand-in experts that answer each "
                         "state after MS asleep with a zero command, instead of the MPC")
     p.add_argument("--expert-config", metavar="FILE",
-                   help="JSON file overriding ExpertConfig fields of the experts (deploy/experts/, e.g. fast.json; "
-                        "default: none, the online expert's defaults)")
+                   help="JSON file of the experts' settings over the reference expert's (ExpertConfig; deploy/experts/, "
+                        "e.g. reference.json; default: none, the default expert, labeler.config.online())")
     p.add_argument("--name", help="process name (default: labeler-HOST-PID)")
     p.add_argument("--run-dir", metavar="DIR", help="keep a journal of the batches labelled and the counters in DIR, so "
                                                     "that a restarted service counts each batch once (labyrinth dagger "

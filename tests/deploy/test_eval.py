@@ -57,14 +57,14 @@ def test_spec_lists_keep_the_comma_of_an_emulated_latency():
 
 def test_an_mpc_spec_names_its_expert_file(tmp_path):
     """``mpc:FILE`` (and ``mpc@MEAN,STD:FILE``) is the MPC with that --expert-config file's settings, so that two
-    experts share one table; plain ``mpc`` keeps the defaults."""
+    experts share one table; plain ``mpc`` is the default expert."""
     from deploy.commands.eval import parse_spec, split_specs
-    from labeler.config import ExpertConfig
+    from labeler.config import online
 
     fast = tmp_path / "fast.json"
     fast.write_text('{"nmpc": {"horizon": 38, "warm_solver": "sqp"}, "retry_cold": false}')
     assert split_specs(f"mpc,mpc:{fast},mpc@46,32:{fast}") == ["mpc", f"mpc:{fast}", f"mpc@46,32:{fast}"]
-    assert parse_spec("mpc").controller.mpc_expert == ExpertConfig()
+    assert parse_spec("mpc").controller.mpc_expert == online()
     named = parse_spec(f"mpc:{fast}", mpc_clock="cpu").controller
     assert named.mpc_expert.nmpc.horizon == 38 and named.mpc_expert.nmpc.warm_solver == "sqp"
     assert not named.mpc_expert.retry_cold and named.mpc_clock == "cpu" and named.mpc_latency_ms == (0.0, 0.0)

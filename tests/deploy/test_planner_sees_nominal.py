@@ -61,8 +61,9 @@ def test_the_filter_and_the_baseline_use_the_nominal_model(test_board):
 
 def test_the_mpc_and_the_labeller_plan_with_the_expert_they_are_given(test_board):
     """``--expert-config``: the closed-loop MPC and the labeller of that name are built with the settings given
-    (here a shorter horizon), not the defaults."""
-    from labeler.config import ExpertConfig, NmpcConfig
+    (here a shorter horizon), not the default expert's, which is built without one."""
+    from labeler.config import ExpertConfig, NmpcConfig, online
+    from labeler.expert import resolved
 
     cfg = presets.REAL
     expert = ExpertConfig(nmpc=NmpcConfig(horizon=30), retry_cold=False)
@@ -71,4 +72,5 @@ def test_the_mpc_and_the_labeller_plan_with_the_expert_they_are_given(test_board
     labeller = controllers.make_labeller(options, test_board, cfg)
     for built in (policy.expert, labeller):
         assert built.config == expert and built.nmpc.config.horizon == 30
-    assert controllers.make(_options(), test_board, cfg).expert.config == ExpertConfig()
+    default = controllers.make(_options(), test_board, cfg).expert.config
+    assert default == resolved(online()) and default.nmpc.blasfeo in ("casadi", "haswell")

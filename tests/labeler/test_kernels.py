@@ -19,7 +19,7 @@ from actors.sim.config import RigConfig
 from common import config, teachers
 from common.dynamics import PlateModel
 from labeler import kernels
-from labeler.config import ExpertConfig, NmpcConfig
+from labeler.config import BLASFEO_BUILDS, ExpertConfig, NmpcConfig
 from labeler.expert import settings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -92,8 +92,75 @@ def test_the_avx2_build_replaces_casadis_own_and_labels_as_it_does():
 
 def test_the_setting_is_part_of_the_teachers_name():
     names = {teachers.name(teachers.MPC, settings(ExpertConfig(nmpc=NmpcConfig(blasfeo=b)), PlateModel(), 1 / 55))
-             for b in kernels.CHOICES}
+             for b in BLASFEO_BUILDS}
     assert len(names) == 2
+
+
+AUTO_CHILD = r"""
+import json, sys
+from actors.sim.config import RigConfig
+from common import layout as layouts
+from labeler import kernels
+from labeler.config import ExpertConfig, online
+from labeler.expert import Expert
+rig = RigConfig()
+board = layouts.load("brio")
+if sys.argv[1] == "reference-first":
+    Expert(board, rig.model, ExpertConfig(), dt=rig.dt)  # the reference, on the casadi wheel's BLASFEO
+e = Expert(board, rig.model, online(), dt=rig.dt)
+print(json.dumps({"teacher": e.teacher, "blasfeo": e.config.nmpc.blasfeo, "running": kernels.running()}))
+"""
+
+
+def _auto_child(first: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != kernels.AUTO_ENV}  # unpinned, as on a user's machine
+    done = subprocess.run([sys.executable, "-c", AUTO_CHILD, first], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env=dict(env, PYTHONPATH=str(ROOT)))
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _file_teacher(name: str) -> str:
+    rig = RigConfig()
+    expert = config.merge(ExpertConfig(), config.read_json(ROOT / "deploy" / "experts" / name, what="expert"), name)
+    return teachers.name(teachers.MPC, settings(expert, rig.model, rig.dt))
+
+
+def test_the_default_expert_runs_on_the_avx2_build_where_the_host_has_it_and_names_it():
+    avx2_build_or_skip()
+    child = _auto_child("alone")
+    assert (child["blasfeo"], child["running"]) == ("haswell", "haswell")
+    assert child["teacher"] == _file_teacher("fast-haswell.json") == "mpc@5e731a1be6"
+
+
+def test_the_default_expert_takes_the_build_a_process_runs_already_instead_of_refusing():
+    child = _auto_child("reference-first")
+    assert (child["blasfeo"], child["running"]) == ("casadi", "casadi")
+    assert child["teacher"] == _file_teacher("fast.json") == "mpc@b22e1b3a0b"
+
+
+def test_auto_resolves_to_the_pinned_build_or_to_what_the_process_can_have(monkeypatch):
+    for build in BLASFEO_BUILDS:
+        assert kernels.resolve(build) == build
+        monkeypatch.setenv(kernels.AUTO_ENV, build)
+        assert kernels.resolve("auto") == build
+    monkeypatch.setenv(kernels.AUTO_ENV, "avx512")
+    with pytest.raises(kernels.KernelError, match=kernels.AUTO_ENV):
+        kernels.resolve("auto")
+    monkeypatch.delenv(kernels.AUTO_ENV)
+    monkeypatch.setattr(kernels, "available", lambda: None)
+    assert kernels.resolve("auto") == "haswell"
+    monkeypatch.setattr(kernels, "available", lambda: "not installed")
+    assert kernels.resolve("auto") == "casadi"
+
+
+def test_a_teachers_name_never_says_auto(monkeypatch):
+    rig = RigConfig()
+    monkeypatch.setenv(kernels.AUTO_ENV, "haswell")
+    auto = ExpertConfig(nmpc=NmpcConfig(blasfeo="auto"))
+    assert settings(auto, rig.model, rig.dt)["expert"]["nmpc"]["blasfeo"] == "haswell"
+    assert teachers.name(teachers.MPC, settings(auto, rig.model, rig.dt)) == teachers.name(
+        teachers.MPC, settings(ExpertConfig(nmpc=NmpcConfig(blasfeo="haswell")), rig.model, rig.dt))
 
 
 def test_the_default_build_leaves_the_teachers_names_as_they_were():
