@@ -270,8 +270,8 @@ def online() -> ExpertConfig:
     expert, ``deploy/experts/reference.json``) on 38 stages whose last 14 last 2 and 10 periods (the same 100
     periods), kept clear of the obstacles nearest to the plan's path, warm-started by SQP steps of hpipm,
     its functions compiled, on the AVX2 BLASFEO where the host has it. Its labels are the reference's within
-    0.005 rad/s (median) in 0.1-0.2 of the time per label, and it drives in closed loop as well
-    (docs/results.md, seventh to ninth sittings). ``deploy/experts/fast.json`` is this expert on the
+    0.005 rad/s (median) in 0.12-0.34 of the time per label, and it drives in closed loop as well
+    (docs/results.md, seventh to tenth sittings). ``deploy/experts/fast.json`` is this expert on the
     casadi wheel's BLASFEO, ``fast-haswell.json`` on the AVX2 one."""
     return ExpertConfig(nmpc=NmpcConfig(
         horizon=38, coarse=((8, 2), (6, 10)), obstacle_stride=1, obstacles_along_reference=True,

@@ -24,6 +24,12 @@ BLASFEO they find, so :func:`use` refuses a process where another BLASFEO is
 loaded already. The two builds round differently (labels within 1.2e-6 rad/s
 on 8,000 tube states), so the setting is one of the expert's settings, and the
 AVX2 build's teachers have names of their own (:mod:`common.teachers`).
+
+The default expert (``labeler.config.online()``) says ``"auto"``: :func:`resolve`
+picks the AVX2 build where this process can have it (this host has it
+installed and nothing else is loaded yet), else the casadi wheel's, and
+``$LABYRINTH_BLASFEO`` pins the pick on a host. An expert resolves its setting
+before it names its teacher, so a label names the build it ran on.
 """
 from __future__ import annotations
 
