@@ -52,8 +52,9 @@ CASADI_CHECKED = ("3.8.2",)
 """CasADi releases whose hpipm and fatrop were checked to import only BLASFEO functions the AVX2 build defines
 (``nm -D``: all 164 of them); another release may import others, and is refused until checked."""
 AUTO_ENV = "LABYRINTH_BLASFEO"
-"""Names the build ``auto`` picks on this host (``casadi`` or ``haswell``), for one teacher across the hosts
-of a cluster whose CPUs differ, or a test process that builds experts of both."""
+"""Names the build ``auto`` picks on this host (``casadi`` or ``haswell``): for a test process that builds
+experts of both, or a host that should keep the casadi wheel's. (One build across a cluster: an expert file
+that names it, which travels with the labellers' settings.)"""
 INSTALL = "labyrinth kernels --install"
 """The command that installs the AVX2 build (:mod:`deploy.kernels`)."""
 ONE_PER_PROCESS = ("CasADi loads one BLASFEO per process: give every expert of one process the same blasfeo "

@@ -203,8 +203,9 @@ def done_ids(out: Path, states: StateFile, expert: dict | None = None) -> np.nda
         if changed:
             raise OfflineError(
                 f"{out} holds labels of an expert with other settings ({', '.join(changed[:6])} differ); "
-                "resume with the same --expert-config (and labyrinth-dagger version) as the first run, "
-                "or label into a new directory")
+                "resume with the same --expert-config (and labyrinth-dagger version) as the first run (one "
+                "begun without --expert-config before the fast expert became the default: "
+                "--expert-config deploy/experts/reference.json), or label into a new directory")
     ids = dataset.read([out]).state_id
     if len(ids) and (ids.min() < 0 or ids.max() >= states.count):
         raise OfflineError(f"{out}: state ids outside 0..{states.count - 1}; the directory is not from this states file")
