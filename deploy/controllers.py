@@ -7,6 +7,7 @@ labeller's code) as a :class:`common.roles.Labeller`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
@@ -126,6 +127,13 @@ def simulator_truth(rig) -> Truth | None:
     return lambda: Privilege(model=rig.truth.ball_model(0), lean=rig.truth.ball_lean(0))
 
 
+def _for_each_episode(config: ExpertConfig) -> ExpertConfig:
+    """``config`` for an expert built per episode (the privileged one's, for the episode's true model): its plan's
+    functions on CasADi's virtual machine, since a new model is new code, which compiled would take a compile of
+    about 45 s an episode (labeler/privileged.py); the same numbers, about a tenth slower."""
+    return dataclasses.replace(config, nmpc=dataclasses.replace(config.nmpc, compiled=False))
+
+
 def _privileged(layout: Layout, rig: RigConfig, options: ControllerOptions, truth: Truth | None) -> Controller:
     if truth is None:
         raise UsageError(f"{PRIVILEGED} plans with each episode's true rig parameters, which only the simulator "
@@ -134,7 +142,7 @@ def _privileged(layout: Layout, rig: RigConfig, options: ControllerOptions, trut
 
     policy = _mpc(layout, rig, options)  # the nominal expert until the first reset tells it the truth
     return PrivilegedMpc(policy, truth=truth,
-                         expert=lambda model: _expert(layout, rig, options.mpc_expert, model))
+                         expert=lambda model: _expert(layout, rig, _for_each_episode(options.mpc_expert), model))
 
 
 def make(options: ControllerOptions, layout: Layout, rig: RigConfig, *, truth: Truth | None = None) -> Controller:
@@ -161,7 +169,7 @@ def make_labeller(options: ControllerOptions, layout: Layout, rig: RigConfig, *,
         from labeler.privileged import PrivilegedLabeller
 
         return PrivilegedLabeller(_expert(layout, rig, options.mpc_expert), truth=truth,
-                                  build=lambda model: _expert(layout, rig, options.mpc_expert, model))
+                                  build=lambda model: _expert(layout, rig, _for_each_episode(options.mpc_expert), model))
     return ControllerLabeller(make(options, layout, rig, truth=truth))
 
 

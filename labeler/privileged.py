@@ -16,8 +16,9 @@ At each reset it calls ``truth()`` for the episode's :class:`Privilege` and,
 when the true model differs from the one it planned with, builds a new expert
 for it (``expert(model)``): the plan's model numbers are constants of the
 CasADi problem (:class:`labeler.problem.PlanProblem`), so a new model is a new
-build, about 1.5 s on the virtual machine, outside the episode's control time;
-an expert config with ``nmpc.compiled`` would compile C for every episode.
+build, about 1.5 s on the virtual machine, outside the episode's control time
+(the commands build these with ``nmpc.compiled`` off, which would compile C for
+every episode: ``deploy.controllers``).
 The expert's nonlinear plan, its linear fallback and the tracker all get the
 true model (damping, rolling resistance, rolling factor).
 

@@ -43,9 +43,12 @@ def test_the_privileged_planner_plans_with_each_episode_s_truth_and_the_nominal_
         assert true != cfg.model
         for model in _models(privileged.policy):
             assert model == true
+        # a new model is new code: the episode's expert runs on the virtual machine, not a compile per episode
+        assert privileged.policy.expert.nmpc.library is None and not privileged.policy.expert.config.nmpc.compiled
         np.testing.assert_array_equal(privileged.lean, drawn.tilt_offset[0])
         for model in _models(nominal):
             assert model is cfg.model
+        assert nominal.expert.config.nmpc.compiled  # the default expert, compiled once per machine
         planned.append((true, privileged.policy.expert.label(state, StepContext(0, 0, seed)).commands))
     (first, u_first), (second, u_second) = planned
     assert first != second  # a new seed, a new model
@@ -105,3 +108,19 @@ def test_eval_reports_the_privileged_mpc_beside_the_nominal_one(capsys, tmp_path
     assert set(columns) == {"mpc", "mpc-privileged"} and "privileged" not in columns["mpc"]
     assert columns["mpc-privileged"]["privileged"]["experts_built"] == 2
     assert columns["mpc-privileged"]["seeds"] == columns["mpc"]["seeds"] == [3, 4]
+
+
+def test_the_privileged_labeller_builds_each_episodes_expert_on_the_virtual_machine(test_board):
+    """A new model is new code: compiled, each episode would wait for a compile of its own (about 45 s)."""
+    cfg = presets.REAL
+    rig = SimRig(test_board, cfg)
+    labeller = controllers.make_labeller(_options(controllers.PRIVILEGED), test_board, cfg,
+                                         truth=controllers.simulator_truth(rig))
+    assert labeller.expert.config.nmpc.compiled  # the nominal expert it is named after: the default, compiled
+    rig.reset(3)
+    labeller.forget()
+    state = np.zeros(6)
+    state[:2] = test_board.waypoints[0] + [0.004, -0.002]
+    assert labeller.label(state, StepContext(0, 0, 3)).ok
+    assert labeller.expert.model != cfg.model and labeller.expert.nmpc.library is None
+    assert labeller.teacher.startswith("mpc-privileged@")
