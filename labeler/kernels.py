@@ -40,6 +40,7 @@ import sys
 from pathlib import Path
 
 from common.native import cache_root
+from labeler.config import BLASFEO_BUILDS as BUILDS
 from labeler.config import BLASFEO_CHOICES as CHOICES
 
 WHEEL = "comma-deps-acados==0.2.2.post92"
@@ -153,8 +154,8 @@ def resolve(choice: str) -> str:
         return choice
     pinned = os.environ.get(AUTO_ENV)
     if pinned:
-        if pinned not in CHOICES or pinned == "auto":
-            raise KernelError(f"nmpc: ${AUTO_ENV} is {pinned!r}; set it to 'casadi' or 'haswell', or unset it")
+        if pinned not in BUILDS:
+            raise KernelError(f"nmpc: ${AUTO_ENV} is {pinned!r}; set it to one of {BUILDS}, or unset it")
         return pinned
     return "haswell" if available() is None else "casadi"
 

@@ -43,24 +43,24 @@ def main(args: argparse.Namespace) -> int:
     print(f"AVX2 build installed: {kernels.library_path() if installed else f'no (`{kernels.INSTALL}`)'}")
     print(f"the default expert runs on: {kernels.resolve(online().nmpc.blasfeo)}")
     if args.compile:
-        _compile()
+        _compile(online())
     return 0
 
 
-def _compile() -> None:
-    """Build the default expert on ``brio`` at the default rig's period, which compiles (or finds) its library."""
+def _compile(expert_config) -> None:
+    """Build the default expert (``expert_config``) on ``brio`` at the default rig's period, which compiles (or
+    finds) its library."""
     import time
 
     from actors.sim.config import RigConfig
     from common import layout
-    from labeler.config import online
     from labeler.expert import Expert
 
     rig = RigConfig()
     print("building the default expert (its plan functions compile where this machine has not compiled them: about "
           "45 s on 2 cores) ...", flush=True)
     start = time.perf_counter()
-    expert = Expert(layout.load("brio"), rig.model, online(), dt=rig.dt)
+    expert = Expert(layout.load("brio"), rig.model, expert_config, dt=rig.dt)
     library = expert.nmpc.library
     where = library if library is not None else "no C compiler: the plan's functions run on CasADi's virtual machine"
     print(f"default expert {expert.teacher} ready in {time.perf_counter() - start:.0f} s: {where}")
