@@ -61,3 +61,27 @@ def test_install_refuses_a_wheel_that_is_not_the_pinned_one(tmp_path):
     with pytest.raises(kernels.KernelError, match="not the pinned"):
         install_kernels.install(wheel, target=target)  # the real pin: this wheel is another
     assert not target.exists()
+
+
+def test_compile_builds_the_default_expert_and_says_where_its_library_is(capsys):
+    """``labyrinth kernels --compile`` (deploy/setup.sh runs it): the default expert's plan functions end in the native
+    cache, so a run's first labellers find them there."""
+    from actors.sim.config import RigConfig
+    from common import teachers
+    from common.native import usable_compiler
+    from deploy.cli import main
+    from labeler import compiled
+    from labeler.config import online
+    from labeler.expert import settings
+
+    assert main(["kernels", "--compile"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rig = RigConfig()
+    assert out[2] == f"the default expert runs on: {kernels.resolve('auto')}"
+    ready = out[-1]
+    assert ready.startswith(f"default expert {teachers.name(teachers.MPC, settings(online(), rig.model, rig.dt))} ready in ")
+    if usable_compiler(None) is None:
+        assert ready.endswith("CasADi's virtual machine")
+    else:
+        library = Path(ready.rsplit(": ", 1)[1])
+        assert library.exists() and library.parent == compiled.cache_dir()
