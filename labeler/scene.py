@@ -21,6 +21,8 @@ FAR = 10.0
 ALONG_STRIDE = 4
 """Every this many-th reference point (and the last) is one the obstacles along the reference are measured from:
 a few millimetres apart, the plan's fine stages 1 mm."""
+PACE_GRID_M = 5e-4
+"""Spacing of the arc lengths at which a slowing reference's clock is tabulated (m)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,9 +44,12 @@ class Scene:
 class SceneBuilder:
     """Picks obstacles and lays out the reference for states on one board."""
 
-    def __init__(self, geometry: BoardGeometry, *, n_holes: int, n_walls_h: int, n_walls_v: int):
+    def __init__(self, geometry: BoardGeometry, *, n_holes: int, n_walls_h: int, n_walls_v: int,
+                 corner_speed: float = 1.0, corner_ramp_m: float = 0.02):
         self.geometry = geometry
         self.n_holes, self.n_walls_h, self.n_walls_v = n_holes, n_walls_h, n_walls_v
+        self.pace = None if corner_speed >= 1.0 else CornerPace(geometry, corner_speed, corner_ramp_m)
+        """How the reference slows at the path's corners (None: it keeps its speed)."""
         self._hole_x, self._hole_y = (geometry.layout.holes[:, i : i + 1] for i in range(2))
         self._box_x0, self._box_y0, self._box_x1, self._box_y1 = (geometry.boxes[:, i : i + 1] for i in range(4))
 
@@ -72,9 +77,9 @@ class SceneBuilder:
     def reference(self, position: np.ndarray, waypoint: int, lookahead: int, speed: float, dt: float, stages: int,
                   periods: np.ndarray | None = None) -> tuple[np.ndarray, int]:
         """Points along the path from the ball's projection, advancing ``speed * dt``
-        per control period and stopping ``lookahead`` waypoints past the ball's segment: one per
-        stage boundary, ``stages + 1`` of them, ``periods`` (the control periods from the start to
-        each, default ``0 .. stages``) apart.
+        per control period (slower near the corners, with a :class:`CornerPace`) and stopping ``lookahead``
+        waypoints past the ball's segment: one per stage boundary, ``stages + 1`` of them, ``periods`` (the
+        control periods from the start to each, default ``0 .. stages``) apart.
 
         The ball is projected on the segments from ``BEHIND`` before the last
         waypoint reached to ``lookahead`` after it, and the nearest projection
@@ -92,8 +97,9 @@ class SceneBuilder:
         s_end = g.cumulative[target]
         s0 = min(float(s[nearest]), s_end)
         steps = np.arange(stages + 1) if periods is None else np.asarray(periods)
-        arcs = np.minimum(s0 + speed * dt * steps, s_end)
-        return g.point_at(arcs), target
+        travel = speed * dt * steps
+        arcs = s0 + travel if self.pace is None else self.pace.arcs(s0, travel)
+        return g.point_at(np.minimum(arcs, s_end)), target
 
     def scene(self, position: np.ndarray, waypoint: int, *, lookahead: int, speed: float, dt: float, stages: int,
               periods: np.ndarray | None = None, along_reference: bool = False) -> Scene:
@@ -101,6 +107,37 @@ class SceneBuilder:
         ref, target = self.reference(position, waypoint, lookahead, speed, dt, stages, periods)
         holes, walls_h, walls_v = self.obstacles(position, ref if along_reference else None)
         return Scene(holes, walls_h, walls_v, ref, target)
+
+
+class CornerPace:
+    """A reference that slows at the path's corners: at a waypoint where the path turns by ``theta`` its speed is
+    ``1 - (1 - corner_speed) * min(theta / 90 deg, 1)`` of the full speed, back to the full speed linearly within
+    ``ramp_m`` of the corner on either side (the slowest corner wins where two are closer than that).
+
+    The reference then moves by a clock: ``tau(s)``, the integral of ``1 / pace`` along the path (metres at full
+    speed), tabulated every :data:`PACE_GRID_M`; a reference point ``travel`` full-speed metres after arc ``s0``
+    lies where ``tau`` has grown by ``travel``.
+    """
+
+    def __init__(self, geometry: BoardGeometry, corner_speed: float, ramp_m: float):
+        if not 0.0 < corner_speed <= 1.0 or ramp_m <= 0.0:
+            raise ValueError(f"nmpc: corner_speed must lie in (0, 1] and corner_ramp_m be > 0, got {corner_speed} and {ramp_m}")
+        unit = geometry.direction / np.sqrt(geometry.length_sq)[:, None]
+        cosine = np.clip((unit[:-1] * unit[1:]).sum(axis=1), -1.0, 1.0)
+        turn = np.minimum(np.arccos(cosine) / (np.pi / 2), 1.0)
+        slowest = 1.0 - (1.0 - corner_speed) * turn
+        corners = np.asarray(geometry.cumulative[1:-1], float)
+        self.s = np.linspace(0.0, geometry.length, int(np.ceil(geometry.length / PACE_GRID_M)) + 1)
+        near = np.minimum(np.abs(self.s[:, None] - corners[None, :]) / ramp_m, 1.0)
+        pace = (slowest[None, :] + (1.0 - slowest[None, :]) * near).min(axis=1, initial=1.0)
+        self.pace = pace
+        """The reference's speed at each tabulated arc length, a fraction of the full speed."""
+        step = np.diff(self.s) * 0.5 * (1.0 / pace[1:] + 1.0 / pace[:-1])
+        self.tau = np.concatenate([[0.0], np.cumsum(step)])
+
+    def arcs(self, s0: float, travel: np.ndarray) -> np.ndarray:
+        """Arc lengths reached from ``s0`` after ``travel`` metres at full speed (past the path's end: its end)."""
+        return np.interp(np.interp(s0, self.s, self.tau) + travel, self.tau, self.s)
 
 
 def _nearest(d: np.ndarray, k: int) -> np.ndarray:

@@ -87,3 +87,49 @@ def test_scene_bundles_obstacles_and_reference(brio_scenes, brio_board):
     np.testing.assert_array_equal(scene.holes, holes)
     np.testing.assert_array_equal(scene.reference, ref)
     assert scene.target_waypoint == target == 13
+
+
+def test_a_slowed_reference_halves_its_pace_at_a_right_angle_and_keeps_it_on_the_straight(test_board):
+    """Waypoint 3 of the test board, (0.1, -0.02), turns the path from (0.05, -0.02) to (0, 0.06): 68 deg, and
+    waypoint 4 by 90 + 9.5 deg (a right angle or more: the full slowing)."""
+    g = BoardGeometry(test_board)
+    plain = SceneBuilder(g, n_holes=2, n_walls_h=1, n_walls_v=1)
+    slowed = SceneBuilder(g, n_holes=2, n_walls_h=1, n_walls_v=1, corner_speed=0.5, corner_ramp_m=0.02)
+    speed, step = 0.06, 0.06 * DT
+
+    def pace(builder, arc):
+        ref, _ = builder.reference(g.point_at(np.array([arc]))[0], 0, lookahead=7, speed=speed, dt=DT, stages=1)
+        return np.diff(_arcs(g, ref))[0] / step
+
+    straight = g.cumulative[1] - 0.03  # 3 cm before waypoint 1, which does not turn
+    assert pace(slowed, straight) == pytest.approx(1.0, abs=1e-6) == pace(plain, straight)
+    assert pace(slowed, g.cumulative[4] - step / 2) == pytest.approx(0.5, abs=0.01)  # at the right angle
+    assert pace(slowed, g.cumulative[4] - 0.01) == pytest.approx(0.75, abs=0.02)  # half way up the ramp
+    turn = np.degrees(np.arccos(np.dot(*[d / np.linalg.norm(d) for d in g.direction[2:4]])))
+    assert pace(slowed, g.cumulative[3] - step / 2) == pytest.approx(1 - 0.5 * turn / 90, abs=0.01)
+    assert pace(slowed, g.cumulative[4] - 0.03) == pytest.approx(1.0, abs=1e-6)  # past the ramp again
+
+
+def test_a_slowed_reference_still_stops_at_its_target_and_starts_at_the_ball(test_board):
+    g = BoardGeometry(test_board)
+    slowed = SceneBuilder(g, n_holes=2, n_walls_h=1, n_walls_v=1, corner_speed=0.3)
+    ball = np.array([0.0, -0.035])
+    ref, target = slowed.reference(ball, 1, lookahead=3, speed=0.3, dt=DT, stages=200)
+    np.testing.assert_allclose(ref[0], [0.0, -0.04], atol=1e-9)
+    np.testing.assert_allclose(ref[-1], test_board.waypoints[target], atol=1e-12)
+    plain, _ = SceneBuilder(g, n_holes=2, n_walls_h=1, n_walls_v=1).reference(ball, 1, lookahead=3, speed=0.3, dt=DT, stages=200)
+    arcs = _arcs(g, ref)
+    assert np.all(np.diff(arcs) >= -1e-12) and np.all(arcs <= _arcs(g, plain) + 1e-9)  # never ahead of the plain one
+    assert np.any(arcs < _arcs(g, plain) - 1e-3)
+
+
+def _arcs(g, points):
+    """Arc lengths of points on the path (each at its nearest segment)."""
+    return np.array([g.nearest_arc_length(p) for p in points])
+
+
+@pytest.mark.parametrize("speed, ramp", [(0.0, 0.02), (1.5, 0.02), (0.5, 0.0)])
+def test_a_bad_corner_slowing_is_refused(speed, ramp):
+    from labeler.config import NmpcConfig
+    with pytest.raises(ValueError, match="corner_speed"):
+        NmpcConfig(corner_speed=speed, corner_ramp_m=ramp)

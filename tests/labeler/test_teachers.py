@@ -27,3 +27,13 @@ def test_the_same_expert_is_one_teacher_and_any_change_of_what_its_labels_depend
 def test_an_unknown_kind_is_refused():
     with pytest.raises(ValueError, match="unknown expert kind"):
         teachers.name("lqr", {})
+
+
+def test_corner_slowing_names_another_teacher_and_no_slowing_keeps_the_old_name():
+    """``corner_speed`` 1 slows nothing, so experts without it keep the names their datasets carry (the reference's
+    name is pinned in test_default_expert); any slowing is another teacher, and so is another ramp."""
+    plain = settings(ExpertConfig(), PlateModel(), 1 / 55)
+    assert "corner_speed" not in plain["expert"]["nmpc"] and "corner_ramp_m" not in plain["expert"]["nmpc"]
+    assert _name(ExpertConfig(nmpc=NmpcConfig(corner_ramp_m=0.05))) == _name()
+    slowed = {_name(ExpertConfig(nmpc=NmpcConfig(corner_speed=s, corner_ramp_m=r))) for s, r in ((0.5, 0.02), (0.5, 0.01), (0.3, 0.02))}
+    assert len(slowed) == 3 and _name() not in slowed
