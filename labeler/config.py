@@ -49,7 +49,10 @@ class NmpcConfig:
     """Fraction of ``reference_speed`` the reference slows to at a right-angle corner of the path (at a gentler
     corner less slowing, in proportion to its turn angle; :class:`labeler.scene.CornerPace`); 1: no slowing."""
     corner_ramp_m: float = 0.02
-    """How far before and after a corner the reference is slowed (m), with ``corner_speed`` below 1."""
+    """How far before a corner the reference is slowed (m), with ``corner_speed`` below 1."""
+    corner_ramp_after_m: float | None = None
+    """How far after a corner the reference is still slowed (m; 0: the full speed again at once; None: as far as
+    ``corner_ramp_m`` before it)."""
     obstacles_along_reference: bool = False
     """Keep out of the obstacles nearest to the ball or to any point of the plan's reference path (True), or
     nearest to the ball alone (False): along the path, fewer obstacles cover the ground the plan crosses."""
@@ -165,9 +168,10 @@ class NmpcConfig:
     they ran on, never ``auto``."""
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.corner_speed <= 1.0 or self.corner_ramp_m <= 0.0:
-            raise ValueError(f"nmpc: corner_speed must lie in (0, 1] (1: no slowing at corners) and corner_ramp_m be "
-                             f"> 0 (m), got {self.corner_speed} and {self.corner_ramp_m}")
+        if not 0.0 < self.corner_speed <= 1.0 or self.corner_ramp_m <= 0.0 or (self.corner_ramp_after_m or 0.0) < 0.0:
+            raise ValueError(f"nmpc: corner_speed must lie in (0, 1] (1: no slowing at corners), corner_ramp_m be > 0 "
+                             f"and corner_ramp_after_m >= 0 (m), got {self.corner_speed}, {self.corner_ramp_m} and "
+                             f"{self.corner_ramp_after_m}")
         if self.blasfeo not in BLASFEO_CHOICES:
             raise ValueError(f"nmpc: unknown blasfeo {self.blasfeo!r}; choose one of {BLASFEO_CHOICES}")
         if self.cold_by_sqp and self.warm_solver != "sqp":

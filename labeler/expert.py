@@ -51,14 +51,15 @@ def settings(config: ExpertConfig, model: PlateModel, dt: float) -> dict:
     """What an expert's labels depend on besides the states and their episodes: its settings, the model it plans
     with and its stages' period (the digest in its teacher's name, :mod:`common.teachers`). ``nmpc.blasfeo`` is
     left out at ``casadi``, the build every expert ran on before the setting came, and the corner slowing
-    (``corner_speed``, ``corner_ramp_m``) where it slows nothing: their teachers keep their names; ``auto`` is
+    (``corner_speed`` and its ramps) where it slows nothing: their teachers keep their names; ``auto`` is
     resolved first (:func:`resolved`), so that a name says which build its labels ran on."""
     config = resolved(config)
     expert = dataclasses.asdict(config)
     if config.nmpc.blasfeo == "casadi":
         del expert["nmpc"]["blasfeo"]
     if config.nmpc.corner_speed == 1.0:
-        del expert["nmpc"]["corner_speed"], expert["nmpc"]["corner_ramp_m"]
+        for unused in ("corner_speed", "corner_ramp_m", "corner_ramp_after_m"):
+            del expert["nmpc"][unused]
     return {"expert": expert, "model": dataclasses.asdict(model), "dt": float(dt)}
 
 

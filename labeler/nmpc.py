@@ -72,7 +72,8 @@ class NonlinearMpc:
         self.dt = dt
         self.problem = PlanProblem(layout, model, c, dt=dt)
         self.scenes = SceneBuilder(geometry or BoardGeometry(layout), n_holes=c.n_holes, n_walls_h=c.n_walls_h, n_walls_v=c.n_walls_v,
-                                   corner_speed=c.corner_speed, corner_ramp_m=c.corner_ramp_m)
+                                   corner_speed=c.corner_speed, corner_ramp_m=c.corner_ramp_m,
+                                   corner_ramp_after_m=c.corner_ramp_after_m)
         t0 = time.perf_counter()
         self._cold = _build(self.problem, c, warm=False)
         self._warm = _build(self.problem, c, warm=True)

@@ -45,10 +45,11 @@ class SceneBuilder:
     """Picks obstacles and lays out the reference for states on one board."""
 
     def __init__(self, geometry: BoardGeometry, *, n_holes: int, n_walls_h: int, n_walls_v: int,
-                 corner_speed: float = 1.0, corner_ramp_m: float = 0.02):
+                 corner_speed: float = 1.0, corner_ramp_m: float = 0.02, corner_ramp_after_m: float | None = None):
         self.geometry = geometry
         self.n_holes, self.n_walls_h, self.n_walls_v = n_holes, n_walls_h, n_walls_v
-        self.pace = None if corner_speed >= 1.0 else CornerPace(geometry, corner_speed, corner_ramp_m)
+        self.pace = None if corner_speed >= 1.0 else CornerPace(
+            geometry, corner_speed, corner_ramp_m, corner_ramp_m if corner_ramp_after_m is None else corner_ramp_after_m)
         """How the reference slows at the path's corners (None: it keeps its speed)."""
         self._hole_x, self._hole_y = (geometry.layout.holes[:, i : i + 1] for i in range(2))
         self._box_x0, self._box_y0, self._box_x1, self._box_y1 = (geometry.boxes[:, i : i + 1] for i in range(4))
@@ -112,23 +113,28 @@ class SceneBuilder:
 class CornerPace:
     """A reference that slows at the path's corners: at a waypoint where the path turns by ``theta`` its speed is
     ``1 - (1 - corner_speed) * min(theta / 90 deg, 1)`` of the full speed, back to the full speed linearly within
-    ``ramp_m`` of the corner on either side (the slowest corner wins where two are closer than that).
+    ``ramp_m`` before the corner and ``after_m`` after it (0: the full speed at once past the corner); the slowest
+    corner wins where two are closer than that.
 
     The reference then moves by a clock: ``tau(s)``, the integral of ``1 / pace`` along the path (metres at full
     speed), tabulated every :data:`PACE_GRID_M`; a reference point ``travel`` full-speed metres after arc ``s0``
     lies where ``tau`` has grown by ``travel``.
     """
 
-    def __init__(self, geometry: BoardGeometry, corner_speed: float, ramp_m: float):
-        if not 0.0 < corner_speed <= 1.0 or ramp_m <= 0.0:
-            raise ValueError(f"nmpc: corner_speed must lie in (0, 1] and corner_ramp_m be > 0, got {corner_speed} and {ramp_m}")
+    def __init__(self, geometry: BoardGeometry, corner_speed: float, ramp_m: float, after_m: float):
+        if not 0.0 < corner_speed <= 1.0 or ramp_m <= 0.0 or after_m < 0.0:
+            raise ValueError(f"nmpc: corner_speed must lie in (0, 1], corner_ramp_m be > 0 and corner_ramp_after_m >= 0, "
+                             f"got {corner_speed}, {ramp_m} and {after_m}")
         unit = geometry.direction / np.sqrt(geometry.length_sq)[:, None]
         cosine = np.clip((unit[:-1] * unit[1:]).sum(axis=1), -1.0, 1.0)
         turn = np.minimum(np.arccos(cosine) / (np.pi / 2), 1.0)
         slowest = 1.0 - (1.0 - corner_speed) * turn
         corners = np.asarray(geometry.cumulative[1:-1], float)
         self.s = np.linspace(0.0, geometry.length, int(np.ceil(geometry.length / PACE_GRID_M)) + 1)
-        near = np.minimum(np.abs(self.s[:, None] - corners[None, :]) / ramp_m, 1.0)
+        past = self.s[:, None] - corners[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            beyond = np.where(past > 0, 1.0, 0.0) if after_m == 0.0 else past / after_m
+        near = np.minimum(np.where(past < 0, -past / ramp_m, beyond), 1.0)
         pace = (slowest[None, :] + (1.0 - slowest[None, :]) * near).min(axis=1, initial=1.0)
         self.pace = pace
         """The reference's speed at each tabulated arc length, a fraction of the full speed."""

@@ -107,7 +107,11 @@ def test_a_slowed_reference_halves_its_pace_at_a_right_angle_and_keeps_it_on_the
     assert pace(slowed, g.cumulative[4] - 0.01) == pytest.approx(0.75, abs=0.02)  # half way up the ramp
     turn = np.degrees(np.arccos(np.dot(*[d / np.linalg.norm(d) for d in g.direction[2:4]])))
     assert pace(slowed, g.cumulative[3] - step / 2) == pytest.approx(1 - 0.5 * turn / 90, abs=0.01)
-    assert pace(slowed, g.cumulative[4] - 0.03) == pytest.approx(1.0, abs=1e-6)  # past the ramp again
+    assert pace(slowed, g.cumulative[4] - 0.03) == pytest.approx(1.0, abs=1e-6)  # before the ramp
+    assert pace(slowed, g.cumulative[4] + 0.01) == pytest.approx(0.75, abs=0.02)  # the same ramp after it
+    at_once = SceneBuilder(g, n_holes=2, n_walls_h=1, n_walls_v=1, corner_speed=0.5, corner_ramp_m=0.02, corner_ramp_after_m=0.0)
+    assert pace(at_once, g.cumulative[4] - 0.01) == pytest.approx(0.75, abs=0.02)
+    assert pace(at_once, g.cumulative[4] + 0.002) == pytest.approx(1.0, abs=1e-6)  # full speed past the corner
 
 
 def test_a_slowed_reference_still_stops_at_its_target_and_starts_at_the_ball(test_board):
@@ -128,8 +132,8 @@ def _arcs(g, points):
     return np.array([g.nearest_arc_length(p) for p in points])
 
 
-@pytest.mark.parametrize("speed, ramp", [(0.0, 0.02), (1.5, 0.02), (0.5, 0.0)])
-def test_a_bad_corner_slowing_is_refused(speed, ramp):
+@pytest.mark.parametrize("speed, ramp, after", [(0.0, 0.02, None), (1.5, 0.02, None), (0.5, 0.0, None), (0.5, 0.02, -0.01)])
+def test_a_bad_corner_slowing_is_refused(speed, ramp, after):
     from labeler.config import NmpcConfig
     with pytest.raises(ValueError, match="corner_speed"):
-        NmpcConfig(corner_speed=speed, corner_ramp_m=ramp)
+        NmpcConfig(corner_speed=speed, corner_ramp_m=ramp, corner_ramp_after_m=after)

@@ -34,6 +34,7 @@ def test_corner_slowing_names_another_teacher_and_no_slowing_keeps_the_old_name(
     name is pinned in test_default_expert); any slowing is another teacher, and so is another ramp."""
     plain = settings(ExpertConfig(), PlateModel(), 1 / 55)
     assert "corner_speed" not in plain["expert"]["nmpc"] and "corner_ramp_m" not in plain["expert"]["nmpc"]
-    assert _name(ExpertConfig(nmpc=NmpcConfig(corner_ramp_m=0.05))) == _name()
-    slowed = {_name(ExpertConfig(nmpc=NmpcConfig(corner_speed=s, corner_ramp_m=r))) for s, r in ((0.5, 0.02), (0.5, 0.01), (0.3, 0.02))}
-    assert len(slowed) == 3 and _name() not in slowed
+    assert _name(ExpertConfig(nmpc=NmpcConfig(corner_ramp_m=0.05, corner_ramp_after_m=0.0))) == _name()
+    slowed = {_name(ExpertConfig(nmpc=NmpcConfig(corner_speed=s, corner_ramp_m=r, corner_ramp_after_m=a)))
+              for s, r, a in ((0.5, 0.02, None), (0.5, 0.01, None), (0.3, 0.02, None), (0.5, 0.02, 0.0))}
+    assert len(slowed) == 4 and _name() not in slowed
