@@ -43,3 +43,11 @@ def test_a_partial_file_changes_the_reference_not_the_default(tmp_path):
     got = online_expert_config(str(path))
     assert got == replace(ExpertConfig(), nmpc=replace(ExpertConfig().nmpc, hole_margin_m=0.005))
     assert config.to_dict(got) != config.to_dict(online())
+
+
+def test_the_corners_file_is_the_default_slowed_at_corners():
+    """``corners.json`` (issue 36): the default expert with its reference slowed to 0.7 at a right-angle corner,
+    over 1 cm before and after it; nothing else differs."""
+    corners = online_expert_config(str(EXPERTS / "corners.json"))
+    assert corners == replace(online(), nmpc=replace(online().nmpc, corner_speed=0.7, corner_ramp_m=0.01))
+    assert corners.nmpc.corner_ramp_after_m is None  # the same ramp after the corner as before it
