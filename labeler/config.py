@@ -168,10 +168,7 @@ class NmpcConfig:
     they ran on, never ``auto``."""
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.corner_speed <= 1.0 or self.corner_ramp_m <= 0.0 or (self.corner_ramp_after_m or 0.0) < 0.0:
-            raise ValueError(f"nmpc: corner_speed must lie in (0, 1] (1: no slowing at corners), corner_ramp_m be > 0 "
-                             f"and corner_ramp_after_m >= 0 (m), got {self.corner_speed}, {self.corner_ramp_m} and "
-                             f"{self.corner_ramp_after_m}")
+        check_corner_slowing(self.corner_speed, self.corner_ramp_m, self.corner_ramp_after_m)
         if self.blasfeo not in BLASFEO_CHOICES:
             raise ValueError(f"nmpc: unknown blasfeo {self.blasfeo!r}; choose one of {BLASFEO_CHOICES}")
         if self.cold_by_sqp and self.warm_solver != "sqp":
@@ -192,6 +189,13 @@ class NmpcConfig:
     def periods(self) -> int:
         """Control periods the plan spans."""
         return sum(self.stage_periods)
+
+
+def check_corner_slowing(speed: float, ramp_m: float, after_m: float | None) -> None:
+    """Refuse a corner slowing (``NmpcConfig.corner_speed`` and its ramps) that no reference can follow."""
+    if not 0.0 < speed <= 1.0 or ramp_m <= 0.0 or (after_m or 0.0) < 0.0:
+        raise ValueError(f"nmpc: corner_speed must lie in (0, 1] (1: no slowing at corners), corner_ramp_m be > 0 "
+                         f"and corner_ramp_after_m >= 0 (m), got {speed}, {ramp_m} and {after_m}")
 
 
 @dataclass(frozen=True)

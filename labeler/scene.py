@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.geometry import BoardGeometry
+from labeler.config import check_corner_slowing
 
 BEHIND = 2
 """Path segments before the last waypoint reached on which the ball may be projected."""
@@ -48,7 +49,7 @@ class SceneBuilder:
                  corner_speed: float = 1.0, corner_ramp_m: float = 0.02, corner_ramp_after_m: float | None = None):
         self.geometry = geometry
         self.n_holes, self.n_walls_h, self.n_walls_v = n_holes, n_walls_h, n_walls_v
-        self.pace = None if corner_speed >= 1.0 else CornerPace(
+        self.pace = None if corner_speed == 1.0 else CornerPace(
             geometry, corner_speed, corner_ramp_m, corner_ramp_m if corner_ramp_after_m is None else corner_ramp_after_m)
         """How the reference slows at the path's corners (None: it keeps its speed)."""
         self._hole_x, self._hole_y = (geometry.layout.holes[:, i : i + 1] for i in range(2))
@@ -122,9 +123,7 @@ class CornerPace:
     """
 
     def __init__(self, geometry: BoardGeometry, corner_speed: float, ramp_m: float, after_m: float):
-        if not 0.0 < corner_speed <= 1.0 or ramp_m <= 0.0 or after_m < 0.0:
-            raise ValueError(f"nmpc: corner_speed must lie in (0, 1], corner_ramp_m be > 0 and corner_ramp_after_m >= 0, "
-                             f"got {corner_speed}, {ramp_m} and {after_m}")
+        check_corner_slowing(corner_speed, ramp_m, after_m)
         unit = geometry.direction / np.sqrt(geometry.length_sq)[:, None]
         cosine = np.clip((unit[:-1] * unit[1:]).sum(axis=1), -1.0, 1.0)
         turn = np.minimum(np.arccos(cosine) / (np.pi / 2), 1.0)
@@ -132,8 +131,7 @@ class CornerPace:
         corners = np.asarray(geometry.cumulative[1:-1], float)
         self.s = np.linspace(0.0, geometry.length, int(np.ceil(geometry.length / PACE_GRID_M)) + 1)
         past = self.s[:, None] - corners[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            beyond = np.where(past > 0, 1.0, 0.0) if after_m == 0.0 else past / after_m
+        beyond = np.where(past > 0, 1.0, 0.0) if after_m == 0.0 else past / after_m
         near = np.minimum(np.where(past < 0, -past / ramp_m, beyond), 1.0)
         pace = (slowest[None, :] + (1.0 - slowest[None, :]) * near).min(axis=1, initial=1.0)
         self.pace = pace

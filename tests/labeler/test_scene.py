@@ -6,6 +6,7 @@ import pytest
 
 from common.geometry import BoardGeometry
 from common.segments import point_box_distance
+from labeler.config import NmpcConfig
 from labeler.scene import BEHIND, SceneBuilder
 
 DT = 1 / 55
@@ -133,7 +134,9 @@ def _arcs(g, points):
 
 
 @pytest.mark.parametrize("speed, ramp, after", [(0.0, 0.02, None), (1.5, 0.02, None), (0.5, 0.0, None), (0.5, 0.02, -0.01)])
-def test_a_bad_corner_slowing_is_refused(speed, ramp, after):
-    from labeler.config import NmpcConfig
+def test_a_bad_corner_slowing_is_refused(test_board, speed, ramp, after):
     with pytest.raises(ValueError, match="corner_speed"):
         NmpcConfig(corner_speed=speed, corner_ramp_m=ramp, corner_ramp_after_m=after)
+    with pytest.raises(ValueError, match="corner_speed"):
+        SceneBuilder(BoardGeometry(test_board), n_holes=2, n_walls_h=1, n_walls_v=1, corner_speed=speed, corner_ramp_m=ramp,
+                     corner_ramp_after_m=after)
